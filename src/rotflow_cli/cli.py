@@ -1,0 +1,120 @@
+"""The ``rotflow`` command: thin click commands over the pipeline."""
+
+from __future__ import annotations
+
+import functools
+import logging
+import sys
+import traceback
+
+import click
+
+from rotflow_cli import __version__
+from rotflow_cli.errors import ExitCode, RotflowError
+
+__all__ = ["main"]
+
+
+def _labels_option(value: str | None) -> list[int] | None:
+    if value is None:
+        return None
+    try:
+        labels = [int(v) for v in value.replace(" ", "").split(",") if v]
+    except ValueError:
+        raise click.BadParameter(f"expected comma-separated label numbers, got {value!r}")
+    if not labels or any(v < 1 for v in labels):
+        raise click.BadParameter(f"labels are positive integers, got {value!r}")
+    return labels
+
+
+def handle_errors(func):
+    """Turn rotflow's errors into one line on stderr and the documented exit code."""
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        ctx = click.get_current_context()
+        debug = bool(ctx.find_root().params.get("debug"))
+        try:
+            return func(*args, **kwargs)
+        except RotflowError as exc:
+            if debug:
+                traceback.print_exc()
+            click.echo(f"rotflow: error: {exc}", err=True)
+            ctx.exit(int(exc.exit_code))
+        except KeyboardInterrupt:
+            click.echo("rotflow: interrupted", err=True)
+            ctx.exit(130)
+        except MemoryError:
+            click.echo("rotflow: error: out of memory", err=True)
+            ctx.exit(int(ExitCode.TOO_LARGE))
+        except click.exceptions.Exit:
+            raise
+        except click.ClickException:
+            raise
+        except Exception as exc:  # a bug: say so plainly
+            if debug:
+                traceback.print_exc()
+            click.echo(
+                f"rotflow: internal error: {type(exc).__name__}: {exc} (rerun with --debug "
+                "for a traceback, and please report it)",
+                err=True,
+            )
+            ctx.exit(int(ExitCode.INTERNAL))
+
+    return wrapper
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="rotflow")
+@click.option("--debug", is_flag=True, help="Show tracebacks on errors.")
+@click.option("-v", "--verbose", count=True, help="More log output (-vv for debug).")
+def main(debug: bool, verbose: int) -> None:
+    """Fill the missing slices of segmentations with rotational flows.
+
+    Exit codes: 0 ok, 1 internal error, 2 usage error, 3 bad input, 4 output
+    problem, 5 some batch cases failed, 6 QA findings, 7 input too large.
+    """
+    level = logging.WARNING - 10 * min(verbose, 2)
+    logging.basicConfig(level=level, format="rotflow: %(levelname)s: %(message)s", stream=sys.stderr)
+
+
+@main.command()
+@click.argument("input", type=click.Path(path_type=str))
+@click.option("-o", "--output", required=True, type=click.Path(path_type=str), help="Output file; format from its extension.")
+@click.option("--axis", default="auto", show_default=True, type=click.Choice(["auto", "x", "y", "z"], case_sensitive=False), help="Slice axis: the image's first (x), second (y) or third (z) voxel axis.")
+@click.option("--method", default="rotational", show_default=True, type=click.Choice(["rotational", "sdf"]), help="rotational flows, or shape-based (signed distance) interpolation.")
+@click.option("--correspondence", default="dp", show_default=True, type=click.Choice(["dp", "shift"]), help="Contour point matching: dynamic programming, or equal arc length with best cyclic shift.")
+@click.option("--labels", default=None, help="Comma-separated labels to fill (default: all).")
+@click.option("--ct", "ct_dir", default=None, type=click.Path(path_type=str), help="RTSTRUCT input: CT series folder whose slice positions to fill on.")
+@click.option("--roi", "rois", multiple=True, help="RTSTRUCT input: fill only this ROI (repeatable).")
+@click.option("--force", is_flag=True, help="Replace an existing output.")
+@handle_errors
+def fill(input, output, axis, method, correspondence, labels, ct_dir, rois, force):
+    """Fill the empty slices between drawn slices of INPUT and write OUTPUT.
+
+    INPUT is a label image (NIfTI, NRRD, MHA/MHD) or a DICOM RTSTRUCT.
+    """
+    from rotflow_cli.pipeline.dispatch import fill_any
+
+    result = fill_any(
+        input, output, axis=axis, method=method, correspondence=correspondence,
+        labels=_labels_option(labels), ct_dir=ct_dir, rois=list(rois), force=force,
+    )
+    click.echo(result.summary(), err=True)
+
+
+def _register_optional_commands() -> None:
+    """Commands that live in their own modules (DICOM convert, QA, batch)."""
+    import importlib
+
+    for name in ("convert", "qa", "batch"):
+        try:
+            mod = importlib.import_module(f"rotflow_cli.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"rotflow_cli.commands.{name}":
+                raise
+            continue
+        main.add_command(mod.command)
+
+
+_register_optional_commands()

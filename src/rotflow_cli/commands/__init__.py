@@ -1,0 +1,1 @@
+"""Subcommands of ``rotflow`` that live in their own modules; each exports ``command``."""

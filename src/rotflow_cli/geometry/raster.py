@@ -1,0 +1,86 @@
+"""Even-odd rasterisation of closed polygons onto a pixel grid.
+
+Pixel ``(r, c)`` is inside when its centre ``(r, c)`` lies inside an odd number of
+the given polygons, so holes (and islands in holes) come out as they should.
+This is the inverse of :func:`rotflow_cli.geometry.contours.extract_contours`,
+whose level-0.5 contours pass half-way between inside and outside pixel centres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["rasterize"]
+
+
+def rasterize(
+    polygons: Sequence[np.ndarray], shape: tuple[int, int], *, rule: str = "evenodd"
+) -> np.ndarray:
+    """Fill closed polygons given in pixel ``(row, col)`` coordinates.
+
+    ``rule="evenodd"`` fills pixel centres inside an odd number of polygons (the
+    DICOM-RT convention for several contours on one plane). ``rule="positive"``
+    fills pixel centres whose winding number is positive, counting polygons that
+    are counter-clockwise in ``(x, y) = (col, row)`` as +1 and clockwise ones
+    (holes) as -1: a self-overlapping outer boundary then stays filled.
+
+    Parameters
+    ----------
+    polygons : sequence of ndarray of shape (K, 2)
+        Closed polygons (the last vertex joins the first), ``(row, col)``.
+    shape : tuple of int
+        ``(rows, cols)`` of the output.
+    rule : {"evenodd", "positive"}
+        Fill rule.
+
+    Returns
+    -------
+    mask : ndarray of bool, shape ``shape``
+
+    Examples
+    --------
+    >>> square = np.array([[0.5, 0.5], [0.5, 2.5], [2.5, 2.5], [2.5, 0.5]])
+    >>> rasterize([square], (4, 4)).astype(int)
+    array([[0, 0, 0, 0],
+           [0, 1, 1, 0],
+           [0, 1, 1, 0],
+           [0, 0, 0, 0]])
+    """
+    rows, cols = int(shape[0]), int(shape[1])
+    mask = np.zeros((rows, cols), dtype=bool)
+    polys = [np.asarray(p, dtype=float) for p in polygons if len(p) >= 3]
+    if not polys or rows == 0 or cols == 0:
+        return mask
+    p = np.concatenate(polys)
+    q = np.concatenate([np.roll(poly, -1, axis=0) for poly in polys])
+    y0, x0, y1, x1 = p[:, 0], p[:, 1], q[:, 0], q[:, 1]
+    keep = y0 != y1
+    y0, x0, y1, x1 = y0[keep], x0[keep], y1[keep], x1[keep]
+    ylo, yhi = np.minimum(y0, y1), np.maximum(y0, y1)
+    # Half-open rule: an edge covers the pixel-centre rows r with ylo <= r < yhi.
+    r_first = np.clip(np.ceil(ylo), 0, rows).astype(np.int64)
+    r_end = np.clip(np.ceil(yhi), 0, rows).astype(np.int64)
+    counts = np.maximum(r_end - r_first, 0)
+    total = int(counts.sum())
+    if total == 0:
+        return mask
+    edge = np.repeat(np.arange(counts.size), counts)
+    starts = np.cumsum(counts) - counts
+    r = r_first[edge] + (np.arange(total) - starts[edge])
+    x = x0[edge] + (r - y0[edge]) * (x1[edge] - x0[edge]) / (y1[edge] - y0[edge])
+    # A crossing at x toggles every pixel centre strictly to its right.
+    col = np.clip(np.floor(x).astype(np.int64) + 1, 0, cols)
+    toggles = np.zeros((rows, cols + 1), dtype=np.int32)
+    if rule == "evenodd":
+        np.add.at(toggles, (r, col), 1)
+        mask[:] = (np.cumsum(toggles[:, :cols], axis=1) & 1).astype(bool)
+    elif rule == "positive":
+        # Left edges of a counter-clockwise (x, y) polygon run towards smaller y.
+        sign = np.where(y1[edge] < y0[edge], 1, -1).astype(np.int32)
+        np.add.at(toggles, (r, col), sign)
+        mask[:] = np.cumsum(toggles[:, :cols], axis=1) > 0
+    else:
+        raise ValueError(f"rule must be 'evenodd' or 'positive', not {rule!r}")
+    return mask

@@ -1,0 +1,1 @@
+"""The only layer that touches SimpleITK and pydicom, and where indices meet millimetres."""

@@ -1,0 +1,60 @@
+"""Safe output paths: refuse to overwrite inputs, write to a temporary name, rename."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+from rotflow_cli.errors import OutputError
+
+__all__ = ["check_output", "atomic_path", "compound_suffix"]
+
+
+def compound_suffix(path: Path) -> str:
+    """``.nii.gz`` for ``a.nii.gz``, ``.mha`` for ``a.mha``, lower-cased."""
+    name = path.name.lower()
+    for double in (".nii.gz", ".tar.gz"):
+        if name.endswith(double):
+            return double
+    return path.suffix.lower()
+
+
+def check_output(output: Path, inputs: list[Path], *, force: bool) -> None:
+    """Raise :class:`OutputError` if ``output`` is an input or exists without ``force``."""
+    out = Path(output)
+    for inp in inputs:
+        inp = Path(inp)
+        same = os.path.realpath(out) == os.path.realpath(inp)
+        if not same and out.exists() and inp.exists():
+            with contextlib.suppress(OSError):
+                same = os.path.samefile(out, inp)
+        if same:
+            raise OutputError(f"{out}: output is the same file as the input; choose another path")
+    if out.exists() and not force:
+        raise OutputError(f"{out}: output exists; pass --force to replace it")
+    if out.exists() and out.is_dir():
+        raise OutputError(f"{out}: output is a directory")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise OutputError(f"{out}: folder {parent} does not exist")
+
+
+@contextlib.contextmanager
+def atomic_path(output: Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``output`` (same extension); rename it into place.
+
+    If the body raises, the temporary file is removed and ``output`` is untouched.
+    """
+    output = Path(output)
+    suffix = compound_suffix(output)
+    tmp = output.with_name(f".{output.name}.{uuid.uuid4().hex[:8]}.tmp{suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, output)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise

@@ -1,0 +1,143 @@
+"""Label images through SimpleITK: read, validate, write atomically.
+
+Arrays are ``(z, y, x)`` = ``(slice, row, col)`` as SimpleITK gives them; voxel axis
+names x, y, z are the image's first, second and third axes, i.e. array axes 2, 1, 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import SimpleITK as sitk
+
+from rotflow_cli.errors import InputError, OutputError
+from rotflow_cli.io.atomic import atomic_path, check_output, compound_suffix
+
+__all__ = [
+    "LabelImage",
+    "read_label_image",
+    "write_label_image",
+    "READ_SUFFIXES",
+    "WRITE_SUFFIXES",
+    "AXIS_NAMES",
+]
+
+READ_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
+WRITE_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".mha")
+#: voxel axis name -> numpy array axis
+AXIS_NAMES = {"x": 2, "y": 1, "z": 0}
+
+_INTEGER_KINDS = "ui"
+
+
+@dataclass
+class LabelImage:
+    """A label volume and its geometry.
+
+    Attributes
+    ----------
+    array : ndarray of shape (Z, Y, X)
+        Labels, unsigned or non-negative integer.
+    spacing : ndarray of shape (3,)
+        Voxel size in mm per *array* axis ``(z, y, x)``.
+    image : SimpleITK.Image
+        The image as read, for its origin, direction and metadata.
+    path : Path
+    """
+
+    array: np.ndarray
+    spacing: np.ndarray
+    image: sitk.Image
+    path: Path
+
+    @property
+    def affine(self) -> np.ndarray:
+        """4x4 map from array index ``(z, y, x, 1)`` to LPS patient mm."""
+        d = np.array(self.image.GetDirection()).reshape(3, 3)
+        sp = np.array(self.image.GetSpacing())
+        m = np.eye(4)
+        # columns of (d * sp) are the mm steps of voxel axes x, y, z; reorder to z, y, x
+        m[:3, :3] = (d * sp)[:, ::-1]
+        m[:3, 3] = self.image.GetOrigin()
+        return m
+
+
+def estimated_bytes(path: Path) -> int:
+    """Bytes the voxels of ``path`` take in memory, from its header alone."""
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(str(path))
+    reader.ReadImageInformation()
+    n = int(np.prod(reader.GetSize())) * reader.GetNumberOfComponents()
+    size = sitk.GetPixelIDValueAsString(reader.GetPixelID())
+    per = 8 if "64" in size else 4 if ("32" in size or "float" in size) else 2 if "16" in size else 1
+    return n * per
+
+
+def read_label_image(path: Path | str) -> LabelImage:
+    """Read and validate a 3-D integer label image.
+
+    Raises
+    ------
+    InputError
+        The file is missing or unreadable, or is not a 3-D, single-component image of
+        non-negative integers.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a label image")
+    try:
+        image = sitk.ReadImage(str(path))
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()
+        hint = next((ln for ln in first if "ERROR" in ln or "rror" in ln), "")
+        raise InputError(
+            f"{path}: cannot be read as an image (NIfTI, NRRD, MHA/MHD){': ' + hint.strip()[:160] if hint else ''}"
+        ) from exc
+    if image.GetNumberOfComponentsPerPixel() != 1:
+        raise InputError(
+            f"{path}: has {image.GetNumberOfComponentsPerPixel()} components per voxel; "
+            "a label image has one"
+        )
+    if image.GetDimension() != 3:
+        raise InputError(f"{path}: is {image.GetDimension()}-D; a 3-D label volume is needed")
+    if any(s < 1 for s in image.GetSize()):
+        raise InputError(f"{path}: is empty")
+    array = sitk.GetArrayFromImage(image)
+    if array.dtype.kind not in _INTEGER_KINDS:
+        raise InputError(
+            f"{path}: voxels are {image.GetPixelIDTypeAsString()}; a label image has "
+            "integer voxels (uint8 or uint16)"
+        )
+    if array.dtype.kind == "i" and array.size and array.min() < 0:
+        raise InputError(f"{path}: has negative values ({array.min()}); labels are >= 0")
+    spacing = np.array(image.GetSpacing(), dtype=float)[::-1]
+    return LabelImage(array=array, spacing=spacing, image=image, path=path)
+
+
+def check_write_suffix(path: Path) -> None:
+    suffix = compound_suffix(Path(path))
+    if suffix not in WRITE_SUFFIXES:
+        raise OutputError(
+            f"{path}: unknown output extension {suffix or '(none)'!r}; use one of "
+            + ", ".join(WRITE_SUFFIXES)
+        )
+
+
+def write_label_image(
+    path: Path | str, array: np.ndarray, like: LabelImage, *, force: bool = False
+) -> None:
+    """Write ``array`` with the geometry and pixel type of ``like``, atomically."""
+    path = Path(path)
+    check_write_suffix(path)
+    check_output(path, [like.path], force=force)
+    out = sitk.GetImageFromArray(np.ascontiguousarray(array.astype(like.array.dtype, copy=False)))
+    out.CopyInformation(like.image)
+    try:
+        with atomic_path(path) as tmp:
+            sitk.WriteImage(out, str(tmp), useCompression=compound_suffix(path) != ".nii")
+    except RuntimeError as exc:
+        raise OutputError(f"{path}: cannot be written: {str(exc).strip().splitlines()[-1][:160]}") from exc

@@ -1,0 +1,1 @@
+"""Pipelines: volumes and contour sets in, filled volumes and contour sets out."""

@@ -1,0 +1,41 @@
+"""Choose the fill pipeline for an input: label image or RTSTRUCT."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rotflow_cli.errors import InputError
+from rotflow_cli.pipeline.images import fill_image_file
+
+__all__ = ["fill_any", "is_dicom"]
+
+
+def is_dicom(path: Path) -> bool:
+    """True when ``path`` is a file with the DICOM Part 10 preamble (``DICM`` at 128)."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(128)
+            return fh.read(4) == b"DICM"
+    except OSError:
+        return False
+
+
+def fill_any(input, output, *, axis, method, correspondence, labels, ct_dir, rois, force):
+    """Fill ``input`` (label image or RTSTRUCT) into ``output``; returns a result with ``summary()``."""
+    path = Path(input)
+    if is_dicom(path):
+        try:
+            from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
+        except ModuleNotFoundError as exc:  # pragma: no cover - until the DICOM pipeline lands
+            raise InputError(f"{path}: DICOM input is not supported by this build") from exc
+        return fill_rtstruct_file(
+            path, output, ct_dir=ct_dir, rois=rois, force=force, correspondence=correspondence,
+            method=method,
+        )
+    if ct_dir or rois:
+        raise InputError(f"{path}: --ct and --roi apply to an RTSTRUCT input, not a label image")
+    result = fill_image_file(
+        path, output, axis=axis, method=method, correspondence=correspondence,
+        labels=labels, force=force,
+    )
+    return result

@@ -1,0 +1,224 @@
+"""Slice filling of label volumes: drawn slices -> contours -> flows -> filled volume.
+
+The volume is an array ``(z, y, x)`` with a voxel size per array axis; the slice axis
+is moved to the front internally, so everything below works on ``(slice, row, col)``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from rotflow_cli.errors import AxisError, InputError
+from rotflow_cli.geometry.correspondence import Correspondence
+from rotflow_cli.geometry.interpolate import Method, interpolate_pair
+
+__all__ = ["FillReport", "LabelReport", "gap_counts", "detect_axis", "fill_volume"]
+
+log = logging.getLogger(__name__)
+
+#: In-plane margin (pixels) around a label's bounding box, room for flows that bulge.
+_MARGIN = 8
+
+
+@dataclass
+class LabelReport:
+    label: int
+    drawn_slices: int
+    filled_slices: int
+    gaps: int
+
+
+@dataclass
+class FillReport:
+    axis: int
+    labels: list[LabelReport] = field(default_factory=list)
+    conflicts: int = 0
+
+    @property
+    def filled_slices(self) -> int:
+        return sum(r.filled_slices for r in self.labels)
+
+
+def _bboxes(array: np.ndarray) -> dict[int, tuple[slice, ...]]:
+    boxes = ndimage.find_objects(array)
+    return {i + 1: b for i, b in enumerate(boxes) if b is not None}
+
+
+def _gap_slices(present: np.ndarray) -> int:
+    idx = np.flatnonzero(present)
+    if idx.size < 2:
+        return 0
+    return int((idx[-1] - idx[0] + 1) - idx.size)
+
+
+def gap_counts(array: np.ndarray, labels: Sequence[int] | None = None) -> dict[int, int]:
+    """Number of empty slices inside the labels' extents, per array axis.
+
+    Returns
+    -------
+    counts : dict
+        ``{array_axis: n}`` summed over labels.
+    """
+    boxes = _bboxes(array)
+    if labels is not None:
+        boxes = {k: v for k, v in boxes.items() if k in set(labels)}
+    counts = {0: 0, 1: 0, 2: 0}
+    for lab, box in boxes.items():
+        m = array[box] == lab
+        for ax in range(3):
+            other = tuple(a for a in range(3) if a != ax)
+            counts[ax] += _gap_slices(m.any(axis=other))
+    return counts
+
+
+def detect_axis(array: np.ndarray, labels: Sequence[int] | None = None) -> int:
+    """The array axis along which the labels have gaps.
+
+    Raises
+    ------
+    AxisError
+        When two axes have equally many gap slices (and at least one), which is
+        ambiguous; pass the axis explicitly then.
+    """
+    counts = gap_counts(array, labels)
+    order = sorted(counts, key=lambda a: -counts[a])
+    best, second = order[0], order[1]
+    names = {2: "x", 1: "y", 0: "z"}
+    if counts[best] == 0:
+        return 0
+    if counts[second] == counts[best]:
+        raise AxisError(
+            "cannot tell the slice axis: labels have gaps along "
+            + " and ".join(f"{names[a]} ({counts[a]} slices)" for a in order if counts[a])
+            + "; pass --axis x|y|z"
+        )
+    if counts[second]:
+        log.warning(
+            "gaps along several axes (%s); filling along %s, pass --axis to choose",
+            ", ".join(f"{names[a]}: {counts[a]}" for a in order if counts[a]),
+            names[best],
+        )
+    return best
+
+
+def fill_volume(
+    array: np.ndarray,
+    spacing: Sequence[float],
+    *,
+    axis: int,
+    method: Method = Method.ROTATIONAL,
+    correspondence: Correspondence = Correspondence.DP,
+    labels: Sequence[int] | None = None,
+    positions: Sequence[float] | None = None,
+) -> tuple[np.ndarray, FillReport]:
+    """Fill every run of empty slices between two drawn slices of each label.
+
+    Parameters
+    ----------
+    array : ndarray of shape (Z, Y, X), integer
+        Label volume; 0 is background.
+    spacing : sequence of 3 float
+        Voxel size in mm per array axis.
+    axis : int
+        Array axis of the slices.
+    method : Method
+        ``ROTATIONAL`` (default) or ``SDF``.
+    labels : sequence of int, optional
+        Labels to fill; the others are copied unchanged. Default: all.
+    positions : sequence of float, optional
+        Physical position (mm) of every slice along ``axis``; default
+        ``index * spacing[axis]``. The flow parameter t comes from these.
+
+    Returns
+    -------
+    filled : ndarray
+        A new array of the same shape and dtype. Voxels that are non-zero in
+        ``array`` are never changed.
+    report : FillReport
+
+    Notes
+    -----
+    Labels are filled independently. A background voxel that the fills of several
+    labels claim goes to the label it lies deepest inside (largest in-plane distance
+    in mm to the edge of that label's fill on the slice); ties go to the lower label
+    value. Drawn voxels are never overwritten.
+
+    Examples
+    --------
+    >>> a = np.zeros((3, 5, 5), np.uint8); a[0, 1:4, 1:4] = 1; a[2, 1:4, 1:4] = 1
+    >>> out, rep = fill_volume(a, (2.0, 1.0, 1.0), axis=0)
+    >>> int(out[1].sum()), rep.filled_slices
+    (9, 1)
+    """
+    method = Method(method)
+    correspondence = Correspondence(correspondence)
+    if array.ndim != 3:
+        raise InputError(f"array must be 3-D, not {array.ndim}-D")
+    if axis not in (0, 1, 2):
+        raise AxisError(f"axis must be 0, 1 or 2, not {axis!r}")
+    spacing = np.asarray(spacing, dtype=float)
+    src = np.moveaxis(array, axis, 0)
+    out_full = array.copy()
+    out = np.moveaxis(out_full, axis, 0)
+    plane_spacing = tuple(np.delete(spacing, axis))
+    if positions is None:
+        positions = np.arange(src.shape[0]) * spacing[axis]
+    positions = np.asarray(positions, dtype=float)
+    if positions.shape != (src.shape[0],) or np.any(np.diff(positions) <= 0):
+        raise InputError("slice positions must increase strictly, one per slice")
+    claimed = np.zeros(src.shape, dtype=bool)  # voxels set by a fill
+    report = FillReport(axis=axis)
+    boxes = _bboxes(src)
+    wanted = set(boxes) if labels is None else {int(v) for v in labels}
+    for lab in sorted(wanted):
+        if lab not in boxes:
+            log.warning("label %d is not in the image", lab)
+            continue
+        zs, rs, cs = boxes[lab]
+        rs = slice(max(rs.start - _MARGIN, 0), min(rs.stop + _MARGIN, src.shape[1]))
+        cs = slice(max(cs.start - _MARGIN, 0), min(cs.stop + _MARGIN, src.shape[2]))
+        mask = src[zs, rs, cs] == lab
+        drawn = np.flatnonzero(mask.any(axis=(1, 2)))
+        rep = LabelReport(label=lab, drawn_slices=int(drawn.size), filled_slices=0, gaps=0)
+        report.labels.append(rep)
+        for i, j in zip(drawn[:-1], drawn[1:]):
+            if j - i < 2:
+                continue
+            rep.gaps += 1
+            zi, zj = zs.start + i, zs.start + j
+            ts = (positions[zi + 1 : zj] - positions[zi]) / (positions[zj] - positions[zi])
+            slices = interpolate_pair(
+                mask[i], mask[j], ts, spacing=plane_spacing, method=method,
+                correspondence=correspondence,
+            )
+            for k, fill in enumerate(slices, start=zi + 1):
+                region = (k, rs, cs)
+                fill = fill & (src[region] == 0)
+                if not fill.any():
+                    continue
+                rep.filled_slices += 1
+                taken = fill & claimed[region]
+                if taken.any():
+                    report.conflicts += int(taken.sum())
+                    fill = _resolve(fill, taken, out[region], lab, plane_spacing)
+                out[region][fill] = lab
+                claimed[region] |= fill
+    return out_full, report
+
+
+def _resolve(fill, taken, current, lab, spacing):
+    """Keep the contested voxels of ``fill`` where ``lab`` lies deeper than their owner."""
+    mine = ndimage.distance_transform_edt(np.pad(fill, 1), sampling=spacing)[1:-1, 1:-1]
+    keep = fill & ~taken
+    for other in np.unique(current[taken]):
+        sel = taken & (current == other)
+        theirs_mask = current == other
+        theirs = ndimage.distance_transform_edt(np.pad(theirs_mask, 1), sampling=spacing)[1:-1, 1:-1]
+        win = (mine > theirs) | ((mine == theirs) & (lab < other))
+        keep |= sel & win
+    return keep

@@ -1,0 +1,77 @@
+"""Fill a label image file: read, choose the axis, fill, write."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+from rotflow_cli.errors import AxisError
+from rotflow_cli.geometry.correspondence import Correspondence
+from rotflow_cli.geometry.interpolate import Method
+from rotflow_cli.io.images import (
+    AXIS_NAMES,
+    check_write_suffix,
+    read_label_image,
+    write_label_image,
+)
+from rotflow_cli.io.atomic import check_output
+from rotflow_cli.pipeline.fill import FillReport, detect_axis, fill_volume
+
+__all__ = ["fill_image_file", "FillResult"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class FillResult:
+    input: Path
+    output: Path
+    axis: str
+    report: FillReport
+
+    def summary(self) -> str:
+        """One line for the user: what was filled, where."""
+        n = len([r for r in self.report.labels if r.filled_slices])
+        return (
+            f"rotflow: filled {self.report.filled_slices} slices of {n} label(s) along "
+            f"{self.axis} -> {self.output}"
+        )
+
+
+def parse_axis(axis: str) -> int | None:
+    """``"auto"`` -> None, ``"x"|"y"|"z"`` -> array axis."""
+    a = str(axis).lower()
+    if a == "auto":
+        return None
+    if a not in AXIS_NAMES:
+        raise AxisError(f"--axis must be auto, x, y or z, not {axis!r}")
+    return AXIS_NAMES[a]
+
+
+def fill_image_file(
+    input: Path | str,
+    output: Path | str,
+    *,
+    axis: str = "auto",
+    method: Method | str = Method.ROTATIONAL,
+    correspondence: Correspondence | str = Correspondence.DP,
+    labels: list[int] | None = None,
+    force: bool = False,
+) -> FillResult:
+    """Fill the label image ``input`` and write it to ``output`` (format from extension)."""
+    input, output = Path(input), Path(output)
+    check_write_suffix(output)
+    check_output(output, [input], force=force)
+    img = read_label_image(input)
+    ax = parse_axis(axis)
+    if ax is None:
+        ax = detect_axis(img.array, labels)
+    names = {v: k for k, v in AXIS_NAMES.items()}
+    filled, report = fill_volume(
+        img.array, img.spacing, axis=ax, method=Method(method),
+        correspondence=Correspondence(correspondence), labels=labels,
+    )
+    write_label_image(output, filled, img, force=force)
+    log.info("filled %d slices along %s", report.filled_slices, names[ax])
+    return FillResult(input=input, output=output, axis=names[ax], report=report)

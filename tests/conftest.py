@@ -1,0 +1,31 @@
+"""Shared fixtures: where the real data of ../shared/data lives."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def shared_data() -> Path:
+    env = os.environ.get("ROTFLOW_SHARED_DATA")
+    path = Path(env) if env else ROOT.parent / "shared" / "data"
+    if not path.is_dir():
+        # Never skip: the real-data tests are the hard cases.
+        raise RuntimeError(
+            f"real test data not found at {path}; set ROTFLOW_SHARED_DATA to the shared/data folder"
+        )
+    return path
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    return shared_data()
+
+
+@pytest.fixture(scope="session")
+def sample_dir() -> Path:
+    return ROOT / "sample_data"
