@@ -1,0 +1,283 @@
+"""CT series reader: the geometry of one image series, read with pydicom.
+
+The result is a pure geometry object (:class:`SliceGeometry`): numpy arrays and UIDs,
+no pydicom datasets, so the pipeline and the geometry core never see DICOM.
+Pixel data is never decoded (the headers are all rotflow needs).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pydicom
+from pydicom.errors import InvalidDicomError
+
+from rotflow_cli.errors import InputError
+
+__all__ = ["SliceGeometry", "read_ct_series", "derived_uid"]
+
+log = logging.getLogger(__name__)
+
+#: Two slices closer than this along the normal (mm) are duplicates.
+DUPLICATE_TOL_MM = 0.01
+#: Direction cosines of two slices may differ by this much and still be one stack.
+ORIENTATION_TOL = 1e-4
+#: Gantry tilt: the in-plane offset between consecutive slice origins (mm) allowed.
+TILT_TOL_MM = 0.05
+
+
+def derived_uid(*parts: str) -> str:
+    """A deterministic UID under pydicom's root, derived from ``parts``.
+
+    Used only where an input lacks a UID the output must reference (anonymised CT
+    with empty Study/Series Instance UID): the same input always gives the same UID.
+
+    Examples
+    --------
+    >>> derived_uid("a", "b") == derived_uid("a", "b")
+    True
+    """
+    digest = hashlib.sha256("\\".join(parts).encode()).hexdigest()
+    return pydicom.uid.PYDICOM_ROOT_UID + str(int(digest[:30], 16))[:30]
+
+
+@dataclass
+class SliceGeometry:
+    """Geometry of a stack of parallel image planes, sorted along the slice normal.
+
+    Attributes
+    ----------
+    origins : ndarray of shape (Z, 3)
+        Patient position (mm) of the centre of the first pixel of each slice
+        (Image Position (Patient)), sorted by ``positions``.
+    positions : ndarray of shape (Z,)
+        Position of each slice along ``normal`` (``origins @ normal``), increasing.
+        Uneven spacing is kept as it is.
+    row_dir, col_dir : ndarray of shape (3,)
+        Unit patient direction of increasing column index (along a row) and of
+        increasing row index (down a column): Image Orientation (Patient).
+    spacing : ndarray of shape (2,)
+        Pixel size ``(row_mm, col_mm)``: distance between rows, between columns.
+    shape : tuple of int
+        ``(Z, rows, cols)``.
+    frame_of_reference_uid, study_uid, series_uid : str
+    sop_instance_uids, sop_class_uids : list of str
+        Per slice, in sorted order.
+    patient : dict
+        Patient and study attributes to copy into derived objects (name, ID, birth
+        date, sex, study date/time/ID, accession number, referring physician).
+    """
+
+    origins: np.ndarray
+    row_dir: np.ndarray
+    col_dir: np.ndarray
+    spacing: np.ndarray
+    shape: tuple[int, int, int]
+    frame_of_reference_uid: str = ""
+    study_uid: str = ""
+    series_uid: str = ""
+    sop_instance_uids: list[str] = field(default_factory=list)
+    sop_class_uids: list[str] = field(default_factory=list)
+    patient: dict = field(default_factory=dict)
+    source: Path | None = None
+
+    def __post_init__(self) -> None:
+        self.origins = np.asarray(self.origins, dtype=float).reshape(-1, 3)
+        self.row_dir = np.asarray(self.row_dir, dtype=float)
+        self.col_dir = np.asarray(self.col_dir, dtype=float)
+        self.spacing = np.asarray(self.spacing, dtype=float)
+
+    @property
+    def normal(self) -> np.ndarray:
+        """Unit slice normal ``row_dir x col_dir``."""
+        n = np.cross(self.row_dir, self.col_dir)
+        return n / np.linalg.norm(n)
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.origins @ self.normal
+
+    def to_plane(self, points: np.ndarray) -> np.ndarray:
+        """Patient points ``(N, 3)`` -> in-plane mm ``(N, 2)`` along ``(row_dir, col_dir)``."""
+        return np.asarray(points, dtype=float) @ np.stack([self.row_dir, self.col_dir]).T
+
+    def from_plane(self, uv: np.ndarray, position: float) -> np.ndarray:
+        """In-plane mm ``(N, 2)`` on the plane at ``position`` -> patient points ``(N, 3)``."""
+        uv = np.asarray(uv, dtype=float)
+        return uv[:, :1] * self.row_dir + uv[:, 1:2] * self.col_dir + position * self.normal
+
+    def patient_to_index(self, points: np.ndarray, k: int) -> np.ndarray:
+        """Patient points on slice ``k`` -> pixel ``(row, col)`` (fractional)."""
+        rel = np.asarray(points, dtype=float) - self.origins[k]
+        col = rel @ self.row_dir / self.spacing[1]
+        row = rel @ self.col_dir / self.spacing[0]
+        return np.stack([row, col], axis=1)
+
+    def index_to_patient(self, rc: np.ndarray, k: int) -> np.ndarray:
+        """Pixel ``(row, col)`` on slice ``k`` -> patient points ``(N, 3)``."""
+        rc = np.asarray(rc, dtype=float)
+        return (
+            self.origins[k]
+            + rc[:, 1:2] * self.spacing[1] * self.row_dir
+            + rc[:, 0:1] * self.spacing[0] * self.col_dir
+        )
+
+    def slice_index(self, position: float, *, tol: float) -> int | None:
+        """Index of the slice at ``position`` along the normal, or None if none is within ``tol``."""
+        d = np.abs(self.positions - position)
+        k = int(np.argmin(d))
+        return k if d[k] <= tol else None
+
+    @property
+    def slice_tolerance(self) -> float:
+        """Half-width (mm) within which a plane is taken to lie on a slice."""
+        pos = self.positions
+        gaps = np.diff(pos)
+        return float(min(0.1 * gaps.min(), 0.05)) if gaps.size else 0.05
+
+
+def _first(ds, keyword: str, default=""):
+    value = ds.get(keyword, default)
+    return default if value is None else value
+
+
+def read_ct_series(folder: Path | str) -> SliceGeometry:
+    """Read the geometry of the one image series in ``folder``.
+
+    Files that are not DICOM, and DICOM objects without an image plane (an RTSTRUCT,
+    a DICOMDIR), are ignored. SOP Instance/Class UIDs missing from a dataset are taken
+    from its file meta information; an empty Study or Series Instance UID is replaced
+    by a deterministic UID derived from the Frame of Reference and the slices (with a
+    warning), so that derived objects can still reference the series.
+
+    Raises
+    ------
+    InputError
+        The folder is missing or holds no image slices; it holds several series, or
+        slices with different orientation or pixel grid; slices are duplicated,
+        missing (a gap in the Instance Numbers) or tilted (gantry tilt).
+    """
+    folder = Path(folder)
+    if not folder.exists():
+        raise InputError(f"{folder}: CT folder does not exist")
+    if not folder.is_dir():
+        raise InputError(f"{folder}: --ct expects the folder of a CT series, not a file")
+    slices = []
+    for path in sorted(p for p in folder.iterdir() if p.is_file()):
+        try:
+            ds = pydicom.dcmread(path, stop_before_pixels=True)
+        except (InvalidDicomError, OSError, EOFError, ValueError) as exc:
+            log.debug("%s: skipped, not DICOM (%s)", path, exc)
+            continue
+        if "ImagePositionPatient" not in ds or "ImageOrientationPatient" not in ds:
+            log.debug("%s: skipped, no image plane (%s)", path, _first(ds, "Modality"))
+            continue
+        slices.append((path, ds))
+    if not slices:
+        raise InputError(f"{folder}: no CT image slices found")
+
+    def series_key(ds) -> tuple:
+        return (str(_first(ds, "SeriesInstanceUID")), str(_first(ds, "FrameOfReferenceUID")))
+
+    keys = {series_key(ds) for _, ds in slices}
+    if len(keys) > 1:
+        desc = "; ".join(
+            f"series {s or '(no UID)'} ({sum(series_key(d) == (s, f) for _, d in slices)} files)"
+            for s, f in sorted(keys)
+        )
+        raise InputError(f"{folder}: holds several image series ({desc}); give one series a folder")
+
+    for path, ds in slices:
+        if int(_first(ds, "NumberOfFrames", 1) or 1) > 1:
+            raise InputError(f"{path}: multi-frame images are not supported; use a single-frame CT series")
+    iop = np.array([[float(v) for v in ds.ImageOrientationPatient] for _, ds in slices])
+    if np.abs(iop - iop[0]).max() > ORIENTATION_TOL:
+        raise InputError(f"{folder}: slices have different orientations (Image Orientation (Patient))")
+    grid = {(int(ds.Rows), int(ds.Columns), tuple(round(float(v), 6) for v in ds.PixelSpacing)) for _, ds in slices}
+    if len(grid) > 1:
+        raise InputError(f"{folder}: slices have different sizes or pixel spacings: {sorted(grid)}")
+    row_dir, col_dir = iop[0, :3], iop[0, 3:]
+    if abs(np.linalg.norm(row_dir) - 1) > 1e-3 or abs(np.linalg.norm(col_dir) - 1) > 1e-3 or abs(row_dir @ col_dir) > 1e-3:
+        raise InputError(f"{folder}: Image Orientation (Patient) is not two orthogonal unit vectors")
+    row_dir = row_dir / np.linalg.norm(row_dir)
+    col_dir = col_dir / np.linalg.norm(col_dir)
+    normal = np.cross(row_dir, col_dir)
+    origins = np.array([[float(v) for v in ds.ImagePositionPatient] for _, ds in slices])
+    pos = origins @ normal
+    order = np.argsort(pos, kind="stable")
+    slices = [slices[i] for i in order]
+    origins, pos = origins[order], pos[order]
+
+    sop_uids = [str(_first(ds, "SOPInstanceUID")) or str(ds.file_meta.get("MediaStorageSOPInstanceUID", "")) for _, ds in slices]
+    sop_classes = [str(_first(ds, "SOPClassUID")) or str(ds.file_meta.get("MediaStorageSOPClassUID", "")) for _, ds in slices]
+    for (path, _), uid in zip(slices, sop_uids):
+        if not uid:
+            raise InputError(f"{path}: has no SOP Instance UID, so contours cannot reference it")
+    if len(set(sop_uids)) < len(sop_uids):
+        dup = next(u for u in sop_uids if sop_uids.count(u) > 1)
+        raise InputError(f"{folder}: duplicate slice: SOP Instance UID {dup} appears twice")
+    gaps = np.diff(pos)
+    if gaps.size and gaps.min() < DUPLICATE_TOL_MM:
+        k = int(np.argmin(gaps))
+        raise InputError(
+            f"{folder}: duplicate slice: {slices[k][0].name} and {slices[k + 1][0].name} are both at "
+            f"{pos[k]:.2f} mm along the slice normal"
+        )
+    if len(slices) > 1:
+        step = np.diff(origins, axis=0)
+        inplane = step - np.outer(step @ normal, normal)
+        if np.linalg.norm(inplane, axis=1).max() > TILT_TOL_MM:
+            raise InputError(
+                f"{folder}: slice origins are not stacked along the slice normal (gantry tilt "
+                "or sheared series), which is not supported"
+            )
+    numbers = [_first(ds, "InstanceNumber", None) for _, ds in slices]
+    if len(slices) > 2 and all(n not in (None, "") for n in numbers):
+        nums = np.array([int(n) for n in numbers])
+        d = np.diff(nums)
+        if np.all(np.abs(d) >= 1) and (np.all(d > 0) or np.all(d < 0)) and np.abs(d).max() > 1:
+            k = int(np.argmax(np.abs(d)))
+            raise InputError(
+                f"{folder}: missing slice(s): Instance Numbers jump from {nums[k]} to {nums[k + 1]} "
+                f"between {pos[k]:.2f} and {pos[k + 1]:.2f} mm"
+            )
+    ds0 = slices[0][1]
+    ps = [float(v) for v in ds0.PixelSpacing]
+    for_uid = str(_first(ds0, "FrameOfReferenceUID"))
+    if not for_uid:
+        raise InputError(f"{folder}: the CT series has no Frame of Reference UID")
+    study_uid = str(_first(ds0, "StudyInstanceUID"))
+    series_uid = str(_first(ds0, "SeriesInstanceUID"))
+    if not study_uid:
+        study_uid = derived_uid("study", for_uid, *sop_uids)
+        log.warning("%s: CT has no Study Instance UID; using derived %s", folder, study_uid)
+    if not series_uid:
+        series_uid = derived_uid("series", for_uid, *sop_uids)
+        log.warning("%s: CT has no Series Instance UID; using derived %s", folder, series_uid)
+    patient = {
+        k: ds0.get(k)
+        for k in (
+            "PatientName", "PatientID", "PatientBirthDate", "PatientSex", "StudyDate",
+            "StudyTime", "StudyID", "AccessionNumber", "ReferringPhysicianName",
+            "StudyDescription", "SpecificCharacterSet",
+        )
+        if k in ds0
+    }
+    return SliceGeometry(
+        origins=origins,
+        row_dir=row_dir,
+        col_dir=col_dir,
+        spacing=np.array(ps),
+        shape=(len(slices), int(ds0.Rows), int(ds0.Columns)),
+        frame_of_reference_uid=for_uid,
+        study_uid=study_uid,
+        series_uid=series_uid,
+        sop_instance_uids=sop_uids,
+        sop_class_uids=sop_classes,
+        patient=patient,
+        source=folder,
+    )
