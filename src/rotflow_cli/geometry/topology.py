@@ -47,12 +47,15 @@ def match_regions(regions0: list[Region], regions1: list[Region]) -> list[Group]
     ``MATCH_DISTANCE_FACTOR`` times the sum of their equivalent radii: a thin tube
     that moves more than its width is still one structure. What is left over is a
     group with an empty side: a region that ends (or starts) between the slices.
+    When each slice holds a single region, the two are one group whatever the distance.
 
     Returns
     -------
     groups : list of Group
         Every region index appears in exactly one group.
     """
+    if len(regions0) == 1 and len(regions1) == 1:
+        return [Group([0], [0])]
     p0 = [to_polygon(r) for r in regions0]
     p1 = [to_polygon(r) for r in regions1]
     n0, n1 = len(p0), len(p1)

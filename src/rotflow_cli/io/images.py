@@ -75,6 +75,34 @@ def estimated_bytes(path: Path) -> int:
     return n * per
 
 
+def check_input_file(path: Path) -> None:
+    """Raise :class:`InputError` unless ``path`` is an existing file."""
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a label image")
+
+
+def _check_nifti_complete(path: Path, image: sitk.Image, dtype: np.dtype) -> None:
+    """ITK reads an uncompressed ``.nii`` cut short without complaint; check its length.
+
+    The voxel data start at ``vox_offset`` (header bytes 108-111, a float32 in the
+    file's byte order, which ``sizeof_hdr`` = 348 at bytes 0-3 tells).
+    """
+    if not path.name.lower().endswith(".nii"):
+        return
+    with open(path, "rb") as fh:
+        head = fh.read(112)
+    if len(head) < 112:
+        raise InputError(f"{path}: truncated NIfTI header")
+    order = "<" if np.frombuffer(head[:4], "<i4")[0] == 348 else ">"
+    offset = int(np.frombuffer(head[108:112], f"{order}f4")[0])
+    need = offset + int(np.prod(image.GetSize())) * dtype.itemsize
+    have = path.stat().st_size
+    if have < need:
+        raise InputError(f"{path}: cannot be read: file is truncated ({have} of {need} bytes)")
+
+
 def read_label_image(path: Path | str) -> LabelImage:
     """Read and validate a 3-D integer label image.
 
@@ -85,10 +113,7 @@ def read_label_image(path: Path | str) -> LabelImage:
         non-negative integers.
     """
     path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder, not a label image")
+    check_input_file(path)
     try:
         image = sitk.ReadImage(str(path))
     except RuntimeError as exc:
@@ -112,6 +137,7 @@ def read_label_image(path: Path | str) -> LabelImage:
             f"{path}: voxels are {image.GetPixelIDTypeAsString()}; a label image has "
             "integer voxels (uint8 or uint16)"
         )
+    _check_nifti_complete(path, image, array.dtype)
     if array.dtype.kind == "i" and array.size and array.min() < 0:
         raise InputError(f"{path}: has negative values ({array.min()}); labels are >= 0")
     spacing = np.array(image.GetSpacing(), dtype=float)[::-1]

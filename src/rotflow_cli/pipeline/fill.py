@@ -144,9 +144,9 @@ def fill_volume(
     Notes
     -----
     Labels are filled independently. A background voxel that the fills of several
-    labels claim goes to the label it lies deepest inside (largest in-plane distance
-    in mm to the edge of that label's fill on the slice); ties go to the lower label
-    value. Drawn voxels are never overwritten.
+    labels claim goes to the label whose fill covers the smaller area on that slice,
+    so a structure drawn inside another stays on top of it; ties go to the lower
+    label value. Drawn voxels are never overwritten.
 
     Examples
     --------
@@ -212,13 +212,11 @@ def fill_volume(
 
 
 def _resolve(fill, taken, current, lab, spacing):
-    """Keep the contested voxels of ``fill`` where ``lab`` lies deeper than their owner."""
-    mine = ndimage.distance_transform_edt(np.pad(fill, 1), sampling=spacing)[1:-1, 1:-1]
+    """Keep the contested voxels of ``fill`` where ``lab`` is the smaller structure here."""
+    mine = int(fill.sum())
     keep = fill & ~taken
     for other in np.unique(current[taken]):
-        sel = taken & (current == other)
-        theirs_mask = current == other
-        theirs = ndimage.distance_transform_edt(np.pad(theirs_mask, 1), sampling=spacing)[1:-1, 1:-1]
-        win = (mine > theirs) | ((mine == theirs) & (lab < other))
-        keep |= sel & win
+        theirs = int((current == other).sum())
+        if mine < theirs or (mine == theirs and lab < other):
+            keep |= taken & (current == other)
     return keep

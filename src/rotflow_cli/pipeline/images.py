@@ -11,6 +11,7 @@ from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method
 from rotflow_cli.io.images import (
     AXIS_NAMES,
+    check_input_file,
     check_write_suffix,
     read_label_image,
     write_label_image,
@@ -61,6 +62,7 @@ def fill_image_file(
 ) -> FillResult:
     """Fill the label image ``input`` and write it to ``output`` (format from extension)."""
     input, output = Path(input), Path(output)
+    check_input_file(input)
     check_write_suffix(output)
     check_output(output, [input], force=force)
     img = read_label_image(input)

@@ -1,0 +1,56 @@
+"""The peers rotflow is measured against, run in-process on ``(z, y, x)`` arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rotflow_cli.geometry.interpolate import Method
+from rotflow_cli.pipeline.fill import fill_volume
+
+
+def rotflow_rotational(arr, spacing, correspondence="dp"):
+    return fill_volume(arr, spacing, axis=0, method=Method.ROTATIONAL, correspondence=correspondence)[0]
+
+
+def rotflow_rotational_shift(arr, spacing):
+    return rotflow_rotational(arr, spacing, correspondence="shift")
+
+
+def rotflow_sdf(arr, spacing):
+    return fill_volume(arr, spacing, axis=0, method=Method.SDF)[0]
+
+
+def itk_mci(arr, spacing):
+    """ITK MorphologicalContourInterpolator (3D Slicer's "Fill between slices")."""
+    import itk
+
+    img = itk.image_from_array(np.ascontiguousarray(arr))
+    img.SetSpacing([float(s) for s in spacing[::-1]])
+    f = itk.MorphologicalContourInterpolator.New(img)
+    f.SetAxis(2)  # ITK axis 2 = array axis 0 (slices)
+    f.Update()
+    out = itk.array_from_image(f.GetOutput())
+    return np.where(arr != 0, arr, out).astype(arr.dtype)
+
+
+def nearest_copy(arr, spacing):
+    """Floor: each empty slice inside a label's extent copies the nearest drawn slice."""
+    out = arr.copy()
+    for lab in np.unique(arr)[1:]:
+        m = arr == lab
+        drawn = np.flatnonzero(m.any(axis=(1, 2)))
+        for i, j in zip(drawn[:-1], drawn[1:]):
+            for k in range(i + 1, j):
+                src = i if (k - i) <= (j - k) else j
+                sel = m[src] & (out[k] == 0)
+                out[k][sel] = lab
+    return out
+
+
+METHODS = {
+    "rotflow": rotflow_rotational,
+    "rotflow-shift": rotflow_rotational_shift,
+    "rotflow-sdf": rotflow_sdf,
+    "itk-mci": itk_mci,
+    "nearest": nearest_copy,
+}

@@ -1,0 +1,172 @@
+"""The ``rotflow`` command through click's CliRunner, and once as an installed program."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+from click.testing import CliRunner
+
+from rotflow_cli import __version__
+from rotflow_cli.cli import main
+
+
+def _write(path: Path, arr, spacing=(0.9, 0.8, 2.5), origin=(10.0, -5.0, 3.0), direction=None):
+    img = sitk.GetImageFromArray(arr)
+    img.SetSpacing(spacing)
+    img.SetOrigin(origin)
+    if direction is not None:
+        img.SetDirection(direction)
+    sitk.WriteImage(img, str(path))
+    return path
+
+
+def _file(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path
+
+
+def _sparse(dtype=np.uint8, labels=(1,)):
+    a = np.zeros((9, 24, 24), dtype)
+    for i, lab in enumerate(labels):
+        for z in (0, 4, 8):
+            a[z, 3 + z // 2 : 8 + z // 2, 2 + 8 * i : 7 + 8 * i] = lab
+    return a
+
+
+def run(*args):
+    return CliRunner().invoke(main, list(map(str, args)))
+
+
+def test_version_and_help():
+    r = run("--version")
+    assert r.exit_code == 0 and __version__ in r.output
+    r = run("fill", "--help")
+    assert r.exit_code == 0 and "--axis" in r.output and "--method" in r.output
+
+
+@pytest.mark.parametrize("suffix", [".nii.gz", ".nii", ".nrrd", ".mha"])
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_fill_formats_keep_geometry_and_type(tmp_path, suffix, dtype):
+    a = _sparse(dtype, labels=(1, 300 if dtype == np.uint16 else 7))
+    direction = (0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    src = _write(tmp_path / f"in{suffix}", a, direction=direction)
+    before = src.read_bytes()
+    out = tmp_path / f"out{suffix}"
+    r = run("fill", src, "-o", out)
+    assert r.exit_code == 0, r.output
+    assert src.read_bytes() == before  # input untouched
+    i, o = sitk.ReadImage(str(src)), sitk.ReadImage(str(out))
+    assert o.GetPixelID() == i.GetPixelID()
+    assert np.allclose(o.GetSpacing(), i.GetSpacing()) and np.allclose(o.GetOrigin(), i.GetOrigin())
+    assert np.allclose(o.GetDirection(), i.GetDirection())
+    oa = sitk.GetArrayFromImage(o)
+    assert (oa[a != 0] == a[a != 0]).all()
+    assert set(np.unique(oa)) == set(np.unique(a))
+    assert all(oa[z].any() for z in range(9))
+
+
+def test_sdf_method_and_labels_option(tmp_path):
+    src = _write(tmp_path / "in.nii.gz", _sparse(labels=(1, 2)))
+    out = tmp_path / "out.nii.gz"
+    r = run("fill", src, "-o", out, "--method", "sdf", "--labels", "2")
+    assert r.exit_code == 0, r.output
+    oa = sitk.GetArrayFromImage(sitk.ReadImage(str(out)))
+    assert (oa[2] == 2).any() and not (oa[2] == 1).any()
+
+
+def test_explicit_axis(tmp_path):
+    a = np.moveaxis(_sparse(), 0, 2).copy()  # slices along array axis 2 = voxel axis x
+    src = _write(tmp_path / "in.nrrd", a)
+    out = tmp_path / "out.nrrd"
+    assert run("fill", src, "-o", out, "--axis", "x").exit_code == 0
+    oa = sitk.GetArrayFromImage(sitk.ReadImage(str(out)))
+    assert all(oa[:, :, x].any() for x in range(9))
+
+
+@pytest.mark.parametrize(
+    "make,match,code",
+    [
+        (lambda p: p / "missing.nii.gz", "no such file", 3),
+        (lambda p: _file(p / "garbage.nii.gz", b"\x00garbage" * 50), "cannot be read", 3),
+        (lambda p: _file(p / "text.nrrd", b"hello\n"), "cannot be read", 3),
+        (lambda p: _write(p / "f.nii.gz", np.zeros((3, 4, 4), np.float32)), "integer", 3),
+        (lambda p: _write(p / "neg.nii.gz", -np.ones((3, 4, 4), np.int16)), "negative", 3),
+        (lambda p: _write(p / "flat.nii.gz", np.zeros((4, 4), np.uint8), spacing=(1, 1), origin=(0, 0)), "3-D", 3),
+    ],
+)
+def test_bad_inputs(tmp_path, make, match, code):
+    src = make(tmp_path)
+    out = tmp_path / "out.nii.gz"
+    r = run("fill", src, "-o", out)
+    assert r.exit_code == code, r.output
+    assert match in r.output and "Traceback" not in r.output
+    assert len([ln for ln in r.output.strip().splitlines() if ln.startswith("rotflow: error")]) == 1
+    assert not out.exists()
+
+
+def test_truncated_file(tmp_path):
+    src = _write(tmp_path / "in.nii", _sparse())
+    data = src.read_bytes()
+    bad = tmp_path / "trunc.nii"
+    bad.write_bytes(data[: len(data) // 2])
+    r = run("fill", bad, "-o", tmp_path / "o.nii.gz")
+    assert r.exit_code == 3 and "cannot be read" in r.output
+
+
+def test_vector_image(tmp_path):
+    img = sitk.Image([4, 4, 4], sitk.sitkVectorUInt8, 3)
+    sitk.WriteImage(img, str(tmp_path / "v.nrrd"))
+    r = run("fill", tmp_path / "v.nrrd", "-o", tmp_path / "o.nrrd")
+    assert r.exit_code == 3 and "components" in r.output
+
+
+def test_output_rules(tmp_path):
+    src = _write(tmp_path / "in.nii.gz", _sparse())
+    r = run("fill", src, "-o", src)
+    assert r.exit_code == 4 and "same file" in r.output
+    out = tmp_path / "out.nii.gz"
+    out.write_bytes(b"keep me")
+    r = run("fill", src, "-o", out)
+    assert r.exit_code == 4 and "--force" in r.output and out.read_bytes() == b"keep me"
+    assert run("fill", src, "-o", out, "--force").exit_code == 0
+    r = run("fill", src, "-o", tmp_path / "out.png")
+    assert r.exit_code == 4 and "extension" in r.output
+    r = run("fill", src, "-o", tmp_path / "nofolder" / "o.nii.gz")
+    assert r.exit_code == 4
+    assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
+
+
+def test_bad_axis_is_usage_error(tmp_path):
+    src = _write(tmp_path / "in.nii.gz", _sparse())
+    r = run("fill", src, "-o", tmp_path / "o.nii.gz", "--axis", "w")
+    assert r.exit_code == 2
+
+
+def test_sample_data_fill(tmp_path, sample_dir):
+    out = tmp_path / "filled.nii.gz"
+    r = run("fill", sample_dir / "twist_tube_sparse.nii.gz", "-o", out)
+    assert r.exit_code == 0, r.output
+    full = sitk.GetArrayFromImage(sitk.ReadImage(str(sample_dir / "twist_tube_full.nii.gz")))
+    sparse = sitk.GetArrayFromImage(sitk.ReadImage(str(sample_dir / "twist_tube_sparse.nii.gz")))
+    got = sitk.GetArrayFromImage(sitk.ReadImage(str(out)))
+    for lab, threshold in ((1, 0.85), (2, 0.95)):
+        drop = ~(sparse == lab).any(axis=(1, 2)) & (full == lab).any(axis=(1, 2))
+        a, b = full[drop] == lab, got[drop] == lab
+        assert 2 * (a & b).sum() / (a.sum() + b.sum()) >= threshold
+
+
+def test_installed_program(tmp_path, sample_dir):
+    exe = shutil.which("rotflow", path=os.path.dirname(os.sys.executable)) or shutil.which("rotflow")
+    assert exe, "the rotflow console script is not installed"
+    out = tmp_path / "o.nii.gz"
+    p = subprocess.run([exe, "fill", str(sample_dir / "twist_tube_sparse.nii.gz"), "-o", str(out)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert out.exists() and "filled" in p.stderr
+    p = subprocess.run([exe, "fill", str(tmp_path / "nope.nii.gz"), "-o", str(out)], capture_output=True, text=True)
+    assert p.returncode == 3 and p.stderr.count("\n") == 1 and "nope.nii.gz" in p.stderr

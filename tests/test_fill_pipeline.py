@@ -1,0 +1,122 @@
+"""The fill pipeline on small volumes, and a regression test on real volumes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+
+from rotflow_cli.errors import AxisError, InputError
+from rotflow_cli.pipeline.fill import detect_axis, fill_volume
+
+
+def _vol():
+    a = np.zeros((9, 20, 20), np.uint8)
+    a[0, 5:10, 5:10] = 1
+    a[4, 6:11, 6:11] = 1
+    a[8, 7:12, 7:12] = 1
+    a[2, 14:18, 14:18] = 2
+    a[6, 14:18, 12:16] = 2
+    return a
+
+
+def test_fills_gaps_and_keeps_drawn_voxels():
+    a = _vol()
+    out, rep = fill_volume(a, (2.0, 1.0, 1.0), axis=0)
+    assert out.dtype == a.dtype
+    assert (out[a != 0] == a[a != 0]).all()
+    for z in range(9):
+        assert (out[z] == 1).any()
+    assert not (out[:2] == 2).any() and not (out[7:] == 2).any()  # no extrapolation
+    assert all((out[z] == 2).any() for z in range(2, 7))
+    assert set(np.unique(out)) <= {0, 1, 2}
+    assert rep.filled_slices == 6 + 3
+
+
+def test_only_selected_labels():
+    a = _vol()
+    out, _ = fill_volume(a, (2.0, 1.0, 1.0), axis=0, labels=[2])
+    assert ((out == 1) == (a == 1)).all()
+    assert (out[3] == 2).any()
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_any_axis(axis):
+    a = np.moveaxis(_vol(), 0, axis).copy()
+    spacing = np.roll((2.0, 1.0, 1.0), axis)
+    assert detect_axis(a) == axis
+    out, _ = fill_volume(a, spacing, axis=axis)
+    ref, _ = fill_volume(_vol(), (2.0, 1.0, 1.0), axis=0)
+    assert (np.moveaxis(out, axis, 0) == ref).all()
+
+
+def test_uneven_positions_set_t():
+    a = np.zeros((3, 30, 30), np.uint8)
+    a[0, 10:14, 2:6] = 1
+    a[2, 10:14, 22:26] = 1
+    near, _ = fill_volume(a, (1, 1, 1), axis=0, positions=[0.0, 1.0, 4.0])  # t = 1/4
+    cols = np.flatnonzero(near[1].any(axis=0))
+    assert abs(cols.mean() - (3.5 + 0.25 * 20)) <= 1.0
+    with pytest.raises(InputError, match="increase"):
+        fill_volume(a, (1, 1, 1), axis=0, positions=[0.0, 2.0, 1.0])
+
+
+def test_conflict_rule_is_deterministic_and_documented():
+    a = np.zeros((3, 20, 20), np.uint8)
+    a[0, 2:12, 2:12] = 1
+    a[2, 2:12, 2:12] = 1
+    a[0, 5:9, 5:9] = 2  # drawn inside label 1 (label 1 has a hole there)
+    a[2, 4:10, 4:10] = 2
+    out1, _ = fill_volume(a, (1, 1, 1), axis=0)
+    out2, _ = fill_volume(a, (1, 1, 1), axis=0)
+    assert (out1 == out2).all()
+    # the smaller structure stays on top inside the larger one
+    assert (out1[1, 6:8, 6:8] == 2).all()
+
+
+def test_axis_ambiguity_is_an_error():
+    a = np.zeros((5, 5, 5), np.uint8)
+    a[0, 0, 0] = a[0, 0, 2] = 1  # one gap slice along x, label 1
+    a[2, 2, 0] = a[2, 4, 0] = 2  # one gap slice along y, label 2
+    with pytest.raises(AxisError, match="--axis"):
+        detect_axis(a)
+
+
+def test_rejects_bad_axis():
+    with pytest.raises(AxisError):
+        fill_volume(np.zeros((3, 3, 3), np.uint8), (1, 1, 1), axis=3)
+
+
+def _dice(a, b):
+    return 2 * (a & b).sum() / max(a.sum() + b.sum(), 1)
+
+
+@pytest.mark.parametrize(
+    "name,label,k,threshold",
+    [
+        ("slicerrt_prostate_phantom__Bladder", 1, 3, 0.95),
+        ("slicerrt_prostate_phantom__Rectum", 1, 5, 0.88),
+        ("openkbp__pt_21__SpinalCord", 1, 3, 0.85),
+        ("openkbp__pt_22__Mandible", 1, 3, 0.80),
+        ("ts_ct_total_3mm", None, 3, 0.88),
+    ],
+)
+def test_regression_on_real_volumes(data_dir, name, label, k, threshold):
+    """Drop slices of real structures, fill them back, and score only the dropped ones."""
+    img = sitk.ReadImage(str(data_dir / "volumes" / f"{name}.nii.gz"))
+    full = sitk.GetArrayFromImage(img)
+    spacing = img.GetSpacing()[::-1]
+    labels = [label] if label else [int(v) for v in np.unique(full)[1:]][:12]
+    sparse = np.zeros_like(full)
+    dropped = {}
+    for lab in labels:
+        m = full == lab
+        zs = np.flatnonzero(m.any(axis=(1, 2)))
+        keep = np.zeros(full.shape[0], bool)
+        keep[np.arange(zs[0], zs[-1] + 1, k)] = True
+        keep[zs[-1]] = True
+        sparse[keep[:, None, None] & m] = lab
+        dropped[lab] = np.setdiff1d(np.arange(zs[0], zs[-1] + 1), np.flatnonzero(keep))
+    out, _ = fill_volume(sparse, spacing, axis=0)
+    scores = [_dice(full[d] == lab, out[d] == lab) for lab, d in dropped.items() if d.size]
+    assert np.mean(scores) >= threshold, scores

@@ -1,0 +1,159 @@
+"""Unit tests of the geometry core on tiny hand-written arrays."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from rotflow_cli.geometry.contours import extract_contours, extract_regions, region_polygons, signed_area
+from rotflow_cli.geometry.correspondence import Correspondence, correspond, resample_closed
+from rotflow_cli.geometry.interpolate import Method, interpolate_pair, signed_distance
+from rotflow_cli.geometry.raster import rasterize
+from rotflow_cli.geometry.topology import match_regions
+
+
+def _disc(shape, cy, cx, r):
+    yy, xx = np.mgrid[0 : shape[0], 0 : shape[1]]
+    return (yy - cy) ** 2 + (xx - cx) ** 2 <= r * r
+
+
+def _dice(a, b):
+    return 2 * (a & b).sum() / max(a.sum() + b.sum(), 1)
+
+
+def test_single_pixel_contour_and_back():
+    m = np.zeros((3, 3), bool)
+    m[1, 1] = True
+    (c,) = extract_contours(m)
+    assert len(c) == 4 and signed_area(c[:, ::-1]) == pytest.approx(0.5)
+    assert (rasterize([c], m.shape) == m).all()
+
+
+def test_hole_is_a_hole():
+    m = np.zeros((7, 7), bool)
+    m[1:6, 1:6] = True
+    m[3, 3] = False
+    (reg,) = extract_regions(m)
+    assert len(reg.holes) == 1
+    assert signed_area(reg.outer) > 0 > signed_area(reg.holes[0])
+    for rule in ("evenodd", "positive"):
+        back = rasterize([p[:, ::-1] for p in region_polygons([reg])], m.shape, rule=rule)
+        assert (back == m).all()
+
+
+def test_island_in_hole_and_border():
+    m = np.zeros((9, 9), bool)
+    m[:, :] = True  # touches every border
+    m[2:7, 2:7] = False
+    m[4, 4] = True
+    regs = extract_regions(m)
+    assert sorted(len(r.holes) for r in regs) == [0, 1]
+    back = rasterize([p[:, ::-1] for p in region_polygons(regs)], m.shape, rule="positive")
+    assert (back == m).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(arrays(bool, (12, 10)))
+def test_extract_then_rasterize_round_trip(m):
+    back = rasterize([p[:, ::-1] for p in region_polygons(extract_regions(m))], m.shape, rule="positive")
+    # Marching squares resolves diagonal saddles as connected or not; apart from that
+    # the pixel set comes back.
+    assert _dice(back, m) >= 0.9 or m.sum() < 4
+
+
+def test_rasterize_rejects_bad_rule():
+    with pytest.raises(ValueError, match="rule"):
+        rasterize([np.array([[0, 0], [0, 1.0], [1.0, 1.0]])], (2, 2), rule="nonzero")
+
+
+def test_resample_closed_equal_steps():
+    sq = np.array([[0, 0], [4, 0], [4, 4], [0, 4]], float)
+    r = resample_closed(sq, 16)
+    steps = np.hypot(*np.diff(np.vstack([r, r[:1]]), axis=0).T)
+    assert np.allclose(steps, 1.0)
+
+
+@pytest.mark.parametrize("method", list(Correspondence))
+def test_correspondence_recovers_rotation(method):
+    t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    p0 = np.stack([20 * np.cos(t), 6 * np.sin(t)], axis=1)
+    rot = np.deg2rad(40)
+    R = np.array([[np.cos(rot), -np.sin(rot)], [np.sin(rot), np.cos(rot)]])
+    p1 = p0 @ R.T + [3.0, 1.0]
+    m = correspond(p0, p1, method=method, step=0.5)
+    # each matched pair is the same material point: x1 = R x0 + shift
+    err = np.abs(m.x0 @ R.T + [3.0, 1.0] - m.x1).max()
+    assert err < 1.0
+
+
+def test_topology_groups():
+    a = np.zeros((40, 40), bool)
+    a |= _disc(a.shape, 10, 10, 4)
+    a |= _disc(a.shape, 30, 30, 4)
+    b = np.zeros_like(a)
+    b |= _disc(a.shape, 11, 11, 4)  # overlaps the first
+    b |= _disc(a.shape, 30, 22, 3)  # moved away from the second, no overlap
+    b |= _disc(a.shape, 10, 34, 2)  # new, far from anything on a? paired if near enough
+    groups = match_regions(extract_regions(a), extract_regions(b))
+    sizes = sorted((len(g.first), len(g.second)) for g in groups)
+    assert (1, 1) in sizes and sum(f for f, _ in sizes) == 2 and sum(s for _, s in sizes) == 3
+
+
+def test_signed_distance_sign_and_units():
+    m = np.zeros((5, 5), bool)
+    m[2, 2] = True
+    d = signed_distance(m, (2.0, 1.0))
+    assert d[2, 2] < 0 and d[0, 2] == pytest.approx(4.0) and d[2, 0] == pytest.approx(2.0)
+
+
+def test_thin_tube_moving_more_than_its_width():
+    a = _disc((40, 60), 20, 10, 3)
+    b = _disc((40, 60), 20, 40, 3)
+    truth = _disc((40, 60), 20, 25, 3)
+    (rot,) = interpolate_pair(a, b, [0.5], spacing=(1.0, 1.0))
+    (sdf,) = interpolate_pair(a, b, [0.5], spacing=(1.0, 1.0), method=Method.SDF)
+    assert _dice(rot, truth) > 0.95
+    assert sdf.sum() == 0  # shape-based interpolation loses it: why flows matter
+
+
+def test_branching_is_at_least_shape_based():
+    a = _disc((40, 60), 20, 30, 6)
+    b = _disc((40, 60), 20, 20, 5) | _disc((40, 60), 20, 40, 5)
+    (rot,) = interpolate_pair(a, b, [0.5], spacing=(1.0, 1.0))
+    (sdf,) = interpolate_pair(a, b, [0.5], spacing=(1.0, 1.0), method=Method.SDF)
+    assert (rot == sdf).all()  # the branching group falls back to shape-based
+
+
+def test_geometry_imports_no_io_libraries():
+    code = (
+        "import sys; import rotflow_cli.geometry.interpolate, rotflow_cli.geometry.flows;"
+        "bad = [m for m in ('SimpleITK', 'pydicom', 'click', 'itk') if m in sys.modules];"
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(0.05, 0.95), st.floats(-60, 60), st.floats(0.6, 1.6))
+def test_similar_ellipses_interpolate_to_a_rotated_scaled_ellipse(t, deg, sigma):
+    """Theorem 3 through the whole slice path: contours, correspondence, flow, raster."""
+    yy, xx = np.mgrid[0:120, 0:120].astype(float)
+
+    def ell(ang, s):
+        u = (xx - 60) * np.cos(ang) + (yy - 60) * np.sin(ang)
+        v = -(xx - 60) * np.sin(ang) + (yy - 60) * np.cos(ang)
+        return (u / (24 * s)) ** 2 + (v / (8 * s)) ** 2 <= 1
+
+    phi = np.deg2rad(deg)
+    a, b = ell(0, 1.0), ell(phi, sigma)
+    (got,) = interpolate_pair(a, b, [t], spacing=(1.0, 1.0))
+    scale = 1 + t * (sigma - 1)  # the flows' scale is not linear in t, but close to it
+    truth = ell(t * phi, scale)
+    assert _dice(got, truth) > 0.9
