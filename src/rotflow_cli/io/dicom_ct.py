@@ -252,12 +252,14 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
         raise InputError(f"{folder}: the CT series has no Frame of Reference UID")
     study_uid = str(_first(ds0, "StudyInstanceUID"))
     series_uid = str(_first(ds0, "SeriesInstanceUID"))
-    if not study_uid:
-        study_uid = derived_uid("study", for_uid, *sop_uids)
-        log.warning("%s: CT has no Study Instance UID; using derived %s", folder, study_uid)
-    if not series_uid:
-        series_uid = derived_uid("series", for_uid, *sop_uids)
-        log.warning("%s: CT has no Series Instance UID; using derived %s", folder, series_uid)
+    missing = [what for what, uid in (("Study", study_uid), ("Series", series_uid)) if not uid]
+    if missing:
+        log.warning(
+            "%s: CT has no %s Instance UID; outputs reference UIDs derived from its slices",
+            folder, " or ".join(missing),
+        )
+    study_uid = study_uid or derived_uid("study", for_uid, *sop_uids)
+    series_uid = series_uid or derived_uid("series", for_uid, *sop_uids)
     patient = {
         k: ds0.get(k)
         for k in (
@@ -281,3 +283,103 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
         patient=patient,
         source=folder,
     )
+
+
+#: A label image voxel centre must fall this close (in voxels) to a CT voxel centre.
+GRID_TOL_VOXELS = 0.01
+
+
+def align_to_ct(array: np.ndarray, affine: np.ndarray, ct: SliceGeometry, *, name: str = "image") -> np.ndarray:
+    """Re-index a volume given on the CT grid (in any axis order or flips) as ``(Z, rows, cols)`` of ``ct``.
+
+    The mapping goes through patient millimetres: each voxel axis of ``array`` must
+    step along a CT axis (either way round) by one CT voxel, and every voxel centre
+    must be a CT voxel centre. Only axes are permuted and flipped, nothing resampled.
+
+    Parameters
+    ----------
+    array : ndarray of shape (A, B, C)
+    affine : ndarray of shape (4, 4)
+        Index ``(a, b, c, 1)`` -> LPS patient mm.
+    ct : SliceGeometry
+
+    Raises
+    ------
+    InputError
+        The volume is not on the CT grid.
+    """
+    affine = np.asarray(affine, dtype=float)
+    steps = affine[:3, :3].T  # row j: patient step of array axis j
+    ct_axes = [None, ct.col_dir * ct.spacing[0], ct.row_dir * ct.spacing[1]]
+    perm = [None, None, None]
+    signs = [1, 1, 1]
+    normal = ct.normal
+    gaps = np.diff(ct.positions)
+    for j, step in enumerate(steps):
+        found = False
+        for i in (1, 2):
+            for sg in (1, -1):
+                if np.linalg.norm(step - sg * ct_axes[i]) <= GRID_TOL_VOXELS * np.linalg.norm(ct_axes[i]):
+                    perm[i], signs[i], found = j, sg, True
+        if not found:
+            along = step @ normal
+            if abs(abs(along) - np.linalg.norm(step)) <= 1e-3 * np.linalg.norm(step) and perm[0] is None:
+                perm[0], signs[0], found = j, (1 if along > 0 else -1), True
+        if not found:
+            raise InputError(
+                f"{name}: voxel axis {2 - j} does not step along an axis of the CT grid "
+                f"(step {np.round(step, 4).tolist()} mm); it must be on the CT grid"
+            )
+    if None in perm:
+        raise InputError(f"{name}: its voxel axes do not map one-to-one onto the CT axes")
+    shape_on_ct = tuple(array.shape[perm[i]] for i in range(3))
+    if shape_on_ct != tuple(ct.shape):
+        raise InputError(f"{name}: has {shape_on_ct} voxels on the CT axes; the CT series has {tuple(ct.shape)}")
+    out = np.transpose(array, perm)
+    for i in range(3):
+        if signs[i] < 0:
+            out = np.flip(out, axis=i)
+    # Check positions: the first voxel in CT order must be the first CT voxel, and the
+    # slice positions must be the CT's (uneven CT spacing allowed, given per slice).
+    idx = np.array([0 if signs[i] > 0 else array.shape[perm[i]] - 1 for i in range(3)], dtype=float)
+    index = np.zeros(3)
+    index[perm] = idx
+    first = affine[:3, :3] @ index + affine[:3, 3]
+    rc = ct.patient_to_index(first[None], 0)[0]
+    if np.abs(rc).max() > GRID_TOL_VOXELS * 10 or abs((first - ct.origins[0]) @ normal) > 0.01 * (gaps.min() if gaps.size else 1.0):
+        raise InputError(f"{name}: its voxel centres are not those of the CT grid (offset {np.round(first - ct.origins[0], 3).tolist()} mm)")
+    step_n = abs(steps[perm[0]] @ normal)
+    pos = ct.positions[0] + step_n * np.arange(ct.shape[0])
+    if np.abs(pos - ct.positions).max() > 0.05:
+        raise InputError(f"{name}: its slice positions differ from the CT's (uneven CT spacing?)")
+    return np.ascontiguousarray(out)
+
+
+def write_volume_on_ct(path: Path | str, array: np.ndarray, ct: SliceGeometry, *, force: bool, inputs=()) -> None:
+    """Write a ``(Z, rows, cols)`` volume on the CT grid as a NIfTI/NRRD/MHA image, atomically.
+
+    The slice spacing written is the mean of the CT's (an image file has one); a
+    warning is logged when the CT's spacing is uneven by more than 1 %.
+    """
+    import SimpleITK as sitk
+
+    from rotflow_cli.errors import OutputError
+    from rotflow_cli.io.atomic import atomic_path, check_output, compound_suffix
+    from rotflow_cli.io.images import check_write_suffix
+
+    path = Path(path)
+    check_write_suffix(path)
+    check_output(path, list(inputs), force=force)
+    gaps = np.diff(ct.positions)
+    dz = float(gaps.mean()) if gaps.size else 1.0
+    if gaps.size and np.ptp(gaps) > 0.01 * dz:
+        log.warning("%s: CT slice spacing is uneven (%.3f-%.3f mm); the image gets %.3f mm", path, gaps.min(), gaps.max(), dz)
+    img = sitk.GetImageFromArray(np.ascontiguousarray(array))
+    img.SetSpacing((float(ct.spacing[1]), float(ct.spacing[0]), dz))
+    img.SetOrigin(tuple(float(v) for v in ct.origins[0]))
+    img.SetDirection(tuple(float(v) for v in np.stack([ct.row_dir, ct.col_dir, ct.normal], axis=1).ravel()))
+    try:
+        with atomic_path(path) as tmp:
+            sitk.WriteImage(img, str(tmp), useCompression=compound_suffix(path) != ".nii")
+    except RuntimeError as exc:
+        raise OutputError(f"{path}: cannot be written: {str(exc).strip().splitlines()[-1][:160]}") from exc

@@ -1,0 +1,264 @@
+"""Label image <-> RTSTRUCT on a CT series.
+
+Mask -> contours uses :func:`rotflow_cli.geometry.contours.extract_regions` (level 0.5
+marching squares), the same extraction ``rotflow fill`` uses, so contour points lie on
+voxel edges half-way between inside and outside voxel centres. Contours -> mask maps
+patient mm to pixel indices through the CT geometry and fills pixel centres by the
+even-odd rule (several contours on one plane combine as XOR). The two are inverses:
+mask -> RTSTRUCT -> mask gives the mask back.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rotflow_cli.errors import InputError, OutputError
+from rotflow_cli.geometry.contours import extract_regions, region_polygons
+from rotflow_cli.geometry.raster import rasterize
+from rotflow_cli.io.atomic import atomic_path, check_output, compound_suffix
+from rotflow_cli.io.dicom_ct import SliceGeometry, align_to_ct, read_ct_series, write_volume_on_ct
+from rotflow_cli.io.images import WRITE_SUFFIXES, read_label_image
+from rotflow_cli.io.rtstruct import NewContour, NewROI, RTStructure, read_rtstruct, write_new_rtstruct
+
+__all__ = [
+    "ConvertResult",
+    "labels_to_rtstruct",
+    "rtstruct_to_masks",
+    "rtstruct_to_mask_files",
+    "roi_plane_polygons",
+    "drop_collinear",
+    "parse_names",
+]
+
+log = logging.getLogger(__name__)
+
+#: Contour points farther than this from their plane (mm) make the contour non-coplanar.
+COPLANAR_TOL_MM = 0.05
+
+
+@dataclass
+class ConvertResult:
+    input: Path
+    output: Path
+    what: str
+    count: int
+    files: list[Path] = field(default_factory=list)
+
+    def summary(self) -> str:
+        return f"rotflow: converted {self.count} {self.what} -> {self.output}"
+
+
+def drop_collinear(points: np.ndarray, *, tol: float = 1e-9) -> np.ndarray:
+    """Remove the vertices of a closed polygon that lie on the straight line of their neighbours.
+
+    Examples
+    --------
+    >>> sq = np.array([[0, 0], [1, 0], [2, 0], [2, 2], [0, 2]], float)
+    >>> drop_collinear(sq).tolist()
+    [[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]]
+    """
+    p = np.asarray(points, dtype=float)
+    if len(p) <= 3:
+        return p
+    a = p - np.roll(p, 1, axis=0)
+    b = np.roll(p, -1, axis=0) - p
+    cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    keep = (np.abs(cross) > tol) | ((a * b).sum(axis=1) <= 0)
+    return p[keep] if keep.sum() >= 3 else p
+
+
+def parse_names(names: str | None, seg_path: Path) -> dict[int, str]:
+    """Label names: ``--names`` ("1=Bladder,2=Rectum" or a JSON file), else the sidecar
+    ``SEG.labels.json`` next to the image, else none."""
+    if names:
+        p = Path(names)
+        if p.suffix.lower() == ".json" or p.is_file():
+            return _read_names_json(p)
+        out = {}
+        for part in names.split(","):
+            if not part.strip():
+                continue
+            key, sep, val = part.partition("=")
+            if not sep or not key.strip().isdigit() or not val.strip():
+                raise InputError(f"--names: expected LABEL=NAME pairs separated by commas, got {part!r}")
+            out[int(key)] = val.strip()
+        return out
+    name = seg_path.name
+    suffix = compound_suffix(seg_path)
+    sidecar = seg_path.with_name(name[: len(name) - len(suffix)] + ".labels.json")
+    return _read_names_json(sidecar) if sidecar.is_file() else {}
+
+
+def _read_names_json(path: Path) -> dict[int, str]:
+    try:
+        data = json.loads(path.read_text())
+        return {int(k): str(v) for k, v in data.items()}
+    except (OSError, ValueError, AttributeError) as exc:
+        raise InputError(f"{path}: not a JSON object of label number -> name: {exc}") from exc
+
+
+def labels_to_rtstruct(
+    seg_path: Path | str, ct_dir: Path | str, output: Path | str, *, names: str | None = None,
+    force: bool = False,
+) -> ConvertResult:
+    """Convert a label image on the CT grid into an RTSTRUCT, one ROI per label."""
+    seg_path, output = Path(seg_path), Path(output)
+    check_output(output, [seg_path], force=force)
+    ct = read_ct_series(ct_dir)
+    img = read_label_image(seg_path)
+    volume = align_to_ct(img.array, img.affine, ct, name=str(seg_path))
+    label_names = parse_names(names, seg_path)
+    labels = [int(v) for v in np.unique(volume) if v != 0]
+    if not labels:
+        raise InputError(f"{seg_path}: has no labelled voxels")
+    rois = []
+    for lab in labels:
+        zs = np.flatnonzero((volume == lab).any(axis=(1, 2)))
+        contours = []
+        for k in zs:
+            for ring in region_polygons(extract_regions(volume[k] == lab)):
+                rc = drop_collinear(ring)[:, ::-1]  # (x, y) = (col, row) -> (row, col)
+                contours.append(NewContour(ct.index_to_patient(rc, int(k)), int(k)))
+        rois.append(NewROI(number=lab, name=label_names.get(lab, f"label_{lab}"), contours=contours,
+                           generation_algorithm="AUTOMATIC",
+                           generation_description=f"rotflow convert of {seg_path.name}"))
+    write_new_rtstruct(output, ct, rois)
+    return ConvertResult(seg_path, output, "labels to RTSTRUCT ROIs", len(rois))
+
+
+def roi_plane_polygons(rs: RTStructure, ct: SliceGeometry, *, rois=None) -> dict[str, dict[int, list[np.ndarray]]]:
+    """Closed contours of each ROI as ``(row, col)`` pixel polygons per CT slice index."""
+    if rs.frame_of_reference_uid and rs.frame_of_reference_uid != ct.frame_of_reference_uid:
+        raise InputError(
+            f"{rs.path}: contours are in Frame of Reference {rs.frame_of_reference_uid}, the CT "
+            f"series in {ct.frame_of_reference_uid}"
+        )
+    wanted = set(rois) if rois else None
+    if wanted:
+        missing = wanted - {r.name for r in rs.rois}
+        if missing:
+            raise InputError(f"{rs.path}: no ROI named {sorted(missing)}; it has {[r.name for r in rs.rois]}")
+    tol = ct.slice_tolerance
+    normal = ct.normal
+    out: dict[str, dict[int, list[np.ndarray]]] = {}
+    for roi in rs.rois:
+        if wanted and roi.name not in wanted:
+            continue
+        if roi.frame_of_reference_uid and roi.frame_of_reference_uid != ct.frame_of_reference_uid:
+            raise InputError(f"{rs.path}: ROI {roi.name!r} is on another Frame of Reference than the CT")
+        planes: dict[int, list[np.ndarray]] = {}
+        for n, c in enumerate(roi.contours):
+            if c.geometric_type == "POINT":
+                continue
+            if c.geometric_type != "CLOSED_PLANAR":
+                raise InputError(f"{rs.path}: ROI {roi.name!r} contour {n + 1} is {c.geometric_type}, not CLOSED_PLANAR")
+            if len(c.points) < 3:
+                continue
+            s = c.points @ normal
+            if np.ptp(s) > 2 * COPLANAR_TOL_MM:
+                raise InputError(f"{rs.path}: ROI {roi.name!r} contour {n + 1} does not lie in a CT slice plane")
+            k = ct.slice_index(float(s.mean()), tol=tol)
+            if k is None:
+                raise InputError(
+                    f"{rs.path}: ROI {roi.name!r} contour {n + 1} at {s.mean():.2f} mm lies between CT slices"
+                )
+            planes.setdefault(k, []).append(ct.patient_to_index(c.points, k))
+        name = roi.name
+        while name in out:
+            name = f"{name}_{roi.number}"
+        out[name] = planes
+    return out
+
+
+def rtstruct_to_masks(rs_path: Path | str, ct_dir: Path | str, *, rois=None) -> tuple[dict[str, np.ndarray], SliceGeometry]:
+    """The ROIs of an RTSTRUCT as boolean masks ``(Z, rows, cols)`` on the CT grid.
+
+    Returns
+    -------
+    masks : dict
+        ROI name -> ndarray of bool, shape ``geometry.shape``.
+    geometry : SliceGeometry
+        The CT grid (slice origins, directions, spacing).
+    """
+    rs = read_rtstruct(rs_path)
+    ct = read_ct_series(ct_dir)
+    masks = {}
+    for name, planes in roi_plane_polygons(rs, ct, rois=rois).items():
+        m = np.zeros(ct.shape, dtype=bool)
+        for k, polys in planes.items():
+            m[k] = rasterize(polys, ct.shape[1:], rule="evenodd")
+        masks[name] = m
+    return masks, ct
+
+
+def _safe_name(name: str) -> str:
+    s = re.sub(r"[^A-Za-z0-9._+-]+", "_", name).strip("._")
+    return s or "roi"
+
+
+def rtstruct_to_mask_files(
+    rs_path: Path | str, ct_dir: Path | str, output: Path | str, *, force: bool = False, rois=None
+) -> ConvertResult:
+    """Write the ROIs of an RTSTRUCT as images on the CT grid.
+
+    ``output`` with an image extension gets one label map (ROI i -> label i in ROI order,
+    names in a ``.labels.json`` sidecar); overlapping ROIs are refused there. Any other
+    ``output`` is a folder that gets one binary ``NAME.nii.gz`` per ROI.
+    """
+    rs_path, output = Path(rs_path), Path(output)
+    if output.exists() and output.resolve() == rs_path.resolve():
+        raise OutputError(f"{output}: output is the same file as the input; choose another path")
+    is_file = compound_suffix(output) in WRITE_SUFFIXES
+    if not is_file and output.exists() and not output.is_dir():
+        raise OutputError(f"{output}: exists and is not a folder (an image output needs {', '.join(WRITE_SUFFIXES)})")
+    if is_file:
+        check_output(output, [rs_path], force=force)
+    masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=rois)
+    if not masks:
+        raise InputError(f"{rs_path}: has no ROIs to convert")
+    if is_file:
+        names = list(masks)
+        if len(names) > 65535:
+            raise InputError(f"{rs_path}: too many ROIs for one label map")
+        stack = np.stack([masks[n] for n in names])
+        count = stack.sum(axis=0)
+        if (count > 1).any():
+            both = np.argwhere(count > 1)[0]
+            pair = [names[i] for i in np.flatnonzero(stack[:, both[0], both[1], both[2]])][:2]
+            raise InputError(
+                f"{rs_path}: ROIs {pair[0]!r} and {pair[1]!r} overlap ({int((count > 1).sum())} voxels "
+                "in several ROIs); a label map cannot hold them: give a folder as -o to get one file per ROI"
+            )
+        dtype = np.uint8 if len(names) < 256 else np.uint16
+        labels = np.zeros(ct.shape, dtype=dtype)
+        for i, n in enumerate(names):
+            labels[masks[n]] = i + 1
+        write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path])
+        suffix = compound_suffix(output)
+        sidecar = output.with_name(output.name[: len(output.name) - len(suffix)] + ".labels.json")
+        with atomic_path(sidecar) as tmp:
+            tmp.write_text(json.dumps({str(i + 1): n for i, n in enumerate(names)}, indent=1))
+        return ConvertResult(rs_path, output, "ROIs to a label map", len(names), [output, sidecar])
+    output.mkdir(parents=False, exist_ok=True) if output.parent.is_dir() else None
+    if not output.is_dir():
+        raise OutputError(f"{output}: folder {output.parent} does not exist")
+    files = []
+    used = set()
+    for name in masks:
+        base = _safe_name(name)
+        fname, k = base, 2
+        while fname.lower() in used:
+            fname, k = f"{base}_{k}", k + 1
+        used.add(fname.lower())
+        files.append(output / f"{fname}.nii.gz")
+    for path in files:  # refuse before writing anything
+        check_output(path, [rs_path], force=force)
+    for path, m in zip(files, masks.values()):
+        write_volume_on_ct(path, m.astype(np.uint8), ct, force=force, inputs=[rs_path])
+    return ConvertResult(rs_path, output, "ROIs to mask files", len(files), files)
