@@ -153,10 +153,6 @@ class FillOptions:
 # --------------------------------------------------------------------------- discovery
 
 
-def _is_temp_or_hidden(path: Path) -> bool:
-    return path.name.startswith(".")
-
-
 def _output_name(rel: Path) -> Path:
     suffix = compound_suffix(rel)
     if suffix in _OUTPUT_SUFFIX:
@@ -376,6 +372,15 @@ def _stat(path: Path | None) -> dict | None:
     except OSError:
         return None
     return {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+def _identity(path: Path) -> tuple | None:
+    """Which file is at ``path`` now (inode, size, mtime), or None."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_ino, st.st_size, st.st_mtime_ns)
 
 
 def _fingerprint(case: Case, options: FillOptions) -> dict:
@@ -726,9 +731,22 @@ def run_batch(
             else:
                 todo.append((i, action == "run-force", note))
 
+        def record(i: int, row: dict) -> None:
+            if row["status"] == "done":
+                state.add({
+                    "output": str(cases[i].output),
+                    "fingerprint": _fingerprint(cases[i], options),
+                    "structures_filled": row.get("structures_filled"),
+                    "filled_slices": row.get("filled_slices"),
+                    "seconds": row.get("seconds"),
+                    "rotflow": __version__,
+                    "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                })
+
         executor = None
         running: dict = {}
         attempts: dict[int, int] = {}
+        before: dict[int, tuple | None] = {}
         try:
             if todo and stop.signum is None:
                 executor = _DaskExecutor(scheduler) if scheduler else _LocalExecutor(
@@ -740,6 +758,8 @@ def run_batch(
             forces = {i: f for i, f, _ in todo}
 
             def submit(i: int) -> None:
+                if i not in attempts:
+                    before[i] = _identity(cases[i].output)
                 attempts[i] = attempts.get(i, 0) + 1
                 running[executor.submit(run_case, cases[i], options, force=forces[i])] = i
 
@@ -763,16 +783,7 @@ def run_batch(
                         row = _row(cases[i], "failed",
                                    error=_one_line(f"worker lost: {type(exc).__name__}: {exc}"))
                     row["note"] = notes[i]
-                    if row["status"] == "done":
-                        state.add({
-                            "output": str(cases[i].output),
-                            "fingerprint": _fingerprint(cases[i], options),
-                            "structures_filled": row.get("structures_filled"),
-                            "filled_slices": row.get("filled_slices"),
-                            "seconds": row.get("seconds"),
-                            "rotflow": __version__,
-                            "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                        })
+                    record(i, row)
                     report(i, row)
         finally:
             if executor is not None:
@@ -784,6 +795,12 @@ def run_batch(
                 executor.close()
             for i in running.values():
                 _remove_temp_files(cases[i].output)
+                # renamed into place (whole) by a worker after the signal, before its
+                # result came back: it is this run's output
+                if _identity(cases[i].output) not in (None, before.get(i)):
+                    row = _row(cases[i], "done", note="finished while the run was stopping")
+                    record(i, row)
+                    report(i, row)
             state.close(compact=stop.signum is None)
 
         for i, row in enumerate(rows):

@@ -1,0 +1,354 @@
+"""rotflow batch: discovery, parallel fill identical to rotflow fill, resume, failures,
+interruption (a real subprocess and real signals), and a Dask cluster on loopback."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+from click.testing import CliRunner
+
+from rotflow_cli.cli import main
+from rotflow_cli.errors import ExitCode, InputError
+from rotflow_cli.pipeline.batch import (
+    STATE_FILE,
+    SUMMARY_CSV,
+    SUMMARY_JSON,
+    Case,
+    FillOptions,
+    discover_cases,
+    read_manifest,
+    run_case,
+)
+
+SAMPLE = "twist_tube_sparse.nii.gz"
+
+
+def _sparse_volume(path: Path, *, shift: int = 0, size=(13, 40, 36), every: int = 3) -> Path:
+    """A small ellipse that moves across the slices, drawn on every ``every``-th slice."""
+    z, y, x = size
+    arr = np.zeros(size, np.uint8)
+    yy, xx = np.mgrid[:y, :x]
+    for k in range(0, z, every):
+        cy, cx = 12 + k + shift % 5, 10 + k
+        arr[k][((yy - cy) / 6) ** 2 + ((xx - cx) / 4) ** 2 <= 1] = 1
+    img = sitk.GetImageFromArray(arr)
+    img.SetSpacing((0.8, 0.8, 2.5))
+    img.SetOrigin((-10.0, 5.0, 30.0))
+    sitk.WriteImage(img, str(path), useCompression=True)
+    return path
+
+
+@pytest.fixture
+def cases_dir(tmp_path, sample_dir) -> Path:
+    d = tmp_path / "in"
+    d.mkdir()
+    shutil.copy(sample_dir / SAMPLE, d / SAMPLE)
+    _sparse_volume(d / "ellipse_a.nii.gz")
+    _sparse_volume(d / "ellipse_b.mha", shift=2)
+    (d / "notes.txt").write_text("not an image")
+    return d
+
+
+def _batch(*args: str):
+    return CliRunner().invoke(main, ["batch", *map(str, args)])
+
+
+def _summary(out: Path) -> dict[str, dict]:
+    doc = json.loads((out / SUMMARY_JSON).read_text())
+    return {Path(c["input"]).name: c for c in doc["cases"]}
+
+
+def _statuses(out: Path) -> dict[str, str]:
+    return {k: v["status"] for k, v in _summary(out).items()}
+
+
+def _tmp_files(folder: Path) -> list[Path]:
+    return [p for p in folder.rglob(".*") if ".tmp" in p.name]
+
+
+def test_folder_outputs_match_rotflow_fill(cases_dir, tmp_path):
+    out = tmp_path / "out"
+    res = _batch(cases_dir, "-o", out, "--jobs", "2")
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == sorted(
+        [SAMPLE, "ellipse_a.nii.gz", "ellipse_b.mha", SUMMARY_JSON, SUMMARY_CSV]
+    )
+    for name in (SAMPLE, "ellipse_a.nii.gz", "ellipse_b.mha"):
+        ref = tmp_path / f"ref_{name}"
+        r = CliRunner().invoke(main, ["fill", str(cases_dir / name), "-o", str(ref)])
+        assert r.exit_code == 0, r.output
+        a, b = sitk.ReadImage(str(out / name)), sitk.ReadImage(str(ref))
+        np.testing.assert_array_equal(sitk.GetArrayFromImage(a), sitk.GetArrayFromImage(b))
+        assert a.GetPixelID() == b.GetPixelID()
+        assert a.GetSpacing() == b.GetSpacing() and a.GetOrigin() == b.GetOrigin()
+        assert a.GetDirection() == b.GetDirection()
+        assert (out / name).read_bytes() == ref.read_bytes()
+    summary = _summary(out)
+    assert {v["status"] for v in summary.values()} == {"done"}
+    assert summary[SAMPLE]["structures_filled"] == 2 and summary[SAMPLE]["filled_slices"] > 0
+    assert summary["ellipse_a.nii.gz"]["structures_filled"] == 1
+    with open(out / SUMMARY_CSV, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["status"] for r in rows] == ["done"] * 3
+    assert set(rows[0]) >= {"input", "output", "status", "seconds", "structures_filled", "error"}
+    # not a terminal: one plain line per case
+    assert res.stderr.count("rotflow: [") == 3
+
+
+def test_resume_skips_complete_and_redoes_changed(cases_dir, tmp_path):
+    out = tmp_path / "out"
+    assert _batch(cases_dir, "-o", out, "--jobs", "2").exit_code == 0
+    images = (SAMPLE, "ellipse_a.nii.gz", "ellipse_b.mha")
+    first = {n: (out / n).stat().st_mtime_ns for n in images}
+
+    res = _batch(cases_dir, "-o", out, "--jobs", "2")
+    assert res.exit_code == 0, res.output
+    assert set(_statuses(out).values()) == {"skipped"}
+    assert _summary(out)[SAMPLE]["structures_filled"] == 2  # carried from the record
+    assert {n: (out / n).stat().st_mtime_ns for n in images} == first  # untouched
+
+    # a changed input is redone, the others are not
+    _sparse_volume(cases_dir / "ellipse_a.nii.gz", shift=4)
+    assert _batch(cases_dir, "-o", out).exit_code == 0
+    st = _summary(out)
+    assert st["ellipse_a.nii.gz"]["status"] == "done"
+    assert "input_stat" in st["ellipse_a.nii.gz"]["note"]
+    assert st[SAMPLE]["status"] == st["ellipse_b.mha"]["status"] == "skipped"
+
+    # different options: everything redone
+    assert _batch(cases_dir, "-o", out, "--method", "sdf").exit_code == 0
+    st = _summary(out)
+    assert {v["status"] for v in st.values()} == {"done"}
+    assert all("options" in v["note"] for v in st.values())
+    ref = tmp_path / "ref.nii.gz"
+    CliRunner().invoke(main, ["fill", str(cases_dir / SAMPLE), "-o", str(ref), "--method", "sdf"])
+    np.testing.assert_array_equal(
+        sitk.GetArrayFromImage(sitk.ReadImage(str(out / SAMPLE))),
+        sitk.GetArrayFromImage(sitk.ReadImage(str(ref))),
+    )
+
+    # --force redoes everything even when nothing changed
+    assert _batch(cases_dir, "-o", out, "--method", "sdf", "--force").exit_code == 0
+    assert set(_statuses(out).values()) == {"done"}
+
+
+def test_existing_output_without_record_is_kept(cases_dir, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / SAMPLE).write_bytes(b"someone else's file")
+    res = _batch(cases_dir, "-o", out, "--pattern", SAMPLE)
+    assert res.exit_code == 0, res.output
+    assert (out / SAMPLE).read_bytes() == b"someone else's file"
+    assert _summary(out)[SAMPLE]["status"] == "skipped"
+    assert "without a batch record" in _summary(out)[SAMPLE]["note"]
+
+
+def test_bad_case_does_not_stop_the_others(cases_dir, tmp_path):
+    (cases_dir / "broken.nii.gz").write_bytes(b"\x1f\x8b not really gzip")
+    _sparse_volume(cases_dir / "float.nrrd")
+    sitk.WriteImage(sitk.Cast(sitk.ReadImage(str(cases_dir / "float.nrrd")), sitk.sitkFloat32),
+                    str(cases_dir / "float.nrrd"))
+    out = tmp_path / "out"
+    res = _batch(cases_dir, "-o", out, "--jobs", "2")
+    assert res.exit_code == ExitCode.PARTIAL, res.output
+    st = _summary(out)
+    assert st["broken.nii.gz"]["status"] == "failed"
+    assert "cannot be read" in st["broken.nii.gz"]["error"]
+    assert st["float.nrrd"]["status"] == "failed" and "integer" in st["float.nrrd"]["error"]
+    assert "\n" not in st["broken.nii.gz"]["error"]
+    assert {st[n]["status"] for n in (SAMPLE, "ellipse_a.nii.gz", "ellipse_b.mha")} == {"done"}
+    assert not (out / "broken.nii.gz").exists()
+    assert "broken.nii.gz" in res.stderr
+    # a rerun retries only the failed ones
+    (cases_dir / "broken.nii.gz").unlink()
+    (cases_dir / "float.nrrd").unlink()
+    assert _batch(cases_dir, "-o", out).exit_code == 0
+    assert set(_statuses(out).values()) == {"skipped"}
+
+
+def test_manifest(tmp_path, sample_dir):
+    data = tmp_path / "data"
+    data.mkdir()
+    shutil.copy(sample_dir / SAMPLE, data / "p1.nii.gz")
+    _sparse_volume(data / "p2.nii.gz")
+    (data / "ct").mkdir()
+    manifest = data / "cases.csv"
+    manifest.write_text(
+        "input,output,ct\n"
+        "p1.nii.gz,site_a/p1_filled.nii.gz,\n"
+        "# a comment\n"
+        "\n"
+        f"{data / 'p2.nii.gz'},p2_filled.nrrd\n"
+        "missing.nii.gz,missing.nii.gz\n"
+        "p2.nii.gz,p2_with_ct.nii.gz,ct\n"
+    )
+    out = tmp_path / "out"
+    res = _batch(manifest, "-o", out)
+    assert res.exit_code == ExitCode.PARTIAL, res.output
+    st = _summary(out)
+    assert st["p1.nii.gz"]["status"] == "done"
+    assert (out / "site_a" / "p1_filled.nii.gz").is_file()
+    assert (out / "p2_filled.nrrd").is_file()
+    assert st["missing.nii.gz"]["status"] == "failed"
+    assert "no such file" in st["missing.nii.gz"]["error"]
+    rows = json.loads((out / SUMMARY_JSON).read_text())["cases"]
+    with_ct = [r for r in rows if r["output"].endswith("p2_with_ct.nii.gz")][0]
+    assert with_ct["status"] == "failed" and "RTSTRUCT" in with_ct["error"]
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("input,output\n", "no cases"),
+        ("a.nii.gz\n", "line 1"),
+        ("input,output\na.nii.gz,x.nii.gz\nb.nii.gz,x.nii.gz\n", "also the output of line 2"),
+        ("a,b,c,d\n", "line 1"),
+    ],
+)
+def test_bad_manifest_is_input_error(tmp_path, text, match):
+    manifest = tmp_path / "m.csv"
+    manifest.write_text(text)
+    with pytest.raises(InputError, match=match):
+        read_manifest(manifest, tmp_path / "out")
+    res = _batch(manifest, "-o", tmp_path / "out")
+    assert res.exit_code == ExitCode.BAD_INPUT
+    assert match.split()[0] in res.stderr
+
+
+def test_bad_folder_is_input_error(tmp_path, cases_dir):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for args in ([empty], [tmp_path / "nope"], [cases_dir / "notes.txt"],
+                 [cases_dir, "--pattern", "*.nrrd"], [cases_dir, "--pattern", "/abs/*"]):
+        res = _batch(*args, "-o", tmp_path / "out")
+        assert res.exit_code == ExitCode.BAD_INPUT, (args, res.output)
+        assert res.stderr.startswith("rotflow: error:")
+    res = _batch(cases_dir, "-o", cases_dir)
+    assert res.exit_code == ExitCode.BAD_INPUT and "output folder is the input" in res.stderr
+
+
+def test_recursive_pattern_keeps_sub_paths(tmp_path, cases_dir):
+    (cases_dir / "site_b" / "p9").mkdir(parents=True)
+    _sparse_volume(cases_dir / "site_b" / "p9" / "mask.nii.gz")
+    (cases_dir / ".hidden.nii.gz").write_bytes(b"")
+    out = cases_dir / "filled"  # output inside the input: never read back as input
+    res = _batch(cases_dir, "-o", out, "--pattern", "**/*.nii.gz")
+    assert res.exit_code == 0, res.output
+    assert (out / "site_b" / "p9" / "mask.nii.gz").is_file()
+    res = _batch(cases_dir, "-o", out, "--pattern", "**/*.nii.gz")
+    assert res.exit_code == 0
+    names = sorted(c.name for c in discover_cases(cases_dir, out, pattern="**/*.nii.gz"))
+    assert names == sorted([SAMPLE, "ellipse_a.nii.gz", os.path.join("site_b", "p9", "mask.nii.gz")])
+    assert set(_statuses(out).values()) == {"skipped"}
+
+
+def test_leftover_temp_files_are_removed_not_taken_for_outputs(cases_dir, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    leftover = out / f".{SAMPLE}.0123abcd.tmp.nii.gz"
+    leftover.write_bytes(b"half a file")
+    unrelated = out / ".keep.me.tmp.nii.gz"
+    unrelated.write_bytes(b"")
+    res = _batch(cases_dir, "-o", out, "--pattern", "*.nii.gz")
+    assert res.exit_code == 0, res.output
+    assert not leftover.exists() and unrelated.exists()
+    assert _summary(out)[SAMPLE]["status"] == "done"
+    assert sitk.ReadImage(str(out / SAMPLE)).GetSize() == (96, 96, 41)
+
+
+def test_run_case_returns_plain_dict(tmp_path, sample_dir):
+    case = Case(sample_dir / SAMPLE, tmp_path / "a" / "b" / "o.nii.gz")
+    row = run_case(case, FillOptions(axis="Z"))
+    assert row["status"] == "done" and row["structures_filled"] == 2 and row["error"] == ""
+    assert all(isinstance(v, (str, int, float, list, type(None))) for v in row.values())
+    again = run_case(case, FillOptions())
+    assert again["status"] == "failed" and "exists" in again["error"]
+    with pytest.raises(ValueError, match="method"):
+        FillOptions(method="splines")
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs a named pipe")
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_interrupt_then_rerun_completes(tmp_path, sample_dir, sig, code):
+    """Signal a real ``rotflow batch`` after its first output; rerun does only the rest.
+
+    The second case reads a named pipe nobody writes to, so the run is reliably still
+    busy when the signal arrives (a slow disk, deterministically)."""
+    data = tmp_path / "data"
+    data.mkdir()
+    shutil.copy(sample_dir / SAMPLE, data / "c1.nii.gz")
+    os.mkfifo(data / "c2.nii.gz")
+    for k in (3, 4, 5):
+        _sparse_volume(data / f"c{k}.nii.gz", shift=k)
+    manifest = data / "m.csv"
+    manifest.write_text("".join(f"c{k}.nii.gz,c{k}.nii.gz\n" for k in range(1, 6)))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "rotflow_cli", "batch", str(manifest), "-o", str(out), "-j", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    deadline = time.monotonic() + 30
+    while not (out / "c1.nii.gz").exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no output appeared"
+        time.sleep(0.02)
+    # like Ctrl-C on a terminal, the signal goes to the whole process group
+    os.killpg(proc.pid, sig)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == code, err.decode()
+    assert "interrupted" in err.decode()
+    assert _tmp_files(out) == []
+    outputs = sorted(p.name for p in out.glob("c*.nii.gz"))
+    assert "c1.nii.gz" in outputs and "c2.nii.gz" not in outputs
+    st = _statuses(out)
+    assert st["c1.nii.gz"] == "done" and st["c2.nii.gz"] == "cancelled"
+    assert json.loads((out / SUMMARY_JSON).read_text())["interrupted"] == signal.Signals(sig).name
+    for p in outputs:  # what was renamed into place is whole
+        assert sitk.ReadImage(str(out / p)).GetSize()
+
+    (data / "c2.nii.gz").unlink()
+    _sparse_volume(data / "c2.nii.gz")
+    done = subprocess.run(cmd, capture_output=True, timeout=60)
+    assert done.returncode == 0, done.stderr.decode()
+    st = _statuses(out)
+    assert st["c1.nii.gz"] == "skipped"
+    assert st["c2.nii.gz"] == "done"
+    assert all(st[f"c{k}.nii.gz"] in ("done", "skipped") for k in (3, 4, 5))
+    assert sum(s == "done" for s in st.values()) == 5 - len(outputs)
+    assert _tmp_files(out) == []
+    assert (out / STATE_FILE).is_file()
+
+
+def test_dask_scheduler_on_loopback(cases_dir, tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+        scheduler_port=0, dashboard_address=None,
+    ) as cluster:
+        address = cluster.scheduler_address
+        assert address.startswith("tcp://127.0.0.1:")
+        (cases_dir / "bad.nii.gz").write_text("nope")
+        out = tmp_path / "out"
+        res = _batch(cases_dir, "-o", out, "--scheduler", address)
+        assert res.exit_code == ExitCode.PARTIAL, res.output
+        st = _statuses(out)
+        assert st.pop("bad.nii.gz") == "failed"
+        assert set(st.values()) == {"done"}
+        ref = tmp_path / "ref.nii.gz"
+        CliRunner().invoke(main, ["fill", str(cases_dir / SAMPLE), "-o", str(ref)])
+        assert (out / SAMPLE).read_bytes() == ref.read_bytes()
+        res = _batch(cases_dir, "-o", out, "--scheduler", address)
+        assert res.exit_code == ExitCode.PARTIAL
+        assert set(_statuses(out).values()) == {"skipped", "failed"}
+    res = _batch(cases_dir, "-o", out, "--scheduler", "tcp://127.0.0.1:1", "--force")
+    assert res.exit_code == ExitCode.BAD_INPUT and "cannot connect" in res.stderr
