@@ -1,0 +1,473 @@
+"""Fill the planes between drawn planes of RTSTRUCT ROIs, in contour space.
+
+For each ROI, contours are grouped by plane; the contours of one plane combine as XOR
+(holes; keyhole contours are cleaned by shapely into a polygon with a hole). Plane
+points are mapped to 2-D in-plane mm along the plane frame ``(u, v)`` (the CT's row and
+column directions, or axes derived from the contours' normal without a CT). For each
+gap between two drawn planes, the regions are matched with
+:func:`~rotflow_cli.geometry.topology.match_regions`; one-to-one groups are carried by
+rotational flows (:func:`~rotflow_cli.geometry.interpolate.flow_region`); groups that
+branch, appear or vanish, and flows whose area goes out of range, are interpolated
+shape-based (signed distance blend) on a fine local grid around the group and
+re-contoured. Nothing is rasterised on the CT grid.
+
+Target planes: with a CT, the CT slice positions strictly between two drawn planes;
+without one, planes at the drawn-plane spacing (see :func:`infer_plane_spacing`).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import shapely
+
+from rotflow_cli.errors import InputError
+from rotflow_cli.geometry.contours import Region, extract_regions, region_polygons, signed_area
+from rotflow_cli.geometry.correspondence import Correspondence
+from rotflow_cli.geometry.interpolate import Method, flow_region, signed_distance
+from rotflow_cli.geometry.raster import rasterize
+from rotflow_cli.geometry.topology import match_regions
+from rotflow_cli.io.atomic import check_output
+from rotflow_cli.io.dicom_ct import SliceGeometry, read_ct_series
+from rotflow_cli.io.rtstruct import NewContour, RTStructure, read_rtstruct, write_filled_rtstruct
+
+__all__ = [
+    "PlaneFrame",
+    "RoiFillReport",
+    "RTFillResult",
+    "fill_rtstruct_file",
+    "fill_structure",
+    "plane_geometries",
+    "infer_plane_spacing",
+    "interpolate_planes",
+]
+
+log = logging.getLogger(__name__)
+
+#: Contour points may lie this far (mm) from their plane.
+COPLANAR_TOL_MM = 0.05
+#: Two planes closer than this (mm) along the normal are one plane.
+PLANE_MERGE_MM = 0.05
+#: Shape-based fallback: local grid step (mm) and the largest grid side (pixels).
+FALLBACK_STEP_MM = 0.5
+FALLBACK_MAX_PX = 1500
+#: Accepted area of a flowed region relative to the linear blend of the drawn areas.
+AREA_RANGE = (0.5, 1.6)
+#: Contour-point step (mm) of the correspondence when there is no CT pixel size.
+DEFAULT_STEP_MM = 0.5
+
+
+@dataclass
+class PlaneFrame:
+    """Orthonormal frame of parallel planes: in-plane axes ``u``, ``v`` and normal ``n``."""
+
+    u: np.ndarray
+    v: np.ndarray
+    n: np.ndarray
+
+    @classmethod
+    def from_ct(cls, ct: SliceGeometry) -> PlaneFrame:
+        return cls(ct.row_dir, ct.col_dir, ct.normal)
+
+    @classmethod
+    def from_normal(cls, normal: np.ndarray) -> PlaneFrame:
+        """Frame with ``u``, ``v`` the patient x, y axes projected on the plane (axial: x, y)."""
+        n = np.asarray(normal, dtype=float)
+        n = n / np.linalg.norm(n)
+        if n[int(np.argmax(np.abs(n)))] < 0:
+            n = -n
+        ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        u = ref - (ref @ n) * n
+        u /= np.linalg.norm(u)
+        return cls(u, np.cross(n, u), n)
+
+    def to_plane(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(N, 3)`` patient mm -> ``(N, 2)`` in-plane mm and ``(N,)`` positions along ``n``."""
+        p = np.asarray(points, dtype=float)
+        return p @ np.stack([self.u, self.v]).T, p @ self.n
+
+    def from_plane(self, uv: np.ndarray, position: float) -> np.ndarray:
+        uv = np.asarray(uv, dtype=float)
+        return uv[:, :1] * self.u + uv[:, 1:2] * self.v + position * self.n
+
+
+@dataclass
+class RoiFillReport:
+    number: int
+    name: str
+    drawn_planes: int
+    filled_planes: int = 0
+    flow_groups: int = 0
+    fallback_groups: int = 0
+
+
+@dataclass
+class RTFillResult:
+    input: Path
+    output: Path
+    planes_from: str
+    rois: list[RoiFillReport] = field(default_factory=list)
+
+    @property
+    def filled_planes(self) -> int:
+        return sum(r.filled_planes for r in self.rois)
+
+    def summary(self) -> str:
+        n = sum(1 for r in self.rois if r.filled_planes)
+        flows = sum(r.flow_groups for r in self.rois)
+        fb = sum(r.fallback_groups for r in self.rois)
+        return (
+            f"rotflow: filled {self.filled_planes} planes of {n} ROI(s) on {self.planes_from} "
+            f"({flows} region flows, {fb} shape-based fallbacks) -> {self.output}"
+        )
+
+
+# --------------------------------------------------------------------------- planes
+
+
+def _polygonal(geom) -> shapely.Geometry:
+    parts = [g for g in shapely.get_parts(geom) if isinstance(g, (shapely.Polygon, shapely.MultiPolygon))]
+    if not parts:
+        return shapely.Polygon()
+    return shapely.union_all(parts)
+
+
+def clean_polygon(uv: np.ndarray) -> shapely.Geometry:
+    """A closed contour as a valid polygonal geometry (keyholes become holes)."""
+    poly = shapely.Polygon(uv)
+    if poly.is_valid:
+        return poly
+    return _polygonal(shapely.make_valid(poly))
+
+
+def plane_geometries(
+    contours: Sequence[tuple[np.ndarray, str]], frame: PlaneFrame, *, where: str = "ROI"
+) -> dict[float, shapely.Geometry]:
+    """Group closed planar contours by plane and combine each plane's contours as XOR.
+
+    Parameters
+    ----------
+    contours : sequence of (ndarray of shape (N, 3), str)
+        Points in patient mm and the Contour Geometric Type.
+
+    Returns
+    -------
+    planes : dict
+        Position along ``frame.n`` -> polygonal shapely geometry in in-plane mm.
+
+    Raises
+    ------
+    InputError
+        Open contours, or contours whose points do not lie in one plane of the frame.
+    """
+    items: list[tuple[float, np.ndarray]] = []
+    for k, (pts, kind) in enumerate(contours):
+        if kind == "POINT":
+            continue
+        if kind != "CLOSED_PLANAR":
+            raise InputError(f"{where}: contour {k + 1} is {kind or 'of no type'}, not CLOSED_PLANAR; only closed contours can be filled")
+        if len(pts) < 3:
+            continue
+        uv, s = frame.to_plane(pts)
+        if np.ptp(s) > 2 * COPLANAR_TOL_MM:
+            raise InputError(
+                f"{where}: contour {k + 1} is not in a plane of the slice stack (its points span "
+                f"{np.ptp(s):.2f} mm along the slice normal)"
+            )
+        items.append((float(s.mean()), uv))
+    items.sort(key=lambda it: it[0])
+    planes: dict[float, shapely.Geometry] = {}
+    keys: list[float] = []
+    for s, uv in items:
+        if keys and s - keys[-1] <= PLANE_MERGE_MM:
+            key = keys[-1]
+        else:
+            key = s
+            keys.append(s)
+            planes[key] = shapely.Polygon()
+        planes[key] = _polygonal(shapely.symmetric_difference(planes[key], clean_polygon(uv)))
+    return {k: g for k, g in planes.items() if not g.is_empty and g.area > 0}
+
+
+def infer_plane_spacing(positions: Sequence[float]) -> float | None:
+    """The plane spacing of drawn planes: the largest step of which every gap is a multiple.
+
+    Examples
+    --------
+    >>> infer_plane_spacing([0.0, 7.5, 15.0, 20.0])
+    2.5
+    """
+    pos = np.unique(np.round(np.asarray(positions, dtype=float), 3))
+    gaps = np.diff(pos)
+    gaps = gaps[gaps > PLANE_MERGE_MM]
+    if not gaps.size:
+        return None
+    g = float(gaps.min())
+    for k in range(1, 9):
+        d = g / k
+        r = gaps / d
+        if np.all(np.abs(r - np.round(r)) * d <= max(0.02, 0.02 * d)):
+            return round(d, 6)
+    return g
+
+
+def infer_frame(contours: Sequence[np.ndarray], *, where: str) -> PlaneFrame:
+    """Plane frame from the contours' common normal (they must lie in parallel planes)."""
+    best, normal = 0, None
+    normals = []
+    for pts in contours:
+        if len(pts) < 3:
+            continue
+        c = pts - pts.mean(axis=0)
+        _, sv, vt = np.linalg.svd(c, full_matrices=False)
+        if sv[1] < 1e-6:
+            continue
+        normals.append(vt[2])
+        if len(pts) > best:
+            best, normal = len(pts), vt[2]
+    if normal is None:
+        raise InputError(f"{where}: no closed contour with an area to fill")
+    for nk in normals:
+        if abs(nk @ normal) < 1 - 1e-3:
+            raise InputError(f"{where}: contours are not on parallel planes; they cannot be filled")
+    return PlaneFrame.from_normal(normal)
+
+
+# --------------------------------------------------------------------------- regions
+
+
+def geometry_to_regions(geom) -> list[Region]:
+    """Polygons as :class:`Region` objects: outer counter-clockwise, holes clockwise."""
+    out = []
+    for p in shapely.get_parts(geom):
+        if not isinstance(p, shapely.Polygon) or p.is_empty:
+            continue
+        p = shapely.orient_polygons(p)
+        outer = np.asarray(p.exterior.coords)[:-1]
+        holes = [np.asarray(h.coords)[:-1] for h in p.interiors]
+        out.append(Region(outer, holes))
+    return out
+
+
+def regions_geometry(regions: Sequence[Region]) -> shapely.Geometry:
+    polys = [shapely.Polygon(r.outer, r.holes) for r in regions]
+    return _polygonal(shapely.make_valid(shapely.MultiPolygon(polys))) if polys else shapely.Polygon()
+
+
+def _flowed_geometry(boundaries: list[np.ndarray]) -> shapely.Geometry:
+    """Outer boundary minus holes, each cleaned (a flowed ring may self-intersect)."""
+    def ring(p):
+        poly = shapely.Polygon(p)
+        if poly.is_valid:
+            return poly
+        return _polygonal(shapely.make_valid(poly, method="structure", keep_collapsed=False))
+
+    g = ring(boundaries[0])
+    for h in boundaries[1:]:
+        g = shapely.difference(g, ring(h))
+    return _polygonal(g)
+
+
+def _local_grid(regions: Sequence[Region], step: float, margin: float):
+    pts = np.concatenate([r.outer for r in regions])
+    lo = pts.min(axis=0) - margin
+    hi = pts.max(axis=0) + margin
+    h = max(step, float((hi - lo).max()) / FALLBACK_MAX_PX)
+    shape = (int(np.ceil((hi[1] - lo[1]) / h)) + 1, int(np.ceil((hi[0] - lo[0]) / h)) + 1)
+    return lo, h, shape
+
+
+def _rasterize_regions(regions: Sequence[Region], lo, h, shape) -> np.ndarray:
+    polys = [(p - lo)[:, ::-1] / h for p in region_polygons(list(regions))]  # (u, v) -> (row, col)
+    return rasterize(polys, shape, rule="evenodd")
+
+
+def shape_based(regions0: Sequence[Region], regions1: Sequence[Region], ts: Sequence[float], *, step: float) -> list[shapely.Geometry]:
+    """Signed-distance blend of two groups of regions on a local grid; one geometry per t.
+
+    A group present on one side only shrinks towards its medial axis and vanishes at
+    the other plane.
+    """
+    both = list(regions0) + list(regions1)
+    lo, h, shape = _local_grid(both, step, margin=4 * step + 2.0)
+    m0 = _rasterize_regions(regions0, lo, h, shape) if regions0 else np.zeros(shape, bool)
+    m1 = _rasterize_regions(regions1, lo, h, shape) if regions1 else np.zeros(shape, bool)
+    sp = (h, h)
+    d0 = signed_distance(m0, sp) if m0.any() else None
+    d1 = signed_distance(m1, sp) if m1.any() else None
+    if d0 is None and d1 is None:
+        return [shapely.Polygon() for _ in ts]
+    if d0 is None:
+        d0 = d1 - d1.min()
+    if d1 is None:
+        d1 = d0 - d0.min()
+    out = []
+    for t in ts:
+        m = (1.0 - t) * d0 + t * d1 < 0
+        regs = [Region(r.outer * h + lo, [q * h + lo for q in r.holes]) for r in extract_regions(m)]
+        out.append(regions_geometry(regs))
+    return out
+
+
+def _area_ok(geom, a0: float, a1: float, t: float) -> bool:
+    ref = (1 - t) * a0 + t * a1
+    return AREA_RANGE[0] * ref <= geom.area <= AREA_RANGE[1] * ref and geom.is_valid
+
+
+def interpolate_planes(
+    g0, g1, ts: Sequence[float], *, method: Method, correspondence: Correspondence, step: float,
+    report: RoiFillReport | None = None,
+) -> list[shapely.Geometry]:
+    """In-between geometries of two drawn planes ``g0`` (t=0) and ``g1`` (t=1)."""
+    r0, r1 = geometry_to_regions(g0), geometry_to_regions(g1)
+    pieces: list[list[shapely.Geometry]] = [[] for _ in ts]
+    for grp in match_regions(r0, r1):
+        a = [r0[i] for i in grp.first]
+        b = [r1[j] for j in grp.second]
+        result = None
+        if method is Method.ROTATIONAL and grp.one_to_one:
+            flowed = flow_region(a[0], b[0], ts, correspondence=correspondence, step=step)
+            if flowed is not None:
+                geoms = [_flowed_geometry(f) for f in flowed]
+                area0, area1 = a[0].area, b[0].area
+                if all(_area_ok(g, area0, area1, t) for g, t in zip(geoms, ts)):
+                    result = geoms
+        if result is None:
+            result = shape_based(a, b, ts, step=step)
+            if report:
+                report.fallback_groups += 1
+        elif report:
+            report.flow_groups += 1
+        for k, g in enumerate(result):
+            pieces[k].append(g)
+    return [_polygonal(shapely.union_all(p)) if p else shapely.Polygon() for p in pieces]
+
+
+def geometry_rings(geom) -> list[np.ndarray]:
+    """Exterior and interior rings of a polygonal geometry (for XOR contours), no repeated end."""
+    rings = []
+    for p in shapely.get_parts(geom):
+        if not isinstance(p, shapely.Polygon) or p.is_empty:
+            continue
+        p = shapely.orient_polygons(p)
+        rings.append(np.asarray(p.exterior.coords)[:-1])
+        rings.extend(np.asarray(h.coords)[:-1] for h in p.interiors)
+    return [r for r in rings if len(r) >= 3 and abs(signed_area(r)) > 0]
+
+
+# --------------------------------------------------------------------------- structure
+
+
+def fill_structure(
+    rs: RTStructure,
+    *,
+    frame: PlaneFrame,
+    targets: Callable[[float, float], list[tuple[float, int | None]]],
+    rois: Sequence[str] | None = None,
+    method: Method = Method.ROTATIONAL,
+    correspondence: Correspondence = Correspondence.DP,
+    step: float = DEFAULT_STEP_MM,
+) -> tuple[dict[int, list[NewContour]], list[RoiFillReport]]:
+    """New contours for the planes between drawn planes of each ROI.
+
+    Parameters
+    ----------
+    targets : callable
+        ``targets(s0, s1)`` -> the ``(position, slice_index or None)`` of the planes to
+        fill strictly between drawn planes at ``s0 < s1``.
+
+    Returns
+    -------
+    generated : dict
+        ROI number -> new contours.
+    reports : list of RoiFillReport
+    """
+    method, correspondence = Method(method), Correspondence(correspondence)
+    generated: dict[int, list[NewContour]] = {}
+    reports = []
+    for roi in rs.rois:
+        if rois and roi.name not in rois:
+            continue
+        where = f"{rs.path}: ROI {roi.name!r}"
+        planes = plane_geometries([(c.points, c.geometric_type) for c in roi.contours], frame, where=where)
+        rep = RoiFillReport(roi.number, roi.name, len(planes))
+        reports.append(rep)
+        pos = sorted(planes)
+        new: list[NewContour] = []
+        for s0, s1 in zip(pos[:-1], pos[1:]):
+            tgt = targets(s0, s1)
+            if not tgt:
+                continue
+            ts = [(s - s0) / (s1 - s0) for s, _ in tgt]
+            geoms = interpolate_planes(
+                planes[s0], planes[s1], ts, method=method, correspondence=correspondence,
+                step=step, report=rep,
+            )
+            for (s, k), g in zip(tgt, geoms):
+                rings = geometry_rings(g)
+                if rings:
+                    rep.filled_planes += 1
+                new.extend(NewContour(frame.from_plane(r, s), k) for r in rings)
+        if new:
+            generated[roi.number] = new
+    return generated, reports
+
+
+def fill_rtstruct_file(
+    path, output, *, ct_dir=None, rois=(), force=False, correspondence="dp", method="rotational"
+) -> RTFillResult:
+    """``rotflow fill RS.dcm [--ct CT] -o OUT.dcm [--roi NAME ...]``: read, fill, write a new RTSTRUCT."""
+    path, output = Path(path), Path(output)
+    check_output(output, [path], force=force)
+    rs = read_rtstruct(path)
+    rois = list(rois or [])
+    names = [r.name for r in rs.rois]
+    missing = [n for n in rois if n not in names]
+    if missing:
+        raise InputError(f"{path}: no ROI named {missing}; it has {names}")
+    ct = read_ct_series(ct_dir) if ct_dir else None
+    closed = [c.points for r in rs.rois if not rois or r.name in rois for c in r.contours if c.geometric_type == "CLOSED_PLANAR"]
+    if ct is not None:
+        if rs.frame_of_reference_uid and rs.frame_of_reference_uid != ct.frame_of_reference_uid:
+            raise InputError(
+                f"{path}: contours are in Frame of Reference {rs.frame_of_reference_uid}, the CT "
+                f"series {ct_dir} in {ct.frame_of_reference_uid}"
+            )
+        for r in rs.rois:
+            if (not rois or r.name in rois) and r.frame_of_reference_uid and r.frame_of_reference_uid != ct.frame_of_reference_uid:
+                raise InputError(f"{path}: ROI {r.name!r} is on another Frame of Reference than the CT series {ct_dir}")
+        frame = PlaneFrame.from_ct(ct)
+        ct_pos = ct.positions
+        tol = ct.slice_tolerance
+
+        def targets(s0, s1):
+            idx = np.flatnonzero((ct_pos > s0 + tol) & (ct_pos < s1 - tol))
+            return [(float(ct_pos[k]), int(k)) for k in idx]
+
+        step = 0.5 * float(ct.spacing.min())
+        planes_from = f"the CT slices of {ct_dir}"
+    else:
+        if not closed:
+            raise InputError(f"{path}: has no closed planar contours to fill")
+        frame = infer_frame(closed, where=str(path))
+        every = [c.points @ frame.n for r in rs.rois for c in r.contours if c.geometric_type == "CLOSED_PLANAR" and len(c.points)]
+        spacing = infer_plane_spacing([float(s.mean()) for s in every])
+
+        def targets(s0, s1):
+            if not spacing:
+                return []
+            n = int(round((s1 - s0) / spacing))
+            return [(s0 + j * (s1 - s0) / n, None) for j in range(1, n)]
+
+        step = DEFAULT_STEP_MM
+        planes_from = f"planes every {spacing:g} mm (inferred)" if spacing else "no inferred planes"
+    generated, reports = fill_structure(
+        rs, frame=frame, targets=targets, rois=rois or None, method=method,
+        correspondence=correspondence, step=step,
+    )
+    write_filled_rtstruct(rs, output, generated, ct=ct)
+    return RTFillResult(path, output, planes_from, reports)
