@@ -1,0 +1,129 @@
+"""``rotflow qa``: compare two segmentations, or check one for drawing errors."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import click
+
+from rotflow_cli.cli import _labels_option, handle_errors
+from rotflow_cli.errors import ExitCode, OutputError
+from rotflow_cli.io.atomic import atomic_path, check_output
+
+_AXES = {"x": 2, "y": 1, "z": 0}
+
+
+def _prepare_outputs(outputs: list[Path | None], inputs: list[Path], force: bool) -> None:
+    """Refuse bad output paths before any work is done."""
+    for out in outputs:
+        if out is not None:
+            check_output(out, inputs, force=force)
+
+
+def _write_text(path: Path, text: str) -> None:
+    try:
+        with atomic_path(path) as tmp:
+            tmp.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot be written: {exc.strerror or exc}") from exc
+
+
+def _json_text(data: dict) -> str:
+    return json.dumps(data, indent=2, allow_nan=False) + "\n"
+
+
+_axis_option = click.option(
+    "--axis", default="z", show_default=True, type=click.Choice(["x", "y", "z"], case_sensitive=False),
+    help="Slice axis of the per-slice metrics: the image's first (x), second (y) or third (z) voxel axis.",
+)
+_labels = click.option("--labels", default=None, help="Comma-separated labels to use (default: all).")
+_force = click.option("--force", is_flag=True, help="Replace existing output files.")
+
+
+@click.group("qa")
+def command() -> None:
+    """Contour QA: compare two segmentations, or check one for drawing errors."""
+
+
+@command.command("compare")
+@click.argument("reference", type=click.Path(path_type=Path))
+@click.argument("test", type=click.Path(path_type=Path))
+@click.option("--json", "json_out", type=click.Path(path_type=Path), help="Write the metrics as JSON.")
+@click.option("--csv", "csv_out", type=click.Path(path_type=Path), help="Write one row per structure as CSV.")
+@click.option("--report", "report_out", type=click.Path(path_type=Path), help="Write a visual report (.png or .html).")
+@click.option("--tolerance", default=2.0, show_default=True, type=float, help="Tolerance (mm) of surface Dice and added path length.")
+@click.option("--ct", "ct", type=click.Path(path_type=Path), help="CT: the series folder of RTSTRUCT inputs; with label images, a CT image or series drawn under the report's contours.")
+@click.option("--resample", is_flag=True, help="Resample TEST onto the grid of REFERENCE (nearest neighbour) when the grids differ.")
+@_labels
+@_axis_option
+@_force
+@handle_errors
+def compare(reference, test, json_out, csv_out, report_out, tolerance, ct, resample, labels, axis, force):
+    """Compare TEST with REFERENCE, structure by structure.
+
+    Both are label images on the same grid (every non-zero label is a structure, named
+    from <stem>.labels.json), or both RTSTRUCTs of the CT series given with --ct.
+    Prints a table; --json/--csv/--report write the metrics and the visual report.
+    """
+    from rotflow_cli.pipeline.qa import compare_files
+    from rotflow_cli.pipeline.report import check_report_suffix, write_report
+
+    if report_out is not None:
+        check_report_suffix(report_out)
+    _prepare_outputs([json_out, csv_out, report_out], [reference, test] + ([ct] if ct else []), force)
+    result = compare_files(
+        reference, test, tolerance_mm=tolerance, ct=ct, resample=resample,
+        labels=_labels_option(labels), axis=_AXES[axis.lower()],
+    )
+    for line in result.summary_lines():
+        click.echo(line)
+    if json_out is not None:
+        _write_text(json_out, _json_text(result.to_dict()))
+    if csv_out is not None:
+        from rotflow_cli.pipeline.qa import CSV_FIELDS
+
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=list(CSV_FIELDS), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(result.csv_rows())
+        _write_text(csv_out, buf.getvalue())
+    if report_out is not None:
+        write_report(result, report_out)
+
+
+@command.command("check")
+@click.argument("input", type=click.Path(path_type=Path))
+@click.option("--ct", "ct_dir", type=click.Path(path_type=Path), help="RTSTRUCT input: its CT series folder.")
+@click.option("--json", "json_out", type=click.Path(path_type=Path), help="Write the findings as JSON.")
+@click.option("--fail-on", default="error", show_default=True, type=click.Choice(["warning", "error"]), help="Exit with status 6 when a finding of this severity (or worse) is found.")
+@_labels
+@_axis_option
+@_force
+@handle_errors
+def check(input, ct_dir, json_out, fail_on, labels, axis, force):
+    """Look for drawing errors in INPUT (a label image, or an RTSTRUCT with --ct).
+
+    Per structure: empty slices inside its extent, invalid polygons, tiny fragments,
+    abrupt changes of area or centroid, and drawn slices that disagree with their
+    rotational-flow prediction from the drawn slices beside them. One line per finding
+    on stdout; exit status 6 when findings reach --fail-on.
+    """
+    from rotflow_cli.pipeline.qa import Severity, check_files
+
+    _prepare_outputs([json_out], [input] + ([ct_dir] if ct_dir else []), force)
+    result = check_files(input, ct=ct_dir, labels=_labels_option(labels), axis=_AXES[axis.lower()])
+    for f in result.findings:
+        click.echo(f.line())
+    n_err, n_warn = result.count(Severity.ERROR), result.count(Severity.WARNING)
+    click.echo(
+        f"rotflow: qa check: {len(result.structures)} structure(s), {n_err} error(s), "
+        f"{n_warn} warning(s)",
+        err=True,
+    )
+    if json_out is not None:
+        _write_text(json_out, _json_text(result.to_dict()))
+    if result.fails(fail_on):
+        click.get_current_context().exit(int(ExitCode.FINDINGS))

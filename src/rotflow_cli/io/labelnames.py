@@ -1,0 +1,51 @@
+"""Structure names of a label image from its sidecar ``<stem>.labels.json``.
+
+The sidecar maps label values to names: ``{"1": "Bladder", "2": "Rectum"}``. It sits
+beside the image, with the image's name minus its extension (``.nii.gz`` counts as one).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from rotflow_cli.errors import InputError
+from rotflow_cli.io.atomic import compound_suffix
+
+__all__ = ["sidecar_path", "read_label_names"]
+
+
+def sidecar_path(image_path: Path | str) -> Path:
+    """``a/b.labels.json`` for ``a/b.nii.gz``.
+
+    Examples
+    --------
+    >>> sidecar_path("data/ct.nii.gz").as_posix()
+    'data/ct.labels.json'
+    """
+    p = Path(image_path)
+    suffix = compound_suffix(p)
+    stem = p.name[: len(p.name) - len(suffix)] if suffix else p.name
+    return p.with_name(f"{stem}.labels.json")
+
+
+def read_label_names(image_path: Path | str) -> dict[int, str]:
+    """``{label: name}`` from the sidecar of ``image_path``; empty when there is none.
+
+    Raises
+    ------
+    InputError
+        The sidecar exists but is not a JSON object of label numbers to strings.
+    """
+    side = sidecar_path(image_path)
+    if not side.is_file():
+        return {}
+    try:
+        raw = json.loads(side.read_text(encoding="utf-8"))
+        if not isinstance(raw, dict):
+            raise ValueError("not an object")
+        return {int(k): str(v) for k, v in raw.items()}
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise InputError(
+            f"{side}: not a label-name sidecar ({{\"1\": \"Bladder\", ...}}): {exc}"
+        ) from exc

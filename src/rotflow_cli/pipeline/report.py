@@ -1,0 +1,227 @@
+"""Visual report of ``rotflow qa compare``: a PNG, or a self-contained HTML page.
+
+One figure: the per-structure table, the per-slice Dice of every structure, and the
+reference and test contours over the worst slices (on the CT when there is one).
+The HTML page embeds that PNG (base64) and repeats the table as HTML text.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # no display, ever: the report is written to a file
+import matplotlib.lines  # noqa: E402
+import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from rotflow_cli.errors import OutputError  # noqa: E402
+from rotflow_cli.geometry.contours import extract_contours  # noqa: E402
+from rotflow_cli.io.atomic import atomic_path, compound_suffix  # noqa: E402
+from rotflow_cli.pipeline.qa import Comparison, StructureComparison  # noqa: E402
+
+__all__ = ["REPORT_SUFFIXES", "check_report_suffix", "render_comparison", "write_report"]
+
+REPORT_SUFFIXES = (".png", ".html")
+#: Rows of the table drawn in the figure (worst Dice first); the rest are in JSON/CSV.
+MAX_TABLE_ROWS = 30
+#: Structures with a line in the per-slice Dice plot (worst Dice first).
+MAX_PLOT_LINES = 10
+#: Overlay panels: the worst slice of each of the worst structures.
+MAX_OVERLAYS = 6
+#: Soft-tissue CT window (HU) under the overlays.
+CT_WINDOW = (-160.0, 240.0)
+
+_REF_COLOUR = "#1a9850"
+_TEST_COLOUR = "#d01c8b"
+
+
+def check_report_suffix(path: Path | str) -> None:
+    """Raise :class:`OutputError` unless ``path`` ends in ``.png`` or ``.html``."""
+    suffix = compound_suffix(Path(path))
+    if suffix not in REPORT_SUFFIXES:
+        raise OutputError(
+            f"{path}: unknown report extension {suffix or '(none)'!r}; use .png or .html"
+        )
+
+
+def _fmt(x: float, digits: int = 3) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}g}"
+
+
+def _table_rows(structures: list[StructureComparison]) -> list[list[str]]:
+    return [
+        [
+            str(s.label), s.name[:24], _fmt(s.dice), _fmt(s.hd95_mm), _fmt(s.msd_mm),
+            _fmt(s.surface_dice), _fmt(s.apl_mm, 4), _fmt(s.volume_ref_ml), _fmt(s.volume_test_ml),
+        ]
+        for s in structures
+    ]
+
+
+_HEADER = ["label", "name", "Dice", "HD95 mm", "MSD mm", "sDice", "APL mm", "V ref ml", "V test ml"]
+
+
+def _by_dice(comp: Comparison) -> list[StructureComparison]:
+    return sorted(comp.structures, key=lambda s: (s.dice, -s.label))
+
+
+def _slice_of(volume: np.ndarray, axis: int, index: int) -> np.ndarray:
+    return np.take(volume, index, axis=axis)
+
+
+def _overlay(ax, comp: Comparison, s: StructureComparison, index: int) -> None:
+    ref, test = comp.mask_pair(s.label)
+    r = _slice_of(ref, comp.axis, index)
+    t = _slice_of(test, comp.axis, index)
+    sp = np.delete(np.asarray(comp.spacing, float), comp.axis)  # (row_mm, col_mm)
+    both = r | t
+    rows, cols = np.nonzero(both)
+    margin = max(6, int(0.25 * max(np.ptp(rows) + 1, np.ptp(cols) + 1)))
+    r0, r1 = max(rows.min() - margin, 0), min(rows.max() + margin + 1, r.shape[0])
+    c0, c1 = max(cols.min() - margin, 0), min(cols.max() + margin + 1, r.shape[1])
+    extent = (c0 * sp[1] - sp[1] / 2, (c1 - 0.5) * sp[1], (r1 - 0.5) * sp[0], r0 * sp[0] - sp[0] / 2)
+    if comp.ct is not None:
+        img = _slice_of(comp.ct, comp.axis, index)[r0:r1, c0:c1]
+        ax.imshow(img, cmap="gray", vmin=CT_WINDOW[0], vmax=CT_WINDOW[1], extent=extent,
+                  interpolation="nearest")
+    else:
+        ax.imshow(np.full((r1 - r0, c1 - c0), 0.15), cmap="gray", vmin=0, vmax=1, extent=extent)
+    for mask, colour, style in ((r, _REF_COLOUR, "-"), (t, _TEST_COLOUR, "--")):
+        for c in extract_contours(mask[r0:r1, c0:c1]):
+            c = np.vstack([c, c[:1]])
+            ax.plot((c[:, 1] + c0) * sp[1], (c[:, 0] + r0) * sp[0], style, color=colour, lw=1.6)
+    sl = next(x for x in s.slices if x.index == index)
+    ax.set_title(
+        f"{s.label} {s.name[:20]} — slice {index}\nDice {_fmt(sl.dice)}, HD "
+        + ("n/a" if not math.isfinite(sl.hd_mm) else f"{sl.hd_mm:.3g} mm")
+        + f", {sl.area_ref_mm2:.0f} / {sl.area_test_mm2:.0f} mm²",
+        fontsize=9,
+    )
+    ax.set_xlabel("mm", fontsize=7)
+    ax.tick_params(labelsize=7)
+
+
+def render_comparison(comp: Comparison) -> Figure:
+    """The report figure of a comparison (matplotlib, Agg)."""
+    ordered = _by_dice(comp)
+    table_structs = ordered[:MAX_TABLE_ROWS]
+    overlays = []
+    for s in ordered:
+        if len(overlays) >= MAX_OVERLAYS or comp.mask_pair is None:
+            break
+        worst = s.worst_slices(1)
+        if worst and worst[0].dice < 1.0:
+            overlays.append((s, worst[0].index))
+    n_over_rows = math.ceil(len(overlays) / 3)
+    table_h = 0.6 + 0.26 * (len(table_structs) + 1)
+    heights = [table_h, 3.4] + [3.6] * n_over_rows
+    total_h = sum(heights) + 1.4
+    fig = plt.figure(figsize=(13, total_h))
+    gs = fig.add_gridspec(
+        len(heights), 3, height_ratios=heights, hspace=0.5, wspace=0.25,
+        top=1 - 0.8 / total_h, bottom=0.6 / total_h, left=0.06, right=0.98,
+    )
+    fig.suptitle(
+        f"rotflow qa compare — reference {Path(comp.reference).name} vs test {Path(comp.test).name}"
+        f" (tolerance {comp.tolerance_mm:g} mm)",
+        fontsize=12, y=1 - 0.25 / total_h,
+    )
+
+    ax = fig.add_subplot(gs[0, :])
+    ax.axis("off")
+    tab = ax.table(cellText=_table_rows(table_structs), colLabels=_HEADER, loc="upper center",
+                   cellLoc="center", colLoc="center")
+    tab.auto_set_font_size(False)
+    tab.set_fontsize(8.5)
+    tab.scale(1.0, 1.25)
+    for (row, _col), cell in tab.get_celld().items():
+        if row == 0:
+            cell.set_facecolor("#dddddd")
+    more = len(ordered) - len(table_structs)
+    ax.set_title(
+        "Per structure, worst Dice first" + (f" ({more} more in the JSON/CSV)" if more else ""),
+        fontsize=10,
+    )
+
+    ax = fig.add_subplot(gs[1, :])
+    for s in ordered[:MAX_PLOT_LINES]:
+        idx = [x.index for x in s.slices]
+        ax.plot(idx, [x.dice for x in s.slices], marker=".", ms=4, lw=1, label=f"{s.label} {s.name[:18]}")
+    ax.set_ylim(-0.02, 1.02)
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+    ax.set_xlabel(f"slice index (array axis {'zyx'[comp.axis]})")
+    ax.set_ylabel("Dice")
+    ax.grid(alpha=0.3)
+    shown = min(len(ordered), MAX_PLOT_LINES)
+    ax.set_title(f"Per-slice Dice ({shown} worst structure{'s' if shown != 1 else ''})", fontsize=10)
+    if shown:
+        ax.legend(fontsize=7, ncol=2, loc="lower left")
+
+    for i, (s, index) in enumerate(overlays):
+        ax = fig.add_subplot(gs[2 + i // 3, i % 3])
+        _overlay(ax, comp, s, index)
+    if overlays:
+        fig.legend(
+            handles=[
+                matplotlib.lines.Line2D([], [], color=_REF_COLOUR, lw=1.6, label="reference"),
+                matplotlib.lines.Line2D([], [], color=_TEST_COLOUR, lw=1.6, ls="--", label="test"),
+            ],
+            loc="lower center", ncol=2, fontsize=9, frameon=False,
+        )
+    return fig
+
+
+def _png_bytes(fig: Figure) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+    return buf.getvalue()
+
+
+def _html(comp: Comparison, png: bytes) -> str:
+    rows = "\n".join(
+        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
+        for row in _table_rows(_by_dice(comp))
+    )
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in _HEADER)
+    b64 = base64.b64encode(png).decode("ascii")
+    title = f"rotflow qa compare: {Path(comp.reference).name} vs {Path(comp.test).name}"
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>body{{font-family:sans-serif;margin:1.5em}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #bbb;padding:2px 8px;text-align:right}}th{{background:#ddd}}</style>
+</head><body>
+<h1>{html.escape(title)}</h1>
+<p>Reference: {html.escape(comp.reference)}<br>Test: {html.escape(comp.test)}<br>
+Tolerance (surface Dice, added path length): {comp.tolerance_mm:g} mm.
+Surface: voxels with a face neighbour outside the mask; distances centre to centre in mm.</p>
+<table><thead><tr>{head}</tr></thead><tbody>
+{rows}
+</tbody></table>
+<p><img alt="per-slice Dice and worst-slice overlays" src="data:image/png;base64,{b64}"></p>
+</body></html>
+"""
+
+
+def write_report(comp: Comparison, path: Path | str) -> None:
+    """Write the report of ``comp`` to ``path`` (``.png`` or ``.html``), atomically."""
+    path = Path(path)
+    check_report_suffix(path)
+    fig = render_comparison(comp)
+    try:
+        png = _png_bytes(fig)
+    finally:
+        plt.close(fig)
+    data = png if compound_suffix(path) == ".png" else _html(comp, png).encode("utf-8")
+    try:
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(data)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot be written: {exc.strerror or exc}") from exc
