@@ -329,7 +329,7 @@ def test_interrupt_then_rerun_completes(tmp_path, sample_dir, sig, code):
     assert (out / STATE_FILE).is_file()
 
 
-def test_dask_scheduler_on_loopback(cases_dir, tmp_path):
+def test_dask_scheduler_on_loopback(cases_dir, tmp_path, monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(
         n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -350,5 +350,36 @@ def test_dask_scheduler_on_loopback(cases_dir, tmp_path):
         res = _batch(cases_dir, "-o", out, "--scheduler", address)
         assert res.exit_code == ExitCode.PARTIAL
         assert set(_statuses(out).values()) == {"skipped", "failed"}
+    monkeypatch.setattr("rotflow_cli.pipeline.batch.CONNECT_TIMEOUT", "1s")
     res = _batch(cases_dir, "-o", out, "--scheduler", "tcp://127.0.0.1:1", "--force")
     assert res.exit_code == ExitCode.BAD_INPUT and "cannot connect" in res.stderr
+
+
+@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
+def test_progress_bar_on_a_terminal(cases_dir, tmp_path):
+    import fcntl
+    import struct
+    import termios
+
+    master, slave = os.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rotflow_cli", "batch", str(cases_dir), "-o", str(tmp_path / "o"),
+         "-j", "1"], stdin=slave, stdout=slave, stderr=slave,
+    )
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 4096)
+        except OSError:  # the other end closed
+            break
+        if not data:
+            break
+        chunks.append(data)
+    proc.wait(timeout=60)
+    os.close(master)
+    text = b"".join(chunks).decode(errors="replace")
+    assert proc.returncode == 0, text
+    assert "3/3 [" in text and "case/s" in text  # tqdm's bar
+    assert "rotflow: [" not in text  # not the plain lines

@@ -7,7 +7,7 @@ import sys
 
 import click
 
-from rotflow_cli.cli import _labels_option, handle_errors
+from rotflow_cli.cli import _labels_option, fill, handle_errors
 from rotflow_cli.errors import ExitCode
 
 __all__ = ["command"]
@@ -59,16 +59,28 @@ def _line(row: dict, n: int, total: int) -> str:
     return f"{head}{' (' + row['note'] + ')' if row.get('note') else ''}"
 
 
+#: the fill options, taken from ``rotflow fill`` itself so defaults and choices stay the same
+_FILL_OPTIONS = ("axis", "method", "correspondence", "labels")
+
+
+def _fill_options(func):
+    params = {p.name: p for p in fill.params}
+    for name in reversed(_FILL_OPTIONS):
+        func = click.option(*params[name].opts, **_option_kwargs(params[name]))(func)
+    return func
+
+
+def _option_kwargs(p: click.Option) -> dict:
+    return dict(default=p.default, show_default=p.show_default, type=p.type, help=p.help)
+
+
 @click.command("batch")
 @click.argument("input", type=click.Path(path_type=str))
 @click.option("-o", "--output", "output_dir", required=True, type=click.Path(path_type=str), help="Output folder (created if missing); the summary goes here too.")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=None, help="Worker processes on this machine [default: the usable cores]. Ignored with --scheduler.")
 @click.option("--pattern", default=None, help="Folder input: glob of the label images to fill, relative to INPUT; '**' recurses  [default: *].")
 @click.option("--scheduler", default=None, help="Run the cases on a Dask distributed cluster, e.g. tcp://HOST:8786 (needs the 'distributed' extra).")
-@click.option("--axis", default="auto", show_default=True, type=click.Choice(["auto", "x", "y", "z"], case_sensitive=False), help="Slice axis (as for rotflow fill).")
-@click.option("--method", default="rotational", show_default=True, type=click.Choice(["rotational", "sdf"]), help="rotational flows, or shape-based (signed distance) interpolation.")
-@click.option("--correspondence", default="dp", show_default=True, type=click.Choice(["dp", "shift"]), help="Contour point matching (as for rotflow fill).")
-@click.option("--labels", default=None, help="Comma-separated labels to fill (default: all).")
+@_fill_options
 @click.option("--force", is_flag=True, help="Redo every case, replacing existing outputs.")
 @handle_errors
 def command(input, output_dir, jobs, pattern, scheduler, axis, method, correspondence, labels, force):

@@ -76,6 +76,8 @@ _OUTPUT_SUFFIX = {".mhd": ".mha", ".nhdr": ".nrrd"}
 #: how often a case may be put on a fresh worker pool after a worker process died
 _POOL_RETRIES = 2
 _POLL = 0.1
+#: how long to try to reach a Dask scheduler before giving up
+CONNECT_TIMEOUT = "20s"
 
 
 @dataclass(frozen=True)
@@ -543,7 +545,7 @@ class _DaskExecutor:
                 "--scheduler needs Dask distributed: pip install 'rotflow_cli[distributed]'"
             ) from exc
         try:
-            self.client = Client(address, timeout="20s", set_as_default=False)
+            self.client = Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False)
         except (OSError, TimeoutError, ValueError) as exc:
             raise InputError(f"--scheduler {address}: cannot connect: {exc}") from exc
         self.jobs = max(1, sum(self.client.nthreads().values()))
