@@ -51,6 +51,7 @@ def main(argv=None):
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     ap.add_argument("--only", choices=["synthetic", "real", "all"], default="all")
     ap.add_argument("--limit-openkbp", type=int, default=None)
+    ap.add_argument("--cases", nargs="+", default=None, help="only cases whose name contains one of these")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out")
     a = ap.parse_args(argv)
     cases = []
@@ -58,6 +59,8 @@ def main(argv=None):
         cases += synthetic_cases()
     if a.only in ("real", "all"):
         cases += real_cases(a.data, limit_openkbp=a.limit_openkbp)
+    if a.cases:
+        cases = [c for c in cases if any(s in c[0] for s in a.cases)]
     rows = run(cases, a.k, a.methods)
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "accuracy_rows.json").write_text(json.dumps(rows))

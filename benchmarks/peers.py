@@ -8,12 +8,12 @@ from rotflow_cli.geometry.interpolate import Method
 from rotflow_cli.pipeline.fill import fill_volume
 
 
-def rotflow_rotational(arr, spacing, correspondence="dp"):
+def rotflow_rotational(arr, spacing, correspondence="shift"):
     return fill_volume(arr, spacing, axis=0, method=Method.ROTATIONAL, correspondence=correspondence)[0]
 
 
-def rotflow_rotational_shift(arr, spacing):
-    return rotflow_rotational(arr, spacing, correspondence="shift")
+def rotflow_rotational_dp(arr, spacing):
+    return rotflow_rotational(arr, spacing, correspondence="dp")
 
 
 def rotflow_sdf(arr, spacing):
@@ -49,7 +49,7 @@ def nearest_copy(arr, spacing):
 
 METHODS = {
     "rotflow": rotflow_rotational,
-    "rotflow-shift": rotflow_rotational_shift,
+    "rotflow-dp": rotflow_rotational_dp,
     "rotflow-sdf": rotflow_sdf,
     "itk-mci": itk_mci,
     "nearest": nearest_copy,

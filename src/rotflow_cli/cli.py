@@ -83,7 +83,7 @@ def main(debug: bool, verbose: int) -> None:
 @click.option("-o", "--output", required=True, type=click.Path(path_type=str), help="Output file; format from its extension.")
 @click.option("--axis", default="auto", show_default=True, type=click.Choice(["auto", "x", "y", "z"], case_sensitive=False), help="Slice axis: the image's first (x), second (y) or third (z) voxel axis.")
 @click.option("--method", default="rotational", show_default=True, type=click.Choice(["rotational", "sdf"]), help="rotational flows, or shape-based (signed distance) interpolation.")
-@click.option("--correspondence", default="dp", show_default=True, type=click.Choice(["dp", "shift"]), help="Contour point matching: dynamic programming, or equal arc length with best cyclic shift.")
+@click.option("--correspondence", default="shift", show_default=True, type=click.Choice(["shift", "dp"]), help="Contour point matching: equal arc length with the best cyclic shift, or dynamic programming (non-uniform arc length).")
 @click.option("--labels", default=None, help="Comma-separated labels to fill (default: all).")
 @click.option("--ct", "ct_dir", default=None, type=click.Path(path_type=str), help="RTSTRUCT input: CT series folder whose slice positions to fill on.")
 @click.option("--roi", "rois", multiple=True, help="RTSTRUCT input: fill only this ROI (repeatable).")

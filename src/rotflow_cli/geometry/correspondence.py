@@ -174,7 +174,7 @@ def correspond(
     p0: np.ndarray,
     p1: np.ndarray,
     *,
-    method: Correspondence = Correspondence.DP,
+    method: Correspondence = Correspondence.SHIFT,
     step: float = 0.5,
 ) -> Matched:
     """Pair the points of closed contour ``p0`` with those of ``p1``.

@@ -85,7 +85,7 @@ def flow_contour(p0: np.ndarray, p1: np.ndarray, ts: Sequence[float], *, corresp
 
 
 def flow_region(
-    r0: Region, r1: Region, ts: Sequence[float], *, correspondence=Correspondence.DP, step=0.5
+    r0: Region, r1: Region, ts: Sequence[float], *, correspondence=Correspondence.SHIFT, step=0.5
 ):
     """Flow one region onto another, holes included; ``None`` when holes do not pair up.
 
@@ -131,7 +131,7 @@ def interpolate_pair(
     *,
     spacing: Sequence[float],
     method: Method = Method.ROTATIONAL,
-    correspondence: Correspondence = Correspondence.DP,
+    correspondence: Correspondence = Correspondence.SHIFT,
 ) -> list[np.ndarray]:
     """In-between slices of one label from its drawn slices ``mask0`` and ``mask1``.
 

@@ -112,7 +112,7 @@ def fill_volume(
     *,
     axis: int,
     method: Method = Method.ROTATIONAL,
-    correspondence: Correspondence = Correspondence.DP,
+    correspondence: Correspondence = Correspondence.SHIFT,
     labels: Sequence[int] | None = None,
     positions: Sequence[float] | None = None,
 ) -> tuple[np.ndarray, FillReport]:

@@ -56,7 +56,7 @@ def fill_image_file(
     *,
     axis: str = "auto",
     method: Method | str = Method.ROTATIONAL,
-    correspondence: Correspondence | str = Correspondence.DP,
+    correspondence: Correspondence | str = Correspondence.SHIFT,
     labels: list[int] | None = None,
     force: bool = False,
 ) -> FillResult:
