@@ -1,0 +1,154 @@
+"""rotflow convert: label image on the CT grid <-> RTSTRUCT, on the real CT series."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+from click.testing import CliRunner
+from test_dicom_helpers import assert_valid_rtstruct
+
+from rotflow_cli.cli import main
+from rotflow_cli.errors import InputError, OutputError
+from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series
+from rotflow_cli.io.images import read_label_image
+from rotflow_cli.io.rtstruct import NewContour, NewROI, read_rtstruct, write_new_rtstruct
+from rotflow_cli.pipeline.convert import labels_to_rtstruct, rtstruct_to_mask_files, rtstruct_to_masks
+
+
+@pytest.fixture(scope="module")
+def paths(data_dir):
+    d = data_dir / "dicom"
+    return d / "ts_ct_seg.nii.gz", d / "ts_ct_series"
+
+
+@pytest.fixture(scope="module")
+def converted(paths, tmp_path_factory):
+    seg, ct = paths
+    out = tmp_path_factory.mktemp("convert") / "rs.dcm"
+    labels_to_rtstruct(seg, ct, out)
+    return out
+
+
+def test_mask_rtstruct_mask_round_trip(paths, converted):
+    seg, ct_dir = paths
+    assert_valid_rtstruct(converted)
+    masks, ct = rtstruct_to_masks(converted, ct_dir)
+    img = read_label_image(seg)
+    # The NIfTI is stored with y flipped: compare on the CT grid, through patient mm.
+    vol = align_to_ct(img.array, img.affine, ct)
+    assert not np.array_equal(vol, img.array)
+    labels = [int(v) for v in np.unique(vol) if v]
+    assert sorted(masks) == sorted(f"label_{v}" for v in labels)
+    dice = []
+    for lab in labels:
+        m, g = masks[f"label_{lab}"], vol == lab
+        dice.append(2 * (m & g).sum() / (m.sum() + g.sum()))
+    assert min(dice) >= 0.99, dice
+    # Same voxel centroid in patient mm for the first label, through either geometry.
+    lab = labels[0]
+    idx = np.argwhere(img.array == lab).mean(axis=0)
+    want = (img.affine @ np.r_[idx, 1])[:3]
+    k, r, c = np.argwhere(masks[f"label_{lab}"]).mean(axis=0)
+    got = ct.index_to_patient(np.array([[r, c]]), 0)[0] + k * 2.0 * ct.normal
+    np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_contour_points_on_voxel_edges(paths, converted):
+    ct = read_ct_series(paths[1])
+    rs = read_rtstruct(converted)
+    c = rs.rois[0].contours[0]
+    k = ct.slice_index(float(c.points[0] @ ct.normal), tol=0.01)
+    rc = ct.patient_to_index(c.points, k)
+    # Level-0.5 contours of a binary mask: every point has a half-integer or integer pixel
+    # coordinate, and at least one of the two is a half (on an edge between voxel centres).
+    frac = np.abs(rc * 2 - np.round(rc * 2))
+    assert frac.max() < 1e-4
+    assert np.all((np.abs(rc - np.round(rc)) > 0.25).any(axis=1))
+
+
+def test_rtstruct_references_the_ct(paths, converted):
+    ct = read_ct_series(paths[1])
+    rs = read_rtstruct(converted)
+    assert rs.frame_of_reference_uid == ct.frame_of_reference_uid
+    assert rs.study_uid == ct.study_uid
+    refs = {u for r in rs.rois for c in r.contours for u in c.referenced_sop_uids}
+    assert refs <= set(ct.sop_instance_uids) and refs
+
+
+def test_names_from_sidecar_and_option(paths, tmp_path):
+    seg, ct = paths
+    local = tmp_path / "seg.nii.gz"
+    shutil.copy(seg, local)
+    (tmp_path / "seg.labels.json").write_text(json.dumps({"1": "Spleen", "5": "Liver"}))
+    runner = CliRunner()
+    res = runner.invoke(main, ["convert", str(local), "--ct", str(ct), "-o", str(tmp_path / "a.dcm")])
+    assert res.exit_code == 0, res.output
+    names = {r.number: r.name for r in read_rtstruct(tmp_path / "a.dcm").rois}
+    assert names[1] == "Spleen" and names[5] == "Liver" and names[6] == "label_6"
+    res = runner.invoke(main, ["convert", str(local), "--ct", str(ct), "-o", str(tmp_path / "b.dcm"), "--names", "6=Stomach"])
+    assert res.exit_code == 0, res.output
+    names = {r.number: r.name for r in read_rtstruct(tmp_path / "b.dcm").rois}
+    assert names[6] == "Stomach" and names[1] == "label_1"
+    assert_valid_rtstruct(tmp_path / "b.dcm")
+
+
+def test_rtstruct_to_files_folder_and_label_map(paths, converted, tmp_path):
+    seg, ct_dir = paths
+    runner = CliRunner()
+    res = runner.invoke(main, ["convert", str(converted), "--ct", str(ct_dir), "-o", str(tmp_path / "masks")])
+    assert res.exit_code == 0, res.output
+    files = sorted((tmp_path / "masks").glob("*.nii.gz"))
+    assert len(files) == 31
+    res = runner.invoke(main, ["convert", str(converted), "--ct", str(ct_dir), "-o", str(tmp_path / "lab.nii.gz")])
+    assert res.exit_code == 0, res.output
+    out = sitk.ReadImage(str(tmp_path / "lab.nii.gz"))
+    names = json.loads((tmp_path / "lab.labels.json").read_text())
+    ref = sitk.ReadImage(str(seg))
+    # Same voxels in patient space: resample the reference onto the output grid (nearest).
+    ref_on_out = sitk.GetArrayFromImage(sitk.Resample(ref, out, sitk.Transform(), sitk.sitkNearestNeighbor))
+    got = sitk.GetArrayFromImage(out)
+    relabel = np.zeros(256, np.uint8)
+    for k, v in names.items():
+        relabel[int(v.split("_")[1])] = int(k)
+    assert np.array_equal(relabel[ref_on_out], got)
+    # Refusals: existing output without --force; the input as output.
+    res = runner.invoke(main, ["convert", str(converted), "--ct", str(ct_dir), "-o", str(tmp_path / "lab.nii.gz")])
+    assert res.exit_code == 4 and "--force" in res.output
+    with pytest.raises(OutputError, match="same file"):
+        labels_to_rtstruct(seg, ct_dir, seg, force=True)
+
+
+def test_overlapping_rois_need_a_folder(paths, tmp_path):
+    ct = read_ct_series(paths[1])
+    sq = lambda a, b: np.array([[a, a], [a, b], [b, b], [b, a]], float)  # noqa: E731
+    rois = [
+        NewROI(1, "A", [NewContour(ct.index_to_patient(sq(100.5, 200.5), 3), 3)]),
+        NewROI(2, "B", [NewContour(ct.index_to_patient(sq(150.5, 250.5), 3), 3)]),
+    ]
+    rs = write_new_rtstruct(tmp_path / "ov.dcm", ct, rois)
+    assert_valid_rtstruct(rs)
+    with pytest.raises(InputError, match="overlap.*folder"):
+        rtstruct_to_mask_files(rs, paths[1], tmp_path / "ov.nii.gz")
+    res = rtstruct_to_mask_files(rs, paths[1], tmp_path / "ovdir")
+    assert len(res.files) == 2
+    a = sitk.GetArrayFromImage(sitk.ReadImage(str(res.files[0])))
+    assert a.sum() == 100 * 100 and a[3].sum() == 100 * 100
+
+
+def test_other_frame_of_reference_refused(data_dir, paths):
+    with pytest.raises(InputError, match="Frame of Reference"):
+        rtstruct_to_masks(data_dir / "dicom" / "rtstruct" / "slicerrt_prostate_phantom_RS.dcm", paths[1])
+
+
+def test_label_image_not_on_ct_grid(paths, tmp_path):
+    seg, ct = paths
+    img = sitk.ReadImage(str(seg))
+    img.SetOrigin(tuple(np.array(img.GetOrigin()) + [0.3, 0, 0]))
+    sitk.WriteImage(img, str(tmp_path / "shifted.nii.gz"))
+    with pytest.raises(InputError, match="not those of the CT grid"):
+        labels_to_rtstruct(tmp_path / "shifted.nii.gz", ct, tmp_path / "x.dcm")
+    assert not (tmp_path / "x.dcm").exists()
