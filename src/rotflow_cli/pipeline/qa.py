@@ -38,6 +38,7 @@ __all__ = [
     "StructureCheck",
     "CheckResult",
     "check_structure",
+    "polygon_problems",
     "check_files",
     "json_number",
 ]
@@ -607,6 +608,30 @@ def _runs(idx: Sequence[int]) -> str:
         out.append(f"{idx[i]}" if i == j else f"{idx[i]}-{idx[j]}")
         i = j + 1
     return ", ".join(out)
+
+
+def polygon_problems(polygons: Sequence[np.ndarray]) -> list[str]:
+    """Why each invalid polygon is invalid (shapely), for closed ``(K, 2)`` point arrays.
+
+    Each array is one closed contour (outer boundary) as drawn; a self-intersecting
+    contour, or one with fewer than three distinct points, is a problem.
+
+    Examples
+    --------
+    >>> bowtie = np.array([[0, 0], [2, 2], [2, 0], [0, 2]], float)
+    >>> polygon_problems([bowtie])
+    ['Self-intersection[1 1]']
+    """
+    out = []
+    for pts in polygons:
+        pts = np.asarray(pts, float)
+        if len(np.unique(pts, axis=0)) < 3:
+            out.append(f"fewer than 3 distinct points ({len(pts)} given)")
+            continue
+        poly = shapely.Polygon(pts)
+        if not poly.is_valid:
+            out.append(shapely.is_valid_reason(poly))
+    return out
 
 
 def check_structure(

@@ -1,0 +1,279 @@
+"""``rotflow qa compare`` on real structures with known perturbations, through the CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+from click.testing import CliRunner
+from scipy import ndimage
+from scipy.spatial.distance import cdist
+
+from rotflow_cli.cli import main
+from rotflow_cli.errors import ExitCode
+
+TS = "volumes/ts_ct_total_3mm.nii.gz"
+# label 2: a kidney-sized organ; label 21: a compact organ; 33 and 110: small structures
+SHIFTED, ERODED, SAME, GONE, SMALL_A, SMALL_B = 2, 21, 1, 22, 33, 110
+
+
+def _write_like(array: np.ndarray, like: sitk.Image, path, spacing=None, origin=None) -> None:
+    img = sitk.GetImageFromArray(np.ascontiguousarray(array))
+    img.CopyInformation(like)
+    if spacing is not None:
+        img.SetSpacing(spacing)
+    if origin is not None:
+        img.SetOrigin(origin)
+    sitk.WriteImage(img, str(path))
+
+
+@pytest.fixture(scope="module")
+def pair(data_dir, tmp_path_factory):
+    """Reference (a few real labels) and a test copy: one shifted, one eroded, one removed."""
+    tmp = tmp_path_factory.mktemp("qa_compare")
+    src = sitk.ReadImage(str(data_dir / TS))
+    full = sitk.GetArrayFromImage(src)
+    keep = [SAME, SHIFTED, ERODED, GONE, SMALL_A, SMALL_B]
+    ref = np.where(np.isin(full, keep), full, 0).astype(np.uint8)
+    test = ref.copy()
+    m = ref == SHIFTED
+    test[m] = 0
+    test[np.roll(m, 2, axis=2)] = SHIFTED  # 2 columns = 6 mm
+    m = ref == ERODED
+    test[m & ~ndimage.binary_erosion(m)] = 0  # one voxel (3 mm) off the surface
+    test[ref == GONE] = 0
+    for lab in (SMALL_A, SMALL_B):  # one voxel along each voxel axis (x, y, z)
+        m = ref == lab
+        test[m] = 0
+        test[np.roll(m, (1, 1, 1), axis=(0, 1, 2)) & (test == 0)] = lab
+    r, t = tmp / "ref.nii.gz", tmp / "test.nii.gz"
+    _write_like(ref, src, r)
+    _write_like(test, src, t)
+    (tmp / "ref.labels.json").write_text(json.dumps({str(SHIFTED): "Kidney", str(ERODED): "Organ21"}))
+    return dict(dir=tmp, ref=r, test=t, ref_array=ref, test_array=test, image=src)
+
+
+def _run(args):
+    return CliRunner().invoke(main, args, catch_exceptions=False)
+
+
+@pytest.fixture(scope="module")
+def result(pair):
+    out = pair["dir"] / "m.json"
+    res = _run(["qa", "compare", str(pair["ref"]), str(pair["test"]), "--json", str(out),
+                "--csv", str(pair["dir"] / "m.csv"), "--force"])
+    assert res.exit_code == 0, res.output
+    text = out.read_text()
+    data = json.loads(text, parse_constant=lambda c: pytest.fail(f"invalid JSON constant {c}"))
+    return {s["label"]: s for s in data["structures"]}, data, res.output
+
+
+def test_json_layout_and_names(result):
+    by_label, data, output = result
+    assert data["tolerance_mm"] == 2.0
+    assert set(by_label) == {SAME, SHIFTED, ERODED, GONE, SMALL_A, SMALL_B}
+    assert by_label[SHIFTED]["name"] == "Kidney" and by_label[SAME]["name"] == f"label {SAME}"
+    for s in by_label.values():
+        for key in ("dice", "hd95_mm", "msd_mm", "surface_dice", "apl_mm", "volume_ref_ml",
+                    "volume_test_ml", "slices"):
+            assert key in s
+        for sl in s["slices"]:
+            assert {"index", "dice", "hd_mm"} <= set(sl)
+    assert "Kidney" in output
+
+
+def test_identical_structure(result):
+    s = result[0][SAME]
+    assert s["dice"] == 1.0 and s["hd95_mm"] == 0.0 and s["msd_mm"] == 0.0
+    assert s["surface_dice"] == 1.0 and s["apl_mm"] == 0.0
+    assert s["volume_ref_ml"] == s["volume_test_ml"] > 0
+    assert all(sl["dice"] == 1.0 and sl["hd_mm"] == 0.0 for sl in s["slices"])
+
+
+def test_shifted_structure(result):
+    s = result[0][SHIFTED]
+    # every surface voxel is within the 6 mm shift of the other surface, most of them at it
+    assert 3.0 <= s["hd95_mm"] <= 6.0 + 1e-9
+    assert 0.0 < s["msd_mm"] < 6.0
+    assert 0.5 < s["dice"] < 0.95
+    assert s["volume_ref_ml"] == pytest.approx(s["volume_test_ml"])
+    assert 0 < s["surface_dice"] < 1 and s["apl_mm"] > 0
+    assert max(sl["hd_mm"] for sl in s["slices"]) <= 6.0 + 1e-9
+
+
+def test_eroded_structure(result, pair):
+    s = result[0][ERODED]
+    # The eroded surface is one voxel (3 mm) inside: no surface voxel within 2 mm ...
+    assert s["surface_dice"] == 0.0
+    assert s["msd_mm"] >= 3.0 - 1e-9 and s["hd95_mm"] >= 3.0 - 1e-9
+    assert s["volume_test_ml"] < s["volume_ref_ml"]
+    vox = 27.0 / 1000.0
+    assert s["volume_ref_ml"] == pytest.approx(np.sum(pair["ref_array"] == ERODED) * vox)
+    # ... so the whole reference contour has to be drawn again: APL = its full length.
+    from rotflow_cli.geometry.metrics import added_path_length
+
+    m = pair["ref_array"] == ERODED
+    assert s["apl_mm"] == pytest.approx(added_path_length(m, np.zeros_like(m), (3, 3, 3), 2.0), abs=1e-3)
+    # at a 3 mm tolerance most of it is within
+    res = _run(["qa", "compare", str(pair["ref"]), str(pair["test"]), "--tolerance", "3",
+                "--labels", str(ERODED), "--json", str(pair["dir"] / "t3.json"), "--force"])
+    assert res.exit_code == 0
+    s3 = json.loads((pair["dir"] / "t3.json").read_text())["structures"][0]
+    assert s3["surface_dice"] > 0.5 and s3["apl_mm"] < s["apl_mm"]
+
+
+def test_structure_missing_from_test_is_null_not_nan(result):
+    s = result[0][GONE]
+    assert s["dice"] == 0.0 and s["surface_dice"] == 0.0
+    assert s["hd95_mm"] is None and s["msd_mm"] is None
+    assert s["volume_test_ml"] == 0.0
+    assert all(sl["hd_mm"] is None and sl["dice"] == 0.0 for sl in s["slices"])
+
+
+def test_csv(pair, result):
+    rows = list(csv.DictReader((pair["dir"] / "m.csv").open()))
+    assert len(rows) == 6
+    gone = next(r for r in rows if int(r["label"]) == GONE)
+    assert gone["hd95_mm"] == "" and float(gone["dice"]) == 0.0
+    assert float(next(r for r in rows if int(r["label"]) == SAME)["dice"]) == 1.0
+
+
+def _bf_surface(mask):
+    """Surface voxels by explicit neighbour shifts (outside the array = outside)."""
+    p = np.pad(mask, 1)
+    core = p[1:-1, 1:-1, 1:-1]
+    out = np.zeros_like(mask)
+    for ax in range(3):
+        for step in (-1, 1):
+            out |= core & ~np.roll(p, step, axis=ax)[1:-1, 1:-1, 1:-1]
+    return np.argwhere(out)
+
+
+def test_anisotropic_spacing_against_brute_force(pair, tmp_path):
+    """Different spacing on all three axes: JSON numbers equal cdist on surface points."""
+    spacing_xyz = (0.7, 1.9, 2.6)  # image x, y, z  -> array axes 2, 1, 0
+    ref, test = tmp_path / "r.nii.gz", tmp_path / "t.nii.gz"
+    _write_like(pair["ref_array"], pair["image"], ref, spacing=spacing_xyz)
+    _write_like(pair["test_array"], pair["image"], test, spacing=spacing_xyz)
+    out = tmp_path / "a.json"
+    res = _run(["qa", "compare", str(ref), str(test), "--labels", f"{SMALL_A},{SMALL_B}",
+                "--tolerance", "1.5", "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    got = {s["label"]: s for s in json.loads(out.read_text())["structures"]}
+    sp = np.array(spacing_xyz[::-1])
+    for lab in (SMALL_A, SMALL_B):
+        a, b = pair["ref_array"] == lab, pair["test_array"] == lab
+        pa, pb = _bf_surface(a) * sp, _bf_surface(b) * sp
+        d = cdist(pa, pb)
+        dab, dba = d.min(axis=1), d.min(axis=0)
+        both = np.concatenate([dab, dba])
+        s = got[lab]
+        assert s["dice"] == pytest.approx(2 * np.sum(a & b) / (a.sum() + b.sum()), abs=1e-6)
+        assert s["hd95_mm"] == pytest.approx(max(np.percentile(dab, 95), np.percentile(dba, 95)), rel=1e-6)
+        assert s["hd_mm"] == pytest.approx(both.max(), rel=1e-6)
+        assert s["msd_mm"] == pytest.approx(both.mean(), rel=1e-6)
+        assert s["surface_dice"] == pytest.approx(np.mean(both <= 1.5 + 1e-9), abs=1e-6)
+        assert s["volume_ref_ml"] == pytest.approx(a.sum() * np.prod(sp) / 1000, abs=1e-6)
+        # per-slice HD: 2-D surfaces of each z slice, in-plane spacing only
+        for sl in s["slices"]:
+            k = sl["index"]
+            ak, bk = a[k], b[k]
+            if not ak.any() or not bk.any():
+                assert sl["hd_mm"] is None
+                continue
+            # 2-D surface of the slice: pixels with a 4-neighbour outside
+            qa_ = np.argwhere(ak & ~ndimage.binary_erosion(ak, border_value=0)) * sp[1:]
+            qb_ = np.argwhere(bk & ~ndimage.binary_erosion(bk, border_value=0)) * sp[1:]
+            dd = cdist(qa_, qb_)
+            assert sl["hd_mm"] == pytest.approx(max(dd.min(1).max(), dd.min(0).max()), rel=1e-6)
+
+
+def test_grids_that_differ_are_an_error_naming_both(pair, tmp_path):
+    img = pair["image"]
+    d = np.array(img.GetDirection()).reshape(3, 3)
+    origin = np.array(img.GetOrigin()) + d[:, 0] * img.GetSpacing()[0]  # one voxel along x
+    moved = tmp_path / "moved.nii.gz"
+    _write_like(pair["ref_array"], img, moved, origin=tuple(origin))
+    res = CliRunner().invoke(main, ["qa", "compare", str(pair["ref"]), str(moved)])
+    assert res.exit_code == ExitCode.BAD_INPUT
+    assert str(pair["ref"]) in res.output and str(moved) in res.output and "--resample" in res.output
+    # --resample: nearest neighbour in patient space = the array shifted one voxel along x
+    out = tmp_path / "r.json"
+    res = _run(["qa", "compare", str(pair["ref"]), str(moved), "--resample", "--labels",
+                str(SHIFTED), "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    got = json.loads(out.read_text())["structures"][0]
+    m = pair["ref_array"] == SHIFTED
+    from rotflow_cli.geometry.metrics import dice
+
+    assert got["dice"] == pytest.approx(dice(m, np.roll(m, 1, axis=2)), abs=1e-6)
+    assert got["hd95_mm"] == pytest.approx(3.0)
+
+
+def test_report_png_and_html(pair, tmp_path):
+    png, page = tmp_path / "r.png", tmp_path / "r.html"
+    for out in (png, page):
+        res = _run(["qa", "compare", str(pair["ref"]), str(pair["test"]), "--report", str(out)])
+        assert res.exit_code == 0, res.output
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    text = page.read_text()
+    assert "data:image/png;base64," in text and "<table" in text and "Kidney" in text
+    assert "src=\"http" not in text  # self-contained
+    assert not list(tmp_path.glob(".*tmp*"))  # no temporary left behind
+
+
+def test_report_on_ct(data_dir, tmp_path):
+    """Label images on the CT grid (stored y-flipped), CT series drawn under the contours."""
+    seg = data_dir / "dicom" / "ts_ct_seg.nii.gz"
+    img = sitk.ReadImage(str(seg))
+    a = sitk.GetArrayFromImage(img)
+    lab = int(np.bincount(a.ravel())[1:].argmax()) + 1
+    t = np.where(a == lab, 0, a).astype(a.dtype)
+    t[ndimage.binary_erosion(a == lab, iterations=2)] = lab
+    test = tmp_path / "t.nii.gz"
+    _write_like(t, img, test)
+    out = tmp_path / "ct.png"
+    res = _run(["qa", "compare", str(seg), str(test), "--labels", str(lab), "--ct",
+                str(data_dir / "dicom" / "ts_ct_series"), "--report", str(out)])
+    assert res.exit_code == 0, res.output
+    assert out.stat().st_size > 20_000
+
+
+def test_ct_resampled_onto_the_label_grid_lines_up(data_dir):
+    """The flipped NIfTI and the CT series agree in patient space: bones are bright."""
+    from rotflow_cli.io.grid import read_ct_on_grid
+
+    seg = sitk.ReadImage(str(data_dir / "dicom" / "ts_ct_seg.nii.gz"))
+    ct = read_ct_on_grid(data_dir / "dicom" / "ts_ct_series", seg)
+    a = sitk.GetArrayFromImage(seg)
+    assert ct.shape == a.shape
+    inside = ct[a > 0]
+    assert np.median(inside) > np.median(ct[a == 0]) + 50  # organs vs air and fat around
+
+
+def test_bad_outputs_and_inputs(pair, tmp_path):
+    runner = CliRunner()
+    res = runner.invoke(main, ["qa", "compare", str(pair["ref"]), str(pair["test"]), "--report",
+                               str(tmp_path / "r.pdf")])
+    assert res.exit_code == ExitCode.OUTPUT and "r.pdf" in res.output
+    existing = tmp_path / "x.json"
+    existing.write_text("{}")
+    res = runner.invoke(main, ["qa", "compare", str(pair["ref"]), str(pair["test"]), "--json", str(existing)])
+    assert res.exit_code == ExitCode.OUTPUT and existing.read_text() == "{}"
+    res = runner.invoke(main, ["qa", "compare", str(pair["ref"]), str(tmp_path / "nope.nii.gz")])
+    assert res.exit_code == ExitCode.BAD_INPUT and "nope.nii.gz" in res.output
+    res = runner.invoke(main, ["qa", "compare", str(pair["ref"]), str(pair["test"]), "--labels", "99"])
+    assert res.exit_code == ExitCode.BAD_INPUT and "99" in res.output
+    res = runner.invoke(main, ["qa", "compare", str(pair["ref"]), str(pair["test"]), "--tolerance", "-1"])
+    assert res.exit_code == ExitCode.BAD_INPUT
+
+
+def test_rtstruct_and_image_mixed_is_an_error(data_dir, pair):
+    rs = data_dir / "dicom" / "rtstruct" / "slicerrt_prostate_phantom_RS.dcm"
+    res = CliRunner().invoke(main, ["qa", "compare", str(rs), str(pair["test"])])
+    assert res.exit_code == ExitCode.BAD_INPUT
+    res = CliRunner().invoke(main, ["qa", "compare", str(rs), str(rs)])
+    assert res.exit_code == ExitCode.BAD_INPUT and "--ct" in res.output
