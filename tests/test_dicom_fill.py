@@ -1,0 +1,125 @@
+"""rotflow fill on RTSTRUCTs: real data, dropped planes scored against the full contours."""
+
+from __future__ import annotations
+
+import numpy as np
+import pydicom
+import pytest
+from click.testing import CliRunner
+from test_dicom_helpers import assert_valid_rtstruct, dropped_plane_dice, sparsify
+
+from rotflow_cli.cli import main
+from rotflow_cli.errors import InputError, OutputError
+from rotflow_cli.io.dicom_ct import read_ct_series
+from rotflow_cli.io.rtstruct import GENERATED_CONTOUR_BASE, read_rtstruct
+from rotflow_cli.pipeline.convert import labels_to_rtstruct
+from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
+
+
+@pytest.fixture(scope="module")
+def ts(data_dir, tmp_path_factory):
+    """TotalSegmentator labels -> full RTSTRUCT -> every 3rd plane -> rotflow fill --ct (CLI)."""
+    d = data_dir / "dicom"
+    tmp = tmp_path_factory.mktemp("fill_ts")
+    full, sparse, filled = tmp / "full.dcm", tmp / "sparse.dcm", tmp / "filled.dcm"
+    labels_to_rtstruct(d / "ts_ct_seg.nii.gz", d / "ts_ct_series", full)
+    kept = sparsify(full, sparse)
+    res = CliRunner().invoke(main, ["fill", str(sparse), "--ct", str(d / "ts_ct_series"), "-o", str(filled)])
+    assert res.exit_code == 0, res.output
+    assert "filled" in res.output
+    return {"full": full, "sparse": sparse, "filled": filled, "kept": kept, "ct": d / "ts_ct_series"}
+
+
+@pytest.fixture(scope="module")
+def slicer(data_dir, tmp_path_factory):
+    """The real SlicerRT RTSTRUCT (no CT) -> every 3rd plane -> fill without --ct."""
+    src = data_dir / "dicom" / "rtstruct" / "slicerrt_prostate_phantom_RS.dcm"
+    tmp = tmp_path_factory.mktemp("fill_slicer")
+    sparse, filled = tmp / "sparse.dcm", tmp / "filled.dcm"
+    kept = sparsify(src, sparse)
+    result = fill_rtstruct_file(sparse, filled)
+    return {"full": src, "sparse": sparse, "filled": filled, "kept": kept, "result": result}
+
+
+def test_fill_with_ct_accuracy(ts):
+    score = dropped_plane_dice(ts["full"], ts["filled"], ts["kept"])
+    assert len(score["per_plane"]) > 250
+    # Area-weighted over all 31 structures and dropped planes (measured 0.963).
+    assert score["pooled"] >= 0.90, score["pooled"]
+    # Mean of the per-structure Dice (measured 0.842; shape-based 0.845, the image
+    # pipeline 0.843): small ribs on a segmentation resampled from thicker planes.
+    assert np.mean(list(score["per_roi"].values())) >= 0.82
+    big = [v for k, v in score["per_roi"].items() if k in ("label_1", "label_5", "label_6")]
+    assert min(big) >= 0.95
+
+
+def test_fill_with_ct_output_structure(ts):
+    assert_valid_rtstruct(ts["filled"])
+    ct = read_ct_series(ts["ct"])
+    src, out = pydicom.dcmread(ts["sparse"]), pydicom.dcmread(ts["filled"])
+    assert out.SOPInstanceUID != src.SOPInstanceUID and out.SeriesInstanceUID != src.SeriesInstanceUID
+    assert out.StudyInstanceUID == src.StudyInstanceUID
+    assert out.FrameOfReferenceUID == ct.frame_of_reference_uid
+    a, b = read_rtstruct(ts["sparse"]), read_rtstruct(ts["filled"])
+    assert [(r.number, r.name, r.color, r.interpreted_type) for r in a.rois] == [
+        (r.number, r.name, r.color, r.interpreted_type) for r in b.rois
+    ]
+    for ra, rb, ia, ib in zip(a.rois, b.rois, src.ROIContourSequence, out.ROIContourSequence):
+        n = len(ra.contours)
+        # Drawn contours copied unchanged, element for element.
+        assert list(ib.ContourSequence)[:n] == list(ia.ContourSequence)
+        new = rb.contours[n:]
+        assert new, ra.name
+        for c in new:
+            assert c.number >= GENERATED_CONTOUR_BASE
+            (uid,) = c.referenced_sop_uids
+            k = ct.sop_instance_uids.index(uid)
+            np.testing.assert_allclose(c.points @ ct.normal, ct.positions[k], atol=1e-5)
+    obs = {int(o.ReferencedROINumber): o for o in out.RTROIObservationsSequence}
+    assert "interpolated" in obs[1].ROIObservationDescription
+    ssr = {int(s.ROINumber): s for s in out.StructureSetROISequence}
+    assert ssr[1].ROIGenerationAlgorithm == "SEMIAUTOMATIC"
+
+
+def test_fill_without_ct_real_rtstruct(slicer):
+    score = dropped_plane_dice(slicer["full"], slicer["filled"], slicer["kept"])
+    assert len(score["per_plane"]) > 100
+    assert np.mean(list(score["per_roi"].values())) >= 0.90  # measured 0.959
+    assert np.mean(score["per_plane"]) >= 0.90  # measured 0.963
+    assert "2.5 mm" in slicer["result"].summary()
+
+
+def test_fill_without_ct_output_is_valid(slicer):
+    # The input lacks Type 1/2 attributes (dciodvfy errors); the output must not.
+    assert_valid_rtstruct(slicer["filled"])
+    a, b = read_rtstruct(slicer["sparse"]), read_rtstruct(slicer["filled"])
+    assert [r.name for r in a.rois] == [r.name for r in b.rois]
+    for ra, rb in zip(a.rois, b.rois):
+        assert len(rb.contours) >= len(ra.contours)
+        for c in rb.contours[len(ra.contours):]:
+            assert c.referenced_sop_uids == ()
+            assert np.ptp(c.points[:, 2]) == 0
+    obs_a = [(o.ObservationNumber, o.ReferencedROINumber, o.RTROIInterpretedType) for o in pydicom.dcmread(slicer["sparse"]).RTROIObservationsSequence]
+    obs_b = [(o.ObservationNumber, o.ReferencedROINumber, o.RTROIInterpretedType) for o in pydicom.dcmread(slicer["filled"]).RTROIObservationsSequence]
+    assert obs_a == obs_b
+
+
+def test_fill_single_roi_and_refusals(slicer, data_dir, tmp_path):
+    out = tmp_path / "bladder.dcm"
+    res = fill_rtstruct_file(slicer["sparse"], out, rois=["Bladder"])
+    assert [r.name for r in res.rois] == ["Bladder"]
+    b = {r.name: r for r in read_rtstruct(out).rois}
+    a = {r.name: r for r in read_rtstruct(slicer["sparse"]).rois}
+    assert len(b["Bladder"].contours) > len(a["Bladder"].contours)
+    assert len(b["Rectum"].contours) == len(a["Rectum"].contours)
+    assert_valid_rtstruct(out)
+    with pytest.raises(InputError, match="no ROI named"):
+        fill_rtstruct_file(slicer["sparse"], tmp_path / "x.dcm", rois=["Liver"])
+    with pytest.raises(OutputError, match="same file"):
+        fill_rtstruct_file(slicer["sparse"], slicer["sparse"], force=True)
+    with pytest.raises(InputError, match="Frame of Reference"):
+        fill_rtstruct_file(slicer["sparse"], tmp_path / "y.dcm", ct_dir=data_dir / "dicom" / "ts_ct_series")
+    ct_file = sorted((data_dir / "dicom" / "ts_ct_series").iterdir())[0]
+    res = CliRunner().invoke(main, ["fill", str(ct_file), "-o", str(tmp_path / "z.dcm")])
+    assert res.exit_code == 3 and "not an RTSTRUCT" in res.output
+    assert not (tmp_path / "x.dcm").exists() and not (tmp_path / "y.dcm").exists()
