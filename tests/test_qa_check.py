@@ -1,0 +1,162 @@
+"""``rotflow qa check``: mis-drawn slices and other drawing errors on real structures."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+from click.testing import CliRunner
+
+from rotflow_cli.cli import main
+from rotflow_cli.errors import ExitCode
+from rotflow_cli.pipeline import qa
+
+PHANTOM = "volumes/slicerrt_prostate_phantom__{}.nii.gz"  # 1 x 1 x 2.5 mm
+BLADDER, RECTUM = 1, 2
+
+
+def _write(array, like, path):
+    img = sitk.GetImageFromArray(np.ascontiguousarray(array.astype(np.uint8)))
+    img.CopyInformation(like)
+    sitk.WriteImage(img, str(path))
+
+
+@pytest.fixture(scope="module")
+def phantom(data_dir, tmp_path_factory):
+    """Bladder and rectum of a real planning-system contour set, in one label image."""
+    tmp = tmp_path_factory.mktemp("qa_check")
+    img = sitk.ReadImage(str(data_dir / PHANTOM.format("Bladder")))
+    bladder = sitk.GetArrayFromImage(img) > 0
+    rectum = sitk.GetArrayFromImage(sitk.ReadImage(str(data_dir / PHANTOM.format("Rectum")))) > 0
+    labels = np.zeros(bladder.shape, np.uint8)
+    labels[rectum] = RECTUM
+    labels[bladder & ~rectum] = BLADDER
+    clean = tmp / "clean.nii.gz"
+    _write(labels, img, clean)
+    (tmp / "clean.labels.json").write_text(json.dumps({"1": "Bladder", "2": "Rectum"}))
+    zs = np.flatnonzero(bladder.any(axis=(1, 2)))
+    k = int(zs[len(zs) // 2])
+    assert img.GetSpacing()[0] == pytest.approx(1.0)
+    shifted = labels.copy()
+    sl = shifted[k]
+    moved = np.roll(sl == BLADDER, 10, axis=1)  # 10 columns = 10 mm along x
+    sl[sl == BLADDER] = 0
+    sl[moved & (sl == 0)] = BLADDER
+    bad = tmp / "misdrawn.nii.gz"
+    _write(shifted, img, bad)
+    (tmp / "misdrawn.labels.json").write_text(json.dumps({"1": "Bladder", "2": "Rectum"}))
+    return dict(dir=tmp, clean=clean, bad=bad, slice=k, labels=labels, image=img)
+
+
+def _check(path, *extra):
+    return CliRunner().invoke(main, ["qa", "check", str(path), *extra], catch_exceptions=False)
+
+
+def test_clean_real_structures_pass(phantom):
+    out = phantom["dir"] / "clean.json"
+    res = _check(phantom["clean"], "--json", str(out), "--fail-on", "warning")
+    assert res.exit_code == 0, res.output
+    data = json.loads(out.read_text())
+    assert data["errors"] == 0 and data["warnings"] == 0
+    names = {s["label"]: s["name"] for s in data["structures"]}
+    assert names == {BLADDER: "Bladder", RECTUM: "Rectum"}
+    # every inner drawn slice was predicted from its neighbours
+    bladder = next(s for s in data["structures"] if s["label"] == BLADDER)
+    assert len(bladder["consistency"]) == bladder["drawn_slices"] - 2
+    assert max(c["msd_mm"] for c in bladder["consistency"]) < 3.0
+
+
+def test_misdrawn_slice_is_flagged_and_gates(phantom):
+    out = phantom["dir"] / "bad.json"
+    res = _check(phantom["bad"], "--json", str(out))
+    assert res.exit_code == ExitCode.FINDINGS, res.output
+    data = json.loads(out.read_text())
+    by_label = {s["label"]: s for s in data["structures"]}
+    errors = [f for f in by_label[BLADDER]["findings"] if f["severity"] == "error"]
+    assert [(f["kind"], f["slices"]) for f in errors] == [("inconsistent_slice", [phantom["slice"]])]
+    assert errors[0]["value"] > 5.0  # mean surface distance to the prediction, mm
+    assert by_label[RECTUM]["findings"] == []
+    assert f"slice {phantom['slice']}" in res.output and "Bladder" in res.output
+    # the slices beside the mis-drawn one are not blamed for it
+    flagged = {f["slices"][0] for f in errors}
+    assert phantom["slice"] - 1 not in flagged and phantom["slice"] + 1 not in flagged
+
+
+def test_fail_on_levels(phantom, tmp_path):
+    labels = phantom["labels"].copy()
+    zs = np.flatnonzero((labels == RECTUM).any(axis=(1, 2)))
+    gap = int(zs[len(zs) // 2])
+    labels[gap][labels[gap] == RECTUM] = 0  # a skipped slice: a warning
+    path = tmp_path / "gap.nii.gz"
+    _write(labels, phantom["image"], path)
+    res = _check(path)
+    assert res.exit_code == 0, res.output
+    assert "warning" in res.output and "empty slice" in res.output and str(gap) in res.output
+    res = _check(path, "--fail-on", "warning")
+    assert res.exit_code == ExitCode.FINDINGS
+
+
+def _blob_volume():
+    """A smooth tube drifting slowly: nothing wrong with it."""
+    z, y, x = np.mgrid[0:24, 0:48, 0:48]
+    cy = 20 + 0.3 * z
+    cx = 22 + 0.2 * z
+    return ((y - cy) ** 2 / 64 + (x - cx) ** 2 / 49) <= 1.0
+
+
+def test_check_structure_unit_cases():
+    s = qa.Structure(1, "tube")
+    sp = (2.0, 1.0, 1.5)
+    m = _blob_volume()
+    assert qa.check_structure(s, m, sp).findings == []
+
+    frag = m.copy()
+    frag[10, 2:4, 40:42] = True  # 4 px = 6 mm² beside the tube
+    kinds = {f.kind for f in qa.check_structure(s, frag, sp).findings}
+    assert qa.FindingKind.TINY_FRAGMENT in kinds
+
+    jump = m.copy()
+    from scipy import ndimage
+
+    jump[12] = ndimage.binary_dilation(m[12], iterations=6)
+    found = qa.check_structure(s, jump, sp).findings
+    assert any(f.kind is qa.FindingKind.AREA_JUMP and f.slices == [11, 12] for f in found)
+
+    moved = m.copy()
+    moved[12] = np.roll(m[12], 12, axis=0)  # 12 rows = 12 mm
+    found = qa.check_structure(s, moved, sp).findings
+    assert any(f.kind is qa.FindingKind.CENTROID_JUMP for f in found)
+    assert [f.slices for f in found if f.kind is qa.FindingKind.INCONSISTENT_SLICE] == [[12]]
+
+    assert qa.check_structure(s, np.zeros_like(m), sp).findings == []
+
+
+def test_uneven_slice_positions_set_t():
+    """A tube drawn on unevenly spaced slices is consistent when t follows the positions."""
+    z = np.array([0, 1, 2, 4, 5, 8, 9, 10, 13], float) * 2.0
+    y, x = np.mgrid[0:40, 0:40]
+    m = np.stack([((y - 8 - 0.8 * zz) ** 2 + (x - 20) ** 2) <= 25 for zz in z])
+    s = qa.Structure(1, "tube")
+    res = qa.check_structure(s, m, (2.0, 1.0, 1.0), positions=z)
+    assert not [f for f in res.findings if f.kind is qa.FindingKind.INCONSISTENT_SLICE]
+    assert max(sc.msd_mm for sc in res.scores) < 1.0
+
+
+def test_polygon_problems():
+    bowtie = np.array([[0, 0], [2, 2], [2, 0], [0, 2]], float)
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    assert qa.polygon_problems([square]) == []
+    (why,) = qa.polygon_problems([bowtie])
+    assert "Self-intersection" in why
+    assert "fewer than 3" in qa.polygon_problems([square[:2]])[0]
+
+
+def test_check_errors(phantom, tmp_path):
+    res = CliRunner().invoke(main, ["qa", "check", str(tmp_path / "none.nii.gz")])
+    assert res.exit_code == ExitCode.BAD_INPUT and "none.nii.gz" in res.output
+    res = CliRunner().invoke(main, ["qa", "check", str(phantom["clean"]), "--ct", str(tmp_path)])
+    assert res.exit_code == ExitCode.BAD_INPUT and "--ct" in res.output
+    res = CliRunner().invoke(main, ["qa", "check", str(phantom["clean"]), "--fail-on", "info"])
+    assert res.exit_code == ExitCode.USAGE
