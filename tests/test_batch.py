@@ -383,3 +383,27 @@ def test_progress_bar_on_a_terminal(cases_dir, tmp_path):
     assert proc.returncode == 0, text
     assert "3/3 [" in text and "case/s" in text  # tqdm's bar
     assert "rotflow: [" not in text  # not the plain lines
+
+
+def _crash_or_fill(case, options, *, force=False):
+    """A worker that dies (like a segfault or the OOM killer) on inputs named crash*."""
+    if case.input.name.startswith("crash"):
+        os._exit(70)
+    return run_case(case, options, force=force)
+
+
+def test_worker_that_dies_fails_only_its_case(cases_dir, tmp_path, monkeypatch):
+    import rotflow_cli.pipeline.batch as batch
+
+    _sparse_volume(cases_dir / "crash.nii.gz")
+    for k in range(3):
+        _sparse_volume(cases_dir / f"more_{k}.nii.gz", shift=k)
+    monkeypatch.setattr(batch, "run_case", _crash_or_fill)
+    out = tmp_path / "out"
+    res = _batch(cases_dir, "-o", out, "--jobs", "2")
+    assert res.exit_code == ExitCode.PARTIAL, res.output
+    st = _summary(out)
+    assert st["crash.nii.gz"]["status"] == "failed"
+    assert "worker process died" in st["crash.nii.gz"]["error"]
+    assert {v["status"] for k, v in st.items() if k != "crash.nii.gz"} == {"done"}
+    assert len(st) == 7

@@ -35,6 +35,7 @@ import signal
 import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -73,8 +74,6 @@ SUMMARY_FIELDS = (
 )
 #: input extension -> output extension for formats that are read but not written
 _OUTPUT_SUFFIX = {".mhd": ".mha", ".nhdr": ".nrrd"}
-#: how often a case may be put on a fresh worker pool after a worker process died
-_POOL_RETRIES = 2
 _POLL = 0.1
 #: how long to try to reach a Dask scheduler before giving up
 CONNECT_TIMEOUT = "20s"
@@ -494,8 +493,19 @@ class _LocalExecutor:
 
     def __init__(self, jobs: int):
         self.jobs = jobs
+        #: cases in flight at once: a worker process that dies takes only these with it
+        self.window = jobs + 1
         self._pool = None
         self._new_pool()
+
+    @staticmethod
+    def wait(futures: list, timeout: float) -> list:
+        from concurrent.futures import FIRST_COMPLETED
+        from concurrent.futures import wait as wait_futures
+
+        if not futures:
+            return []
+        return list(wait_futures(futures, timeout=timeout, return_when=FIRST_COMPLETED).done)
 
     def _new_pool(self):
         import multiprocessing
@@ -549,6 +559,15 @@ class _DaskExecutor:
         except (OSError, TimeoutError, ValueError) as exc:
             raise InputError(f"--scheduler {address}: cannot connect: {exc}") from exc
         self.jobs = max(1, sum(self.client.nthreads().values()))
+        #: every case is submitted at once; the scheduler feeds its workers
+        self.window = float("inf")
+
+    @staticmethod
+    def wait(futures: list, timeout: float) -> list:
+        done = [f for f in futures if f.done()]
+        if not done:
+            time.sleep(timeout)
+        return done
 
     def submit(self, fn, *args, **kwargs):
         return self.client.submit(fn, *args, pure=False, **kwargs)
@@ -747,8 +766,12 @@ def run_batch(
 
         executor = None
         running: dict = {}
-        attempts: dict[int, int] = {}
         before: dict[int, tuple | None] = {}
+        queue = deque(i for i, _, _ in todo)
+        suspects: deque[int] = deque()  # were running when a worker process died
+        alone: set[int] = set()  # suspects re-run with nothing else in flight
+        notes = {i: note for i, _, note in todo}
+        forces = {i: f for i, f, _ in todo}
         try:
             if todo and stop.signum is None:
                 executor = _DaskExecutor(scheduler) if scheduler else _LocalExecutor(
@@ -756,34 +779,34 @@ def run_batch(
                 )
                 log.info("batch: %d case(s) to fill, %d skipped, %d worker(s)",
                          len(todo), total - len(todo), executor.jobs)
-            notes = {i: note for i, _, note in todo}
-            forces = {i: f for i, f, _ in todo}
 
             def submit(i: int) -> None:
-                if i not in attempts:
-                    before[i] = _identity(cases[i].output)
-                attempts[i] = attempts.get(i, 0) + 1
+                before.setdefault(i, _identity(cases[i].output))
                 running[executor.submit(run_case, cases[i], options, force=forces[i])] = i
 
-            for i, _, _ in todo:
-                if stop.signum is not None:
-                    break
-                submit(i)
-            while running and stop.signum is None:
-                done = [f for f in running if f.done()]
-                if not done:
-                    time.sleep(_POLL)
-                    continue
-                for fut in done:
+            while (queue or suspects or running) and stop.signum is None:
+                if suspects:
+                    if not running:
+                        i = suspects.popleft()
+                        alone.add(i)
+                        submit(i)
+                else:
+                    while queue and len(running) < executor.window and stop.signum is None:
+                        submit(queue.popleft())
+                for fut in executor.wait(list(running), _POLL):
                     i = running.pop(fut)
                     try:
                         row = fut.result()
                     except BaseException as exc:  # the worker, not the case, failed
-                        if executor.is_lost_worker(exc) and attempts[i] <= _POOL_RETRIES:
-                            submit(i)
+                        if executor.is_lost_worker(exc) and i not in alone:
+                            # which of the running cases killed it is unknown: re-run
+                            # each of them on its own
+                            suspects.append(i)
                             continue
-                        row = _row(cases[i], "failed",
-                                   error=_one_line(f"worker lost: {type(exc).__name__}: {exc}"))
+                        what = ("the worker process died while running this case (crash, "
+                                "killed, or out of memory)" if i in alone
+                                else f"worker lost: {type(exc).__name__}: {exc}")
+                        row = _row(cases[i], "failed", error=_one_line(what))
                     row["note"] = notes[i]
                     record(i, row)
                     report(i, row)
