@@ -277,3 +277,59 @@ def test_rtstruct_and_image_mixed_is_an_error(data_dir, pair):
     assert res.exit_code == ExitCode.BAD_INPUT
     res = CliRunner().invoke(main, ["qa", "compare", str(rs), str(rs)])
     assert res.exit_code == ExitCode.BAD_INPUT and "--ct" in res.output
+
+
+@pytest.fixture(scope="module")
+def rtstructs(data_dir, tmp_path_factory):
+    """Two RTSTRUCTs on the real CT series: reference, and one ROI eroded / one shifted."""
+    from rotflow_cli.pipeline.convert import labels_to_rtstruct
+
+    tmp = tmp_path_factory.mktemp("qa_rt")
+    ct = data_dir / "dicom" / "ts_ct_series"
+    img = sitk.ReadImage(str(data_dir / "dicom" / "ts_ct_seg.nii.gz"))
+    a = sitk.GetArrayFromImage(img)
+    r = np.where(np.isin(a, [1, 6, 32]), a, 0).astype(np.uint8)
+    t = r.copy()
+    m = r == 6
+    t[m] = 0
+    t[ndimage.binary_erosion(m, iterations=2)] = 6
+    m = r == 32
+    t[m] = 0
+    t[np.roll(m, 3, axis=2) & (t == 0)] = 32
+    out = {}
+    for arr, name in ((r, "ref"), (t, "test")):
+        _write_like(arr, img, tmp / f"{name}.nii.gz")
+        labels_to_rtstruct(tmp / f"{name}.nii.gz", ct, tmp / f"{name}.dcm")
+        out[name] = tmp / f"{name}.dcm"
+        out[name + "_img"] = tmp / f"{name}.nii.gz"
+    out["ct"], out["dir"] = ct, tmp
+    return out
+
+
+def test_rtstructs_give_the_numbers_of_their_label_images(rtstructs):
+    d = rtstructs["dir"]
+    res = _run(["qa", "compare", str(rtstructs["ref"]), str(rtstructs["test"]), "--ct",
+                str(rtstructs["ct"]), "--json", str(d / "rt.json"), "--report", str(d / "rt.png")])
+    assert res.exit_code == 0, res.output
+    res = _run(["qa", "compare", str(rtstructs["ref_img"]), str(rtstructs["test_img"]), "--json",
+                str(d / "img.json")])
+    assert res.exit_code == 0, res.output
+    rt = {s["name"]: s for s in json.loads((d / "rt.json").read_text())["structures"]}
+    im = {f"label_{s['label']}": s for s in json.loads((d / "img.json").read_text())["structures"]}
+    assert set(rt) == set(im) == {"label_1", "label_6", "label_32"}
+    for name, s in rt.items():
+        for key in ("dice", "hd95_mm", "msd_mm", "surface_dice", "apl_mm", "volume_ref_ml"):
+            assert s[key] == pytest.approx(im[name][key], abs=1e-6), (name, key)
+    assert rt["label_1"]["dice"] == 1.0 and rt["label_6"]["surface_dice"] < 0.5
+    assert (d / "rt.png").stat().st_size > 20_000
+
+
+def test_check_rtstruct(rtstructs):
+    res = _run(["qa", "check", str(rtstructs["test"]), "--ct", str(rtstructs["ct"]), "--json",
+                str(rtstructs["dir"] / "c.json")])
+    assert res.exit_code == 0, res.output
+    data = json.loads((rtstructs["dir"] / "c.json").read_text())
+    assert {s["name"] for s in data["structures"]} == {"label_1", "label_6", "label_32"}
+    assert data["errors"] == 0
+    res = CliRunner().invoke(main, ["qa", "check", str(rtstructs["test"])])
+    assert res.exit_code == ExitCode.BAD_INPUT and "--ct" in res.output

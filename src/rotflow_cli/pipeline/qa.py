@@ -299,6 +299,15 @@ def _rtstruct_masks(path: Path, ct_dir: str | Path | None):
     return {str(k): np.asarray(v, bool) for k, v in masks.items()}, spacing, positions
 
 
+def _rtstruct_polygons(path: Path, ct_dir) -> dict[str, dict[int, list[np.ndarray]]]:
+    """The contours of each ROI as drawn, in CT pixel ``(row, col)`` per slice index."""
+    from rotflow_cli.io.dicom_ct import read_ct_series
+    from rotflow_cli.io.rtstruct import read_rtstruct
+    from rotflow_cli.pipeline.convert import roi_plane_polygons
+
+    return roi_plane_polygons(read_rtstruct(path), read_ct_series(ct_dir))
+
+
 def _is_dicom(path: Path) -> bool:
     from rotflow_cli.pipeline.dispatch import is_dicom
 
@@ -641,6 +650,7 @@ def check_structure(
     *,
     axis: int = 0,
     positions: Sequence[float] | None = None,
+    polygons: dict[int, list[np.ndarray]] | None = None,
     thresholds: CheckThresholds = CheckThresholds(),
 ) -> StructureCheck:
     """Look for drawing errors in one structure's mask.
@@ -654,6 +664,10 @@ def check_structure(
         Slice axis (array axis) the structure was drawn on.
     positions : sequence of float, optional
         Slice positions (mm) along ``axis`` when they are not evenly spaced.
+    polygons : dict, optional
+        The contours as drawn (RTSTRUCT): slice index -> list of ``(K, 2)`` pixel
+        ``(row, col)`` polygons; each is checked for self-intersection. Without them,
+        the regions extracted from the mask are checked.
     """
     th = thresholds
     mask = np.moveaxis(np.asarray(mask, bool), axis, 0)
@@ -701,6 +715,11 @@ def check_structure(
         rr, cc = np.nonzero(m[k])
         centroids[k] = np.array([rr.mean() * sp2[0], cc.mean() * sp2[1]])
         nregions[k] = len(regions)
+    if polygons is not None:
+        invalid = [
+            (k, why) for k in sorted(polygons)
+            for why in polygon_problems([np.asarray(p, float) * sp2 for p in polygons[k]])
+        ]
     for k, why in invalid:
         add(FindingKind.INVALID_POLYGON, [k], f"slice {k}: invalid polygon ({why})")
     if frag_slices:
@@ -787,10 +806,11 @@ def check_files(
     path = Path(input)
     if _is_dicom(path):
         masks, spacing, positions = _rtstruct_masks(path, ct)
+        drawn = _rtstruct_polygons(path, ct)
         structures = [Structure(i + 1, n) for i, n in enumerate(masks)]
         checks = [
             check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
-                            thresholds=thresholds)
+                            polygons=drawn.get(s.name), thresholds=thresholds)
             for s in structures
         ]
         return CheckResult(str(path), 0, checks)

@@ -121,12 +121,12 @@ def render_comparison(comp: Comparison) -> Figure:
         if worst and worst[0].dice < 1.0:
             overlays.append((s, worst[0].index))
     n_over_rows = math.ceil(len(overlays) / 3)
-    table_h = 0.6 + 0.26 * (len(table_structs) + 1)
+    table_h = 0.4 + 0.25 * (len(table_structs) + 1)
     heights = [table_h, 3.4] + [3.6] * n_over_rows
     total_h = sum(heights) + 1.4
     fig = plt.figure(figsize=(13, total_h))
     gs = fig.add_gridspec(
-        len(heights), 3, height_ratios=heights, hspace=0.5, wspace=0.25,
+        len(heights), 3, height_ratios=heights, hspace=0.4, wspace=0.25,
         top=1 - 0.8 / total_h, bottom=0.6 / total_h, left=0.06, right=0.98,
     )
     fig.suptitle(
