@@ -407,3 +407,15 @@ def test_worker_that_dies_fails_only_its_case(cases_dir, tmp_path, monkeypatch):
     assert "worker process died" in st["crash.nii.gz"]["error"]
     assert {v["status"] for k, v in st.items() if k != "crash.nii.gz"} == {"done"}
     assert len(st) == 7
+
+
+def test_structures_filled_counts_rtstruct_rois(tmp_path):
+    from rotflow_cli.pipeline.batch import _structures_filled
+    from rotflow_cli.pipeline.rtfill import RoiFillReport, RTFillResult
+
+    result = RTFillResult(tmp_path / "rs.dcm", tmp_path / "o.dcm", "contours", [
+        RoiFillReport(1, "PTV", drawn_planes=5, filled_planes=8),
+        RoiFillReport(2, "Cord", drawn_planes=9, filled_planes=0),
+        RoiFillReport(3, "Rectum", drawn_planes=4, filled_planes=3),
+    ])
+    assert _structures_filled(result) == (2, 11)

@@ -299,17 +299,15 @@ class _ListHandler(logging.Handler):
 
 
 def _structures_filled(result) -> tuple[int | None, int | None]:
+    """(structures with filled slices, filled slices) of a label image or RTSTRUCT result."""
     report = getattr(result, "report", None)
-    labels = getattr(report, "labels", None)
-    if labels is not None:
-        filled = [r for r in labels if getattr(r, "filled_slices", 0)]
-        return len(filled), int(sum(r.filled_slices for r in labels))
-    for attr in ("rois", "structures"):  # an RTSTRUCT result, whatever it calls them
-        items = getattr(report, attr, None) or getattr(result, attr, None)
-        if items is not None:
-            n = [r for r in items if getattr(r, "filled_slices", 0)]
-            return len(n), int(sum(getattr(r, "filled_slices", 0) for r in items))
-    return None, None
+    items, attr = getattr(report, "labels", None), "filled_slices"  # label image: per label
+    if items is None:
+        items, attr = getattr(result, "rois", None), "filled_planes"  # RTSTRUCT: per ROI
+    if items is None:
+        return None, None
+    counts = [int(getattr(r, attr, 0) or 0) for r in items]
+    return sum(1 for n in counts if n), sum(counts)
 
 
 def _one_line(text: str, limit: int = 300) -> str:
