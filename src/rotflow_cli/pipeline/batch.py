@@ -200,7 +200,7 @@ def find_cases(folder: Path | str, output_dir: Path | str, *, pattern: str | Non
             continue
         if compound_suffix(path) not in READ_SUFFIXES:
             continue
-        if output_dir in path.resolve().parents:
+        if output_dir in path.parents or output_dir in path.resolve().parents:
             continue
         cases.append(Case(input=path, output=output_dir / _output_name(rel), name=str(rel)))
     if not cases:
@@ -778,6 +778,24 @@ def run_batch(
                 log.info("batch: %d case(s) to fill, %d skipped, %d worker(s)",
                          len(todo), total - len(todo), executor.jobs)
 
+            def collect(fut) -> None:
+                i = running.pop(fut)
+                try:
+                    row = fut.result()
+                except BaseException as exc:  # the worker, not the case, failed
+                    if executor.is_lost_worker(exc) and i not in alone:
+                        # which of the running cases killed it is unknown: re-run each
+                        # of them on its own
+                        suspects.append(i)
+                        return
+                    what = ("the worker process died while running this case (crash, "
+                            "killed, or out of memory)" if i in alone
+                            else f"worker lost: {type(exc).__name__}: {exc}")
+                    row = _row(cases[i], "failed", error=_one_line(what))
+                row["note"] = notes[i]
+                record(i, row)
+                report(i, row)
+
             def submit(i: int) -> None:
                 before.setdefault(i, _identity(cases[i].output))
                 running[executor.submit(run_case, cases[i], options, force=forces[i])] = i
@@ -792,25 +810,13 @@ def run_batch(
                     while queue and len(running) < executor.window and stop.signum is None:
                         submit(queue.popleft())
                 for fut in executor.wait(list(running), _POLL):
-                    i = running.pop(fut)
-                    try:
-                        row = fut.result()
-                    except BaseException as exc:  # the worker, not the case, failed
-                        if executor.is_lost_worker(exc) and i not in alone:
-                            # which of the running cases killed it is unknown: re-run
-                            # each of them on its own
-                            suspects.append(i)
-                            continue
-                        what = ("the worker process died while running this case (crash, "
-                                "killed, or out of memory)" if i in alone
-                                else f"worker lost: {type(exc).__name__}: {exc}")
-                        row = _row(cases[i], "failed", error=_one_line(what))
-                    row["note"] = notes[i]
-                    record(i, row)
-                    report(i, row)
+                    collect(fut)
         finally:
             if executor is not None:
                 if stop.signum is not None or running:
+                    for fut in [f for f in running if f.done() and not f.cancelled()]:
+                        with contextlib.suppress(Exception):
+                            collect(fut)  # finished before the signal was seen
                     for fut in list(running):
                         with contextlib.suppress(Exception):
                             fut.cancel()
