@@ -7,7 +7,9 @@ is moved to the front internally, so everything below works on ``(slice, row, co
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -115,6 +117,7 @@ def fill_volume(
     correspondence: Correspondence = Correspondence.SHIFT,
     labels: Sequence[int] | None = None,
     positions: Sequence[float] | None = None,
+    workers: int | None = None,
 ) -> tuple[np.ndarray, FillReport]:
     """Fill every run of empty slices between two drawn slices of each label.
 
@@ -133,6 +136,9 @@ def fill_volume(
     positions : sequence of float, optional
         Physical position (mm) of every slice along ``axis``; default
         ``index * spacing[axis]``. The flow parameter t comes from these.
+    workers : int, optional
+        Threads interpolating labels in parallel; default: the number of cores.
+        The result is the same for any number.
 
     Returns
     -------
@@ -175,43 +181,64 @@ def fill_volume(
     report = FillReport(axis=axis)
     boxes = _bboxes(src)
     wanted = set(boxes) if labels is None else {int(v) for v in labels}
-    for lab in sorted(wanted):
-        if lab not in boxes:
-            log.warning("label %d is not in the image", lab)
-            continue
-        zs, rs, cs = boxes[lab]
-        rs = slice(max(rs.start - _MARGIN, 0), min(rs.stop + _MARGIN, src.shape[1]))
-        cs = slice(max(cs.start - _MARGIN, 0), min(cs.stop + _MARGIN, src.shape[2]))
-        mask = src[zs, rs, cs] == lab
-        drawn = np.flatnonzero(mask.any(axis=(1, 2)))
-        rep = LabelReport(label=lab, drawn_slices=int(drawn.size), filled_slices=0, gaps=0)
+    for lab in sorted(wanted - set(boxes)):
+        log.warning("label %d is not in the image", lab)
+    todo = sorted(wanted & set(boxes))
+
+    def job(lab):
+        return _label_fills(
+            src, lab, boxes[lab], positions, plane_spacing, method, correspondence
+        )
+
+    # Labels are interpolated in parallel threads (numpy, scipy and scikit-image release
+    # the GIL in their inner loops); their fills are applied in label order, so the
+    # result does not depend on the number of workers.
+    workers = max(1, min(int(workers or os.cpu_count() or 1), len(todo) or 1))
+    if workers > 1:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            results = list(pool.map(job, todo))
+    else:
+        results = [job(lab) for lab in todo]
+    for lab, (rep, fills) in zip(todo, results):
         report.labels.append(rep)
-        for i, j in zip(drawn[:-1], drawn[1:]):
-            if j - i < 2:
+        for region, fill in fills:
+            fill = fill & (src[region] == 0)
+            if not fill.any():
                 continue
-            rep.gaps += 1
-            zi, zj = zs.start + i, zs.start + j
-            ts = (positions[zi + 1 : zj] - positions[zi]) / (positions[zj] - positions[zi])
-            slices = interpolate_pair(
-                mask[i], mask[j], ts, spacing=plane_spacing, method=method,
-                correspondence=correspondence,
-            )
-            for k, fill in enumerate(slices, start=zi + 1):
-                region = (k, rs, cs)
-                fill = fill & (src[region] == 0)
-                if not fill.any():
-                    continue
-                rep.filled_slices += 1
-                taken = fill & claimed[region]
-                if taken.any():
-                    report.conflicts += int(taken.sum())
-                    fill = _resolve(fill, taken, out[region], lab, plane_spacing)
-                out[region][fill] = lab
-                claimed[region] |= fill
+            rep.filled_slices += 1
+            taken = fill & claimed[region]
+            if taken.any():
+                report.conflicts += int(taken.sum())
+                fill = _resolve(fill, taken, out[region], lab)
+            out[region][fill] = lab
+            claimed[region] |= fill
     return out_full, report
 
 
-def _resolve(fill, taken, current, lab, spacing):
+def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence):
+    """Interpolated slices of one label: its report and ``[(region, mask), ...]``."""
+    zs, rs, cs = box
+    rs = slice(max(rs.start - _MARGIN, 0), min(rs.stop + _MARGIN, src.shape[1]))
+    cs = slice(max(cs.start - _MARGIN, 0), min(cs.stop + _MARGIN, src.shape[2]))
+    mask = src[zs, rs, cs] == lab
+    drawn = np.flatnonzero(mask.any(axis=(1, 2)))
+    rep = LabelReport(label=lab, drawn_slices=int(drawn.size), filled_slices=0, gaps=0)
+    fills = []
+    for i, j in zip(drawn[:-1], drawn[1:]):
+        if j - i < 2:
+            continue
+        rep.gaps += 1
+        zi, zj = zs.start + i, zs.start + j
+        ts = (positions[zi + 1 : zj] - positions[zi]) / (positions[zj] - positions[zi])
+        slices = interpolate_pair(
+            mask[i], mask[j], ts, spacing=plane_spacing, method=method,
+            correspondence=correspondence,
+        )
+        fills.extend(((k, rs, cs), f) for k, f in enumerate(slices, start=zi + 1))
+    return rep, fills
+
+
+def _resolve(fill, taken, current, lab):
     """Keep the contested voxels of ``fill`` where ``lab`` is the smaller structure here."""
     mine = int(fill.sum())
     keep = fill & ~taken
