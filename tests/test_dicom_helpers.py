@@ -50,7 +50,8 @@ def assert_valid_rtstruct(path: Path) -> None:
     ds = pydicom.dcmread(path)
     for rc in ds.get("ROIContourSequence", []):
         for c in rc.get("ContourSequence", []):
-            assert max(len(str(v)) for v in c.ContourData) <= 16
+            raw = c.get_item("ContourData").value
+            assert max(len(v.strip()) for v in raw.split(b"\\")) <= 16
 
 
 def sparsify(src: Path, dst: Path, k: int = 3) -> dict[int, set[float]]:

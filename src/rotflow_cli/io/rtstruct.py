@@ -156,6 +156,22 @@ def _ints(value) -> tuple[int, ...]:
         return ()
 
 
+def _contour_floats(item: Dataset) -> np.ndarray:
+    """Contour Data as floats, parsed from the raw bytes when possible (fast for big sets)."""
+    if "ContourData" not in item:
+        return np.zeros(0)
+    raw = item.get_item("ContourData")
+    value = getattr(raw, "value", None)
+    if isinstance(value, bytes):
+        text = value.strip(b" \0")
+        if not text:
+            return np.zeros(0)
+        return np.array(text.split(b"\\")).astype(float)
+    data = item.ContourData
+    data = data if isinstance(data, (list, pydicom.multival.MultiValue)) else [data]
+    return np.asarray([float(v) for v in data], dtype=float)
+
+
 def read_rtstruct(path: Path | str) -> RTStructure:
     """Read the ROIs and contours of an RTSTRUCT.
 
@@ -194,9 +210,8 @@ def read_rtstruct(path: Path | str) -> RTStructure:
         colors[num] = tuple(_ints(item.get("ROIDisplayColor", ""))) or None
         cs = []
         for k, c in enumerate(item.get("ContourSequence", [])):
-            data = c.get("ContourData", None)
             try:
-                pts = np.asarray([float(v) for v in (data or [])], dtype=float)
+                pts = _contour_floats(c)
             except (TypeError, ValueError) as exc:
                 raise InputError(f"{path}: ROI {num} contour {k + 1}: Contour Data is not numeric") from exc
             if pts.size % 3:
