@@ -6,13 +6,15 @@ names x, y, z are the image's first, second and third axes, i.e. array axes 2, 1
 
 from __future__ import annotations
 
+import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import SimpleITK as sitk
 
-from rotflow_cli.errors import InputError, OutputError
+from rotflow_cli.errors import InputError, OutputError, TooLargeError
 from rotflow_cli.io.atomic import atomic_path, check_output, compound_suffix
 
 __all__ = [
@@ -22,6 +24,11 @@ __all__ = [
     "READ_SUFFIXES",
     "WRITE_SUFFIXES",
     "AXIS_NAMES",
+    "DEFAULT_MAX_MEMORY",
+    "FILL_MEMORY_FACTOR",
+    "max_memory",
+    "fill_memory_bytes",
+    "check_memory",
 ]
 
 READ_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
@@ -69,10 +76,76 @@ def estimated_bytes(path: Path) -> int:
     reader = sitk.ImageFileReader()
     reader.SetFileName(str(path))
     reader.ReadImageInformation()
-    n = int(np.prod(reader.GetSize())) * reader.GetNumberOfComponents()
+    n = int(np.prod(reader.GetSize(), dtype=object)) * reader.GetNumberOfComponents()
     size = sitk.GetPixelIDValueAsString(reader.GetPixelID())
     per = 8 if "64" in size else 4 if ("32" in size or "float" in size) else 2 if "16" in size else 1
     return n * per
+
+
+#: Memory limit (bytes) of one fill when ``ROTFLOW_MAX_MEMORY`` is not set: 8 GiB.
+DEFAULT_MAX_MEMORY = 8 * 1024**3
+#: A fill holds about this many copies of the voxels at once: the image as SimpleITK
+#: read it, its numpy array, the filled copy and the image written from it.
+FILL_MEMORY_FACTOR = 4
+
+_SIZE_UNITS = {"": 1, "K": 1024, "M": 1024**2, "G": 1024**3, "T": 1024**4}
+
+
+def max_memory() -> int:
+    """The memory limit in bytes: ``ROTFLOW_MAX_MEMORY``, else :data:`DEFAULT_MAX_MEMORY`.
+
+    The variable holds bytes, or a number with a binary suffix K, M, G or T
+    (``512M``, ``1.5G``, ``8GiB``; case-insensitive).
+
+    Examples
+    --------
+    >>> os.environ["ROTFLOW_MAX_MEMORY"] = "512M"; max_memory()
+    536870912
+    >>> del os.environ["ROTFLOW_MAX_MEMORY"]; max_memory() == DEFAULT_MAX_MEMORY
+    True
+    """
+    raw = os.environ.get("ROTFLOW_MAX_MEMORY", "").strip()
+    if not raw:
+        return DEFAULT_MAX_MEMORY
+    m = re.fullmatch(r"(\d+(?:\.\d*)?|\.\d+)\s*([KMGT]?)(?:I?B)?", raw.upper())
+    if not m or float(m.group(1)) <= 0:
+        raise InputError(
+            f"ROTFLOW_MAX_MEMORY={raw!r}: expected a number of bytes or a size such as 512M or 8G"
+        )
+    return int(float(m.group(1)) * _SIZE_UNITS[m.group(2)])
+
+
+def fill_memory_bytes(voxel_bytes: int, n_voxels: int) -> int:
+    """Memory a fill needs: :data:`FILL_MEMORY_FACTOR` x the voxel bytes plus one bool volume."""
+    return FILL_MEMORY_FACTOR * voxel_bytes + n_voxels
+
+
+def _gib(n: float) -> str:
+    return f"{n / 1024**3:.2f} GiB" if n >= 1024**3 else f"{n / 1024**2:.1f} MiB"
+
+
+def check_memory(path: Path) -> None:
+    """Raise :class:`TooLargeError` when filling ``path`` would exceed :func:`max_memory`.
+
+    Only the header is read. A file whose header cannot be read is left to the reader,
+    which reports it.
+    """
+    limit = max_memory()
+    try:
+        reader = sitk.ImageFileReader()
+        reader.SetFileName(str(path))
+        reader.ReadImageInformation()
+        n_voxels = int(np.prod(reader.GetSize(), dtype=object))
+        voxel_bytes = estimated_bytes(path)
+    except RuntimeError:
+        return
+    need = fill_memory_bytes(voxel_bytes, n_voxels)
+    if need > limit:
+        size = "x".join(map(str, reader.GetSize()))
+        raise TooLargeError(
+            f"{path}: too large: {size} voxels ({_gib(voxel_bytes)}) need about {_gib(need)} to "
+            f"fill, over the memory limit of {_gib(limit)} (set ROTFLOW_MAX_MEMORY to raise it)"
+        )
 
 
 def check_input_file(path: Path) -> None:
@@ -111,9 +184,13 @@ def read_label_image(path: Path | str) -> LabelImage:
     InputError
         The file is missing or unreadable, or is not a 3-D, single-component image of
         non-negative integers.
+    TooLargeError
+        Filling it would need more memory than :func:`max_memory` (checked from the
+        header, before any voxel is read).
     """
     path = Path(path)
     check_input_file(path)
+    check_memory(path)
     try:
         image = sitk.ReadImage(str(path))
     except RuntimeError as exc:
