@@ -484,6 +484,17 @@ def _init_worker(level: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     logging.basicConfig(level=level, format="rotflow: %(levelname)s: %(message)s")
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Stop this worker when the batch process is gone (killed with SIGKILL, say).
+
+    A case cut short leaves only its hidden temporary file, which the next run removes.
+    """
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(1)
 
 
 class _LocalExecutor:
