@@ -44,7 +44,7 @@ def slicer(data_dir, tmp_path_factory):
 def test_fill_with_ct_accuracy(ts):
     score = dropped_plane_dice(ts["full"], ts["filled"], ts["kept"])
     assert len(score["per_plane"]) > 250
-    # Area-weighted over all 31 structures and dropped planes (measured 0.963).
+    # Area-weighted over all 31 structures and dropped planes (measured 0.962).
     assert score["pooled"] >= 0.90, score["pooled"]
     # Mean of the per-structure Dice (measured 0.842; shape-based 0.845, the image
     # pipeline 0.843): small ribs on a segmentation resampled from thicker planes.
