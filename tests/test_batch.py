@@ -385,11 +385,11 @@ def test_progress_bar_on_a_terminal(cases_dir, tmp_path):
     assert "rotflow: [" not in text  # not the plain lines
 
 
-def _crash_or_fill(case, options, *, force=False):
+def _crash_or_fill(case, options, **kwargs):
     """A worker that dies (like a segfault or the OOM killer) on inputs named crash*."""
     if case.input.name.startswith("crash"):
         os._exit(70)
-    return run_case(case, options, force=force)
+    return run_case(case, options, **kwargs)
 
 
 def test_worker_that_dies_fails_only_its_case(cases_dir, tmp_path, monkeypatch):

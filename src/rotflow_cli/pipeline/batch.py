@@ -315,8 +315,14 @@ def _one_line(text: str, limit: int = 300) -> str:
     return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
-def run_case(case: Case, options: FillOptions, *, force: bool = False) -> dict:
+def run_case(
+    case: Case, options: FillOptions, *, force: bool = False, threads: int | None = None
+) -> dict:
     """Fill one case; never raises for a bad case. Runs in a worker process.
+
+    ``threads`` caps the threads the fill of one label image uses (labels in parallel;
+    the result does not depend on it), so that parallel cases do not oversubscribe the
+    cores.
 
     Returns
     -------
@@ -342,6 +348,7 @@ def run_case(case: Case, options: FillOptions, *, force: bool = False) -> dict:
             correspondence=options.correspondence,
             labels=list(options.labels) if options.labels is not None else None,
             ct_dir=str(case.ct) if case.ct else None, rois=[], force=force,
+            **({"workers": threads} if threads else {}),
         )
         row["structures_filled"], row["filled_slices"] = _structures_filled(result)
         row["status"] = "done"
@@ -502,6 +509,8 @@ class _LocalExecutor:
 
     def __init__(self, jobs: int):
         self.jobs = jobs
+        #: threads per case: the cores shared out among the worker processes
+        self.threads = max(1, _cores() // jobs)
         #: cases in flight at once: a worker process that dies takes only these with it
         self.window = jobs + 1
         self._pool = None
@@ -568,6 +577,8 @@ class _DaskExecutor:
         except (OSError, TimeoutError, ValueError) as exc:
             raise InputError(f"--scheduler {address}: cannot connect: {exc}") from exc
         self.jobs = max(1, sum(self.client.nthreads().values()))
+        #: one thread per case: workers are meant to run one process per core
+        self.threads = 1
         #: every case is submitted at once; the scheduler feeds its workers
         self.window = float("inf")
 
@@ -809,7 +820,8 @@ def run_batch(
 
             def submit(i: int) -> None:
                 before.setdefault(i, _identity(cases[i].output))
-                running[executor.submit(run_case, cases[i], options, force=forces[i])] = i
+                running[executor.submit(run_case, cases[i], options, force=forces[i],
+                                        threads=executor.threads)] = i
 
             while (queue or suspects or running) and stop.signum is None:
                 if suspects:

@@ -20,7 +20,9 @@ def is_dicom(path: Path) -> bool:
         return False
 
 
-def fill_any(input, output, *, axis, method, correspondence, labels, ct_dir, rois, force):
+def fill_any(
+    input, output, *, axis, method, correspondence, labels, ct_dir, rois, force, workers=None
+):
     """Fill ``input`` (label image or RTSTRUCT) into ``output``; returns a result with ``summary()``."""
     path = Path(input)
     if is_dicom(path):
@@ -36,6 +38,6 @@ def fill_any(input, output, *, axis, method, correspondence, labels, ct_dir, roi
         raise InputError(f"{path}: --ct and --roi apply to an RTSTRUCT input, not a label image")
     result = fill_image_file(
         path, output, axis=axis, method=method, correspondence=correspondence,
-        labels=labels, force=force,
+        labels=labels, force=force, workers=workers,
     )
     return result

@@ -59,6 +59,7 @@ def fill_image_file(
     correspondence: Correspondence | str = Correspondence.SHIFT,
     labels: list[int] | None = None,
     force: bool = False,
+    workers: int | None = None,
 ) -> FillResult:
     """Fill the label image ``input`` and write it to ``output`` (format from extension)."""
     input, output = Path(input), Path(output)
@@ -72,7 +73,7 @@ def fill_image_file(
     names = {v: k for k, v in AXIS_NAMES.items()}
     filled, report = fill_volume(
         img.array, img.spacing, axis=ax, method=Method(method),
-        correspondence=Correspondence(correspondence), labels=labels,
+        correspondence=Correspondence(correspondence), labels=labels, workers=workers,
     )
     write_label_image(output, filled, img, force=force)
     log.info("filled %d slices along %s", report.filled_slices, names[ax])
