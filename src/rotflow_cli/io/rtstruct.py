@@ -40,6 +40,7 @@ __all__ = [
     "NewContour",
     "NewROI",
     "read_rtstruct",
+    "check_rtstruct_output",
     "write_filled_rtstruct",
     "write_new_rtstruct",
     "format_ds",
@@ -355,7 +356,21 @@ def _finalize(ds: Dataset, *, for_uid: str, description: str) -> None:
     ds.preamble = b"\0" * 128
 
 
+#: The extension of an RTSTRUCT output (so that a DICOM file never gets an image's name).
+RTSTRUCT_SUFFIX = ".dcm"
+
+
+def check_rtstruct_output(path: Path | str) -> None:
+    """Raise :class:`OutputError` unless ``path`` ends in ``.dcm``."""
+    path = Path(path)
+    if path.suffix.lower() != RTSTRUCT_SUFFIX:
+        raise OutputError(
+            f"{path}: unknown extension {path.suffix or '(none)'!r} for an RTSTRUCT output; use .dcm"
+        )
+
+
 def _save(ds: Dataset, path: Path) -> None:
+    check_rtstruct_output(path)
     try:
         with atomic_path(path) as tmp:
             ds.save_as(tmp, enforce_file_format=True)

@@ -24,7 +24,14 @@ from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.io.atomic import atomic_path, check_output, compound_suffix
 from rotflow_cli.io.dicom_ct import SliceGeometry, align_to_ct, read_ct_series, write_volume_on_ct
 from rotflow_cli.io.images import WRITE_SUFFIXES, read_label_image
-from rotflow_cli.io.rtstruct import NewContour, NewROI, RTStructure, read_rtstruct, write_new_rtstruct
+from rotflow_cli.io.rtstruct import (
+    NewContour,
+    NewROI,
+    RTStructure,
+    check_rtstruct_output,
+    read_rtstruct,
+    write_new_rtstruct,
+)
 
 __all__ = [
     "ConvertResult",
@@ -110,6 +117,7 @@ def labels_to_rtstruct(
     """Convert a label image on the CT grid into an RTSTRUCT, one ROI per label."""
     seg_path, output = Path(seg_path), Path(output)
     check_output(output, [seg_path], force=force)
+    check_rtstruct_output(output)
     ct = read_ct_series(ct_dir)
     img = read_label_image(seg_path)
     volume = align_to_ct(img.array, img.affine, ct, name=str(seg_path))

@@ -33,7 +33,13 @@ from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.geometry.topology import match_regions
 from rotflow_cli.io.atomic import check_output
 from rotflow_cli.io.dicom_ct import SliceGeometry, read_ct_series
-from rotflow_cli.io.rtstruct import NewContour, RTStructure, read_rtstruct, write_filled_rtstruct
+from rotflow_cli.io.rtstruct import (
+    NewContour,
+    RTStructure,
+    check_rtstruct_output,
+    read_rtstruct,
+    write_filled_rtstruct,
+)
 
 __all__ = [
     "PlaneFrame",
@@ -423,6 +429,7 @@ def fill_rtstruct_file(
     """``rotflow fill RS.dcm [--ct CT] -o OUT.dcm [--roi NAME ...]``: read, fill, write a new RTSTRUCT."""
     path, output = Path(path), Path(output)
     check_output(output, [path], force=force)
+    check_rtstruct_output(output)
     rs = read_rtstruct(path)
     rois = list(rois or [])
     names = [r.name for r in rs.rois]
