@@ -179,10 +179,33 @@ def read_rtstruct(path: Path | str) -> RTStructure:
     Raises
     ------
     InputError
-        The file is missing, not DICOM, or not an RT Structure Set (a CT image, say);
-        contour data that is not a list of 3-D points.
+        The file is missing, not DICOM, truncated or damaged, or not an RT Structure
+        Set (a CT image, say); contour data that is not a list of 3-D points.
     """
     path = Path(path)
+    try:
+        return _read_rtstruct(path)
+    except InputError:
+        raise
+    except (AttributeError, KeyError, IndexError, TypeError, ValueError, OSError, EOFError) as exc:
+        # pydicom parses sequences lazily: a damaged or cut file fails on first access
+        raise InputError(f"{path}: not a valid RTSTRUCT (damaged or truncated?): {exc}") from exc
+
+
+def _check_complete(ds: Dataset, path: Path) -> None:
+    """pydicom reads a file cut short without complaint; a value shorter than its length tells."""
+    for tag in ds.keys():
+        raw = ds.get_item(tag)
+        value = getattr(raw, "value", None)
+        length = getattr(raw, "length", None)
+        if isinstance(value, bytes) and length not in (None, 0xFFFFFFFF) and len(value) < length:
+            raise InputError(
+                f"{path}: cannot be read as DICOM: file is truncated (element {tag} has "
+                f"{len(value)} of {length} bytes)"
+            )
+
+
+def _read_rtstruct(path: Path) -> RTStructure:
     if not path.exists():
         raise InputError(f"{path}: no such file")
     if path.is_dir():
@@ -191,6 +214,7 @@ def read_rtstruct(path: Path | str) -> RTStructure:
         ds = pydicom.dcmread(path)
     except (InvalidDicomError, OSError, EOFError, ValueError) as exc:
         raise InputError(f"{path}: cannot be read as DICOM: {exc}") from exc
+    _check_complete(ds, path)
     sop_class = str(ds.get("SOPClassUID", "") or ds.file_meta.get("MediaStorageSOPClassUID", ""))
     modality = str(ds.get("Modality", ""))
     if sop_class != RTSTRUCT_SOP_CLASS and modality != "RTSTRUCT":
