@@ -1,8 +1,8 @@
 """Property-based fuzzing (hypothesis) of the fill pipeline and of the readers.
 
-- ``fill_volume`` on random small label volumes (uint8/uint16, labels up to 65535,
-  one-voxel structures, lines, structures touching the border, any slice axis) never
-  crashes, keeps every drawn voxel, invents no label, and gives the same result twice
+- ``fill_volume`` on random small label volumes (uint8/uint16/uint32, labels up to the
+  dtype's maximum: 65535 in uint16), one-voxel structures, lines, structures touching
+  the border, any slice axis, never crashes, keeps every drawn voxel, invents no label, and gives the same result twice
   and for any number of worker threads.
 - The readers, given random, garbage or truncated bytes under any supported name, raise
   :class:`~rotflow_cli.errors.InputError` and nothing else.
@@ -35,8 +35,8 @@ FUZZ = settings(max_examples=40, deadline=None, suppress_health_check=[HealthChe
 @st.composite
 def label_volumes(draw):
     """A small label volume drawn on some slices along ``axis``, with gaps between them."""
-    dtype = draw(st.sampled_from([np.uint8, np.uint16]))
-    top = 255 if dtype == np.uint8 else 65535
+    dtype = draw(st.sampled_from([np.uint8, np.uint16, np.uint16, np.uint32]))
+    top = int(np.iinfo(dtype).max)  # uint32: labels far above 65535 (no label-long lists)
     shape = tuple(draw(st.integers(3, n)) for n in (9, 14, 14))
     axis = draw(st.integers(0, 2))
     a = np.zeros(shape, dtype)

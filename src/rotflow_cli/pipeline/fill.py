@@ -47,8 +47,24 @@ class FillReport:
 
 
 def _bboxes(array: np.ndarray) -> dict[int, tuple[slice, ...]]:
-    boxes = ndimage.find_objects(array)
-    return {i + 1: b for i, b in enumerate(boxes) if b is not None}
+    """Bounding box of every positive label: ``{label: (slice, slice, slice)}``."""
+    top = int(array.max()) if array.size else 0
+    if top <= 65535:
+        boxes = ndimage.find_objects(array)
+        return {i + 1: b for i, b in enumerate(boxes) if b is not None}
+    # find_objects makes a list as long as the largest label (4e9 for a uint32 label):
+    # number the labels 1..K first.
+    values, compact = np.unique(array, return_inverse=True)
+    compact = compact.reshape(array.shape)
+    if values[0] > 0:
+        compact += 1
+    boxes = ndimage.find_objects(compact)
+    shift = 0 if values[0] <= 0 else 1
+    return {
+        int(values[i + 1 - shift]): b
+        for i, b in enumerate(boxes)
+        if b is not None and values[i + 1 - shift] > 0
+    }
 
 
 def _gap_slices(present: np.ndarray) -> int:
