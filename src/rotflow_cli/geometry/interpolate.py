@@ -11,7 +11,9 @@ from enum import Enum
 
 import numpy as np
 from scipy import ndimage
+from scipy.ndimage import gaussian_filter1d
 
+from rotflow_cli import tolerances as tol
 from rotflow_cli.geometry.contours import Region, extract_regions, region_polygons, signed_area
 from rotflow_cli.geometry.correspondence import Correspondence, correspond
 from rotflow_cli.geometry.flows import flow_points, rotation_angle
@@ -80,8 +82,25 @@ def sdf_interpolate(
 def flow_contour(p0: np.ndarray, p1: np.ndarray, ts: Sequence[float], *, correspondence, step):
     """Rotational flow of closed contour ``p0`` onto ``p1``: one ``(M, 2)`` array per t."""
     m = correspond(p0, p1, method=correspondence, step=step)
-    theta = rotation_angle(m.e0, m.e1)
+    theta = regularise_angles(rotation_angle(m.e0, m.e1), step=step)
     return [flow_points(m.x0, m.x1, theta, t) for t in ts]
+
+
+def regularise_angles(theta: np.ndarray, *, step: float) -> np.ndarray:
+    """Smooth the per-point rotation angles of one contour pair along the contour.
+
+    A circular Gaussian on ``exp(i theta)`` over ``THETA_SMOOTH_MM`` of arc: where a
+    small concavity on one slice meets a convexity on the other, single tangents
+    disagree wildly, and the raw angle would send a few points round a large arc.
+    Between similar curves every angle equals the rotation and nothing changes
+    (Theorems 1 and 3 still hold).
+    """
+    sigma = tol.THETA_SMOOTH_MM / max(step, 1e-9)
+    if sigma <= 0 or len(theta) < 4:
+        return theta
+    w = np.exp(1j * theta)
+    w = gaussian_filter1d(w.real, sigma, mode="wrap") + 1j * gaussian_filter1d(w.imag, sigma, mode="wrap")
+    return np.where(np.abs(w) > 1e-12, np.angle(w), theta)
 
 
 def flow_region(
