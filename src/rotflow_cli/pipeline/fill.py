@@ -97,6 +97,10 @@ def gap_counts(array: np.ndarray, labels: Sequence[int] | None = None) -> dict[i
 def detect_axis(array: np.ndarray, labels: Sequence[int] | None = None) -> int:
     """The array axis along which the labels have gaps.
 
+    The axis with the most empty slices inside the labels' extents wins. A structure
+    that moves sideways between drawn slices leaves a few gaps along the other axes
+    too; a warning is logged only when the runner-up has at least a quarter as many.
+
     Raises
     ------
     AxisError
@@ -115,7 +119,7 @@ def detect_axis(array: np.ndarray, labels: Sequence[int] | None = None) -> int:
             + " and ".join(f"{names[a]} ({counts[a]} slices)" for a in order if counts[a])
             + "; pass --axis x|y|z"
         )
-    if counts[second]:
+    if counts[second] >= 0.25 * counts[best]:
         log.warning(
             "gaps along several axes (%s); filling along %s, pass --axis to choose",
             ", ".join(f"{names[a]}: {counts[a]}" for a in order if counts[a]),
