@@ -8,9 +8,18 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
-from rotflow_cli.errors import OutputError
+from rotflow_cli.errors import InputError, OutputError
 
-__all__ = ["check_output", "atomic_path", "compound_suffix"]
+__all__ = ["check_input_file", "check_output", "atomic_path", "compound_suffix"]
+
+
+def check_input_file(path: Path, *, expected: str = "a label image") -> None:
+    """Raise :class:`InputError` unless ``path`` is an existing file (not a folder)."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder; {expected} file is expected")
 
 
 def compound_suffix(path: Path) -> str:

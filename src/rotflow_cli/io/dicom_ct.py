@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pydicom
-from pydicom.errors import InvalidDicomError
 
 from rotflow_cli.errors import InputError
 
@@ -170,8 +169,8 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
     for path in sorted(p for p in folder.iterdir() if p.is_file()):
         try:
             ds = pydicom.dcmread(path, stop_before_pixels=True)
-        except (InvalidDicomError, OSError, EOFError, ValueError) as exc:
-            log.debug("%s: skipped, not DICOM (%s)", path, exc)
+        except Exception as exc:  # not DICOM, or damaged: not a slice of the series
+            log.debug("%s: skipped, not readable DICOM (%s)", path, exc)
             continue
         if "ImagePositionPatient" not in ds or "ImageOrientationPatient" not in ds:
             log.debug("%s: skipped, no image plane (%s)", path, _first(ds, "Modality"))

@@ -15,7 +15,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from rotflow_cli.errors import InputError, OutputError, TooLargeError
-from rotflow_cli.io.atomic import atomic_path, check_output, compound_suffix
+from rotflow_cli.io.atomic import atomic_path, check_input_file, check_output, compound_suffix
 
 __all__ = [
     "LabelImage",
@@ -146,14 +146,6 @@ def check_memory(path: Path) -> None:
             f"{path}: too large: {size} voxels ({_gib(voxel_bytes)}) need about {_gib(need)} to "
             f"fill, over the memory limit of {_gib(limit)} (set ROTFLOW_MAX_MEMORY to raise it)"
         )
-
-
-def check_input_file(path: Path) -> None:
-    """Raise :class:`InputError` unless ``path`` is an existing file."""
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder, not a label image")
 
 
 def _check_nifti_complete(path: Path, image: sitk.Image, dtype: np.dtype) -> None:

@@ -25,13 +25,12 @@ from pathlib import Path
 import numpy as np
 import pydicom
 from pydicom.dataset import Dataset, FileMetaDataset
-from pydicom.errors import InvalidDicomError
 from pydicom.sequence import Sequence as DicomSequence
 from pydicom.uid import ExplicitVRLittleEndian, generate_uid
 
 from rotflow_cli import __version__
 from rotflow_cli.errors import InputError, OutputError
-from rotflow_cli.io.atomic import atomic_path
+from rotflow_cli.io.atomic import atomic_path, check_input_file
 
 __all__ = [
     "Contour",
@@ -206,14 +205,11 @@ def _check_complete(ds: Dataset, path: Path) -> None:
 
 
 def _read_rtstruct(path: Path) -> RTStructure:
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder; an RTSTRUCT file is expected")
+    check_input_file(path, expected="an RTSTRUCT")
     try:
         ds = pydicom.dcmread(path)
-    except (InvalidDicomError, OSError, EOFError, ValueError) as exc:
-        raise InputError(f"{path}: cannot be read as DICOM: {exc}") from exc
+    except Exception as exc:  # any failure to parse the file is a bad input
+        raise InputError(f"{path}: cannot be read as DICOM: {str(exc).splitlines()[0][:200]}") from exc
     _check_complete(ds, path)
     sop_class = str(ds.get("SOPClassUID", "") or ds.file_meta.get("MediaStorageSOPClassUID", ""))
     modality = str(ds.get("Modality", ""))
