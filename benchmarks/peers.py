@@ -21,15 +21,29 @@ def rotflow_sdf(arr, spacing):
 
 
 def itk_mci(arr, spacing):
-    """ITK MorphologicalContourInterpolator (3D Slicer's "Fill between slices")."""
-    import itk
+    """ITK MorphologicalContourInterpolator (3D Slicer's "Fill between slices").
 
-    img = itk.image_from_array(np.ascontiguousarray(arr))
-    img.SetSpacing([float(s) for s in spacing[::-1]])
-    f = itk.MorphologicalContourInterpolator.New(img)
-    f.SetAxis(2)  # ITK axis 2 = array axis 0 (slices)
-    f.Update()
-    out = itk.array_from_image(f.GetOutput())
+    Run in its own process (``itk_fill.py``): the ``itk`` and ``SimpleITK`` wheels each
+    carry their own ITK, and loading both into one process corrupted the heap at exit
+    ("malloc(): unaligned fastbin chunk detected") in our first runs.
+    """
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    import SimpleITK as sitk
+
+    with tempfile.TemporaryDirectory() as tmp:
+        src, dst = Path(tmp) / "in.nii", Path(tmp) / "out.nii"
+        img = sitk.GetImageFromArray(np.ascontiguousarray(arr))
+        img.SetSpacing([float(s) for s in spacing[::-1]])
+        sitk.WriteImage(img, str(src))
+        subprocess.run(
+            [sys.executable, str(Path(__file__).with_name("itk_fill.py")), str(src), str(dst)],
+            check=True, capture_output=True,
+        )
+        out = sitk.GetArrayFromImage(sitk.ReadImage(str(dst)))
     return np.where(arr != 0, arr, out).astype(arr.dtype)
 
 

@@ -42,38 +42,52 @@ def dice_vs_k(rows, out: Path):
     plt.close(fig)
 
 
-def worst_slices(rows, data_dir: Path, out: Path, k: int = 5):
+def worst_slices(rows, data_dir: Path, out: Path, k: int = 5, min_area: int = 30):
+    """For each method, its worst dropped slice (truth of at least ``min_area`` pixels),
+    searched in the 3 structures where that method scored lowest, one row per kind."""
     methods = list(dict.fromkeys(r["method"] for r in rows))
     cases = {c[0]: c for c in synthetic_cases() + real_cases(data_dir)}
-    fig, axes = plt.subplots(1, len(methods), figsize=(4 * len(methods), 4.4))
-    for ax, m in zip(np.atleast_1d(axes), methods):
-        sub = [r for r in rows if r["method"] == m and r["k"] == k]
-        worst = min(sub, key=lambda r: r["dice"])
-        name, _, arr, sp = cases[worst["case"]]
-        sparse, dropped = sparsify(arr, k)
-        filled = METHODS[m](sparse, sp)
-        lab = worst["label"]
-        per = []
-        for z in dropped[lab]:
-            a, b = arr[z] == lab, filled[z] == lab
-            per.append((2 * (a & b).sum() / max(a.sum() + b.sum(), 1), z))
-        d, z = min(per)
-        truth, got = arr[z] == lab, filled[z] == lab
-        rows_, cols_ = np.nonzero(truth | got)
-        pad = 6
-        r0, r1 = max(rows_.min() - pad, 0), rows_.max() + pad
-        c0, c1 = max(cols_.min() - pad, 0), cols_.max() + pad
-        ax.imshow(truth[r0:r1, c0:c1], cmap="Greys", alpha=0.35, interpolation="nearest")
-        for c in extract_contours(truth[r0:r1, c0:c1]):
-            ax.plot(c[:, 1], c[:, 0], "g-", lw=1.5)
-        for c in extract_contours(got[r0:r1, c0:c1]):
-            ax.plot(c[:, 1], c[:, 0], "r--", lw=1.5)
-        ax.set_title(f"{m}: {name[:28]}\nlabel {lab}, slice {z}, k={k}, Dice {d:.2f}", fontsize=8)
-        ax.set_xticks([])
-        ax.set_yticks([])
-    fig.suptitle("Worst dropped slice per method (green: truth, red dashed: filled)")
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    kinds = ("synthetic", "real")
+    fig, axes = plt.subplots(len(kinds), len(methods), figsize=(3.6 * len(methods), 8), squeeze=False)
+    cache = {}
+    for row, kind in enumerate(kinds):
+        for col, m in enumerate(methods):
+            ax = axes[row, col]
+            sub = sorted((r for r in rows if r["method"] == m and r["k"] == k and r["kind"] == kind), key=lambda r: r["dice"])
+            best = None
+            for r in sub[:3]:
+                name, _, arr, sp = cases[r["case"]]
+                key = (name, m)
+                if key not in cache:
+                    sparse, dropped = sparsify(arr, k)
+                    cache[key] = (METHODS[m](sparse, sp), dropped)
+                filled, dropped = cache[key]
+                lab = r["label"]
+                for z in dropped[lab]:
+                    a, b = arr[z] == lab, filled[z] == lab
+                    if a.sum() < min_area:
+                        continue
+                    d = 2 * (a & b).sum() / max(a.sum() + b.sum(), 1)
+                    if best is None or d < best[0]:
+                        best = (d, name, lab, z, a, b)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if best is None:
+                continue
+            d, name, lab, z, truth, got = best
+            rr, cc = np.nonzero(truth | got)
+            pad = 6
+            r0, r1 = max(rr.min() - pad, 0), rr.max() + pad
+            c0, c1 = max(cc.min() - pad, 0), cc.max() + pad
+            ax.imshow(truth[r0:r1, c0:c1], cmap="Greys", alpha=0.35, interpolation="nearest")
+            for c in extract_contours(truth[r0:r1, c0:c1]):
+                ax.plot(c[:, 1], c[:, 0], "g-", lw=1.5)
+            for c in extract_contours(got[r0:r1, c0:c1]):
+                ax.plot(c[:, 1], c[:, 0], "r--", lw=1.5)
+            ax.set_title(f"{m}\n{name[:30]}\nlabel {lab}, slice {z}, Dice {d:.2f}", fontsize=8)
+    fig.suptitle(f"Worst dropped slice per method at k={k} (green: truth, red dashed: filled); top: synthetic, bottom: real")
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.savefig(out, dpi=100)
     plt.close(fig)
 
 
