@@ -93,16 +93,17 @@ def _dice(a, b):
 
 @pytest.mark.parametrize(
     "name,label,k,threshold",
-    [
-        ("slicerrt_prostate_phantom__Bladder", 1, 3, 0.95),
-        ("slicerrt_prostate_phantom__Rectum", 1, 5, 0.88),
-        ("openkbp__pt_21__SpinalCord", 1, 3, 0.85),
-        ("openkbp__pt_22__Mandible", 1, 3, 0.80),
-        ("ts_ct_total_3mm", None, 3, 0.88),
+    [  # thresholds about 0.01 below what was measured (rotational / sdf):
+        ("slicerrt_prostate_phantom__Bladder", 1, 3, 0.95),  # 0.962 / 0.962
+        ("slicerrt_prostate_phantom__Rectum", 1, 5, 0.875),  # 0.888 / 0.882
+        ("openkbp__pt_21__SpinalCord", 1, 3, 0.875),  # 0.890 / 0.833
+        ("openkbp__pt_22__Mandible", 1, 3, 0.87),  # 0.883 / 0.866
+        ("ts_ct_total_3mm", None, 3, 0.875),  # 0.890 / 0.860 (first 12 labels)
     ],
 )
 def test_regression_on_real_volumes(data_dir, name, label, k, threshold):
-    """Drop slices of real structures, fill them back, and score only the dropped ones."""
+    """Drop slices of real structures, fill them back, and score only the dropped ones;
+    rotational flows must reach the threshold and be no worse than shape-based."""
     img = sitk.ReadImage(str(data_dir / "volumes" / f"{name}.nii.gz"))
     full = sitk.GetArrayFromImage(img)
     spacing = img.GetSpacing()[::-1]
@@ -117,6 +118,10 @@ def test_regression_on_real_volumes(data_dir, name, label, k, threshold):
         keep[zs[-1]] = True
         sparse[keep[:, None, None] & m] = lab
         dropped[lab] = np.setdiff1d(np.arange(zs[0], zs[-1] + 1), np.flatnonzero(keep))
-    out, _ = fill_volume(sparse, spacing, axis=0)
-    scores = [_dice(full[d] == lab, out[d] == lab) for lab, d in dropped.items() if d.size]
-    assert np.mean(scores) >= threshold, scores
+    means = {}
+    for method in ("rotational", "sdf"):
+        out, _ = fill_volume(sparse, spacing, axis=0, method=method)
+        scores = [_dice(full[d] == lab, out[d] == lab) for lab, d in dropped.items() if d.size]
+        means[method] = np.mean(scores)
+    assert means["rotational"] >= threshold, means
+    assert means["rotational"] >= means["sdf"] - 0.002, means
