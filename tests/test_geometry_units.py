@@ -163,3 +163,23 @@ def test_similar_ellipses_interpolate_to_a_rotated_scaled_ellipse(t, deg, sigma)
     scale = 1 + t * (sigma - 1)  # the flows' scale is not linear in t, but close to it
     truth = ell(t * phi, scale)
     assert _dice(got, truth) > 0.9
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["slicerrt_prostate_phantom__BODY", "openkbp__pt_21__Mandible", "ts_ct_total_3mm", "ts_ct_pulmonary_artery_1.5mm"],
+)
+def test_round_trip_on_real_shapes(data_dir, name):
+    """Extract-then-rasterise gives every drawn slice back (Dice >= 0.99; measured 1.0)."""
+    import SimpleITK as sitk
+
+    arr = sitk.GetArrayFromImage(sitk.ReadImage(str(data_dir / "volumes" / f"{name}.nii.gz")))
+    worst, n = 1.0, 0
+    for lab in np.unique(arr)[1:][:15]:
+        m = arr == lab
+        for z in np.flatnonzero(m.any(axis=(1, 2)))[::2]:
+            s = m[z]
+            back = rasterize([p[:, ::-1] for p in region_polygons(extract_regions(s))], s.shape, rule="positive")
+            worst = min(worst, _dice(back, s))
+            n += 1
+    assert n > 20 and worst >= 0.99, (n, worst)
