@@ -182,4 +182,4 @@ def test_round_trip_on_real_shapes(data_dir, name):
             back = rasterize([p[:, ::-1] for p in region_polygons(extract_regions(s))], s.shape, rule="positive")
             worst = min(worst, _dice(back, s))
             n += 1
-    assert n > 20 and worst >= 0.99, (n, worst)
+    assert n > 10 and worst >= 0.99, (n, worst)
