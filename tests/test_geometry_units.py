@@ -11,7 +11,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from rotflow_cli.geometry.contours import extract_contours, extract_regions, region_polygons, signed_area
+from rotflow_cli.geometry.contours import (
+    extract_contours,
+    extract_regions,
+    region_polygons,
+    signed_area,
+)
 from rotflow_cli.geometry.correspondence import Correspondence, correspond, resample_closed
 from rotflow_cli.geometry.interpolate import Method, interpolate_pair, signed_distance
 from rotflow_cli.geometry.raster import rasterize

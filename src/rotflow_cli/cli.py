@@ -20,8 +20,8 @@ def _labels_option(value: str | None) -> list[int] | None:
         return None
     try:
         labels = [int(v) for v in value.replace(" ", "").split(",") if v]
-    except ValueError:
-        raise click.BadParameter(f"expected comma-separated label numbers, got {value!r}")
+    except ValueError as exc:
+        raise click.BadParameter(f"expected comma-separated label numbers, got {value!r}") from exc
     if not labels or any(v < 1 for v in labels):
         raise click.BadParameter(f"labels are positive integers, got {value!r}")
     return labels

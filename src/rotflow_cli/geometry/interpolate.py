@@ -18,7 +18,7 @@ from rotflow_cli.geometry.contours import Region, extract_regions, region_polygo
 from rotflow_cli.geometry.correspondence import Correspondence, correspond
 from rotflow_cli.geometry.flows import flow_points, rotation_angle
 from rotflow_cli.geometry.raster import rasterize
-from rotflow_cli.geometry.topology import Group, match_regions
+from rotflow_cli.geometry.topology import match_regions
 
 __all__ = [
     "Method",

@@ -9,6 +9,7 @@ from pathlib import Path
 from rotflow_cli.errors import AxisError
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method
+from rotflow_cli.io.atomic import check_output
 from rotflow_cli.io.images import (
     AXIS_NAMES,
     check_input_file,
@@ -16,7 +17,6 @@ from rotflow_cli.io.images import (
     read_label_image,
     write_label_image,
 )
-from rotflow_cli.io.atomic import check_output
 from rotflow_cli.pipeline.fill import FillReport, detect_axis, fill_volume
 
 __all__ = ["fill_image_file", "FillResult"]
