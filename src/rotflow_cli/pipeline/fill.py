@@ -138,6 +138,7 @@ def fill_volume(
     labels: Sequence[int] | None = None,
     positions: Sequence[float] | None = None,
     workers: int | None = None,
+    inplace: bool = False,
 ) -> tuple[np.ndarray, FillReport]:
     """Fill every run of empty slices between two drawn slices of each label.
 
@@ -159,12 +160,15 @@ def fill_volume(
     workers : int, optional
         Threads interpolating labels in parallel; default: the number of cores.
         The result is the same for any number.
+    inplace : bool
+        Fill ``array`` itself instead of a copy (saves one volume of memory and the
+        time to copy it; every interpolation is computed before the first write).
 
     Returns
     -------
     filled : ndarray
-        A new array of the same shape and dtype. Voxels that are non-zero in
-        ``array`` are never changed.
+        A new array of the same shape and dtype (``array`` itself with ``inplace``).
+        Voxels that are non-zero in ``array`` are never changed.
     report : FillReport
 
     Notes
@@ -189,7 +193,7 @@ def fill_volume(
         raise AxisError(f"axis must be 0, 1 or 2, not {axis!r}")
     spacing = np.asarray(spacing, dtype=float)
     src = np.moveaxis(array, axis, 0)
-    out_full = array.copy()
+    out_full = array if inplace else array.copy()
     out = np.moveaxis(out_full, axis, 0)
     plane_spacing = tuple(np.delete(spacing, axis))
     if positions is None:
@@ -222,7 +226,8 @@ def fill_volume(
     for lab, (rep, fills) in zip(todo, results):
         report.labels.append(rep)
         for region, fill in fills:
-            fill = fill & (src[region] == 0)
+            # background in the input: still 0, or set by an earlier label's fill
+            fill = fill & ((out[region] == 0) | claimed[region])
             if not fill.any():
                 continue
             rep.filled_slices += 1

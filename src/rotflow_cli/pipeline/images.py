@@ -74,6 +74,7 @@ def fill_image_file(
     filled, report = fill_volume(
         img.array, img.spacing, axis=ax, method=Method(method),
         correspondence=Correspondence(correspondence), labels=labels, workers=workers,
+        inplace=True,  # the array is ours: read for this fill alone
     )
     write_label_image(output, filled, img, force=force)
     log.info("filled %d slices along %s", report.filled_slices, names[ax])
