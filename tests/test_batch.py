@@ -329,6 +329,67 @@ def test_interrupt_then_rerun_completes(tmp_path, sample_dir, sig, code):
     assert (out / STATE_FILE).is_file()
 
 
+_STOP_IN_WORKER = """
+import os, signal, time
+from rotflow_cli.pipeline import batch
+
+_run_case = batch.run_case
+
+
+def run_case(case, options, **kwargs):
+    row = _run_case(case, options, **kwargs)
+    if case.input.name == "c1.nii.gz":
+        # the output is renamed into place; the process group is signalled before the
+        # result is back in the batch process (the window a user's Ctrl-C can hit)
+        os.killpg(os.getpgid(0), signal.{sig})
+        time.sleep(60)
+    return row
+"""
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_signal_between_rename_and_result(tmp_path, sample_dir, sig, code):
+    """The signal lands after a worker renamed its output but before its result came
+    back (SIGTERM kills the worker too): the output is this run's, done and recorded."""
+    data = tmp_path / "data"
+    data.mkdir()
+    shutil.copy(sample_dir / SAMPLE, data / "c1.nii.gz")
+    for k in (2, 3):
+        _sparse_volume(data / f"c{k}.nii.gz", shift=k)
+    manifest = data / "m.csv"
+    manifest.write_text("".join(f"c{k}.nii.gz,c{k}.nii.gz\n" for k in (1, 2, 3)))
+    helpers = tmp_path / "helpers"
+    helpers.mkdir()
+    (helpers / "stop_in_worker.py").write_text(
+        _STOP_IN_WORKER.format(sig=signal.Signals(sig).name))
+    out = tmp_path / "out"
+    args = ["batch", str(manifest), "-o", str(out), "-j", "1"]
+    launcher = (f"import sys; sys.path.insert(0, {str(helpers)!r}); "
+                "import stop_in_worker, rotflow_cli.pipeline.batch as b; "
+                "b.run_case = stop_in_worker.run_case; "
+                "from rotflow_cli.cli import main; main()")
+    proc = subprocess.run([sys.executable, "-c", launcher, *args], capture_output=True,
+                          timeout=120, start_new_session=True)
+    err = proc.stderr.decode()
+    assert proc.returncode == code, err
+    assert "interrupted" in err
+    assert _tmp_files(out) == []
+    st = _summary(out)
+    assert st["c1.nii.gz"]["status"] == "done", st["c1.nii.gz"]
+    assert "stopping" in st["c1.nii.gz"]["note"]
+    assert st["c2.nii.gz"]["status"] == st["c3.nii.gz"]["status"] == "cancelled"
+    assert sitk.ReadImage(str(out / "c1.nii.gz")).GetSize() == (96, 96, 41)
+    assert not (out / "c2.nii.gz").exists()
+
+    done = subprocess.run([sys.executable, "-m", "rotflow_cli", *args], capture_output=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr.decode()
+    st = _summary(out)
+    # skipped on its record (not as a file batch never wrote)
+    assert st["c1.nii.gz"]["status"] == "skipped" and st["c1.nii.gz"]["note"] == ""
+    assert st["c2.nii.gz"]["status"] == st["c3.nii.gz"]["status"] == "done"
+
+
 def test_dask_scheduler_on_loopback(cases_dir, tmp_path, monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(
@@ -407,6 +468,33 @@ def test_worker_that_dies_fails_only_its_case(cases_dir, tmp_path, monkeypatch):
     assert "worker process died" in st["crash.nii.gz"]["error"]
     assert {v["status"] for k, v in st.items() if k != "crash.nii.gz"} == {"done"}
     assert len(st) == 7
+
+
+def _die_after_fill(case, options, **kwargs):
+    """A worker that dies after renaming its output into place, before returning."""
+    row = run_case(case, options, **kwargs)
+    if case.input.name.startswith("late_death"):
+        os._exit(70)
+    return row
+
+
+def test_worker_that_dies_after_its_output_is_in_place(cases_dir, tmp_path, monkeypatch):
+    import rotflow_cli.pipeline.batch as batch
+
+    _sparse_volume(cases_dir / "late_death.nii.gz")
+    monkeypatch.setattr(batch, "run_case", _die_after_fill)
+    out = tmp_path / "out"
+    res = _batch(cases_dir, "-o", out, "--jobs", "2")
+    assert res.exit_code == 0, res.output
+    st = _summary(out)
+    assert st["late_death.nii.gz"]["status"] == "done", st["late_death.nii.gz"]
+    assert "worker process died" in st["late_death.nii.gz"]["note"]
+    assert set(_statuses(out).values()) == {"done"}
+    assert _tmp_files(out) == []
+    monkeypatch.undo()
+    assert _batch(cases_dir, "-o", out).exit_code == 0
+    assert set(_statuses(out).values()) == {"skipped"}
+    assert _summary(out)["late_death.nii.gz"]["note"] == ""
 
 
 def test_structures_filled_counts_rtstruct_rois(tmp_path):

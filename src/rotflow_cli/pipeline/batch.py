@@ -534,14 +534,22 @@ class _LocalExecutor:
             initializer=_init_worker, initargs=(logging.getLogger().getEffectiveLevel(),),
         )
 
+    def settle(self) -> None:
+        """After a worker process died: wait until the broken pool's other workers are
+        gone too (the pool fails their futures first and terminates them after), so
+        that no worker of it can still rename an output into place; then start a new
+        pool."""
+        if getattr(self._pool, "_broken", False):
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._new_pool()
+
     def submit(self, fn, *args, **kwargs):
         from concurrent.futures.process import BrokenProcessPool
 
         try:
             return self._pool.submit(fn, *args, **kwargs)
         except BrokenProcessPool:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._new_pool()
+            self.settle()
             return self._pool.submit(fn, *args, **kwargs)
 
     @staticmethod
@@ -595,6 +603,9 @@ class _DaskExecutor:
     @staticmethod
     def is_lost_worker(exc: BaseException) -> bool:
         return False  # the scheduler already reschedules tasks of lost workers
+
+    def settle(self) -> None:
+        return None
 
     def abort(self) -> None:
         # Tasks already running on a worker finish (their output is renamed into place
@@ -790,8 +801,16 @@ def run_batch(
         queue = deque(i for i, _, _ in todo)
         suspects: deque[int] = deque()  # were running when a worker process died
         alone: set[int] = set()  # suspects re-run with nothing else in flight
+        # lost their worker once the run was stopping (SIGTERM reaches the workers
+        # too): settled with the cases still running, after the workers are gone
+        stopped: list[int] = []
         notes = {i: note for i, _, note in todo}
         forces = {i: f for i, f, _ in todo}
+
+        def renamed(i: int) -> bool:
+            """The case's output was renamed into place (whole) since it was submitted."""
+            return _identity(cases[i].output) not in (None, before.get(i))
+
         try:
             if todo and stop.signum is None:
                 executor = _DaskExecutor(scheduler) if scheduler else _LocalExecutor(
@@ -805,6 +824,11 @@ def run_batch(
                 try:
                     row = fut.result()
                 except BaseException as exc:  # the worker, not the case, failed
+                    if executor.is_lost_worker(exc) and stop.signum is not None:
+                        # most likely killed by the signal that stops the run; whether
+                        # it renamed its output first is known once every worker is gone
+                        stopped.append(i)
+                        return
                     if executor.is_lost_worker(exc) and i not in alone:
                         # which of the running cases killed it is unknown: re-run each
                         # of them on its own
@@ -827,6 +851,17 @@ def run_batch(
                 if suspects:
                     if not running:
                         i = suspects.popleft()
+                        executor.settle()
+                        if renamed(i):
+                            # its worker renamed the output into place, then died
+                            # before the result came back: done, nothing to re-run
+                            _remove_temp_files(cases[i].output)
+                            row = _row(cases[i], "done", note=_join(
+                                notes[i], "finished just before its worker process died"))
+                            record(i, row)
+                            report(i, row)
+                            continue
+                        _remove_temp_files(cases[i].output)  # its dead worker's
                         alone.add(i)
                         submit(i)
                 else:
@@ -845,12 +880,15 @@ def run_batch(
                             fut.cancel()
                     executor.abort()
                 executor.close()
-            for i in running.values():
+            # every worker is gone now: what is still unsettled was running (or lost its
+            # worker) when the run stopped
+            for i in [*running.values(), *stopped, *suspects]:
                 _remove_temp_files(cases[i].output)
-                # renamed into place (whole) by a worker after the signal, before its
-                # result came back: it is this run's output
-                if _identity(cases[i].output) not in (None, before.get(i)):
-                    row = _row(cases[i], "done", note="finished while the run was stopping")
+                # renamed into place (whole) by a worker before it stopped, but its
+                # result never came back: it is this run's output
+                if renamed(i):
+                    row = _row(cases[i], "done", note=_join(
+                        notes.get(i, ""), "finished while the run was stopping"))
                     record(i, row)
                     report(i, row)
             state.close(compact=stop.signum is None)
@@ -882,6 +920,10 @@ def _row(case: Case, status: str, *, error: str = "", note: str = "",
             "status": status,
             "seconds": 0.0, "structures_filled": structures_filled,
             "filled_slices": filled_slices, "error": error, "note": note, "warnings": []}
+
+
+def _join(*notes: str) -> str:
+    return "; ".join(n for n in notes if n)
 
 
 def _cores() -> int:
