@@ -44,11 +44,11 @@ def slicer(data_dir, tmp_path_factory):
 def test_fill_with_ct_accuracy(ts):
     score = dropped_plane_dice(ts["full"], ts["filled"], ts["kept"])
     assert len(score["per_plane"]) > 250
-    # Area-weighted over all 31 structures and dropped planes (measured 0.962).
+    # Area-weighted over all 31 structures and dropped planes (measured 0.963).
     assert score["pooled"] >= 0.90, score["pooled"]
-    # Mean of the per-structure Dice (measured 0.842; shape-based 0.845, the image
-    # pipeline 0.843): small ribs on a segmentation resampled from thicker planes.
-    assert np.mean(list(score["per_roi"].values())) >= 0.82
+    # Mean of the per-structure Dice (measured 0.846; shape-based 0.845): small ribs on a
+    # segmentation resampled from thicker planes. Below the 0.90 (open).
+    assert np.mean(list(score["per_roi"].values())) >= 0.835
     big = [v for k, v in score["per_roi"].items() if k in ("label_1", "label_5", "label_6")]
     assert min(big) >= 0.95
 
