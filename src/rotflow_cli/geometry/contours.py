@@ -22,7 +22,8 @@ def signed_area(points: np.ndarray) -> float:
     1.0
     """
     a, b = points[:, 0], points[:, 1]
-    return float(0.5 * np.sum(a * np.roll(b, -1) - np.roll(a, -1) * b))
+    # sum over edges of a_i b_{i+1} - a_{i+1} b_i, the closing edge written out (no np.roll)
+    return float(0.5 * (np.dot(a[:-1], b[1:]) - np.dot(a[1:], b[:-1]) + a[-1] * b[0] - a[0] * b[-1]))
 
 
 @dataclass

@@ -509,8 +509,9 @@ class _LocalExecutor:
 
     def __init__(self, jobs: int):
         self.jobs = jobs
-        #: threads per case: the cores shared out among the worker processes
-        self.threads = max(1, _cores() // jobs)
+        #: threads per case: one. Threads inside a fill measured slower than one (the
+        #: GIL; see fill_volume), so the cores are used by worker processes only.
+        self.threads = 1
         #: cases in flight at once: a worker process that dies takes only these with it
         self.window = jobs + 1
         self._pool = None

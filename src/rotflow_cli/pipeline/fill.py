@@ -7,7 +7,6 @@ is moved to the front internally, so everything below works on ``(slice, row, co
 from __future__ import annotations
 
 import logging
-import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -158,8 +157,10 @@ def fill_volume(
         Physical position (mm) of every slice along ``axis``; default
         ``index * spacing[axis]``. The flow parameter t comes from these.
     workers : int, optional
-        Threads interpolating labels in parallel; default: the number of cores.
-        The result is the same for any number.
+        Threads interpolating labels in parallel; default 1. The result is the same
+        for any number. Measured on the 512x512x200, 12-structure reference case on
+        2 cores: 0.8 s with 1 thread, 1.6-1.9 s with 2 (the work is many small numpy
+        calls that hold the GIL), so threads are off unless asked for.
     inplace : bool
         Fill ``array`` itself instead of a copy (saves one volume of memory and the
         time to copy it; every interpolation is computed before the first write).
@@ -214,10 +215,9 @@ def fill_volume(
             src, lab, boxes[lab], positions, plane_spacing, method, correspondence
         )
 
-    # Labels are interpolated in parallel threads (numpy, scipy and scikit-image release
-    # the GIL in their inner loops); their fills are applied in label order, so the
-    # result does not depend on the number of workers.
-    workers = max(1, min(int(workers or os.cpu_count() or 1), len(todo) or 1))
+    # Labels may be interpolated in parallel threads; their fills are applied in label
+    # order, so the result does not depend on the number of workers.
+    workers = max(1, min(int(workers or 1), len(todo) or 1))
     if workers > 1:
         with ThreadPoolExecutor(max_workers=workers) as pool:
             results = list(pool.map(job, todo))
