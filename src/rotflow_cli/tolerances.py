@@ -1,9 +1,5 @@
 """One table of numeric tolerances and tuning constants for the whole package."""
 
-#: |theta| below which the closed form of the flow is evaluated through its series
-#: (np.sinc is exact there; this is only used by tests to decide "near zero").
-THETA_SMALL = 1e-6
-
 #: Contour resampling: target spacing of resampled points, in pixels of the finest
 #: in-plane spacing, and the bounds of the point count of one contour.
 RESAMPLE_STEP_PX = 0.5

@@ -14,7 +14,7 @@ from scipy import ndimage
 from scipy.ndimage import gaussian_filter1d
 
 from rotflow_cli import tolerances as tol
-from rotflow_cli.geometry.contours import Region, extract_regions, region_polygons, signed_area
+from rotflow_cli.geometry.contours import Region, extract_regions, signed_area
 from rotflow_cli.geometry.correspondence import Correspondence, correspond
 from rotflow_cli.geometry.flows import flow_points, rotation_angle
 from rotflow_cli.geometry.raster import rasterize
@@ -66,9 +66,9 @@ def sdf_interpolate(
 ) -> list[np.ndarray]:
     """Shape-based interpolation: the zero level of ``(1-t) d0 + t d1``.
 
-    An empty slice has distance +inf everywhere, so a structure present on one
-    slice only is kept to ``t < 0.5`` on the other side's drawn extent... of nothing:
-    it is simply kept while ``(1-t) d0 < 0``, i.e. unchanged; callers handle ends.
+    ``d0`` and ``d1`` are signed distances in mm (:func:`signed_distance`). An empty
+    slice has distance +inf everywhere, so a shape drawn on one slice only never
+    appears in between; callers give such regions a box of their own.
     """
     d0 = signed_distance(mask0, spacing)
     d1 = signed_distance(mask1, spacing)
@@ -210,8 +210,3 @@ def _areas_plausible(flowed, a: Region, b: Region, ts) -> bool:
         if not (_AREA_RANGE[0] * ref <= area <= _AREA_RANGE[1] * ref):
             return False
     return True
-
-
-def regions_polygons_px(regions: list[Region]) -> list[np.ndarray]:
-    """Boundaries of pixel-space ``(x, y)`` regions as ``(row, col)`` polygons."""
-    return [p[:, ::-1] for p in region_polygons(regions)]
