@@ -12,7 +12,7 @@ from pathlib import Path
 from rotflow_cli.errors import InputError
 from rotflow_cli.io.atomic import compound_suffix
 
-__all__ = ["sidecar_path", "read_label_names"]
+__all__ = ["sidecar_path", "read_names_file", "read_label_names"]
 
 
 def sidecar_path(image_path: Path | str) -> Path:
@@ -29,6 +29,26 @@ def sidecar_path(image_path: Path | str) -> Path:
     return p.with_name(f"{stem}.labels.json")
 
 
+def read_names_file(path: Path | str) -> dict[int, str]:
+    """``{label: name}`` from a JSON file ``{"1": "Bladder", ...}``.
+
+    Raises
+    ------
+    InputError
+        The file cannot be read or is not a JSON object of label numbers to strings.
+    """
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(raw, dict):
+            raise ValueError("not an object")
+        return {int(k): str(v) for k, v in raw.items()}
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise InputError(
+            f"{path}: not a label-name file ({{\"1\": \"Bladder\", ...}}): {exc}"
+        ) from exc
+
+
 def read_label_names(image_path: Path | str) -> dict[int, str]:
     """``{label: name}`` from the sidecar of ``image_path``; empty when there is none.
 
@@ -38,14 +58,4 @@ def read_label_names(image_path: Path | str) -> dict[int, str]:
         The sidecar exists but is not a JSON object of label numbers to strings.
     """
     side = sidecar_path(image_path)
-    if not side.is_file():
-        return {}
-    try:
-        raw = json.loads(side.read_text(encoding="utf-8"))
-        if not isinstance(raw, dict):
-            raise ValueError("not an object")
-        return {int(k): str(v) for k, v in raw.items()}
-    except (OSError, ValueError, UnicodeDecodeError) as exc:
-        raise InputError(
-            f"{side}: not a label-name sidecar ({{\"1\": \"Bladder\", ...}}): {exc}"
-        ) from exc
+    return read_names_file(side) if side.is_file() else {}

@@ -24,6 +24,7 @@ from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.io.atomic import atomic_path, check_output, compound_suffix
 from rotflow_cli.io.dicom_ct import SliceGeometry, align_to_ct, read_ct_series, write_volume_on_ct
 from rotflow_cli.io.images import WRITE_SUFFIXES, read_label_image
+from rotflow_cli.io.labelnames import read_label_names, read_names_file, sidecar_path
 from rotflow_cli.io.rtstruct import (
     NewContour,
     NewROI,
@@ -86,7 +87,7 @@ def parse_names(names: str | None, seg_path: Path) -> dict[int, str]:
     if names:
         p = Path(names)
         if p.suffix.lower() == ".json" or p.is_file():
-            return _read_names_json(p)
+            return read_names_file(p)
         out = {}
         for part in names.split(","):
             if not part.strip():
@@ -96,18 +97,7 @@ def parse_names(names: str | None, seg_path: Path) -> dict[int, str]:
                 raise InputError(f"--names: expected LABEL=NAME pairs separated by commas, got {part!r}")
             out[int(key)] = val.strip()
         return out
-    name = seg_path.name
-    suffix = compound_suffix(seg_path)
-    sidecar = seg_path.with_name(name[: len(name) - len(suffix)] + ".labels.json")
-    return _read_names_json(sidecar) if sidecar.is_file() else {}
-
-
-def _read_names_json(path: Path) -> dict[int, str]:
-    try:
-        data = json.loads(path.read_text())
-        return {int(k): str(v) for k, v in data.items()}
-    except (OSError, ValueError, AttributeError) as exc:
-        raise InputError(f"{path}: not a JSON object of label number -> name: {exc}") from exc
+    return read_label_names(seg_path)
 
 
 def labels_to_rtstruct(
@@ -248,8 +238,7 @@ def rtstruct_to_mask_files(
         for i, n in enumerate(names):
             labels[masks[n]] = i + 1
         write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path])
-        suffix = compound_suffix(output)
-        sidecar = output.with_name(output.name[: len(output.name) - len(suffix)] + ".labels.json")
+        sidecar = sidecar_path(output)
         with atomic_path(sidecar) as tmp:
             tmp.write_text(json.dumps({str(i + 1): n for i, n in enumerate(names)}, indent=1))
         return ConvertResult(rs_path, output, "ROIs to a label map", len(names), [output, sidecar])
