@@ -170,3 +170,11 @@ def test_installed_program(tmp_path, sample_dir):
     assert out.exists() and "filled" in p.stderr
     p = subprocess.run([exe, "fill", str(tmp_path / "nope.nii.gz"), "-o", str(out)], capture_output=True, text=True)
     assert p.returncode == 3 and p.stderr.count("\n") == 1 and "nope.nii.gz" in p.stderr
+
+
+def test_error_lines_are_one_short_line():
+    from rotflow_cli.cli import MAX_ERROR_CHARS, _one_line
+
+    msg = _one_line(ValueError("bad value: " + "105.2\\93.8\\" * 5000 + "\nsecond line"))
+    assert "\n" not in msg and len(msg) == MAX_ERROR_CHARS and msg.endswith("...")
+    assert _one_line(ValueError("short\n  message")) == "short message"

@@ -6,6 +6,7 @@ import json
 import shutil
 
 import numpy as np
+import pydicom
 import pytest
 import SimpleITK as sitk
 from click.testing import CliRunner
@@ -156,3 +157,47 @@ def test_label_image_not_on_ct_grid(paths, tmp_path):
     with pytest.raises(InputError, match="not those of the CT grid"):
         labels_to_rtstruct(tmp_path / "shifted.nii.gz", ct, tmp_path / "x.dcm")
     assert not (tmp_path / "x.dcm").exists()
+
+
+def test_long_contours_keep_their_value_representation(paths, tmp_path):
+    # A body contour on a fine grid needs more than 64 kB of DS text; in Explicit VR a DS
+    # length is 16 bits and pydicom would silently re-type the element as UN, which
+    # planning systems do not read as contour data. rotflow writes Implicit VR Little Endian.
+    ct = read_ct_series(paths[1])
+    a = np.linspace(0, 2 * np.pi, 4000, endpoint=False)
+    ring = np.c_[256 + 200.123456 * np.cos(a), 256 + 180.654321 * np.sin(a)]
+    rs = write_new_rtstruct(tmp_path / "long.dcm", ct, [NewROI(1, "BODY", [NewContour(ct.index_to_patient(ring, 5), 5)])])
+    assert_valid_rtstruct(rs)
+    ds = pydicom.dcmread(rs)
+    raw = ds.ROIContourSequence[0].ContourSequence[0].get_item("ContourData")
+    assert raw.length > 0xFFFE  # the hard case is exercised
+    assert raw.VR is None  # implicit VR: the dictionary's DS applies (never UN)
+    assert ds.file_meta.TransferSyntaxUID == pydicom.uid.ImplicitVRLittleEndian
+    pts = read_rtstruct(rs).rois[0].contours[0].points
+    np.testing.assert_allclose(pts, ct.index_to_patient(ring, 5), atol=1e-3)
+
+
+def test_contour_data_stored_as_un_is_read_and_rewritten(paths, tmp_path):
+    # Another writer's Explicit VR RTSTRUCT with a contour over 64 kB has ContourData as UN
+    # (pydicom itself writes that); rotflow fill reads it and writes proper DS.
+    import warnings
+
+    ct = read_ct_series(paths[1])
+    a = np.linspace(0, 2 * np.pi, 4000, endpoint=False)
+    ring = np.c_[256 + 200.123456 * np.cos(a), 256 + 180.654321 * np.sin(a)]
+    rois = [NewROI(1, "BODY", [NewContour(ct.index_to_patient(ring * f + 256 * (1 - f), k), k) for k, f in ((3, 1.0), (7, 0.9))])]
+    src = write_new_rtstruct(tmp_path / "long.dcm", ct, rois)
+    ds = pydicom.dcmread(src)
+    ds.file_meta.TransferSyntaxUID = pydicom.uid.ExplicitVRLittleEndian
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ds.save_as(tmp_path / "un.dcm", enforce_file_format=True)
+    un = pydicom.dcmread(tmp_path / "un.dcm")
+    assert un.ROIContourSequence[0].ContourSequence[0].get_item("ContourData").VR == "UN"
+    out = tmp_path / "filled.dcm"
+    res = CliRunner().invoke(main, ["fill", str(tmp_path / "un.dcm"), "--ct", str(paths[1]), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    assert_valid_rtstruct(out)
+    roi = read_rtstruct(out).rois[0]
+    assert len(roi.contours) == 5
+    np.testing.assert_allclose(roi.contours[0].points, ct.index_to_patient(ring, 3), atol=1e-3)

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pydicom
 import pydicom.dicomio
-import shapely
 
 # dicompyler-core 0.5 imports pydicom 2's ``read_file``, which pydicom 3 renamed
 # ``dcmread``; alias it so the independent reader runs (test-side shim only).
@@ -19,7 +19,10 @@ if not hasattr(pydicom.dicomio, "read_file"):
 from dicompylercore import dicomparser  # noqa: E402
 
 from rotflow_cli.io.rtstruct import read_rtstruct
-from rotflow_cli.pipeline.rtfill import PlaneFrame, plane_geometries
+
+# Thinning and exact scoring live with the DICOM benchmark, which uses the same functions.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from rt_scoring import dropped_plane_dice, sparsify  # noqa: E402,F401
 
 
 def dciodvfy_errors(path: Path) -> list[str]:
@@ -52,55 +55,6 @@ def assert_valid_rtstruct(path: Path) -> None:
         for c in rc.get("ContourSequence", []):
             raw = c.get_item("ContourData").value
             assert max(len(v.strip()) for v in raw.split(b"\\")) <= 16
-
-
-def sparsify(src: Path, dst: Path, k: int = 3) -> dict[int, set[float]]:
-    """Keep every k-th plane of each ROI (and its last one); return the kept z per ROI number."""
-    ds = pydicom.dcmread(src)
-    kept = {}
-    for rc in ds.ROIContourSequence:
-        cs = list(rc.get("ContourSequence", []))
-        if not cs:
-            continue
-        zs = sorted({round(float(c.ContourData[2]), 2) for c in cs})
-        keep = set(zs[::k]) | {zs[-1]}
-        rc.ContourSequence = [c for c in cs if round(float(c.ContourData[2]), 2) in keep]
-        kept[int(rc.ReferencedROINumber)] = keep
-    ds.save_as(dst)
-    return kept
-
-
-def dropped_plane_dice(full: Path, filled: Path, kept: dict[int, set[float]]) -> dict:
-    """Dice of the filled contours against the full ones on the dropped (axial) planes, exactly
-    (shapely areas of the XOR-combined contours of each plane).
-
-    Returns ``per_roi`` (Dice over all dropped planes of an ROI), ``per_plane`` (list),
-    ``pooled`` (all ROIs and planes together).
-    """
-    frame = PlaneFrame.from_normal(np.array([0.0, 0.0, 1.0]))
-    a, b = read_rtstruct(full), read_rtstruct(filled)
-    per_plane, per_roi = [], {}
-    inter_all = total_all = 0.0
-    for ra in a.rois:
-        if ra.number not in kept:
-            continue
-        rb = next(r for r in b.rois if r.number == ra.number)
-        ga = plane_geometries([(c.points, c.geometric_type) for c in ra.contours], frame)
-        gb = plane_geometries([(c.points, c.geometric_type) for c in rb.contours], frame)
-        inter = total = 0.0
-        for s, g in ga.items():
-            if round(s, 2) in kept[ra.number]:
-                continue
-            h = next((gb[t] for t in gb if abs(t - s) < 0.05), shapely.Polygon())
-            i = g.intersection(h).area
-            per_plane.append(2 * i / (g.area + h.area))
-            inter += i
-            total += g.area + h.area
-        if total:
-            per_roi[ra.name] = 2 * inter / total
-        inter_all += inter
-        total_all += total
-    return {"per_roi": per_roi, "per_plane": per_plane, "pooled": 2 * inter_all / total_all}
 
 
 def test_dciodvfy_is_installed_and_finds_errors(data_dir):

@@ -27,6 +27,15 @@ def _labels_option(value: str | None) -> list[int] | None:
     return labels
 
 
+#: An error line is cut to this many characters (an exception may quote a whole DICOM value).
+MAX_ERROR_CHARS = 400
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text if len(text) <= MAX_ERROR_CHARS else text[: MAX_ERROR_CHARS - 3] + "..."
+
+
 def handle_errors(func):
     """Turn rotflow's errors into one line on stderr and the documented exit code."""
 
@@ -39,7 +48,7 @@ def handle_errors(func):
         except RotflowError as exc:
             if debug:
                 traceback.print_exc()
-            click.echo(f"rotflow: error: {exc}", err=True)
+            click.echo(f"rotflow: error: {_one_line(exc)}", err=True)
             ctx.exit(int(exc.exit_code))
         except KeyboardInterrupt:
             click.echo("rotflow: interrupted", err=True)
@@ -55,7 +64,7 @@ def handle_errors(func):
             if debug:
                 traceback.print_exc()
             click.echo(
-                f"rotflow: internal error: {type(exc).__name__}: {exc} (rerun with --debug "
+                f"rotflow: internal error: {type(exc).__name__}: {_one_line(exc)} (rerun with --debug "
                 "for a traceback, and please report it)",
                 err=True,
             )

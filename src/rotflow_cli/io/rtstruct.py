@@ -26,7 +26,7 @@ import numpy as np
 import pydicom
 from pydicom.dataset import Dataset, FileMetaDataset
 from pydicom.sequence import Sequence as DicomSequence
-from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+from pydicom.uid import ImplicitVRLittleEndian, generate_uid
 
 from rotflow_cli import __version__
 from rotflow_cli.errors import InputError, OutputError
@@ -302,9 +302,15 @@ def _fix_contour_ds(ds: Dataset) -> None:
             if "ContourData" not in c:
                 continue
             values = c.ContourData
-            values = values if isinstance(values, (list, pydicom.multival.MultiValue)) else [values]
-            if any(len(str(v)) > 16 for v in values):
-                c.ContourData = [format_ds(float(v)) for v in values]
+            if isinstance(values, bytes):
+                # Stored as UN (another writer's Explicit VR file with a value over 64 kB).
+                floats = _contour_floats(c)
+                del c.ContourData
+                c.add_new("ContourData", "DS", [format_ds(float(v)) for v in floats])
+            else:
+                values = values if isinstance(values, (list, pydicom.multival.MultiValue)) else [values]
+                if any(len(str(v)) > 16 for v in values):
+                    c.ContourData = [format_ds(float(v)) for v in values]
             if "NumberOfContourPoints" not in c or int(c.NumberOfContourPoints) * 3 != len(c.ContourData):
                 c.NumberOfContourPoints = len(c.ContourData) // 3
 
@@ -369,7 +375,9 @@ def _finalize(ds: Dataset, *, for_uid: str, description: str) -> None:
     meta = FileMetaDataset()
     meta.MediaStorageSOPClassUID = ds.SOPClassUID
     meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID
-    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    # Implicit VR Little Endian: the default transfer syntax every reader supports, and 32-bit
+    # lengths (in Explicit VR a DS value over 64 kB, e.g. a long body contour, cannot be DS).
+    meta.TransferSyntaxUID = ImplicitVRLittleEndian
     meta.ImplementationClassUID = pydicom.uid.PYDICOM_IMPLEMENTATION_UID
     meta.ImplementationVersionName = f"ROTFLOW_{__version__}"[:16]
     ds.file_meta = meta

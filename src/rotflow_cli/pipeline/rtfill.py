@@ -61,6 +61,8 @@ PLANE_MERGE_MM = 0.05
 #: Shape-based fallback: local grid step (mm) and the largest grid side (pixels).
 FALLBACK_STEP_MM = 0.5
 FALLBACK_MAX_PX = 1500
+#: Shape-based contours are simplified within this fraction of the local grid step.
+SIMPLIFY_FRACTION = 0.25
 #: Accepted area of a flowed region relative to the linear blend of the drawn areas.
 AREA_RANGE = (0.5, 1.6)
 #: Contour-point step (mm) of the correspondence when there is no CT pixel size.
@@ -315,7 +317,9 @@ def shape_based(regions0: Sequence[Region], regions1: Sequence[Region], ts: Sequ
     for t in ts:
         m = (1.0 - t) * d0 + t * d1 < 0
         regs = [Region(r.outer * h + lo, [q * h + lo for q in r.holes]) for r in extract_regions(m)]
-        out.append(regions_geometry(regs))
+        # Marching squares puts a point every grid step; drop those within a quarter step of
+        # the line through their neighbours (straight runs), which no reader can tell apart.
+        out.append(_polygonal(shapely.simplify(regions_geometry(regs), SIMPLIFY_FRACTION * h)))
     return out
 
 
