@@ -14,7 +14,9 @@ from hypothesis.extra.numpy import arrays
 from rotflow_cli.geometry.contours import (
     extract_contours,
     extract_regions,
+    keyhole,
     region_polygons,
+    region_rings,
     signed_area,
 )
 from rotflow_cli.geometry.correspondence import Correspondence, correspond, resample_closed
@@ -188,3 +190,65 @@ def test_round_trip_on_real_shapes(data_dir, name):
             worst = min(worst, _dice(back, s))
             n += 1
     assert n > 10 and worst >= 0.99, (n, worst)
+
+
+def _union_fill(rings, shape):
+    """What a reader that fills every contour of a plane and ORs them (no XOR) draws."""
+    out = np.zeros(shape, bool)
+    for r in rings:
+        out |= rasterize([r[:, ::-1]], shape, rule="evenodd")
+    return out
+
+
+def _holey_mask():
+    m = _disc((80, 90), 40, 45, 34)
+    m &= ~_disc((80, 90), 30, 30, 8) & ~_disc((80, 90), 50, 60, 9) & ~_disc((80, 90), 40, 47, 4)
+    m[15:25, 40:50] = False  # a square hole
+    m |= _disc((80, 90), 50, 60, 3)  # an island inside a hole
+    return m
+
+
+def test_keyhole_rings_keep_holes_for_readers_that_do_not_xor():
+    m = _holey_mask()
+    regs = extract_regions(m)
+    assert sum(len(r.holes) for r in regs) == 4
+    xor, key = region_rings(regs, holes="xor"), region_rings(regs, holes="keyhole")
+    assert len(key) == len(regs) < len(xor)  # every hole got a channel
+    for rings in (xor, key):  # both are the mask under the even-odd rule
+        assert (rasterize([r[:, ::-1] for r in rings], m.shape, rule="evenodd") == m).all()
+    assert (_union_fill(key, m.shape) == m).all()
+    assert _union_fill(xor, m.shape).sum() > m.sum() + 300  # a union reader fills XOR holes
+    with pytest.raises(ValueError, match="xor"):
+        region_rings(regs, holes="both")
+
+
+def test_keyhole_channel_never_crosses_the_region_boundary():
+    import shapely
+
+    # A C-shaped outer boundary: the nearest vertex pair to the hole lies across the gap.
+    c = np.zeros((60, 60), bool)
+    c[5:55, 5:55] = True
+    c[25:35, 30:55] = False
+    c[10:20, 40:50] = False  # hole next to the slot
+    (reg,) = extract_regions(c)
+    ring, left = keyhole(reg.outer, reg.holes)
+    assert left == []
+    poly = shapely.make_valid(shapely.Polygon(ring))
+    assert abs(poly.area - reg.area) < 1e-9
+    assert (_union_fill([ring], c.shape) == c).all()
+
+
+def test_keyhole_on_real_holes(data_dir):
+    """Liver and vertebra slices of the TotalSegmentator CT: holes survive a union fill."""
+    import SimpleITK as sitk
+
+    arr = sitk.GetArrayFromImage(sitk.ReadImage(str(data_dir / "dicom" / "ts_ct_seg.nii.gz")))
+    n_holes = 0
+    for lab in (5, 32):
+        for z in np.flatnonzero((arr == lab).any(axis=(1, 2))):
+            s = arr[z] == lab
+            regs = extract_regions(s)
+            n_holes += sum(len(r.holes) for r in regs)
+            rings = region_rings(regs, holes="keyhole")
+            assert (_union_fill(rings, s.shape) == s).all(), (lab, z)
+    assert n_holes > 10

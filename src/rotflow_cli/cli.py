@@ -96,9 +96,10 @@ def main(debug: bool, verbose: int) -> None:
 @click.option("--labels", default=None, help="Comma-separated labels to fill (default: all).")
 @click.option("--ct", "ct_dir", default=None, type=click.Path(path_type=str), help="RTSTRUCT input: CT series folder whose slice positions to fill on.")
 @click.option("--roi", "rois", multiple=True, help="RTSTRUCT input: fill only this ROI (repeatable).")
+@click.option("--holes", default=None, type=click.Choice(["xor", "keyhole"]), help="RTSTRUCT input: write holes of new contours as contours of their own (xor, the default) or joined to the outer contour by a zero-width channel (keyhole, for readers that fill every contour).")
 @click.option("--force", is_flag=True, help="Replace an existing output.")
 @handle_errors
-def fill(input, output, axis, method, correspondence, labels, ct_dir, rois, force):
+def fill(input, output, axis, method, correspondence, labels, ct_dir, rois, holes, force):
     """Fill the empty slices between drawn slices of INPUT and write OUTPUT.
 
     INPUT is a label image (NIfTI, NRRD, MHA/MHD) or a DICOM RTSTRUCT.
@@ -107,7 +108,7 @@ def fill(input, output, axis, method, correspondence, labels, ct_dir, rois, forc
 
     result = fill_any(
         input, output, axis=axis, method=method, correspondence=correspondence,
-        labels=_labels_option(labels), ct_dir=ct_dir, rois=list(rois), force=force,
+        labels=_labels_option(labels), ct_dir=ct_dir, rois=list(rois), force=force, holes=holes,
     )
     click.echo(result.summary(), err=True)
 

@@ -17,9 +17,10 @@ __all__ = ["command"]
 @click.option("-o", "--output", required=True, type=click.Path(path_type=str), help="RTSTRUCT (.dcm) for a label image input; for an RTSTRUCT input, an image file (label map) or a folder (one file per ROI).")
 @click.option("--names", default=None, help="Label image input: ROI names, '1=Bladder,2=Rectum' or a JSON file (default: the SEG.labels.json sidecar, else label_N).")
 @click.option("--roi", "rois", multiple=True, help="RTSTRUCT input: convert only this ROI (repeatable).")
+@click.option("--holes", default="xor", show_default=True, type=click.Choice(["xor", "keyhole"]), help="Label image input: write holes as contours of their own (xor) or joined to the outer contour by a zero-width channel (keyhole, for readers that fill every contour).")
 @click.option("--force", is_flag=True, help="Replace existing outputs.")
 @handle_errors
-def convert(input, ct_dir, output, names, rois, force):
+def convert(input, ct_dir, output, names, rois, holes, force):
     """Convert a label image on a CT grid to an RTSTRUCT, or an RTSTRUCT to masks.
 
     The direction comes from INPUT: a DICOM RTSTRUCT gives masks, a label image
@@ -35,7 +36,7 @@ def convert(input, ct_dir, output, names, rois, force):
     else:
         if rois:
             raise click.UsageError("--roi applies to an RTSTRUCT input")
-        result = labels_to_rtstruct(input, ct_dir, output, names=names, force=force)
+        result = labels_to_rtstruct(input, ct_dir, output, names=names, force=force, holes=holes)
     click.echo(result.summary(), err=True)
 
 

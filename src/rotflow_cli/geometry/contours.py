@@ -10,7 +10,7 @@ from skimage import measure
 
 from rotflow_cli.tolerances import MIN_CONTOUR_AREA_PX
 
-__all__ = ["Region", "extract_contours", "extract_regions", "signed_area", "region_polygons"]
+__all__ = ["Region", "extract_contours", "extract_regions", "signed_area", "region_polygons", "keyhole", "region_rings"]
 
 
 def signed_area(points: np.ndarray) -> float:
@@ -129,3 +129,84 @@ def region_polygons(regions: list[Region]) -> list[np.ndarray]:
         polys.append(r.outer)
         polys.extend(r.holes)
     return polys
+
+
+#: Nearest vertex pairs tried per hole when looking for a keyhole channel.
+KEYHOLE_CANDIDATES = 400
+
+
+def keyhole(outer: np.ndarray, holes: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Join the holes of a region to its outer boundary by zero-width channels (keyholes).
+
+    Each hole is entered from the outer ring along a channel between a vertex of the ring
+    and a vertex of the hole (the nearest pair whose segment stays inside the region and
+    crosses no earlier channel), traversed, and left along the same channel. The result is
+    one ring whose even-odd and nonzero fills both equal the region, which readers that
+    fill every contour of a plane (no XOR) also draw with its holes.
+
+    Parameters
+    ----------
+    outer : ndarray of shape (K, 2)
+        Outer boundary; ``holes`` run the other way round (as from :func:`extract_regions`).
+
+    Returns
+    -------
+    ring : ndarray of shape (M, 2)
+        The outer boundary with the channels and holes spliced in.
+    left : list of ndarray
+        Holes for which no channel was found (to be written as separate contours).
+
+    Examples
+    --------
+    >>> sq = lambda a, b: np.array([[a, a], [b, a], [b, b], [a, b]], float)
+    >>> ring, left = keyhole(sq(0, 10), [sq(4, 6)[::-1]])
+    >>> len(ring), left
+    (10, [])
+    >>> shapely.make_valid(shapely.Polygon(ring)).area
+    96.0
+    """
+    ring = np.asarray(outer, dtype=float)
+    region = shapely.Polygon(ring, [np.asarray(h, float) for h in holes])
+    left: list[np.ndarray] = []
+    # Holes nearest the outer boundary first: their channels are shortest.
+    outline = shapely.LinearRing(ring)
+    order = sorted(range(len(holes)), key=lambda k: outline.distance(shapely.LinearRing(holes[k])))
+    for k in order:
+        hole = np.asarray(holes[k], dtype=float)
+        d = ((ring[:, None, :] - hole[None, :, :]) ** 2).sum(axis=-1)
+        flat = np.argsort(d, axis=None)[:KEYHOLE_CANDIDATES]
+        current = shapely.LineString(np.vstack([ring, ring[:1]]))
+        hole_line = shapely.LinearRing(hole)
+        for f in flat:
+            i, j = np.unravel_index(f, d.shape)
+            p, q = ring[i], hole[j]
+            if np.allclose(p, q):
+                continue
+            seg = shapely.LineString([p, q])
+            if not region.covers(seg):
+                continue
+            # The channel may touch the ring only at p and the hole only at q.
+            if not seg.intersection(current).equals(shapely.Point(p)):
+                continue
+            if not seg.intersection(hole_line).equals(shapely.Point(q)):
+                continue
+            ring = np.vstack([ring[: i + 1], hole[j:], hole[: j + 1], ring[i:]])
+            break
+        else:
+            left.append(hole)
+    return ring, left
+
+
+def region_rings(regions: list[Region], *, holes: str = "xor") -> list[np.ndarray]:
+    """The rings to write for ``regions``: ``"xor"`` one per boundary (holes as their own
+    contours, combined by the even-odd rule), ``"keyhole"`` one per region where possible."""
+    if holes == "xor":
+        return region_polygons(regions)
+    if holes != "keyhole":
+        raise ValueError(f"holes must be 'xor' or 'keyhole', not {holes!r}")
+    out: list[np.ndarray] = []
+    for r in regions:
+        ring, left = keyhole(r.outer, r.holes) if r.holes else (r.outer, [])
+        out.append(ring)
+        out.extend(left)
+    return out

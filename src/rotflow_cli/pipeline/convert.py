@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from rotflow_cli.errors import InputError, OutputError
-from rotflow_cli.geometry.contours import extract_regions, region_polygons
+from rotflow_cli.geometry.contours import extract_regions, region_rings
 from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.io.atomic import atomic_path, check_output, compound_suffix
 from rotflow_cli.io.dicom_ct import SliceGeometry, align_to_ct, read_ct_series, write_volume_on_ct
@@ -102,9 +102,14 @@ def parse_names(names: str | None, seg_path: Path) -> dict[int, str]:
 
 def labels_to_rtstruct(
     seg_path: Path | str, ct_dir: Path | str, output: Path | str, *, names: str | None = None,
-    force: bool = False,
+    force: bool = False, holes: str = "xor",
 ) -> ConvertResult:
-    """Convert a label image on the CT grid into an RTSTRUCT, one ROI per label."""
+    """Convert a label image on the CT grid into an RTSTRUCT, one ROI per label.
+
+    ``holes="xor"`` writes each hole as a contour of its own (combined by the even-odd
+    rule); ``"keyhole"`` joins holes to their outer contour by zero-width channels, for
+    readers that fill every contour of a plane.
+    """
     seg_path, output = Path(seg_path), Path(output)
     check_output(output, [seg_path], force=force)
     check_rtstruct_output(output)
@@ -120,7 +125,7 @@ def labels_to_rtstruct(
         zs = np.flatnonzero((volume == lab).any(axis=(1, 2)))
         contours = []
         for k in zs:
-            for ring in region_polygons(extract_regions(volume[k] == lab)):
+            for ring in region_rings(extract_regions(volume[k] == lab), holes=holes):
                 rc = drop_collinear(ring)[:, ::-1]  # (x, y) = (col, row) -> (row, col)
                 contours.append(NewContour(ct.index_to_patient(rc, int(k)), int(k)))
         rois.append(NewROI(number=lab, name=label_names.get(lab, f"label_{lab}"), contours=contours,

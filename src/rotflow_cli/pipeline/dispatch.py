@@ -21,7 +21,8 @@ def is_dicom(path: Path) -> bool:
 
 
 def fill_any(
-    input, output, *, axis, method, correspondence, labels, ct_dir, rois, force, workers=None
+    input, output, *, axis, method, correspondence, labels, ct_dir, rois, force, workers=None,
+    holes=None,
 ):
     """Fill ``input`` (label image or RTSTRUCT) into ``output``; returns a result with ``summary()``."""
     path = Path(input)
@@ -32,10 +33,10 @@ def fill_any(
             raise InputError(f"{path}: DICOM input is not supported by this build") from exc
         return fill_rtstruct_file(
             path, output, ct_dir=ct_dir, rois=rois, force=force, correspondence=correspondence,
-            method=method,
+            method=method, holes=holes or "xor",
         )
-    if ct_dir or rois:
-        raise InputError(f"{path}: --ct and --roi apply to an RTSTRUCT input, not a label image")
+    if ct_dir or rois or holes:
+        raise InputError(f"{path}: --ct, --roi and --holes apply to an RTSTRUCT input, not a label image")
     result = fill_image_file(
         path, output, axis=axis, method=method, correspondence=correspondence,
         labels=labels, force=force, workers=workers,

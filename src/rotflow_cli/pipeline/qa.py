@@ -21,7 +21,7 @@ from scipy import ndimage
 
 from rotflow_cli.errors import InputError
 from rotflow_cli.geometry import metrics
-from rotflow_cli.geometry.contours import extract_regions
+from rotflow_cli.geometry.contours import extract_regions, signed_area
 from rotflow_cli.geometry.interpolate import interpolate_pair
 
 __all__ = [
@@ -623,13 +623,19 @@ def polygon_problems(polygons: Sequence[np.ndarray]) -> list[str]:
     """Why each invalid polygon is invalid (shapely), for closed ``(K, 2)`` point arrays.
 
     Each array is one closed contour (outer boundary) as drawn; a self-intersecting
-    contour, or one with fewer than three distinct points, is a problem.
+    contour, or one with fewer than three distinct points, is a problem. A keyhole
+    contour (a hole joined to the outer boundary by a zero-width channel, a standard way
+    to draw holes) touches itself but encloses exactly its area once: it is not one.
 
     Examples
     --------
     >>> bowtie = np.array([[0, 0], [2, 2], [2, 0], [0, 2]], float)
     >>> polygon_problems([bowtie])
     ['Self-intersection[1 1]']
+    >>> keyhole = np.array([[0, 0], [9, 0], [9, 9], [0, 9], [0, 5], [3, 5], [3, 6], [6, 6],
+    ...                     [6, 3], [3, 3], [3, 5], [0, 5]], float)
+    >>> polygon_problems([keyhole])
+    []
     """
     out = []
     for pts in polygons:
@@ -638,9 +644,17 @@ def polygon_problems(polygons: Sequence[np.ndarray]) -> list[str]:
             out.append(f"fewer than 3 distinct points ({len(pts)} given)")
             continue
         poly = shapely.Polygon(pts)
-        if not poly.is_valid:
+        if not poly.is_valid and not _is_keyhole(poly, pts):
             out.append(shapely.is_valid_reason(poly))
     return out
+
+
+def _is_keyhole(poly, pts: np.ndarray) -> bool:
+    """An invalid ring whose signed (shoelace) area equals the area it covers: it only
+    touches itself along zero-width channels. A bow-tie or a loop that winds twice fails."""
+    fixed = shapely.make_valid(poly)
+    covered = sum(g.area for g in shapely.get_parts(fixed) if isinstance(g, (shapely.Polygon, shapely.MultiPolygon)))
+    return covered > 0 and abs(abs(signed_area(pts)) - covered) <= 1e-6 * covered + 1e-9
 
 
 def check_structure(

@@ -26,7 +26,13 @@ import numpy as np
 import shapely
 
 from rotflow_cli.errors import InputError
-from rotflow_cli.geometry.contours import Region, extract_regions, region_polygons, signed_area
+from rotflow_cli.geometry.contours import (
+    Region,
+    extract_regions,
+    region_polygons,
+    region_rings,
+    signed_area,
+)
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method, flow_region, signed_distance
 from rotflow_cli.geometry.raster import rasterize
@@ -357,15 +363,16 @@ def interpolate_planes(
     return [_polygonal(shapely.union_all(p)) if p else shapely.Polygon() for p in pieces]
 
 
-def geometry_rings(geom) -> list[np.ndarray]:
-    """Exterior and interior rings of a polygonal geometry (for XOR contours), no repeated end."""
-    rings = []
+def geometry_rings(geom, *, holes: str = "xor") -> list[np.ndarray]:
+    """The contours to write for a polygonal geometry, no repeated end point: exterior and
+    interior rings (``holes="xor"``), or one keyhole ring per polygon (``"keyhole"``)."""
+    regions = []
     for p in shapely.get_parts(geom):
         if not isinstance(p, shapely.Polygon) or p.is_empty:
             continue
         p = shapely.orient_polygons(p)
-        rings.append(np.asarray(p.exterior.coords)[:-1])
-        rings.extend(np.asarray(h.coords)[:-1] for h in p.interiors)
+        regions.append(Region(np.asarray(p.exterior.coords)[:-1], [np.asarray(h.coords)[:-1] for h in p.interiors]))
+    rings = region_rings(regions, holes=holes)
     return [r for r in rings if len(r) >= 3 and abs(signed_area(r)) > 0]
 
 
@@ -381,6 +388,7 @@ def fill_structure(
     method: Method = Method.ROTATIONAL,
     correspondence: Correspondence = Correspondence.DP,
     step: float = DEFAULT_STEP_MM,
+    holes: str = "xor",
 ) -> tuple[dict[int, list[NewContour]], list[RoiFillReport]]:
     """New contours for the planes between drawn planes of each ROI.
 
@@ -389,6 +397,8 @@ def fill_structure(
     targets : callable
         ``targets(s0, s1)`` -> the ``(position, slice_index or None)`` of the planes to
         fill strictly between drawn planes at ``s0 < s1``.
+    holes : {"xor", "keyhole"}
+        How generated contours represent holes (see :func:`geometry_rings`).
 
     Returns
     -------
@@ -418,7 +428,7 @@ def fill_structure(
                 step=step, report=rep,
             )
             for (s, k), g in zip(tgt, geoms):
-                rings = geometry_rings(g)
+                rings = geometry_rings(g, holes=holes)
                 if rings:
                     rep.filled_planes += 1
                 new.extend(NewContour(frame.from_plane(r, s), k) for r in rings)
@@ -428,7 +438,8 @@ def fill_structure(
 
 
 def fill_rtstruct_file(
-    path, output, *, ct_dir=None, rois=(), force=False, correspondence="dp", method="rotational"
+    path, output, *, ct_dir=None, rois=(), force=False, correspondence="dp", method="rotational",
+    holes="xor",
 ) -> RTFillResult:
     """``rotflow fill RS.dcm [--ct CT] -o OUT.dcm [--roi NAME ...]``: read, fill, write a new RTSTRUCT."""
     path, output = Path(path), Path(output)
@@ -478,7 +489,7 @@ def fill_rtstruct_file(
         planes_from = f"planes every {spacing:g} mm (inferred)" if spacing else "no inferred planes"
     generated, reports = fill_structure(
         rs, frame=frame, targets=targets, rois=rois or None, method=method,
-        correspondence=correspondence, step=step,
+        correspondence=correspondence, step=step, holes=holes,
     )
     write_filled_rtstruct(rs, output, generated, ct=ct)
     return RTFillResult(path, output, planes_from, reports)

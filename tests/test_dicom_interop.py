@@ -1,0 +1,88 @@
+"""Another RT reader draws rotflow's RTSTRUCTs: plastimatch (Debian package, used by SlicerRT).
+
+plastimatch rasterises each ROI on a given grid on its own; we compare its masks with the
+segmentation the RTSTRUCT came from, and with rotflow's own masks of a filled RTSTRUCT.
+plastimatch 1.9 fills every contour of a plane (no XOR), so XOR holes come back filled
+there and keyhole contours (``--holes keyhole``) come back exact.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+import SimpleITK as sitk
+from click.testing import CliRunner
+from test_dicom_helpers import assert_valid_rtstruct, sparsify
+
+from rotflow_cli.cli import main
+from rotflow_cli.pipeline.convert import rtstruct_to_masks
+
+
+def _plastimatch(rs, fixed, out):
+    exe = shutil.which("plastimatch")
+    assert exe, "plastimatch (Debian package plastimatch) is required by the interoperability tests"
+    subprocess.run(
+        [exe, "convert", "--input", str(rs), "--fixed", str(fixed), "--output-prefix", str(out), "--prefix-format", "nii.gz"],
+        check=True, capture_output=True, timeout=300,
+    )
+    return {p.name[: -len(".nii.gz")]: sitk.ReadImage(str(p)) for p in out.glob("*.nii.gz")}
+
+
+def _dice(a, b):
+    return 2 * (a & b).sum() / (a.sum() + b.sum())
+
+
+@pytest.fixture(scope="module")
+def ts(data_dir, tmp_path_factory):
+    d = data_dir / "dicom"
+    tmp = tmp_path_factory.mktemp("interop")
+    reader = sitk.ImageSeriesReader()
+    reader.SetFileNames(reader.GetGDCMSeriesFileNames(str(d / "ts_ct_series")))
+    fixed = tmp / "ct_grid.nii.gz"
+    sitk.WriteImage(reader.Execute(), str(fixed))
+    out = {"seg": d / "ts_ct_seg.nii.gz", "ct": d / "ts_ct_series", "fixed": fixed, "tmp": tmp}
+    for holes in ("xor", "keyhole"):
+        rs = tmp / f"rs_{holes}.dcm"
+        res = CliRunner().invoke(main, ["convert", str(out["seg"]), "--ct", str(out["ct"]), "-o", str(rs), "--holes", holes])
+        assert res.exit_code == 0, res.output
+        out[holes] = rs
+    return out
+
+
+def test_plastimatch_draws_converted_rtstructs_like_the_segmentation(ts):
+    seg = sitk.ReadImage(str(ts["seg"]))
+    dice = {}
+    for holes in ("xor", "keyhole"):
+        assert_valid_rtstruct(ts[holes])
+        masks = _plastimatch(ts[holes], ts["fixed"], ts["tmp"] / f"pm_{holes}")
+        assert len(masks) == 31
+        for name, img in masks.items():
+            ref = sitk.GetArrayFromImage(sitk.Resample(seg, img, sitk.Transform(), sitk.sitkNearestNeighbor, 0))
+            dice[holes, name] = _dice(ref == int(name.split("_")[1]), sitk.GetArrayFromImage(img) > 0)
+    key = [v for (h, _), v in dice.items() if h == "keyhole"]
+    xor = [v for (h, _), v in dice.items() if h == "xor"]
+    assert min(key) == 1.0  # measured: every structure voxel for voxel
+    # XOR: the liver's (label 5) and a vertebra's (label 32) holes are filled by plastimatch.
+    assert dice["xor", "label_5"] < 0.995 and np.mean(xor) >= 0.995
+
+
+def test_plastimatch_draws_filled_rtstruct_like_rotflow(ts):
+    sparse = ts["tmp"] / "sparse.dcm"
+    sparsify(ts["keyhole"], sparse)
+    filled = ts["tmp"] / "filled_keyhole.dcm"
+    res = CliRunner().invoke(main, ["fill", str(sparse), "--ct", str(ts["ct"]), "-o", str(filled), "--holes", "keyhole"])
+    assert res.exit_code == 0, res.output
+    assert_valid_rtstruct(filled)
+    theirs = _plastimatch(filled, ts["fixed"], ts["tmp"] / "pm_filled")
+    ours, _ = rtstruct_to_masks(filled, ts["ct"])
+    assert sorted(theirs) == sorted(ours)
+    worst = min(_dice(m, sitk.GetArrayFromImage(theirs[name]) > 0) for name, m in ours.items())
+    assert worst >= 0.999, worst  # measured 1.0
+
+
+def test_keyhole_applies_to_rtstruct_outputs_only(ts, tmp_path):
+    res = CliRunner().invoke(main, ["fill", str(ts["seg"]), "-o", str(tmp_path / "o.nii.gz"), "--holes", "keyhole"])
+    assert res.exit_code == 3 and "--holes" in res.output
