@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -178,3 +179,28 @@ def test_error_lines_are_one_short_line():
     msg = _one_line(ValueError("bad value: " + "105.2\\93.8\\" * 5000 + "\nsecond line"))
     assert "\n" not in msg and len(msg) == MAX_ERROR_CHARS and msg.endswith("...")
     assert _one_line(ValueError("short\n  message")) == "short message"
+
+
+def test_fill_copies_the_label_names_sidecar(sample_dir, tmp_path):
+    src = tmp_path / "case.nii.gz"
+    shutil.copy(sample_dir / "twist_tube_sparse.nii.gz", src)
+    shutil.copy(sample_dir / "twist_tube_sparse.labels.json", tmp_path / "case.labels.json")
+    out = tmp_path / "out" / "filled.nrrd"
+    out.parent.mkdir()
+    res = CliRunner().invoke(main, ["fill", str(src), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    assert json.loads((out.parent / "filled.labels.json").read_text()) == json.loads((tmp_path / "case.labels.json").read_text())
+    # An existing sidecar of the output is not replaced without --force (and nothing is written).
+    out2 = tmp_path / "out" / "again.nii.gz"
+    (tmp_path / "out" / "again.labels.json").write_text("{}")
+    res = CliRunner().invoke(main, ["fill", str(src), "-o", str(out2)])
+    assert res.exit_code == 4 and "again.labels.json" in res.output and not out2.exists()
+    # Same stem beside the input (case.nii.gz -> case.nii): the sidecar is already there.
+    res = CliRunner().invoke(main, ["fill", str(src), "-o", str(tmp_path / "case.nii")])
+    assert res.exit_code == 0, res.output
+
+
+def test_rtstruct_options_on_a_label_image_name_only_what_was_given(sample_dir, tmp_path):
+    src = sample_dir / "twist_tube_sparse.nii.gz"
+    res = CliRunner().invoke(main, ["fill", str(src), "-o", str(tmp_path / "o.nii.gz"), "--ct", str(tmp_path)])
+    assert res.exit_code == 3 and "--ct applies to an RTSTRUCT input" in res.output and "--roi" not in res.output

@@ -142,6 +142,19 @@ def test_overlapping_rois_need_a_folder(paths, tmp_path):
     assert len(res.files) == 2
     a = sitk.GetArrayFromImage(sitk.ReadImage(str(res.files[0])))
     assert a.sum() == 100 * 100 and a[3].sum() == 100 * 100
+    # --overlap smaller: shared voxels go to the smaller ROI (here B, drawn 100 x 100 too:
+    # equal volumes -> the earlier ROI, A); the names go to the sidecar.
+    rois[1] = NewROI(2, "B", [NewContour(ct.index_to_patient(sq(150.5, 230.5), 3), 3)])
+    rs = write_new_rtstruct(tmp_path / "ov2.dcm", ct, rois)
+    res = CliRunner().invoke(main, ["convert", str(rs), "--ct", str(paths[1]), "-o", str(tmp_path / "lm.nii.gz"), "--overlap", "smaller"])
+    assert res.exit_code == 0, res.output
+    lm = sitk.GetArrayFromImage(sitk.ReadImage(str(tmp_path / "lm.nii.gz")))
+    masks, _ = rtstruct_to_masks(rs, paths[1])
+    assert (lm[masks["B"]] == 2).all()
+    assert ((lm == 1) == (masks["A"] & ~masks["B"])).all()
+    assert json.loads((tmp_path / "lm.labels.json").read_text()) == {"1": "A", "2": "B"}
+    res = CliRunner().invoke(main, ["convert", str(paths[0]), "--ct", str(paths[1]), "-o", str(tmp_path / "x.dcm"), "--overlap", "smaller"])
+    assert res.exit_code == 2 and "--overlap applies to an RTSTRUCT input" in res.output
 
 
 def test_other_frame_of_reference_refused(data_dir, paths):

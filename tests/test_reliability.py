@@ -209,7 +209,7 @@ CASES = [
     Case("fill-out-is-input-other-spelling", lambda d, x: ["fill", _ok(d), "-o", d / "." / "in.nii.gz", "--force"], 4, "in.nii.gz", "same file"),
     Case("fill-out-exists", lambda d, x: ["fill", _ok(d), "-o", _bytes(d / "keep.nii.gz", b"keep me")], 4, "keep.nii.gz", "--force"),
     Case("fill-out-folder-missing", lambda d, x: ["fill", _ok(d), "-o", d / "nofolder" / "o.nii.gz"], 4, "o.nii.gz", "does not exist"),
-    Case("fill-out-is-folder", lambda d, x: [ "fill", _ok(d), "-o", (d / "dir.nii.gz").mkdir() or d / "dir.nii.gz", "--force"], 4, "dir.nii.gz", "directory"),
+    Case("fill-out-is-folder", lambda d, x: [ "fill", _ok(d), "-o", (d / "dir.nii.gz").mkdir() or d / "dir.nii.gz", "--force"], 4, "dir.nii.gz", "is a folder"),
     # ---- fill: memory limit
     Case("fill-huge-nhdr", lambda d, x: ["fill", _nhdr_huge(d), "-o", d / "o.nrrd"], 7, "huge.nhdr", "memory limit"),
     Case("fill-huge-mhd", lambda d, x: ["fill", _mhd_huge(d), "-o", d / "o.mha"], 7, "huge.mhd", "memory limit"),
@@ -446,3 +446,21 @@ def test_huge_header_in_batch_fails_that_case_only(tmp_path):
     assert r.exit_code == ExitCode.PARTIAL, r.output
     assert any("huge.nhdr" in ln and "memory limit" in ln for ln in r.stderr.splitlines())
     assert (tmp_path / "out" / "good.nii.gz").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["fill", "x.nii.gz"], "Missing option '-o'"),
+        (["fill", "x.nii.gz", "-o", "y.nii.gz", "--axis", "q"], "Invalid value for '--axis'"),
+        (["filll"], "No such command"),
+        (["--bogus"], "No such option"),
+        (["qa", "compare", "a.nii.gz"], "Missing argument"),
+    ],
+)
+def test_usage_errors_are_one_line(argv, match):
+    res = CliRunner().invoke(main, argv)
+    assert res.exit_code == 2
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("rotflow: error: ") and match in lines[0], res.output
+    assert "--help" in lines[0]

@@ -73,7 +73,35 @@ def handle_errors(func):
     return wrapper
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class _OneLineUsageError(click.UsageError):
+    """A usage error shown as one line (click's default is usage text, a hint and the error)."""
+
+    def show(self, file=None) -> None:
+        where = self.ctx.command_path if self.ctx else "rotflow"
+        click.echo(f"rotflow: error: {_one_line(self)} (see '{where} --help')", err=True, file=file)
+
+
+class _Group(click.Group):
+    """The top-level group: usage errors of any (sub)command become one line."""
+
+    @staticmethod
+    def _one_line_usage(call, *args, **kwargs):
+        try:
+            return call(*args, **kwargs)
+        except click.UsageError as exc:
+            # "rotflow" alone shows the help (click >= 8.2 raises it as a usage error)
+            if isinstance(exc, (_OneLineUsageError, getattr(click.exceptions, "NoArgsIsHelpError", ()))):
+                raise
+            raise _OneLineUsageError(exc.format_message(), ctx=exc.ctx) from exc
+
+    def make_context(self, info_name, args, parent=None, **extra):
+        return self._one_line_usage(super().make_context, info_name, args, parent=parent, **extra)
+
+    def invoke(self, ctx):
+        return self._one_line_usage(super().invoke, ctx)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="rotflow")
 @click.option("--debug", is_flag=True, help="Show tracebacks on errors.")
 @click.option("-v", "--verbose", count=True, help="More log output (-vv for debug).")

@@ -18,9 +18,10 @@ __all__ = ["command"]
 @click.option("--names", default=None, help="Label image input: ROI names, '1=Bladder,2=Rectum' or a JSON file (default: the SEG.labels.json sidecar, else label_N).")
 @click.option("--roi", "rois", multiple=True, help="RTSTRUCT input: convert only this ROI (repeatable).")
 @click.option("--holes", default="xor", show_default=True, type=click.Choice(["xor", "keyhole"]), help="Label image input: write holes as contours of their own (xor) or joined to the outer contour by a zero-width channel (keyhole, for readers that fill every contour).")
+@click.option("--overlap", default=None, type=click.Choice(["error", "smaller"]), help="RTSTRUCT input to one label map: ROIs sharing voxels are an error (the default), or each shared voxel goes to the smaller ROI.")
 @click.option("--force", is_flag=True, help="Replace existing outputs.")
 @handle_errors
-def convert(input, ct_dir, output, names, rois, holes, force):
+def convert(input, ct_dir, output, names, rois, holes, overlap, force):
     """Convert a label image on a CT grid to an RTSTRUCT, or an RTSTRUCT to masks.
 
     The direction comes from INPUT: a DICOM RTSTRUCT gives masks, a label image
@@ -32,10 +33,12 @@ def convert(input, ct_dir, output, names, rois, holes, force):
     if is_dicom(Path(input)):
         if names:
             raise click.UsageError("--names applies to a label image input")
-        result = rtstruct_to_mask_files(input, ct_dir, output, force=force, rois=list(rois) or None)
+        result = rtstruct_to_mask_files(
+            input, ct_dir, output, force=force, rois=list(rois) or None, overlap=overlap or "error"
+        )
     else:
-        if rois:
-            raise click.UsageError("--roi applies to an RTSTRUCT input")
+        if rois or overlap:
+            raise click.UsageError(f"{'--roi' if rois else '--overlap'} applies to an RTSTRUCT input")
         result = labels_to_rtstruct(input, ct_dir, output, names=names, force=force, holes=holes)
     click.echo(result.summary(), err=True)
 

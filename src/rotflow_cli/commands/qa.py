@@ -37,7 +37,7 @@ def _json_text(data: dict) -> str:
 
 _axis_option = click.option(
     "--axis", default="z", show_default=True, type=click.Choice(["x", "y", "z"], case_sensitive=False),
-    help="Slice axis of the per-slice metrics: the image's first (x), second (y) or third (z) voxel axis.",
+    help="Slice axis (compare: per-slice metrics; check: the slices it inspects): the image's first (x), second (y) or third (z) voxel axis.",
 )
 _labels = click.option("--labels", default=None, help="Comma-separated labels to use (default: all).")
 _force = click.option("--force", is_flag=True, help="Replace existing output files.")

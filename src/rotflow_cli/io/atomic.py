@@ -42,10 +42,10 @@ def check_output(output: Path, inputs: list[Path], *, force: bool) -> None:
                 same = os.path.samefile(out, inp)
         if same:
             raise OutputError(f"{out}: output is the same file as the input; choose another path")
+    if out.is_dir():
+        raise OutputError(f"{out}: output is a folder; give a file name")
     if out.exists() and not force:
         raise OutputError(f"{out}: output exists; pass --force to replace it")
-    if out.exists() and out.is_dir():
-        raise OutputError(f"{out}: output is a directory")
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
         raise OutputError(f"{out}: folder {parent} does not exist")

@@ -20,6 +20,8 @@ from rotflow_cli.errors import InputError
 __all__ = ["SliceGeometry", "read_ct_series", "derived_uid"]
 
 log = logging.getLogger(__name__)
+#: CT folders already warned about missing Study/Series UIDs (one warning per process).
+_WARNED_UIDS: set[str] = set()
 
 #: Two slices closer than this along the normal (mm) are duplicates.
 DUPLICATE_TOL_MM = 0.01
@@ -252,7 +254,8 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
     study_uid = str(_first(ds0, "StudyInstanceUID"))
     series_uid = str(_first(ds0, "SeriesInstanceUID"))
     missing = [what for what, uid in (("Study", study_uid), ("Series", series_uid)) if not uid]
-    if missing:
+    if missing and str(folder) not in _WARNED_UIDS:  # once per folder and process
+        _WARNED_UIDS.add(str(folder))
         log.warning(
             "%s: CT has no %s Instance UID; outputs reference UIDs derived from its slices",
             folder, " or ".join(missing),

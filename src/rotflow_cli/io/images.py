@@ -215,6 +215,8 @@ def read_label_image(path: Path | str) -> LabelImage:
 
 def check_write_suffix(path: Path) -> None:
     suffix = compound_suffix(Path(path))
+    if Path(path).is_dir():
+        raise OutputError(f"{path}: is a folder; -o takes a file name such as filled.nii.gz")
     if suffix not in WRITE_SUFFIXES:
         raise OutputError(
             f"{path}: unknown output extension {suffix or '(none)'!r}; use one of "

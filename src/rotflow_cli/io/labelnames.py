@@ -9,10 +9,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from rotflow_cli.errors import InputError
-from rotflow_cli.io.atomic import compound_suffix
+from rotflow_cli.errors import InputError, OutputError
+from rotflow_cli.io.atomic import atomic_path, compound_suffix
 
-__all__ = ["sidecar_path", "read_names_file", "read_label_names"]
+__all__ = ["sidecar_path", "read_names_file", "read_label_names", "write_label_names"]
 
 
 def sidecar_path(image_path: Path | str) -> Path:
@@ -59,3 +59,15 @@ def read_label_names(image_path: Path | str) -> dict[int, str]:
     """
     side = sidecar_path(image_path)
     return read_names_file(side) if side.is_file() else {}
+
+
+def write_label_names(image_path: Path | str, names: dict[int, str]) -> Path:
+    """Write ``names`` as the sidecar of ``image_path`` (atomically); return its path."""
+    side = sidecar_path(image_path)
+    text = json.dumps({str(k): v for k, v in sorted(names.items())}, indent=2, ensure_ascii=False) + "\n"
+    try:
+        with atomic_path(side) as tmp:
+            tmp.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise OutputError(f"{side}: cannot be written: {exc.strerror or exc}") from exc
+    return side

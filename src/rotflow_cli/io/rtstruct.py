@@ -30,7 +30,7 @@ from pydicom.uid import ImplicitVRLittleEndian, generate_uid
 
 from rotflow_cli import __version__
 from rotflow_cli.errors import InputError, OutputError
-from rotflow_cli.io.atomic import atomic_path, check_input_file
+from rotflow_cli.io.atomic import atomic_path, check_input_file, compound_suffix
 
 __all__ = [
     "Contour",
@@ -388,12 +388,23 @@ def _finalize(ds: Dataset, *, for_uid: str, description: str) -> None:
 RTSTRUCT_SUFFIX = ".dcm"
 
 
+def name_list(names: Sequence[str], *, limit: int = 8) -> str:
+    """``"3 ROIs: 'A', 'B', 'C'"``, the first ``limit`` names and a count of the rest."""
+    shown = ", ".join(repr(n) for n in names[:limit])
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return f"{len(names)} ROI{'s' if len(names) != 1 else ''}: {shown}{more}"
+
+
 def check_rtstruct_output(path: Path | str) -> None:
     """Raise :class:`OutputError` unless ``path`` ends in ``.dcm``."""
     path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder; an RTSTRUCT output is a file name ending in .dcm")
     if path.suffix.lower() != RTSTRUCT_SUFFIX:
+        suffix = compound_suffix(path)
         raise OutputError(
-            f"{path}: unknown extension {path.suffix or '(none)'!r} for an RTSTRUCT output; use .dcm"
+            f"{path}: unknown extension {suffix or '(none)'!r} for an RTSTRUCT output; use .dcm "
+            "(for masks of an RTSTRUCT, use rotflow convert)"
         )
 
 

@@ -10,7 +10,6 @@ mask -> RTSTRUCT -> mask gives the mask back.
 
 from __future__ import annotations
 
-import json
 import logging
 import re
 from dataclasses import dataclass, field
@@ -21,15 +20,21 @@ import numpy as np
 from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.geometry.contours import extract_regions, region_rings
 from rotflow_cli.geometry.raster import rasterize
-from rotflow_cli.io.atomic import atomic_path, check_output, compound_suffix
+from rotflow_cli.io.atomic import check_output, compound_suffix
 from rotflow_cli.io.dicom_ct import SliceGeometry, align_to_ct, read_ct_series, write_volume_on_ct
 from rotflow_cli.io.images import WRITE_SUFFIXES, read_label_image
-from rotflow_cli.io.labelnames import read_label_names, read_names_file, sidecar_path
+from rotflow_cli.io.labelnames import (
+    read_label_names,
+    read_names_file,
+    sidecar_path,
+    write_label_names,
+)
 from rotflow_cli.io.rtstruct import (
     NewContour,
     NewROI,
     RTStructure,
     check_rtstruct_output,
+    name_list,
     read_rtstruct,
     write_new_rtstruct,
 )
@@ -146,7 +151,10 @@ def roi_plane_polygons(rs: RTStructure, ct: SliceGeometry, *, rois=None) -> dict
     if wanted:
         missing = wanted - {r.name for r in rs.rois}
         if missing:
-            raise InputError(f"{rs.path}: no ROI named {sorted(missing)}; it has {[r.name for r in rs.rois]}")
+            raise InputError(
+                f"{rs.path}: no ROI named {', '.join(map(repr, sorted(missing)))}; it has "
+                f"{name_list([r.name for r in rs.rois])}"
+            )
     tol = ct.slice_tolerance
     normal = ct.normal
     out: dict[str, dict[int, list[np.ndarray]]] = {}
@@ -206,12 +214,14 @@ def _safe_name(name: str) -> str:
 
 
 def rtstruct_to_mask_files(
-    rs_path: Path | str, ct_dir: Path | str, output: Path | str, *, force: bool = False, rois=None
+    rs_path: Path | str, ct_dir: Path | str, output: Path | str, *, force: bool = False, rois=None,
+    overlap: str = "error",
 ) -> ConvertResult:
     """Write the ROIs of an RTSTRUCT as images on the CT grid.
 
     ``output`` with an image extension gets one label map (ROI i -> label i in ROI order,
-    names in a ``.labels.json`` sidecar); overlapping ROIs are refused there. Any other
+    names in a ``.labels.json`` sidecar); overlapping ROIs are refused there, unless
+    ``overlap="smaller"``: a shared voxel goes to the ROI of smaller volume. Any other
     ``output`` is a folder that gets one binary ``NAME.nii.gz`` per ROI.
     """
     rs_path, output = Path(rs_path), Path(output)
@@ -231,21 +241,30 @@ def rtstruct_to_mask_files(
             raise InputError(f"{rs_path}: too many ROIs for one label map")
         stack = np.stack([masks[n] for n in names])
         count = stack.sum(axis=0)
-        if (count > 1).any():
+        contested = int((count > 1).sum())
+        if contested and overlap == "error":
             both = np.argwhere(count > 1)[0]
             pair = [names[i] for i in np.flatnonzero(stack[:, both[0], both[1], both[2]])][:2]
             raise InputError(
                 f"{rs_path}: ROIs {pair[0]!r} and {pair[1]!r} overlap ({int((count > 1).sum())} voxels "
-                "in several ROIs); a label map cannot hold them: give a folder as -o to get one file per ROI"
+                "in several ROIs); a label map cannot hold them: give a folder as -o to get one file per "
+                "ROI, or --overlap smaller to give each shared voxel to the smaller ROI"
             )
         dtype = np.uint8 if len(names) < 256 else np.uint16
         labels = np.zeros(ct.shape, dtype=dtype)
-        for i, n in enumerate(names):
-            labels[masks[n]] = i + 1
+        # Largest ROI first, so a shared voxel ends with the smaller one (equal: the earlier).
+        volumes = [int(masks[n].sum()) for n in names]
+        for i in sorted(range(len(names)), key=lambda i: (-volumes[i], -i)):
+            labels[masks[names[i]]] = i + 1
+        if contested:
+            log.warning("%s: %d voxels are in several ROIs; each went to the smaller ROI", rs_path, contested)
+        check_output(sidecar_path(output), [rs_path], force=force)
         write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path])
-        sidecar = sidecar_path(output)
-        with atomic_path(sidecar) as tmp:
-            tmp.write_text(json.dumps({str(i + 1): n for i, n in enumerate(names)}, indent=1))
+        try:
+            sidecar = write_label_names(output, {i + 1: n for i, n in enumerate(names)})
+        except OutputError:
+            output.unlink(missing_ok=True)  # no label map without its names
+            raise
         return ConvertResult(rs_path, output, "ROIs to a label map", len(names), [output, sidecar])
     output.mkdir(parents=False, exist_ok=True) if output.parent.is_dir() else None
     if not output.is_dir():

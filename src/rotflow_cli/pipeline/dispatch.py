@@ -35,8 +35,12 @@ def fill_any(
             path, output, ct_dir=ct_dir, rois=rois, force=force, correspondence=correspondence,
             method=method, holes=holes or "xor",
         )
-    if ct_dir or rois or holes:
-        raise InputError(f"{path}: --ct, --roi and --holes apply to an RTSTRUCT input, not a label image")
+    given = [name for name, v in (("--ct", ct_dir), ("--roi", rois), ("--holes", holes)) if v]
+    if given:
+        raise InputError(
+            f"{path}: {' and '.join(given)} {'applies' if len(given) == 1 else 'apply'} to an RTSTRUCT "
+            "input, not a label image (to make an RTSTRUCT from labels, use rotflow convert)"
+        )
     result = fill_image_file(
         path, output, axis=axis, method=method, correspondence=correspondence,
         labels=labels, force=force, workers=workers,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from rotflow_cli.io.images import (
     read_label_image,
     write_label_image,
 )
+from rotflow_cli.io.labelnames import read_label_names, sidecar_path, write_label_names
 from rotflow_cli.pipeline.fill import FillReport, detect_axis, fill_volume
 
 __all__ = ["fill_image_file", "FillResult"]
@@ -66,16 +68,24 @@ def fill_image_file(
     check_input_file(input)
     check_write_suffix(output)
     check_output(output, [input], force=force)
+    names = read_label_names(input)  # the sidecar's names go with the output
+    side_in, side_out = sidecar_path(input), sidecar_path(output)
+    if os.path.realpath(side_in) == os.path.realpath(side_out):
+        names = {}  # a.nii.gz -> a.nii: the sidecar is already there
+    if names:
+        check_output(side_out, [side_in], force=force)
     img = read_label_image(input)
     ax = parse_axis(axis)
     if ax is None:
         ax = detect_axis(img.array, labels)
-    names = {v: k for k, v in AXIS_NAMES.items()}
+    axis_names = {v: k for k, v in AXIS_NAMES.items()}
     filled, report = fill_volume(
         img.array, img.spacing, axis=ax, method=Method(method),
         correspondence=Correspondence(correspondence), labels=labels, workers=workers,
         inplace=True,  # the array is ours: read for this fill alone
     )
     write_label_image(output, filled, img, force=force)
-    log.info("filled %d slices along %s", report.filled_slices, names[ax])
-    return FillResult(input=input, output=output, axis=names[ax], report=report)
+    if names:
+        write_label_names(output, names)
+    log.info("filled %d slices along %s", report.filled_slices, axis_names[ax])
+    return FillResult(input=input, output=output, axis=axis_names[ax], report=report)

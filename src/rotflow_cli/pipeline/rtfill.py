@@ -43,6 +43,7 @@ from rotflow_cli.io.rtstruct import (
     NewContour,
     RTStructure,
     check_rtstruct_output,
+    name_list,
     read_rtstruct,
     write_filled_rtstruct,
 )
@@ -450,7 +451,7 @@ def fill_rtstruct_file(
     names = [r.name for r in rs.rois]
     missing = [n for n in rois if n not in names]
     if missing:
-        raise InputError(f"{path}: no ROI named {missing}; it has {names}")
+        raise InputError(f"{path}: no ROI named {', '.join(map(repr, missing))}; it has {name_list(names)}")
     ct = read_ct_series(ct_dir) if ct_dir else None
     closed = [c.points for r in rs.rois if not rois or r.name in rois for c in r.contours if c.geometric_type == "CLOSED_PLANAR"]
     if ct is not None:
