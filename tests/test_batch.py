@@ -507,3 +507,24 @@ def test_structures_filled_counts_rtstruct_rois(tmp_path):
         RoiFillReport(3, "Rectum", drawn_planes=4, filled_planes=3),
     ])
     assert _structures_filled(result) == (2, 11)
+
+
+def test_another_rotflow_version_or_an_edited_ct_folder_redoes_a_case(cases_dir, tmp_path, monkeypatch):
+    import rotflow_cli.pipeline.batch as batch_mod
+
+    out = tmp_path / "out"
+    assert _batch(cases_dir, "-o", out, "--pattern", SAMPLE).exit_code == 0
+    assert _batch(cases_dir, "-o", out, "--pattern", SAMPLE).exit_code == 0
+    assert _statuses(out)[SAMPLE] == "skipped"
+    monkeypatch.setattr(batch_mod, "__version__", "99.0.0")
+    assert _batch(cases_dir, "-o", out, "--pattern", SAMPLE).exit_code == 0
+    st = _summary(out)[SAMPLE]
+    assert st["status"] == "done" and "rotflow" in st["note"]
+    # A CT series folder is fingerprinted by its files: a slice edited in place is seen.
+    ct = tmp_path / "ct"
+    ct.mkdir()
+    (ct / "1.dcm").write_bytes(b"a" * 10)
+    (ct / "2.dcm").write_bytes(b"b" * 10)
+    before = batch_mod._stat(ct)
+    (ct / "2.dcm").write_bytes(b"c" * 11)
+    assert batch_mod._stat(ct) != before and batch_mod._stat(ct)["files"] == 2

@@ -30,6 +30,7 @@ import io
 import json
 import logging
 import os
+import stat
 import re
 import signal
 import threading
@@ -371,13 +372,22 @@ def run_case(
 
 
 def _stat(path: Path | None) -> dict | None:
+    """Size and modification time of a file; of a folder (a CT series), over its files, so
+    that a slice edited, added or removed in place is seen."""
     if path is None:
         return None
     try:
         st = os.stat(path)
+        if not stat.S_ISDIR(st.st_mode):
+            return {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
+        files = [e.stat() for e in os.scandir(path) if e.is_file()]
     except OSError:
         return None
-    return {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
+    return {
+        "files": len(files),
+        "size": sum(f.st_size for f in files),
+        "mtime_ns": max((f.st_mtime_ns for f in files), default=st.st_mtime_ns),
+    }
 
 
 def _identity(path: Path) -> tuple | None:
@@ -396,6 +406,7 @@ def _fingerprint(case: Case, options: FillOptions) -> dict:
         "ct": str(case.ct) if case.ct else None,
         "ct_stat": _stat(case.ct),
         "options": options.as_dict(),
+        "rotflow": __version__,  # another version may fill differently: redo
     }
 
 
@@ -705,7 +716,7 @@ def _plan(case: Case, options: FillOptions, records: dict, force: bool) -> tuple
     fp = _fingerprint(case, options)
     if rec.get("fingerprint") == fp:
         return "skip", "", rec
-    changed = [k for k in ("input", "input_stat", "ct", "ct_stat", "options")
+    changed = [k for k in ("input", "input_stat", "ct", "ct_stat", "options", "rotflow")
                if rec.get("fingerprint", {}).get(k) != fp[k]]
     return "run-force", f"redone: {', '.join(changed)} changed", None
 
