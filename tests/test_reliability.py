@@ -464,3 +464,21 @@ def test_usage_errors_are_one_line(argv, match):
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("rotflow: error: ") and match in lines[0], res.output
     assert "--help" in lines[0]
+
+
+def test_rtstruct_masks_over_the_memory_limit(data_dir, tmp_path, monkeypatch):
+    # 31 ROIs x 20x512x512 bool masks = 155 MiB held at once by convert and qa compare.
+    from rotflow_cli.pipeline.convert import labels_to_rtstruct
+
+    ct = data_dir / "dicom" / "ts_ct_series"
+    rs = tmp_path / "rs.dcm"
+    labels_to_rtstruct(data_dir / "dicom" / "ts_ct_seg.nii.gz", ct, rs)
+    monkeypatch.setenv("ROTFLOW_MAX_MEMORY", "100M")
+    before = _snapshot([tmp_path])
+    for argv in (["convert", rs, "--ct", ct, "-o", tmp_path / "masks"], ["qa", "compare", rs, rs, "--ct", ct]):
+        r = _run(argv)
+        assert r.exit_code == ExitCode.TOO_LARGE and len(_error_lines(r.stderr)) == 1, r.stderr
+        assert "31 ROIs" in r.stderr and "--roi" in r.stderr
+    assert _snapshot([tmp_path]) == before
+    r = _run(["convert", rs, "--ct", ct, "-o", tmp_path / "masks", "--roi", "label_1", "--roi", "label_5"])
+    assert r.exit_code == 0, r.stderr

@@ -30,9 +30,9 @@ import io
 import json
 import logging
 import os
-import stat
 import re
 import signal
+import stat
 import threading
 import time
 import traceback

@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from rotflow_cli.errors import InputError, OutputError
+from rotflow_cli.errors import InputError, OutputError, TooLargeError
 from rotflow_cli.geometry.contours import extract_regions, region_rings
 from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.io.atomic import check_output, compound_suffix
 from rotflow_cli.io.dicom_ct import SliceGeometry, align_to_ct, read_ct_series, write_volume_on_ct
-from rotflow_cli.io.images import WRITE_SUFFIXES, read_label_image
+from rotflow_cli.io.images import WRITE_SUFFIXES, max_memory, read_label_image
 from rotflow_cli.io.labelnames import (
     read_label_names,
     read_names_file,
@@ -199,8 +199,17 @@ def rtstruct_to_masks(rs_path: Path | str, ct_dir: Path | str, *, rois=None) -> 
     """
     rs = read_rtstruct(rs_path)
     ct = read_ct_series(ct_dir)
+    polygons = roi_plane_polygons(rs, ct, rois=rois)
+    # One boolean volume per ROI, all held at once (a label map and QA need them together).
+    need, limit = len(polygons) * int(np.prod(ct.shape)), max_memory()
+    if need > limit:
+        raise TooLargeError(
+            f"{rs_path}: {len(polygons)} ROIs as masks on the {'x'.join(map(str, ct.shape))} CT grid "
+            f"need about {need / 1024**3:.2f} GiB, over the memory limit of {limit / 1024**3:.2f} GiB "
+            "(choose ROIs with --roi, or set ROTFLOW_MAX_MEMORY)"
+        )
     masks = {}
-    for name, planes in roi_plane_polygons(rs, ct, rois=rois).items():
+    for name, planes in polygons.items():
         m = np.zeros(ct.shape, dtype=bool)
         for k, polys in planes.items():
             m[k] = rasterize(polys, ct.shape[1:], rule="evenodd")
