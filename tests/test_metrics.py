@@ -224,3 +224,23 @@ def test_geometry_metrics_do_not_import_io():
         "print(bad); sys.exit(1 if bad else 0)"
     )
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_surface_metrics_on_selected_slices_edge_cases():
+    a = np.zeros((5, 6, 6), bool)
+    a[1:4, 1:5, 1:5] = True
+    b = a.copy()
+    on = np.array([0, 0, 1, 0, 0], bool)
+    # identical masks: every distance 0 on the selected slice
+    assert M.surface_metrics(a, b, (2.0, 1.0, 1.0), 1.0, on=on) == {
+        "hd_mm": 0.0, "hd95_mm": 0.0, "msd_mm": 0.0, "surface_dice": 1.0}
+    # nothing of either mask on the selected slices -> perfect by definition
+    off = np.array([0, 0, 0, 0, 1], bool)
+    assert M.surface_metrics(a, b, (2.0, 1.0, 1.0), 1.0, on=off)["msd_mm"] == 0.0
+    # only the reference has surface there: its distances to the other's whole surface
+    c = np.zeros_like(a)
+    c[3, 1:5, 1:5] = True
+    m = M.surface_metrics(a, c, (2.0, 1.0, 1.0), 1.0, on=on)  # 12 ring voxels, each 2 mm below c
+    assert m["hd_mm"] == m["msd_mm"] == 2.0 and m["surface_dice"] == 0.0
+    # APL counts the selected slices only
+    assert M.added_path_length(a, c, (2.0, 1.0, 1.0), 0.0, on=on) == 16.0

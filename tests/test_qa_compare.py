@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -333,3 +334,79 @@ def test_check_rtstruct(rtstructs):
     assert data["errors"] == 0
     res = CliRunner().invoke(main, ["qa", "check", str(rtstructs["test"])])
     assert res.exit_code == ExitCode.BAD_INPUT and "--ct" in res.output
+
+
+# ---------------------------------------------------------------- --drawn: filled slices only
+
+
+def test_drawn_scores_only_the_filled_slices_against_brute_force(pair, tmp_path):
+    """--drawn: Dice over the filled slices; surface voxels on them against the whole
+    other surface (cdist), anisotropic spacing; agrees with the benchmark's scoring."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from cases import sparsify
+    from scoring import score
+
+    spacing_xyz = (0.7, 1.9, 2.6)
+    full = pair["ref_array"]
+    sparse, dropped = sparsify(full, 3)
+    paths = {k: tmp_path / f"{k}.nii.gz" for k in ("full", "sparse", "filled")}
+    _write_like(full, pair["image"], paths["full"], spacing=spacing_xyz)
+    _write_like(sparse, pair["image"], paths["sparse"], spacing=spacing_xyz)
+    assert _run(["fill", str(paths["sparse"]), "-o", str(paths["filled"])]).exit_code == 0
+    filled = sitk.GetArrayFromImage(sitk.ReadImage(str(paths["filled"])))
+    out = tmp_path / "d.json"
+    res = _run(["qa", "compare", str(paths["full"]), str(paths["filled"]), "--drawn", str(paths["sparse"]),
+                "--tolerance", "1.5", "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "filled slices only" in res.output.splitlines()[-1]
+    got = {s["label"]: s for s in json.loads(out.read_text())["structures"]}
+    sp = np.array(spacing_xyz[::-1])
+    for lab in (SMALL_A, SMALL_B, SHIFTED):
+        a, b, dz = full == lab, filled == lab, dropped[lab]
+        s = got[lab]
+        assert s["scored_slices"] == dz.size and [sl["index"] for sl in s["slices"]] == sorted(
+            k for k in dz if a[k].any() or b[k].any())
+        assert s["dice"] == pytest.approx(2 * np.sum(a[dz] & b[dz]) / (a[dz].sum() + b[dz].sum()), abs=1e-6)
+        pa, pb = _bf_surface(a), _bf_surface(b)
+        on_a, on_b = np.isin(pa[:, 0], dz), np.isin(pb[:, 0], dz)
+        d = cdist(pa * sp, pb * sp)
+        both = np.concatenate([d.min(axis=1)[on_a], d.min(axis=0)[on_b]])
+        assert s["msd_mm"] == pytest.approx(both.mean(), rel=1e-5)
+        assert s["hd_mm"] == pytest.approx(both.max(), rel=1e-5)
+        assert s["surface_dice"] == pytest.approx(np.mean(both <= 1.5 + 1e-9), abs=1e-6)
+        ref_score = score(a, b, dz, sp)  # the benchmark's own scoring
+        assert s["dice"] == pytest.approx(ref_score["dice"], abs=1e-6)
+        assert s["msd_mm"] == pytest.approx(ref_score["msd"], rel=1e-5)
+    # Without --drawn the same pair is scored on every slice, the drawn ones (equal) too.
+    res = _run(["qa", "compare", str(paths["full"]), str(paths["filled"]), "--json", str(tmp_path / "all.json")])
+    every = {s["label"]: s for s in json.loads((tmp_path / "all.json").read_text())["structures"]}
+    assert every[SHIFTED]["scored_slices"] is None and every[SHIFTED]["dice"] > got[SHIFTED]["dice"]
+    # The drawn input must be of the same kind and on the same grid.
+    _write_like(sparse, pair["image"], tmp_path / "other.nii.gz", spacing=(1.0, 1.0, 1.0))
+    res = CliRunner().invoke(main, ["qa", "compare", str(paths["full"]), str(paths["filled"]), "--drawn", str(tmp_path / "other.nii.gz")])
+    assert res.exit_code == ExitCode.BAD_INPUT and "other.nii.gz" in res.output
+
+
+def test_drawn_with_rtstructs_matches_the_exact_polygon_scoring(data_dir, tmp_path):
+    """RTSTRUCTs: --drawn rasterised on the CT agrees with the shapely-exact dropped-plane
+    Dice of the DICOM tests (per ROI within 0.03; the truth contours lie on voxel edges)."""
+    from test_dicom_helpers import dropped_plane_dice, sparsify
+
+    from rotflow_cli.pipeline.convert import labels_to_rtstruct
+    from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
+
+    ct = data_dir / "dicom" / "ts_ct_series"
+    full, sparse, filled = tmp_path / "full.dcm", tmp_path / "sparse.dcm", tmp_path / "filled.dcm"
+    labels_to_rtstruct(data_dir / "dicom" / "ts_ct_seg.nii.gz", ct, full)
+    kept = sparsify(full, sparse)
+    fill_rtstruct_file(sparse, filled, ct_dir=ct)
+    exact = dropped_plane_dice(full, filled, kept)["per_roi"]
+    out = tmp_path / "rt.json"
+    res = _run(["qa", "compare", str(full), str(filled), "--ct", str(ct), "--drawn", str(sparse), "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    got = {s["name"]: s["dice"] for s in json.loads(out.read_text())["structures"]}
+    assert set(got) == set(exact)
+    assert max(abs(got[n] - exact[n]) for n in got) < 0.03
+    assert abs(np.mean(list(got.values())) - np.mean(list(exact.values()))) < 0.01

@@ -182,9 +182,13 @@ def surface_distances(
 
 
 def symmetric_surface_distances(
-    a: np.ndarray, b: np.ndarray, spacing: Sequence[float]
+    a: np.ndarray, b: np.ndarray, spacing: Sequence[float], *, on: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Both directed distance sets ``(d(a->b), d(b->a))``, surfaces computed once."""
+    """Both directed distance sets ``(d(a->b), d(b->a))``, surfaces computed once.
+
+    ``on`` (bool, one per index of axis 0) keeps only the surface voxels on those slices;
+    their distances are still to the whole other surface.
+    """
     a, b, sp = _check_pair(a, b, spacing)
     box = _bbox(a | b, pad=1)
     if box is None:
@@ -192,7 +196,10 @@ def symmetric_surface_distances(
     # Crop with a one-voxel margin (clipped at the array border, where the border rule
     # of `surface` applies): the surfaces inside the crop are those of the full arrays.
     sa, sb = surface(a[box]), surface(b[box])
-    return _distances_between(sa, sb, sp), _distances_between(sb, sa, sp)
+    if on is None:
+        return _distances_between(sa, sb, sp), _distances_between(sb, sa, sp)
+    sel = np.asarray(on, bool)[box[0]].reshape((-1,) + (1,) * (a.ndim - 1))
+    return _distances_between(sa & sel, sb, sp), _distances_between(sb & sel, sa, sp)
 
 
 def _empty_cases(a: np.ndarray, b: np.ndarray) -> float | None:
@@ -278,9 +285,14 @@ def surface_dice(
 
 
 def surface_metrics(
-    a: np.ndarray, b: np.ndarray, spacing: Sequence[float], tolerance_mm: float
+    a: np.ndarray, b: np.ndarray, spacing: Sequence[float], tolerance_mm: float,
+    *, on: np.ndarray | None = None,
 ) -> dict[str, float]:
     """HD, HD95, MSD and surface Dice from one computation of the surface distances.
+
+    ``on`` (bool, one per index of axis 0): only the surface voxels on those slices count,
+    measured against the other mask's whole surface (the leave-slices-out scoring of a
+    fill); both masks without surface there -> 0 mm, surface Dice 1.
 
     Returns
     -------
@@ -301,8 +313,16 @@ def surface_metrics(
     if special is not None:
         sd = 1.0 if special == 0.0 else 0.0
         return {"hd_mm": special, "hd95_mm": special, "msd_mm": special, "surface_dice": sd}
-    dab, dba = symmetric_surface_distances(a, b, sp)
+    dab, dba = symmetric_surface_distances(a, b, sp, on=on)
     n = dab.size + dba.size
+    if n == 0:  # no surface on the selected slices in either mask
+        return {"hd_mm": 0.0, "hd95_mm": 0.0, "msd_mm": 0.0, "surface_dice": 1.0}
+    if not dab.size or not dba.size:  # one side has no surface there: pool what there is
+        d = dab if dab.size else dba
+        return {
+            "hd_mm": float(d.max()), "hd95_mm": float(np.percentile(d, 95)), "msd_mm": float(d.mean()),
+            "surface_dice": int((d <= tolerance_mm + DISTANCE_EPS_MM).sum()) / d.size,
+        }
     lim = tolerance_mm + DISTANCE_EPS_MM
     return {
         "hd_mm": float(max(dab.max(), dba.max())),
@@ -335,8 +355,11 @@ def added_path_length(
     tolerance_mm: float,
     *,
     axis: int = 0,
+    on: np.ndarray | None = None,
 ) -> float:
     """Added path length in mm: reference contour farther than the tolerance from the test.
+
+    ``on`` (bool, one per slice along ``axis``) limits the sum to those slices.
 
     Slice by slice along ``axis`` (see the module docstring for the contour and length
     definitions). The result is the sum over slices.
@@ -373,7 +396,7 @@ def added_path_length(
     total = 0.0
     for k in range(box[0].start, box[0].stop):
         rs = r[k]
-        if not rs.any():
+        if not rs.any() or (on is not None and not on[k]):
             continue
         # In-plane crop around both slices (margin 1, clipped: border rule of `surface`).
         b2 = _bbox(rs | t[k], pad=1)

@@ -118,11 +118,14 @@ class StructureComparison:
     volume_ref_ml: float
     volume_test_ml: float
     slices: list[SliceComparison] = field(default_factory=list)
+    #: With ``--drawn``: how many slices were scored (the ones the fill made), else None.
+    scored_slices: int | None = None
 
     def to_dict(self) -> dict:
         return {
             "label": self.label,
             "name": self.name,
+            "scored_slices": self.scored_slices,
             "dice": json_number(self.dice),
             "hd95_mm": json_number(self.hd95_mm),
             "hd_mm": json_number(self.hd_mm),
@@ -150,7 +153,7 @@ class StructureComparison:
 
 
 CSV_FIELDS = (
-    "label", "name", "dice", "hd95_mm", "hd_mm", "msd_mm", "surface_dice", "apl_mm",
+    "label", "name", "scored_slices", "dice", "hd95_mm", "hd_mm", "msd_mm", "surface_dice", "apl_mm",
     "volume_ref_ml", "volume_test_ml",
 )
 
@@ -190,15 +193,30 @@ class Comparison:
         return rows
 
     def summary_lines(self) -> list[str]:
+        """One line per structure, then the means over structures (undefined values left out)."""
+
+        def f(x, unit=""):
+            return "n/a" if not math.isfinite(x) else f"{x:.3f}{unit}"
+
+        def line(head, dice, hd95, msd, sd, apl):
+            return (
+                f"{head} Dice {f(dice)}  HD95 {f(hd95, ' mm')}  MSD {f(msd, ' mm')}  "
+                f"sDice@{self.tolerance_mm:g} {f(sd)}  APL {f(apl, ' mm')}"
+            )
+
         out = []
         for s in self.structures:
-            def f(x, unit=""):
-                return "n/a" if not math.isfinite(x) else f"{x:.3f}{unit}"
-            out.append(
-                f"{s.label:>4} {s.name[:28]:<28} Dice {f(s.dice)}  HD95 {f(s.hd95_mm, ' mm')}  "
-                f"MSD {f(s.msd_mm, ' mm')}  sDice@{self.tolerance_mm:g} {f(s.surface_dice)}  "
-                f"APL {f(s.apl_mm, ' mm')}"
-            )
+            n = "" if s.scored_slices is None else f" [{s.scored_slices} sl]"
+            out.append(line(f"{s.label:>4} {(s.name[:28] + n):<36}", s.dice, s.hd95_mm, s.msd_mm, s.surface_dice, s.apl_mm))
+
+        def mean(attr):
+            v = [getattr(s, attr) for s in self.structures if math.isfinite(getattr(s, attr))]
+            return float(np.mean(v)) if v else float("nan")
+
+        scored = self.structures and self.structures[0].scored_slices is not None
+        head = f"mean of {len(self.structures)} structure{'s' if len(self.structures) != 1 else ''}"
+        head += " (filled slices only)" if scored else ""
+        out.append(line(f"{head:<41}", *(mean(a) for a in ("dice", "hd95_mm", "msd_mm", "surface_dice", "apl_mm"))))
         return out
 
 
@@ -210,8 +228,13 @@ def compare_structure(
     *,
     tolerance_mm: float = 2.0,
     axis: int = 0,
+    on: np.ndarray | None = None,
 ) -> StructureComparison:
     """All metrics of one structure; ``ref`` and ``test`` are boolean volumes on one grid.
+
+    With ``on`` (bool, one per slice along ``axis``) only those slices are scored: Dice
+    over them, surface voxels on them against the other mask's whole surface, APL and
+    the per-slice table on them; volumes stay those of the whole structures.
 
     Parameters
     ----------
@@ -232,12 +255,13 @@ def compare_structure(
         ref = test = np.zeros((1, 1, 1), bool)
         box = (slice(0, 1),) * 3
     r, t = ref[box], test[box]
-    surf = metrics.surface_metrics(r, t, sp, tolerance_mm)
+    sel = None if on is None else np.asarray(on, bool)[box[0]]
+    surf = metrics.surface_metrics(r, t, sp, tolerance_mm, on=sel)
     px_mm2 = float(sp[1] * sp[2])
     slices = []
     for k in range(r.shape[0]):
         rk, tk = r[k], t[k]
-        if not rk.any() and not tk.any():
+        if (not rk.any() and not tk.any()) or (sel is not None and not sel[k]):
             continue
         slices.append(
             SliceComparison(
@@ -251,16 +275,55 @@ def compare_structure(
     return StructureComparison(
         label=structure.label,
         name=structure.name,
-        dice=metrics.dice(r, t),
+        dice=metrics.dice(r, t) if sel is None else metrics.dice(r[sel], t[sel]),
         hd_mm=surf["hd_mm"],
         hd95_mm=surf["hd95_mm"],
         msd_mm=surf["msd_mm"],
         surface_dice=surf["surface_dice"],
-        apl_mm=metrics.added_path_length(r, t, sp, tolerance_mm, axis=0),
+        apl_mm=metrics.added_path_length(r, t, sp, tolerance_mm, axis=0, on=sel),
         volume_ref_ml=metrics.volume_ml(r, sp),
         volume_test_ml=metrics.volume_ml(t, sp),
         slices=slices,
+        scored_slices=None if on is None else int(np.count_nonzero(on)),
     )
+
+
+def filled_slices(drawn: np.ndarray, axis: int = 0) -> np.ndarray | None:
+    """The slices a fill of ``drawn`` makes: inside its extent along ``axis``, not drawn.
+
+    Returns a bool array (one per slice), or None when ``drawn`` is empty.
+
+    Examples
+    --------
+    >>> d = np.zeros((7, 2, 2), bool); d[[1, 4, 5], 0, 0] = True
+    >>> filled_slices(d).astype(int).tolist()
+    [0, 0, 1, 1, 0, 0, 0]
+    """
+    present = np.moveaxis(np.asarray(drawn, bool), axis, 0).reshape(drawn.shape[axis], -1).any(axis=1)
+    idx = np.flatnonzero(present)
+    if not idx.size:
+        return None
+    on = np.zeros(present.size, bool)
+    on[idx[0] : idx[-1] + 1] = True
+    return on & ~present
+
+
+def _scored(structures, results_of, drawn_of, where: str):
+    """Compare each structure, on the slices its drawn input lacks (``drawn_of`` given)."""
+    out = []
+    for s in structures:
+        on = None
+        if drawn_of is not None:
+            d = drawn_of(s)
+            on = None if d is None else filled_slices(d[0], d[1])
+            if on is None:
+                log.warning("%s: structure %s is not in the drawn input; not scored", where, s.name)
+                continue
+            if not on.any():
+                log.warning("%s: structure %s has no slice between drawn slices; not scored", where, s.name)
+                continue
+        out.append(results_of(s, on))
+    return out
 
 
 # ------------------------------------------------------------------------------ inputs
@@ -323,8 +386,12 @@ def compare_files(
     resample: bool = False,
     labels: Sequence[int] | None = None,
     axis: int = 0,
+    drawn: Path | str | None = None,
 ) -> Comparison:
     """Compare two label images on one grid, or two RTSTRUCTs on the CT series ``ct``.
+
+    ``drawn`` (the input a fill started from; same kind and grid as ``reference``): score
+    only the slices the fill made, per structure (see :func:`filled_slices`).
 
     Label images: every non-zero label of either image is a structure, named from
     ``<stem>.labels.json`` beside the reference (else the test). The two grids must
@@ -343,7 +410,11 @@ def compare_files(
                 f"{which}: both inputs must be RTSTRUCTs, or both label images "
                 f"({reference.name} and {test.name} are not the same kind)"
             )
-        return _compare_rtstructs(reference, test, ct, tolerance_mm=tolerance_mm)
+        if drawn is not None and not _is_dicom(Path(drawn)):
+            raise InputError(f"{drawn}: --drawn must be an RTSTRUCT, like REFERENCE and TEST")
+        return _compare_rtstructs(reference, test, ct, tolerance_mm=tolerance_mm, drawn=drawn)
+    if drawn is not None and _is_dicom(Path(drawn)):
+        raise InputError(f"{drawn}: --drawn must be a label image, like REFERENCE and TEST")
     from rotflow_cli.io.grid import check_same_grid, grid_difference, read_ct_on_grid, resample_like
     from rotflow_cli.io.images import read_label_image
     from rotflow_cli.io.labelnames import read_label_names
@@ -365,13 +436,21 @@ def compare_files(
     )
     if not structures:
         raise InputError(f"{reference}, {test}: no structure (non-zero label) in either image")
-    results = [
-        compare_structure(
+    drawn_of = None
+    if drawn is not None:
+        drawn_img = read_label_image(drawn)
+        check_same_grid(ref_img, drawn_img, hint="--drawn must be on the grid of REFERENCE")
+        drawn_of = lambda s: (drawn_img.array == s.label, axis)  # noqa: E731
+    results = _scored(
+        structures,
+        lambda s, on: compare_structure(
             s, ref_img.array == s.label, test_img.array == s.label, ref_img.spacing,
-            tolerance_mm=tolerance_mm, axis=axis,
-        )
-        for s in structures
-    ]
+            tolerance_mm=tolerance_mm, axis=axis, on=on,
+        ),
+        drawn_of, str(drawn),
+    )
+    if not results:
+        raise InputError(f"{drawn}: no structure has slices between its drawn slices to score")
 
     def mask_pair(label: int):
         return ref_img.array == label, test_img.array == label
@@ -383,7 +462,7 @@ def compare_files(
     )
 
 
-def _compare_rtstructs(reference: Path, test: Path, ct, *, tolerance_mm: float) -> Comparison:
+def _compare_rtstructs(reference: Path, test: Path, ct, *, tolerance_mm: float, drawn=None) -> Comparison:
     ref_masks, spacing, _ = _rtstruct_masks(reference, ct)
     test_masks, spacing_t, _ = _rtstruct_masks(test, ct)
     names = list(ref_masks) + [n for n in test_masks if n not in ref_masks]
@@ -395,13 +474,20 @@ def _compare_rtstructs(reference: Path, test: Path, ct, *, tolerance_mm: float) 
     for s in structures:
         if s.name not in ref_masks or s.name not in test_masks:
             log.warning("ROI %r is only in %s", s.name, reference if s.name in ref_masks else test)
-    results = [
-        compare_structure(
+    drawn_of = None
+    if drawn is not None:
+        drawn_masks = _rtstruct_masks(Path(drawn), ct)[0]
+        drawn_of = lambda s: (drawn_masks[s.name], 0) if s.name in drawn_masks else None  # noqa: E731
+    results = _scored(
+        structures,
+        lambda s, on: compare_structure(
             s, ref_masks.get(s.name, empty), test_masks.get(s.name, empty), spacing,
-            tolerance_mm=tolerance_mm, axis=0,
-        )
-        for s in structures
-    ]
+            tolerance_mm=tolerance_mm, axis=0, on=on,
+        ),
+        drawn_of, str(drawn),
+    )
+    if not results:
+        raise InputError(f"{drawn}: no ROI has planes between its drawn planes to score")
     by_label = {s.label: s.name for s in structures}
 
     def mask_pair(label: int):
