@@ -40,8 +40,8 @@ from rotflow_cli.pipeline.rtfill import fill_rtstruct_file  # noqa: E402
 
 ROOT = HERE.parent
 CONTOUR_METHODS = {  # name -> (method, correspondence) of fill_rtstruct_file
-    "rotflow (contours, dp: the CLI default)": ("rotational", "dp"),
-    "rotflow (contours, shift)": ("rotational", "shift"),
+    "rotflow (contours, shift: the default)": ("rotational", "shift"),
+    "rotflow (contours, dp)": ("rotational", "dp"),
     "rotflow-sdf (contours)": ("sdf", "dp"),
 }
 LABEL_METHODS = ("rotflow", "rotflow-sdf", "itk-mci", "nearest")

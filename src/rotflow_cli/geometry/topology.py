@@ -6,7 +6,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
-from scipy.optimize import linear_sum_assignment
 
 from rotflow_cli import tolerances as tol
 from rotflow_cli.geometry.contours import Region
@@ -84,6 +83,9 @@ def match_regions(regions0: list[Region], regions1: list[Region]) -> list[Group]
         rad = np.array([_equivalent_radius(p0[i]) for i in lone0])[:, None] + np.array(
             [_equivalent_radius(p1[j]) for j in lone1]
         )[None, :]
+        # Imported here: scipy.optimize costs ~0.15 s of start-up, and most fills never get here.
+        from scipy.optimize import linear_sum_assignment
+
         rows, cols = linear_sum_assignment(dist)
         for a, b in zip(rows, cols):
             if dist[a, b] <= tol.MATCH_DISTANCE_FACTOR * rad[a, b]:

@@ -387,7 +387,7 @@ def fill_structure(
     targets: Callable[[float, float], list[tuple[float, int | None]]],
     rois: Sequence[str] | None = None,
     method: Method = Method.ROTATIONAL,
-    correspondence: Correspondence = Correspondence.DP,
+    correspondence: Correspondence = Correspondence.SHIFT,
     step: float = DEFAULT_STEP_MM,
     holes: str = "xor",
 ) -> tuple[dict[int, list[NewContour]], list[RoiFillReport]]:
@@ -439,7 +439,7 @@ def fill_structure(
 
 
 def fill_rtstruct_file(
-    path, output, *, ct_dir=None, rois=(), force=False, correspondence="dp", method="rotational",
+    path, output, *, ct_dir=None, rois=(), force=False, correspondence="shift", method="rotational",
     holes="xor",
 ) -> RTFillResult:
     """``rotflow fill RS.dcm [--ct CT] -o OUT.dcm [--roi NAME ...]``: read, fill, write a new RTSTRUCT."""
