@@ -18,7 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cases import real_cases, sparsify, synthetic_cases  # noqa: E402
-from peers import METHODS  # noqa: E402
+from peers import KNOWS_K, METHODS  # noqa: E402
 from scoring import score  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,7 +31,7 @@ def run(cases, ks, methods):
             sparse, dropped = sparsify(arr, k)
             for meth in methods:
                 t0 = time.perf_counter()
-                out = METHODS[meth](sparse, sp)
+                out = METHODS[meth](sparse, sp, every=k) if meth in KNOWS_K else METHODS[meth](sparse, sp)
                 secs = time.perf_counter() - t0
                 for lab, dz in dropped.items():
                     s = score(arr == lab, out == lab, dz, sp)

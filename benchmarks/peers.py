@@ -20,6 +20,16 @@ def rotflow_sdf(arr, spacing):
     return fill_volume(arr, spacing, axis=0, method=Method.SDF)[0]
 
 
+def rotflow_every(arr, spacing, every):
+    """rotflow told the drawing step (``--every k``): empty drawn slices end structures."""
+    return fill_volume(arr, spacing, axis=0, method=Method.ROTATIONAL, every=every)[0]
+
+
+def rotflow_sdf_every(arr, spacing, every):
+    """The shape-based baseline with the same knowledge, for a like-for-like comparison."""
+    return fill_volume(arr, spacing, axis=0, method=Method.SDF, every=every)[0]
+
+
 def itk_mci(arr, spacing):
     """ITK MorphologicalContourInterpolator (3D Slicer's "Fill between slices").
 
@@ -67,4 +77,8 @@ METHODS = {
     "rotflow-sdf": rotflow_sdf,
     "itk-mci": itk_mci,
     "nearest": nearest_copy,
+    "rotflow-every": rotflow_every,
+    "rotflow-sdf-every": rotflow_sdf_every,
 }
+#: Methods told the drawing step k (called with ``every=k``); the others are not.
+KNOWS_K = {"rotflow-every", "rotflow-sdf-every"}

@@ -61,6 +61,31 @@ def signed_distance(mask: np.ndarray, spacing: Sequence[float]) -> np.ndarray:
     return outside - inside
 
 
+def vanish(mask: np.ndarray, ts: Sequence[float], *, spacing: Sequence[float]) -> list[np.ndarray]:
+    """A structure drawn on one slice and drawn *absent* on the next (t = 1): each region
+    shrinks by erosion so that its area falls linearly to zero at t = 1.
+
+    Region ``R`` with deepest interior point at depth ``D`` (mm) becomes the voxels deeper
+    than ``D (1 - sqrt(1 - t))``: for a disc the area is ``(1 - t)`` times the drawn one
+    (up to the pixel grid), the expected area when the structure's end is equally likely
+    anywhere in the gap. Nothing of the region remains at t = 1.
+
+    Examples
+    --------
+    >>> yy, xx = np.mgrid[:41, :41]; disc = (yy - 20) ** 2 + (xx - 20) ** 2 <= 15 ** 2
+    >>> [round(float(m.sum() / disc.sum()), 2) for m in vanish(disc, [0.25, 0.5, 0.75], spacing=(1, 1))]
+    [0.77, 0.53, 0.27]
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if not mask.any():
+        return [np.zeros(mask.shape, dtype=bool) for _ in ts]
+    depth = ndimage.distance_transform_edt(mask, sampling=spacing)
+    lab, n = ndimage.label(mask)
+    deepest = np.asarray(ndimage.maximum(depth, lab, index=np.arange(1, n + 1)), dtype=float)
+    full = np.r_[0.0, deepest][lab]  # each voxel: its region's deepest depth
+    return [mask & (depth > full * (1.0 - np.sqrt(max(1.0 - t, 0.0)))) for t in ts]
+
+
 def sdf_interpolate(
     mask0: np.ndarray, mask1: np.ndarray, ts: Sequence[float], *, spacing: Sequence[float]
 ) -> list[np.ndarray]:

@@ -117,8 +117,9 @@ class FillOptions:
 
     axis: str = "auto"
     method: Method = Method.ROTATIONAL
-    correspondence: Correspondence = Correspondence.DP
+    correspondence: Correspondence = Correspondence.SHIFT
     labels: tuple[int, ...] | None = None
+    every: int | None = None
 
     def __post_init__(self):
         from rotflow_cli.pipeline.images import parse_axis
@@ -149,6 +150,7 @@ class FillOptions:
             "method": self.method.value,
             "correspondence": self.correspondence.value,
             "labels": list(self.labels) if self.labels is not None else None,
+            "every": self.every,
         }
 
 
@@ -348,7 +350,7 @@ def run_case(
             case.input, case.output, axis=options.axis, method=options.method,
             correspondence=options.correspondence,
             labels=list(options.labels) if options.labels is not None else None,
-            ct_dir=str(case.ct) if case.ct else None, rois=[], force=force,
+            ct_dir=str(case.ct) if case.ct else None, rois=[], force=force, every=options.every,
             **({"workers": threads} if threads else {}),
         )
         row["structures_filled"], row["filled_slices"] = _structures_filled(result)

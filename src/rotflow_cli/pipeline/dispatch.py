@@ -22,10 +22,12 @@ def is_dicom(path: Path) -> bool:
 
 def fill_any(
     input, output, *, axis, method, correspondence, labels, ct_dir, rois, force, workers=None,
-    holes=None,
+    holes=None, every=None,
 ):
     """Fill ``input`` (label image or RTSTRUCT) into ``output``; returns a result with ``summary()``."""
     path = Path(input)
+    if is_dicom(path) and every:
+        raise InputError(f"{path}: --every applies to a label image input, not an RTSTRUCT")
     if is_dicom(path):
         try:
             from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
@@ -43,6 +45,6 @@ def fill_any(
         )
     result = fill_image_file(
         path, output, axis=axis, method=method, correspondence=correspondence,
-        labels=labels, force=force, workers=workers,
+        labels=labels, force=force, workers=workers, every=every,
     )
     return result

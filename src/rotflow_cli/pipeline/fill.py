@@ -16,7 +16,7 @@ from scipy import ndimage
 
 from rotflow_cli.errors import AxisError, InputError
 from rotflow_cli.geometry.correspondence import Correspondence
-from rotflow_cli.geometry.interpolate import Method, interpolate_pair
+from rotflow_cli.geometry.interpolate import Method, interpolate_pair, vanish
 
 __all__ = ["FillReport", "LabelReport", "gap_counts", "detect_axis", "fill_volume"]
 
@@ -138,6 +138,7 @@ def fill_volume(
     positions: Sequence[float] | None = None,
     workers: int | None = None,
     inplace: bool = False,
+    every: int | None = None,
 ) -> tuple[np.ndarray, FillReport]:
     """Fill every run of empty slices between two drawn slices of each label.
 
@@ -164,6 +165,12 @@ def fill_volume(
     inplace : bool
         Fill ``array`` itself instead of a copy (saves one volume of memory and the
         time to copy it; every interpolation is computed before the first write).
+    every : int, optional
+        The structures were drawn on every ``every``-th slice, counted from each label's
+        first drawn slice: an empty slice of that series inside the label's extent was
+        drawn *empty* (the structure is absent there) and is not bridged. Next to such a
+        slice the structure ends (or starts) by :func:`~rotflow_cli.geometry.interpolate.vanish`.
+        Default: every slice with the label is a drawn slice and nothing else is.
 
     Returns
     -------
@@ -210,9 +217,12 @@ def fill_volume(
         log.warning("label %d is not in the image", lab)
     todo = sorted(wanted & set(boxes))
 
+    if every is not None and (int(every) != every or every < 2):
+        raise InputError(f"every must be an integer >= 2, not {every!r}")
+
     def job(lab):
         return _label_fills(
-            src, lab, boxes[lab], positions, plane_spacing, method, correspondence
+            src, lab, boxes[lab], positions, plane_spacing, method, correspondence, every
         )
 
     # Labels may be interpolated in parallel threads; their fills are applied in label
@@ -240,7 +250,7 @@ def fill_volume(
     return out_full, report
 
 
-def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence):
+def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence, every=None):
     """Interpolated slices of one label: its report and ``[(region, mask), ...]``."""
     zs, rs, cs = box
     rs = slice(max(rs.start - _MARGIN, 0), min(rs.stop + _MARGIN, src.shape[1]))
@@ -248,17 +258,27 @@ def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence
     mask = src[zs, rs, cs] == lab
     drawn = np.flatnonzero(mask.any(axis=(1, 2)))
     rep = LabelReport(label=lab, drawn_slices=int(drawn.size), filled_slices=0, gaps=0)
+    if every:  # empty slices of the drawing series are drawn slices too (drawn empty)
+        drawn = np.union1d(drawn, np.arange(drawn[0], drawn[-1] + 1, int(every)))
     fills = []
     for i, j in zip(drawn[:-1], drawn[1:]):
         if j - i < 2:
             continue
+        empty_i, empty_j = not mask[i].any(), not mask[j].any()
+        if empty_i and empty_j:
+            continue
         rep.gaps += 1
         zi, zj = zs.start + i, zs.start + j
         ts = (positions[zi + 1 : zj] - positions[zi]) / (positions[zj] - positions[zi])
-        slices = interpolate_pair(
-            mask[i], mask[j], ts, spacing=plane_spacing, method=method,
-            correspondence=correspondence,
-        )
+        if empty_j:
+            slices = vanish(mask[i], ts, spacing=plane_spacing)
+        elif empty_i:
+            slices = vanish(mask[j], 1.0 - ts, spacing=plane_spacing)
+        else:
+            slices = interpolate_pair(
+                mask[i], mask[j], ts, spacing=plane_spacing, method=method,
+                correspondence=correspondence,
+            )
         fills.extend(((k, rs, cs), f) for k, f in enumerate(slices, start=zi + 1))
     return rep, fills
 

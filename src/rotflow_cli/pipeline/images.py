@@ -62,6 +62,7 @@ def fill_image_file(
     labels: list[int] | None = None,
     force: bool = False,
     workers: int | None = None,
+    every: int | None = None,
 ) -> FillResult:
     """Fill the label image ``input`` and write it to ``output`` (format from extension)."""
     input, output = Path(input), Path(output)
@@ -83,6 +84,7 @@ def fill_image_file(
         img.array, img.spacing, axis=ax, method=Method(method),
         correspondence=Correspondence(correspondence), labels=labels, workers=workers,
         inplace=True,  # the array is ours: read for this fill alone
+        every=every,
     )
     write_label_image(output, filled, img, force=force)
     if names:
