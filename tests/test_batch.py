@@ -528,3 +528,33 @@ def test_another_rotflow_version_or_an_edited_ct_folder_redoes_a_case(cases_dir,
     before = batch_mod._stat(ct)
     (ct / "2.dcm").write_bytes(b"c" * 11)
     assert batch_mod._stat(ct) != before and batch_mod._stat(ct)["files"] == 2
+
+
+def test_outputs_written_into_the_ct_folder_do_not_make_resume_redo_cases(tmp_path, data_dir):
+    # Two RTSTRUCTs of one CT series, their outputs written into the CT folder itself: the
+    # CT fingerprint must leave out what the batch writes, or each run redoes a case.
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from rt_scoring import sparsify
+
+    from rotflow_cli.pipeline.convert import labels_to_rtstruct
+
+    ct = tmp_path / "ct"
+    shutil.copytree(data_dir / "dicom" / "ts_ct_series", ct)
+    full = tmp_path / "full.dcm"
+    labels_to_rtstruct(data_dir / "dicom" / "ts_ct_seg.nii.gz", ct, full)
+    for name in ("rs1.dcm", "rs2.dcm"):
+        sparsify(full, tmp_path / name)
+    manifest = tmp_path / "cases.csv"
+    manifest.write_text("input,output,ct\nrs1.dcm,f1.dcm,ct\nrs2.dcm,f2.dcm,ct\n")
+    assert _batch(manifest, "-o", ct).exit_code == 0
+    for _ in range(2):
+        res = _batch(manifest, "-o", ct)
+        assert res.exit_code == 0, res.output
+        assert set(_statuses(ct).values()) == {"skipped"}, _summary(ct)
+    # A slice edited in place is still seen.
+    victim = sorted(p for p in ct.iterdir() if p.name not in ("f1.dcm", "f2.dcm") and not p.name.startswith(".") and "summary" not in p.name)[0]
+    os.utime(victim, ns=(victim.stat().st_atime_ns, victim.stat().st_mtime_ns + 10**9))
+    assert _batch(manifest, "-o", ct).exit_code == 0
+    assert set(_statuses(ct).values()) == {"done"}

@@ -48,6 +48,7 @@ from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method
 from rotflow_cli.io.atomic import atomic_path, compound_suffix
 from rotflow_cli.io.images import READ_SUFFIXES
+from rotflow_cli.io.labelnames import sidecar_path
 
 __all__ = [
     "Case",
@@ -373,16 +374,22 @@ def run_case(
 # --------------------------------------------------------------------------- resume state
 
 
-def _stat(path: Path | None) -> dict | None:
+def _stat(path: Path | None, exclude: frozenset[str] = frozenset()) -> dict | None:
     """Size and modification time of a file; of a folder (a CT series), over its files, so
-    that a slice edited, added or removed in place is seen."""
+    that a slice edited, added or removed in place is seen. Files a batch writes there
+    (``exclude``: outputs and their sidecars, given as real paths; hidden, temporary and
+    summary files) are not the series and are left out."""
     if path is None:
         return None
     try:
         st = os.stat(path)
         if not stat.S_ISDIR(st.st_mode):
             return {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
-        files = [e.stat() for e in os.scandir(path) if e.is_file()]
+        files = [
+            e.stat() for e in os.scandir(path)
+            if e.is_file() and not e.name.startswith(".") and ".tmp" not in e.name
+            and e.name not in (SUMMARY_JSON, SUMMARY_CSV) and os.path.realpath(e.path) not in exclude
+        ]
     except OSError:
         return None
     return {
@@ -401,12 +408,12 @@ def _identity(path: Path) -> tuple | None:
     return (st.st_ino, st.st_size, st.st_mtime_ns)
 
 
-def _fingerprint(case: Case, options: FillOptions) -> dict:
+def _fingerprint(case: Case, options: FillOptions, exclude: frozenset[str] = frozenset()) -> dict:
     return {
         "input": str(case.input),
         "input_stat": _stat(case.input),
         "ct": str(case.ct) if case.ct else None,
-        "ct_stat": _stat(case.ct),
+        "ct_stat": _stat(case.ct, exclude),
         "options": options.as_dict(),
         "rotflow": __version__,  # another version may fill differently: redo
     }
@@ -705,7 +712,9 @@ def _write_summary(output_dir: Path, rows: list[dict], meta: dict) -> tuple[Path
     return jpath, cpath
 
 
-def _plan(case: Case, options: FillOptions, records: dict, force: bool) -> tuple[str, str, dict | None]:
+def _plan(
+    case: Case, options: FillOptions, records: dict, force: bool, exclude: frozenset[str] = frozenset()
+) -> tuple[str, str, dict | None]:
     """``("run", note, None)`` with force flag in note, or ``("skip", note, record)``."""
     out = case.output
     if force:
@@ -715,7 +724,7 @@ def _plan(case: Case, options: FillOptions, records: dict, force: bool) -> tuple
     rec = records.get(str(out))
     if rec is None:
         return "skip", "output exists without a batch record; kept (--force to redo)", None
-    fp = _fingerprint(case, options)
+    fp = _fingerprint(case, options, exclude)
     if rec.get("fingerprint") == fp:
         return "skip", "", rec
     changed = [k for k in ("input", "input_stat", "ct", "ct_stat", "options", "rotflow")
@@ -781,6 +790,10 @@ def run_batch(
         if progress is not None:
             progress(row, finished, total)
 
+    # What this batch writes, which a CT folder's fingerprint must not count.
+    written = frozenset(
+        os.path.realpath(p) for c in cases for p in (c.output, sidecar_path(c.output))
+    )
     with _lock(output_dir), _Stop() as stop:
         state = _StateLog(output_dir / STATE_FILE)
         todo: list[tuple[int, bool, str]] = []
@@ -789,7 +802,7 @@ def run_batch(
             if os.path.realpath(case.output) == os.path.realpath(case.input):
                 report(i, _row(case, "failed", error=f"{case.output}: output is the input"))
                 continue
-            action, note, rec = _plan(case, options, state.records, force)
+            action, note, rec = _plan(case, options, state.records, force, written)
             if action == "skip":
                 report(i, _row(case, "skipped", note=note,
                                structures_filled=(rec or {}).get("structures_filled"),
@@ -801,7 +814,7 @@ def run_batch(
             if row["status"] == "done":
                 state.add({
                     "output": str(cases[i].output),
-                    "fingerprint": _fingerprint(cases[i], options),
+                    "fingerprint": _fingerprint(cases[i], options, written),
                     "structures_filled": row.get("structures_filled"),
                     "filled_slices": row.get("filled_slices"),
                     "seconds": row.get("seconds"),
