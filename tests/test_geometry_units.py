@@ -252,3 +252,32 @@ def test_keyhole_on_real_holes(data_dir):
             rings = region_rings(regs, holes="keyhole")
             assert (_union_fill(rings, s.shape) == s).all(), (lab, z)
     assert n_holes > 10
+
+
+def _check_keyhole(outer, holes):
+    import shapely
+
+    from rotflow_cli.pipeline.qa import polygon_problems
+
+    ring, left = keyhole(outer, holes)
+    region = shapely.Polygon(outer, holes)
+    assert left == []
+    assert abs(shapely.make_valid(shapely.Polygon(ring)).area - region.area) < 1e-9
+    assert polygon_problems([ring]) == []  # a keyhole is not a drawing error
+    return ring
+
+
+def test_keyhole_holes_touching_each_other_or_blocked_vertex_pairs():
+    sq = lambda x0, y0, x1, y1: np.array([[x0, y0], [x0, y1], [x1, y1], [x1, y0]], float)  # noqa: E731
+    # two holes sharing a corner: the second is entered where it touches (no channel)
+    _check_keyhole(sq(0, 0, 30, 30)[::-1], [sq(10.2, 10.2, 15.2, 15.2), sq(15.2, 15.2, 20.2, 20.2)])
+    # a U whose right arm's inner wall is dense and its left arm sparse, the hole in the
+    # left arm: every one of the nearest vertex pairs crosses the notch; the channel goes
+    # to the nearest point of the left wall instead
+    wall = np.c_[np.full(900, 20.0), np.linspace(100, 10, 900)]
+    u = np.vstack([[[0, 0], [30, 0], [30, 100]], wall, [[10, 10], [10, 100], [0, 100]]]).astype(float)
+    hole = np.array([[3, 50], [3, 55], [7, 55], [7, 50]], float)
+    ring = _check_keyhole(u, [hole])
+    shape = (110, 40)
+    ref = rasterize([u[:, ::-1], hole[:, ::-1]], shape, rule="evenodd")
+    assert (_union_fill([ring], shape) == ref).all()

@@ -160,3 +160,27 @@ def test_check_errors(phantom, tmp_path):
     assert res.exit_code == ExitCode.BAD_INPUT and "--ct" in res.output
     res = CliRunner().invoke(main, ["qa", "check", str(phantom["clean"]), "--fail-on", "info"])
     assert res.exit_code == ExitCode.USAGE
+
+
+def test_keyholes_are_not_drawing_errors_but_crossings_are():
+    from rotflow_cli.geometry.contours import extract_regions, region_rings
+    from rotflow_cli.pipeline.qa import polygon_problems
+
+    m = np.zeros((60, 60), bool)
+    m[5:55, 5:55] = True
+    m[15:25, 15:25] = m[30:40, 30:45] = False
+    m[33:37, 35:40] = True  # an island in a hole
+    rings = region_rings(extract_regions(m), holes="keyhole")
+    assert polygon_problems(rings) == []
+    bad = {
+        "bow-tie": [[0, 0], [2, 2], [2, 0], [0, 2]],
+        # an outer lobe twisted once plus an inner curl of the same area: the shoelace area
+        # equals the covered one, but the contour crosses itself
+        "twisted lobe": [[0, 0], [10, 0], [10, 4], [12, 6], [12, 4], [10, 6], [10, 10], [0, 10],
+                         [0, 6], [2, 4], [2, 6], [0, 4]],
+        "drawn twice": [[0, 0], [4, 0], [4, 4], [0, 4], [0, 0], [4, 0], [4, 4], [0, 4]],
+        # the last edge crosses the first: a lobe of 2.5e-7 mm2 on a 10000 mm2 contour
+        "tiny closing lobe": [[0, 0], [100, 0], [100, 100], [0, 100], [0.001, -0.0005]],
+    }
+    for name, pts in bad.items():
+        assert polygon_problems([np.array(pts, float)]), name

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -9,6 +10,8 @@ import shapely
 from skimage import measure
 
 from rotflow_cli.tolerances import MIN_CONTOUR_AREA_PX
+
+log = logging.getLogger(__name__)
 
 __all__ = ["Region", "extract_contours", "extract_regions", "signed_area", "region_polygons", "keyhole", "region_rings"]
 
@@ -133,16 +136,72 @@ def region_polygons(regions: list[Region]) -> list[np.ndarray]:
 
 #: Nearest vertex pairs tried per hole when looking for a keyhole channel.
 KEYHOLE_CANDIDATES = 400
+#: Hole vertices tried (nearest first) for a channel to the nearest point of the ring.
+KEYHOLE_EDGE_CANDIDATES = 2000
+
+
+def _closed(ring: np.ndarray) -> shapely.LineString:
+    return shapely.LineString(np.vstack([ring, ring[:1]]))
+
+
+def _channel_ok(p, q, region, current, hole_line) -> bool:
+    """The segment p-q stays in the region and meets the ring only at p, the hole only at q."""
+    seg = shapely.LineString([p, q])
+    return (
+        region.covers(seg)
+        and seg.intersection(current).equals(shapely.Point(p))
+        and seg.intersection(hole_line).equals(shapely.Point(q))
+    )
+
+
+def _splice(ring, i, hole, j, touching=False):
+    """``ring`` entering ``hole`` at its vertex j from ring vertex i (and back)."""
+    if touching:  # ring[i] is hole[j]: no channel
+        return np.vstack([ring[: i + 1], hole[j + 1 :], hole[:j], ring[i:]])
+    return np.vstack([ring[: i + 1], hole[j:], hole[: j + 1], ring[i:]])
+
+
+def _join(ring, hole, region):
+    """``ring`` with ``hole`` spliced in, or None when no channel is found."""
+    d = ((ring[:, None, :] - hole[None, :, :]) ** 2).sum(axis=-1)
+    # 1. The hole already touches the ring at a shared vertex: enter it there.
+    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+    if d[i, j] <= 1e-18:
+        return _splice(ring, i, hole, j, touching=True)
+    current, hole_line = _closed(ring), shapely.LinearRing(hole)
+    # 2. A channel between two vertices, nearest pairs first.
+    for f in np.argsort(d, axis=None)[:KEYHOLE_CANDIDATES]:
+        i, j = np.unravel_index(f, d.shape)
+        if _channel_ok(ring[i], hole[j], region, current, hole_line):
+            return _splice(ring, i, hole, j)
+    # 3. A channel from a hole vertex to the nearest point of the ring (a new vertex there):
+    #    a sparse outline across a concavity from a dense one can block every vertex pair.
+    seg_len = np.hypot(*np.diff(np.vstack([ring, ring[:1]]), axis=0).T)
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    for j in np.argsort(d.min(axis=0))[:KEYHOLE_EDGE_CANDIDATES]:
+        s = current.project(shapely.Point(hole[j]))
+        p = np.asarray(current.interpolate(s).coords[0])
+        i = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(ring) - 1))
+        if np.allclose(p, ring[i]):
+            ring2, i2 = ring, i
+        elif np.allclose(p, ring[(i + 1) % len(ring)]):
+            ring2, i2 = ring, (i + 1) % len(ring)
+        else:
+            ring2, i2 = np.insert(ring, i + 1, p, axis=0), i + 1
+        if _channel_ok(ring2[i2], hole[j], region, _closed(ring2), hole_line):
+            return _splice(ring2, i2, hole, j)
+    return None
 
 
 def keyhole(outer: np.ndarray, holes: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]]:
     """Join the holes of a region to its outer boundary by zero-width channels (keyholes).
 
-    Each hole is entered from the outer ring along a channel between a vertex of the ring
-    and a vertex of the hole (the nearest pair whose segment stays inside the region and
-    crosses no earlier channel), traversed, and left along the same channel. The result is
-    one ring whose even-odd and nonzero fills both equal the region, which readers that
-    fill every contour of a plane (no XOR) also draw with its holes.
+    Each hole is entered from the ring along a channel (from a vertex of the ring, or a
+    point of one of its edges, to a vertex of the hole, nearest first, staying inside the
+    region and crossing no earlier channel), traversed, and left along the same channel; a
+    hole that already touches the ring is entered where it touches. The result is one
+    ring whose even-odd and nonzero fills both equal the region, which readers that fill
+    every contour of a plane (no XOR) also draw with its holes.
 
     Parameters
     ----------
@@ -166,34 +225,17 @@ def keyhole(outer: np.ndarray, holes: list[np.ndarray]) -> tuple[np.ndarray, lis
     96.0
     """
     ring = np.asarray(outer, dtype=float)
-    region = shapely.Polygon(ring, [np.asarray(h, float) for h in holes])
+    holes = [np.asarray(h, dtype=float) for h in holes]
+    region = shapely.Polygon(ring, holes)
     left: list[np.ndarray] = []
     # Holes nearest the outer boundary first: their channels are shortest.
     outline = shapely.LinearRing(ring)
-    order = sorted(range(len(holes)), key=lambda k: outline.distance(shapely.LinearRing(holes[k])))
-    for k in order:
-        hole = np.asarray(holes[k], dtype=float)
-        d = ((ring[:, None, :] - hole[None, :, :]) ** 2).sum(axis=-1)
-        flat = np.argsort(d, axis=None)[:KEYHOLE_CANDIDATES]
-        current = shapely.LineString(np.vstack([ring, ring[:1]]))
-        hole_line = shapely.LinearRing(hole)
-        for f in flat:
-            i, j = np.unravel_index(f, d.shape)
-            p, q = ring[i], hole[j]
-            if np.allclose(p, q):
-                continue
-            seg = shapely.LineString([p, q])
-            if not region.covers(seg):
-                continue
-            # The channel may touch the ring only at p and the hole only at q.
-            if not seg.intersection(current).equals(shapely.Point(p)):
-                continue
-            if not seg.intersection(hole_line).equals(shapely.Point(q)):
-                continue
-            ring = np.vstack([ring[: i + 1], hole[j:], hole[: j + 1], ring[i:]])
-            break
+    for k in sorted(range(len(holes)), key=lambda k: outline.distance(shapely.LinearRing(holes[k]))):
+        joined = _join(ring, holes[k], region)
+        if joined is None:
+            left.append(holes[k])
         else:
-            left.append(hole)
+            ring = joined
     return ring, left
 
 
@@ -205,8 +247,12 @@ def region_rings(regions: list[Region], *, holes: str = "xor") -> list[np.ndarra
     if holes != "keyhole":
         raise ValueError(f"holes must be 'xor' or 'keyhole', not {holes!r}")
     out: list[np.ndarray] = []
+    unjoined = 0
     for r in regions:
         ring, left = keyhole(r.outer, r.holes) if r.holes else (r.outer, [])
         out.append(ring)
         out.extend(left)
+        unjoined += len(left)
+    if unjoined:
+        log.warning("%d hole(s) could not be joined by a keyhole channel; written as contours of their own", unjoined)
     return out

@@ -21,7 +21,7 @@ from scipy import ndimage
 
 from rotflow_cli.errors import InputError
 from rotflow_cli.geometry import metrics
-from rotflow_cli.geometry.contours import extract_regions, signed_area
+from rotflow_cli.geometry.contours import extract_regions
 from rotflow_cli.geometry.interpolate import interpolate_pair
 
 __all__ = [
@@ -735,12 +735,34 @@ def polygon_problems(polygons: Sequence[np.ndarray]) -> list[str]:
     return out
 
 
+def _winding(pts: np.ndarray, x: float, y: float) -> int:
+    """Winding number of the closed polygon ``pts`` around the point ``(x, y)``."""
+    x0, y0 = pts[:, 0], pts[:, 1]
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    cross = (x1 - x0) * (y - y0) - (x - x0) * (y1 - y0)
+    up = (y0 <= y) & (y1 > y) & (cross > 0)
+    down = (y0 > y) & (y1 <= y) & (cross < 0)
+    return int(up.sum()) - int(down.sum())
+
+
 def _is_keyhole(poly, pts: np.ndarray) -> bool:
-    """An invalid ring whose signed (shoelace) area equals the area it covers: it only
-    touches itself along zero-width channels. A bow-tie or a loop that winds twice fails."""
-    fixed = shapely.make_valid(poly)
-    covered = sum(g.area for g in shapely.get_parts(fixed) if isinstance(g, (shapely.Polygon, shapely.MultiPolygon)))
-    return covered > 0 and abs(abs(signed_area(pts)) - covered) <= 1e-6 * covered + 1e-9
+    """An invalid ring that only touches itself (keyhole channels, holes entered where they
+    touch): cut into faces where it meets itself, every face it encloses is wound once, the
+    same way. A crossing (bow-tie, a twisted lobe, however small) winds a face the other
+    way; a loop drawn twice winds one twice."""
+    line = shapely.LineString(np.vstack([pts, pts[:1]]))
+    faces = shapely.get_parts(shapely.polygonize(shapely.get_parts(shapely.node(line))))
+    signs = set()
+    for f in faces:
+        if f.area <= 0:
+            continue
+        x, y = f.representative_point().coords[0]
+        w = _winding(pts, x, y)
+        if abs(w) > 1:
+            return False
+        if w:
+            signs.add(w)
+    return len(signs) == 1
 
 
 def check_structure(
