@@ -198,6 +198,14 @@ def test_fill_copies_the_label_names_sidecar(sample_dir, tmp_path):
     # Same stem beside the input (case.nii.gz -> case.nii): the sidecar is already there.
     res = CliRunner().invoke(main, ["fill", str(src), "-o", str(tmp_path / "case.nii")])
     assert res.exit_code == 0, res.output
+    assert (tmp_path / "case.labels.json").exists()
+    # Replacing an output from an input without names removes the old output's sidecar
+    # (it would name the new labels wrongly).
+    bare = tmp_path / "bare.nii.gz"
+    shutil.copy(sample_dir / "twist_tube_sparse.nii.gz", bare)
+    res = CliRunner().invoke(main, ["fill", str(bare), "-o", str(out), "--force"])
+    assert res.exit_code == 0, res.output
+    assert not (out.parent / "filled.labels.json").exists()
 
 
 def test_rtstruct_options_on_a_label_image_name_only_what_was_given(sample_dir, tmp_path):

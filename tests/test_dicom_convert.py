@@ -127,7 +127,7 @@ def test_rtstruct_to_files_folder_and_label_map(paths, converted, tmp_path):
         labels_to_rtstruct(seg, ct_dir, seg, force=True)
 
 
-def test_overlapping_rois_need_a_folder(paths, tmp_path):
+def test_overlapping_rois_need_a_folder(paths, tmp_path, caplog):
     ct = read_ct_series(paths[1])
     sq = lambda a, b: np.array([[a, a], [a, b], [b, b], [b, a]], float)  # noqa: E731
     rois = [
@@ -153,6 +153,12 @@ def test_overlapping_rois_need_a_folder(paths, tmp_path):
     assert (lm[masks["B"]] == 2).all()
     assert ((lm == 1) == (masks["A"] & ~masks["B"])).all()
     assert json.loads((tmp_path / "lm.labels.json").read_text()) == {"1": "A", "2": "B"}
+    # An ROI inside smaller ones loses its voxels: the warning names it.
+    rois.append(NewROI(3, "C", [NewContour(ct.index_to_patient(sq(100.5, 200.5), 3), 3)]))
+    rs = write_new_rtstruct(tmp_path / "ov3.dcm", ct, rois)
+    res = CliRunner().invoke(main, ["convert", str(rs), "--ct", str(paths[1]), "-o", str(tmp_path / "lm3.nii.gz"), "--overlap", "smaller"])
+    assert res.exit_code == 0, res.output
+    assert "ROI 'C' keeps 0 of its 10000 voxels" in caplog.text, caplog.text
     res = CliRunner().invoke(main, ["convert", str(paths[0]), "--ct", str(paths[1]), "-o", str(tmp_path / "x.dcm"), "--overlap", "smaller"])
     assert res.exit_code == 2 and "--overlap applies to an RTSTRUCT input" in res.output
 
@@ -175,7 +181,7 @@ def test_label_image_not_on_ct_grid(paths, tmp_path):
 def test_long_contours_keep_their_value_representation(paths, tmp_path):
     # A body contour on a fine grid needs more than 64 kB of DS text; in Explicit VR a DS
     # length is 16 bits and pydicom would silently re-type the element as UN, which
-    # planning systems do not read as contour data. rotflow writes Implicit VR Little Endian.
+    # planning systems do not read as contour data. rotflow then writes Implicit VR.
     ct = read_ct_series(paths[1])
     a = np.linspace(0, 2 * np.pi, 4000, endpoint=False)
     ring = np.c_[256 + 200.123456 * np.cos(a), 256 + 180.654321 * np.sin(a)]
@@ -214,3 +220,23 @@ def test_contour_data_stored_as_un_is_read_and_rewritten(paths, tmp_path):
     roi = read_rtstruct(out).rois[0]
     assert len(roi.contours) == 5
     np.testing.assert_allclose(roi.contours[0].points, ct.index_to_patient(ring, 3), atol=1e-3)
+
+
+def test_explicit_vr_keeps_private_elements(paths, tmp_path):
+    # Files without over-long contours stay Explicit VR, so a private element of the input
+    # keeps its VR (Implicit VR would turn it into UN for every later reader).
+    ct = read_ct_series(paths[1])
+    sq = lambda a, b: np.array([[a, a], [a, b], [b, b], [b, a]], float)  # noqa: E731
+    rois = [NewROI(1, "A", [NewContour(ct.index_to_patient(sq(100.5, 150.5 + k), k), k) for k in (2, 6)])]
+    src = write_new_rtstruct(tmp_path / "src.dcm", ct, rois)
+    ds = pydicom.dcmread(src)
+    assert ds.file_meta.TransferSyntaxUID == pydicom.uid.ExplicitVRLittleEndian
+    ds.private_block(0x0011, "ROTFLOW TEST", create=True).add_new(0x01, "FD", 1.5)
+    ds.save_as(tmp_path / "priv.dcm", enforce_file_format=True)
+    out = tmp_path / "filled.dcm"
+    res = CliRunner().invoke(main, ["fill", str(tmp_path / "priv.dcm"), "--ct", str(paths[1]), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    back = pydicom.dcmread(out)
+    elem = back.private_block(0x0011, "ROTFLOW TEST")[0x01]
+    assert elem.VR == "FD" and elem.value == 1.5
+    assert len(read_rtstruct(out).rois[0].contours) == 5

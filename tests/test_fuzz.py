@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import SimpleITK as sitk
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from rotflow_cli.errors import InputError
@@ -194,6 +194,7 @@ def test_readers_on_truncated_and_corrupted_files(fmt, cut, flip):
 
 @settings(max_examples=15, deadline=None)
 @given(cut=st.floats(0.0, 0.999), junk=st.binary(max_size=300))
+@example(cut=0.015625, junk=b"")  # found by CI: a slice cut after its position, before Rows
 def test_ct_series_reader_on_truncated_slices(cut, junk):
     data = _valid("ct")
     with tempfile.TemporaryDirectory() as d:

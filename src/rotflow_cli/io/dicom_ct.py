@@ -177,6 +177,9 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
         if "ImagePositionPatient" not in ds or "ImageOrientationPatient" not in ds:
             log.debug("%s: skipped, no image plane (%s)", path, _first(ds, "Modality"))
             continue
+        missing = [k for k in ("Rows", "Columns", "PixelSpacing") if k not in ds]
+        if missing:  # an image slice cut short, or damaged
+            raise InputError(f"{path}: CT slice without {', '.join(missing)} (truncated or damaged?)")
         slices.append((path, ds))
     if not slices:
         raise InputError(f"{folder}: no CT image slices found")

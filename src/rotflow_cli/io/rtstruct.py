@@ -26,7 +26,7 @@ import numpy as np
 import pydicom
 from pydicom.dataset import Dataset, FileMetaDataset
 from pydicom.sequence import Sequence as DicomSequence
-from pydicom.uid import ImplicitVRLittleEndian, generate_uid
+from pydicom.uid import ExplicitVRLittleEndian, ImplicitVRLittleEndian, generate_uid
 
 from rotflow_cli import __version__
 from rotflow_cli.errors import InputError, OutputError
@@ -295,6 +295,23 @@ def _contour_item(points: np.ndarray, number: int, ref: tuple[str, str] | None) 
     return c
 
 
+#: Longest value of a VR with a 16-bit length in Explicit VR (even length).
+_MAX_SHORT_VALUE = 0xFFFE
+
+
+def _has_long_contour(ds: Dataset) -> bool:
+    """Whether some Contour Data, as DS text, is longer than Explicit VR can hold."""
+    for roi in ds.get("ROIContourSequence", []):
+        for c in roi.get("ContourSequence", []):
+            if "ContourData" not in c:
+                continue
+            v = c.ContourData
+            values = v if isinstance(v, (list, pydicom.multival.MultiValue)) else [v]
+            if sum(len(str(x)) for x in values) + len(values) - 1 > _MAX_SHORT_VALUE:
+                return True
+    return False
+
+
 def _fix_contour_ds(ds: Dataset) -> None:
     """DS values longer than 16 characters (an invalid input) are re-formatted."""
     for roi in ds.get("ROIContourSequence", []):
@@ -375,9 +392,10 @@ def _finalize(ds: Dataset, *, for_uid: str, description: str) -> None:
     meta = FileMetaDataset()
     meta.MediaStorageSOPClassUID = ds.SOPClassUID
     meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID
-    # Implicit VR Little Endian: the default transfer syntax every reader supports, and 32-bit
-    # lengths (in Explicit VR a DS value over 64 kB, e.g. a long body contour, cannot be DS).
-    meta.TransferSyntaxUID = ImplicitVRLittleEndian
+    # Explicit VR Little Endian keeps every element's VR (private ones too); when a Contour
+    # Data value is over 64 kB (a long body contour), which Explicit VR cannot hold as DS
+    # (16-bit length), Implicit VR Little Endian, the default every reader supports.
+    meta.TransferSyntaxUID = ImplicitVRLittleEndian if _has_long_contour(ds) else ExplicitVRLittleEndian
     meta.ImplementationClassUID = pydicom.uid.PYDICOM_IMPLEMENTATION_UID
     meta.ImplementationVersionName = f"ROTFLOW_{__version__}"[:16]
     ds.file_meta = meta

@@ -187,7 +187,9 @@ def roi_plane_polygons(rs: RTStructure, ct: SliceGeometry, *, rois=None) -> dict
     return out
 
 
-def rtstruct_to_masks(rs_path: Path | str, ct_dir: Path | str, *, rois=None) -> tuple[dict[str, np.ndarray], SliceGeometry]:
+def rtstruct_to_masks(
+    rs_path: Path | str, ct_dir: Path | str, *, rois=None, share: int = 1
+) -> tuple[dict[str, np.ndarray], SliceGeometry]:
     """The ROIs of an RTSTRUCT as boolean masks ``(Z, rows, cols)`` on the CT grid.
 
     Returns
@@ -200,8 +202,11 @@ def rtstruct_to_masks(rs_path: Path | str, ct_dir: Path | str, *, rois=None) -> 
     rs = read_rtstruct(rs_path)
     ct = read_ct_series(ct_dir)
     polygons = roi_plane_polygons(rs, ct, rois=rois)
-    # One boolean volume per ROI, all held at once (a label map and QA need them together).
-    need, limit = len(polygons) * int(np.prod(ct.shape)), max_memory()
+    # One boolean volume per ROI, all held at once (a label map and QA need them together),
+    # ``share`` such sets at a time (QA compares two or three), plus 4 bytes per voxel for
+    # the label map and its per-voxel ROI count.
+    voxels = int(np.prod(ct.shape))
+    need, limit = share * len(polygons) * voxels + 4 * voxels, max_memory()
     if need > limit:
         raise TooLargeError(
             f"{rs_path}: {len(polygons)} ROIs as masks on the {'x'.join(map(str, ct.shape))} CT grid "
@@ -248,14 +253,15 @@ def rtstruct_to_mask_files(
         names = list(masks)
         if len(names) > 65535:
             raise InputError(f"{rs_path}: too many ROIs for one label map")
-        stack = np.stack([masks[n] for n in names])
-        count = stack.sum(axis=0)
+        count = np.zeros(ct.shape, dtype=np.uint16)  # ROIs per voxel, without a stacked copy
+        for n in names:
+            count += masks[n]
         contested = int((count > 1).sum())
         if contested and overlap == "error":
-            both = np.argwhere(count > 1)[0]
-            pair = [names[i] for i in np.flatnonzero(stack[:, both[0], both[1], both[2]])][:2]
+            both = np.unravel_index(int(np.argmax(count > 1)), count.shape)
+            pair = [n for n in names if masks[n][both]][:2]
             raise InputError(
-                f"{rs_path}: ROIs {pair[0]!r} and {pair[1]!r} overlap ({int((count > 1).sum())} voxels "
+                f"{rs_path}: ROIs {pair[0]!r} and {pair[1]!r} overlap ({contested} voxels "
                 "in several ROIs); a label map cannot hold them: give a folder as -o to get one file per "
                 "ROI, or --overlap smaller to give each shared voxel to the smaller ROI"
             )
@@ -267,6 +273,13 @@ def rtstruct_to_mask_files(
             labels[masks[names[i]]] = i + 1
         if contested:
             log.warning("%s: %d voxels are in several ROIs; each went to the smaller ROI", rs_path, contested)
+            for i, n in enumerate(names):
+                kept = int((labels == i + 1).sum())
+                if volumes[i] and kept < 0.5 * volumes[i]:
+                    log.warning(
+                        "%s: ROI %r keeps %d of its %d voxels in the label map (%s)", rs_path, n, kept,
+                        volumes[i], "none: it lies inside smaller ROIs" if not kept else "the rest went to smaller ROIs",
+                    )
         check_output(sidecar_path(output), [rs_path], force=force)
         write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path])
         try:

@@ -71,9 +71,10 @@ def fill_image_file(
     check_output(output, [input], force=force)
     names = read_label_names(input)  # the sidecar's names go with the output
     side_in, side_out = sidecar_path(input), sidecar_path(output)
-    if os.path.realpath(side_in) == os.path.realpath(side_out):
-        names = {}  # a.nii.gz -> a.nii: the sidecar is already there
-    if names:
+    same_sidecar = os.path.realpath(side_in) == os.path.realpath(side_out)  # a.nii.gz -> a.nii
+    if not same_sidecar and (names or side_out.exists()):
+        # replaced by the input's names, or removed when it has none: a sidecar left from
+        # an earlier output would name this one's labels wrongly
         check_output(side_out, [side_in], force=force)
     img = read_label_image(input)
     ax = parse_axis(axis)
@@ -87,7 +88,10 @@ def fill_image_file(
         every=every,
     )
     write_label_image(output, filled, img, force=force)
-    if names:
-        write_label_names(output, names)
+    if not same_sidecar:
+        if names:
+            write_label_names(output, names)
+        else:
+            side_out.unlink(missing_ok=True)
     log.info("filled %d slices along %s", report.filled_slices, axis_names[ax])
     return FillResult(input=input, output=output, axis=axis_names[ax], report=report)

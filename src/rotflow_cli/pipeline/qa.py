@@ -345,14 +345,14 @@ def _image_structures(
     return out
 
 
-def _rtstruct_masks(path: Path, ct_dir: str | Path | None):
+def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1):
     if not ct_dir:
         raise InputError(f"{path}: an RTSTRUCT input needs --ct CT_DIR (its CT series)")
     try:
         from rotflow_cli.pipeline.convert import rtstruct_to_masks
     except ImportError as exc:
         raise InputError(f"{path}: RTSTRUCT support needs the DICOM module") from exc
-    masks, geometry = rtstruct_to_masks(path, ct_dir)
+    masks, geometry = rtstruct_to_masks(path, ct_dir, share=share)
     positions = np.asarray(geometry.positions, float)
     gaps = np.diff(positions)
     dz = float(np.median(gaps)) if gaps.size else 1.0
@@ -463,8 +463,9 @@ def compare_files(
 
 
 def _compare_rtstructs(reference: Path, test: Path, ct, *, tolerance_mm: float, drawn=None) -> Comparison:
-    ref_masks, spacing, _ = _rtstruct_masks(reference, ct)
-    test_masks, spacing_t, _ = _rtstruct_masks(test, ct)
+    share = 3 if drawn is not None else 2  # sets of masks held at once
+    ref_masks, spacing, _ = _rtstruct_masks(reference, ct, share)
+    test_masks, spacing_t, _ = _rtstruct_masks(test, ct, share)
     names = list(ref_masks) + [n for n in test_masks if n not in ref_masks]
     if not names:
         raise InputError(f"{reference}, {test}: no ROI with contours in either RTSTRUCT")
@@ -476,7 +477,7 @@ def _compare_rtstructs(reference: Path, test: Path, ct, *, tolerance_mm: float, 
             log.warning("ROI %r is only in %s", s.name, reference if s.name in ref_masks else test)
     drawn_of = None
     if drawn is not None:
-        drawn_masks = _rtstruct_masks(Path(drawn), ct)[0]
+        drawn_masks = _rtstruct_masks(Path(drawn), ct, share)[0]
         drawn_of = lambda s: (drawn_masks[s.name], 0) if s.name in drawn_masks else None  # noqa: E731
     results = _scored(
         structures,
