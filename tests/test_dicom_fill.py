@@ -123,3 +123,35 @@ def test_fill_single_roi_and_refusals(slicer, data_dir, tmp_path):
     res = CliRunner().invoke(main, ["fill", str(ct_file), "-o", str(tmp_path / "z.dcm")])
     assert res.exit_code == 3 and "not an RTSTRUCT" in res.output
     assert not (tmp_path / "x.dcm").exists() and not (tmp_path / "y.dcm").exists()
+
+
+def test_fill_every_keeps_drawn_empty_planes_empty(data_dir, tmp_path):
+    from rotflow_cli.io.rtstruct import NewContour, NewROI, write_new_rtstruct
+
+    ct_dir = data_dir / "dicom" / "ts_ct_series"
+    ct = read_ct_series(ct_dir)
+    a = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    disc = lambda r: np.c_[256 + r * np.cos(a), 256 + r * np.sin(a)]  # noqa: E731
+    # drawn every 3rd CT slice from slice 2: 2, 5, (8 drawn empty), 11
+    rs = write_new_rtstruct(tmp_path / "rs.dcm", ct, [NewROI(1, "GTV", [
+        NewContour(ct.index_to_patient(disc(r), k), k) for k, r in ((2, 30.0), (5, 40.0), (11, 35.0))])])
+    areas = {}
+    for every in (None, 3):
+        out = tmp_path / f"f{every}.dcm"
+        args = ["fill", str(rs), "--ct", str(ct_dir), "-o", str(out)] + (["--every", str(every)] if every else [])
+        res = CliRunner().invoke(main, args)
+        assert res.exit_code == 0, res.output
+        assert_valid_rtstruct(out)
+        by_slice = {}
+        for c in read_rtstruct(out).rois[0].contours:
+            k = ct.slice_index(float(c.points[:, 2].mean()), tol=0.05)
+            uv = c.points[:, :2]
+            by_slice[k] = by_slice.get(k, 0.0) + abs(0.5 * np.sum(uv[:, 0] * np.roll(uv[:, 1], -1) - np.roll(uv[:, 0], -1) * uv[:, 1]))
+        areas[every] = by_slice
+    assert sorted(areas[None]) == list(range(2, 12))  # bridged across slice 8
+    assert 8 not in areas[3] and sorted(areas[3]) == [2, 3, 4, 5, 6, 7, 9, 10, 11]
+    assert areas[3][5] > areas[3][6] > areas[3][7] > 0 and 0 < areas[3][9] < areas[3][10] < areas[3][11]
+    assert abs(areas[3][6] / areas[3][5] - 2 / 3) < 0.1 and abs(areas[3][10] / areas[3][11] - 2 / 3) < 0.1
+    assert areas[3][3] == pytest.approx(areas[None][3])  # gaps between drawn planes unchanged
+    res = CliRunner().invoke(main, ["fill", str(rs), "-o", str(tmp_path / "x.dcm"), "--every", "3"])
+    assert res.exit_code == 3 and "--ct" in res.output

@@ -122,7 +122,7 @@ def main(debug: bool, verbose: int) -> None:
 @click.option("--method", default="rotational", show_default=True, type=click.Choice(["rotational", "sdf"]), help="rotational flows, or shape-based (signed distance) interpolation.")
 @click.option("--correspondence", default="shift", show_default=True, type=click.Choice(["shift", "dp"]), help="Contour point matching: equal arc length with the best cyclic shift, or dynamic programming (non-uniform arc length).")
 @click.option("--labels", default=None, help="Comma-separated labels to fill (default: all).")
-@click.option("--every", type=click.IntRange(min=2), default=None, help="Label image input: the structures were drawn on every K-th slice (from each one's first); an empty slice of that series was drawn empty, so the structure ends there instead of being bridged.")
+@click.option("--every", type=click.IntRange(min=2), default=None, help="The structures were drawn on every K-th slice or plane (from each one's first); an empty one of that series was drawn empty, so the structure ends there instead of being bridged.")
 @click.option("--ct", "ct_dir", default=None, type=click.Path(path_type=str), help="RTSTRUCT input: CT series folder whose slice positions to fill on.")
 @click.option("--roi", "rois", multiple=True, help="RTSTRUCT input: fill only this ROI (repeatable).")
 @click.option("--holes", default=None, type=click.Choice(["xor", "keyhole"]), help="RTSTRUCT input: write holes of new contours as contours of their own (xor, the default) or joined to the outer contour by a zero-width channel (keyhole, for readers that fill every contour).")

@@ -26,8 +26,6 @@ def fill_any(
 ):
     """Fill ``input`` (label image or RTSTRUCT) into ``output``; returns a result with ``summary()``."""
     path = Path(input)
-    if is_dicom(path) and every:
-        raise InputError(f"{path}: --every applies to a label image input, not an RTSTRUCT")
     if is_dicom(path):
         try:
             from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
@@ -35,7 +33,7 @@ def fill_any(
             raise InputError(f"{path}: DICOM input is not supported by this build") from exc
         return fill_rtstruct_file(
             path, output, ct_dir=ct_dir, rois=rois, force=force, correspondence=correspondence,
-            method=method, holes=holes or "xor",
+            method=method, holes=holes or "xor", every=every,
         )
     given = [name for name, v in (("--ct", ct_dir), ("--roi", rois), ("--holes", holes)) if v]
     if given:

@@ -34,7 +34,7 @@ from rotflow_cli.geometry.contours import (
     signed_area,
 )
 from rotflow_cli.geometry.correspondence import Correspondence
-from rotflow_cli.geometry.interpolate import Method, flow_region, signed_distance
+from rotflow_cli.geometry.interpolate import Method, flow_region, signed_distance, vanish
 from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.geometry.topology import match_regions
 from rotflow_cli.io.atomic import check_output
@@ -330,6 +330,18 @@ def shape_based(regions0: Sequence[Region], regions1: Sequence[Region], ts: Sequ
     return out
 
 
+def vanishing(regions: Sequence[Region], ts: Sequence[float], *, step: float) -> list[shapely.Geometry]:
+    """Regions drawn on one plane that end at a drawn-empty plane (t = 1): eroded on a local
+    grid so that each one's area falls linearly to zero (:func:`~rotflow_cli.geometry.interpolate.vanish`)."""
+    lo, h, shape = _local_grid(regions, step, margin=2 * step + 1.0)
+    mask = _rasterize_regions(regions, lo, h, shape)
+    out = []
+    for m in vanish(mask, ts, spacing=(h, h)):
+        regs = [Region(r.outer * h + lo, [q * h + lo for q in r.holes]) for r in extract_regions(m)]
+        out.append(_polygonal(shapely.simplify(regions_geometry(regs), SIMPLIFY_FRACTION * h)))
+    return out
+
+
 def _area_ok(geom, a0: float, a1: float, t: float) -> bool:
     ref = (1 - t) * a0 + t * a1
     return AREA_RANGE[0] * ref <= geom.area <= AREA_RANGE[1] * ref and geom.is_valid
@@ -390,6 +402,7 @@ def fill_structure(
     correspondence: Correspondence = Correspondence.SHIFT,
     step: float = DEFAULT_STEP_MM,
     holes: str = "xor",
+    series: Callable[[float, float], list[float]] | None = None,
 ) -> tuple[dict[int, list[NewContour]], list[RoiFillReport]]:
     """New contours for the planes between drawn planes of each ROI.
 
@@ -400,6 +413,10 @@ def fill_structure(
         fill strictly between drawn planes at ``s0 < s1``.
     holes : {"xor", "keyhole"}
         How generated contours represent holes (see :func:`geometry_rings`).
+    series : callable, optional
+        ``series(first, last)`` -> positions of the planes the ROI was drawn on, from its
+        first to its last drawn plane (``--every``): those without contours were drawn
+        empty; nothing is bridged across them and the ROI ends next to them.
 
     Returns
     -------
@@ -418,16 +435,29 @@ def fill_structure(
         rep = RoiFillReport(roi.number, roi.name, len(planes))
         reports.append(rep)
         pos = sorted(planes)
+        if series is not None and pos:
+            for s in series(pos[0], pos[-1]):
+                if min(abs(s - p) for p in pos) > PLANE_MERGE_MM:
+                    planes[s] = shapely.Polygon()  # drawn empty
+            pos = sorted(planes)
         new: list[NewContour] = []
         for s0, s1 in zip(pos[:-1], pos[1:]):
             tgt = targets(s0, s1)
             if not tgt:
                 continue
             ts = [(s - s0) / (s1 - s0) for s, _ in tgt]
-            geoms = interpolate_planes(
-                planes[s0], planes[s1], ts, method=method, correspondence=correspondence,
-                step=step, report=rep,
-            )
+            empty0, empty1 = planes[s0].is_empty, planes[s1].is_empty
+            if empty0 and empty1:
+                continue
+            if empty1:
+                geoms = vanishing(geometry_to_regions(planes[s0]), ts, step=step)
+            elif empty0:
+                geoms = vanishing(geometry_to_regions(planes[s1]), [1.0 - t for t in ts], step=step)
+            else:
+                geoms = interpolate_planes(
+                    planes[s0], planes[s1], ts, method=method, correspondence=correspondence,
+                    step=step, report=rep,
+                )
             for (s, k), g in zip(tgt, geoms):
                 rings = geometry_rings(g, holes=holes)
                 if rings:
@@ -440,7 +470,7 @@ def fill_structure(
 
 def fill_rtstruct_file(
     path, output, *, ct_dir=None, rois=(), force=False, correspondence="shift", method="rotational",
-    holes="xor",
+    holes="xor", every=None,
 ) -> RTFillResult:
     """``rotflow fill RS.dcm [--ct CT] -o OUT.dcm [--roi NAME ...]``: read, fill, write a new RTSTRUCT."""
     path, output = Path(path), Path(output)
@@ -452,6 +482,8 @@ def fill_rtstruct_file(
     missing = [n for n in rois if n not in names]
     if missing:
         raise InputError(f"{path}: no ROI named {', '.join(map(repr, missing))}; it has {name_list(names)}")
+    if every and not ct_dir:
+        raise InputError(f"{path}: --every counts CT slices: give the CT series with --ct")
     ct = read_ct_series(ct_dir) if ct_dir else None
     closed = [c.points for r in rs.rois if not rois or r.name in rois for c in r.contours if c.geometric_type == "CLOSED_PLANAR"]
     if ct is not None:
@@ -471,14 +503,18 @@ def fill_rtstruct_file(
             idx = np.flatnonzero((ct_pos > s0 + tol) & (ct_pos < s1 - tol))
             return [(float(ct_pos[k]), int(k)) for k in idx]
 
+        def series(first, last):  # every k-th CT slice from the ROI's first drawn one
+            f, la = (int(np.argmin(np.abs(ct_pos - s))) for s in (first, last))
+            return [float(ct_pos[k]) for k in range(f, la + 1, int(every))]
+
         step = 0.5 * float(ct.spacing.min())
         planes_from = f"the CT slices of {ct_dir}"
     else:
         if not closed:
             raise InputError(f"{path}: has no closed planar contours to fill")
         frame = infer_frame(closed, where=str(path))
-        every = [c.points @ frame.n for r in rs.rois for c in r.contours if c.geometric_type == "CLOSED_PLANAR" and len(c.points)]
-        spacing = infer_plane_spacing([float(s.mean()) for s in every])
+        drawn_pos = [c.points @ frame.n for r in rs.rois for c in r.contours if c.geometric_type == "CLOSED_PLANAR" and len(c.points)]
+        spacing = infer_plane_spacing([float(s.mean()) for s in drawn_pos])
 
         def targets(s0, s1):
             if not spacing:
@@ -490,7 +526,7 @@ def fill_rtstruct_file(
         planes_from = f"planes every {spacing:g} mm (inferred)" if spacing else "no inferred planes"
     generated, reports = fill_structure(
         rs, frame=frame, targets=targets, rois=rois or None, method=method,
-        correspondence=correspondence, step=step, holes=holes,
+        correspondence=correspondence, step=step, holes=holes, series=series if every else None,
     )
     write_filled_rtstruct(rs, output, generated, ct=ct)
     return RTFillResult(path, output, planes_from, reports)
