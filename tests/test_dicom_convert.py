@@ -116,10 +116,11 @@ def test_rtstruct_to_files_folder_and_label_map(paths, converted, tmp_path):
     # Same voxels in patient space: resample the reference onto the output grid (nearest).
     ref_on_out = sitk.GetArrayFromImage(sitk.Resample(ref, out, sitk.Transform(), sitk.sitkNearestNeighbor))
     got = sitk.GetArrayFromImage(out)
-    relabel = np.zeros(256, np.uint8)
-    for k, v in names.items():
-        relabel[int(v.split("_")[1])] = int(k)
-    assert np.array_equal(relabel[ref_on_out], got)
+    # The label values are the ROI Numbers, i.e. the original labels: the round trip is exact.
+    assert np.array_equal(ref_on_out, got)
+    assert all(v == f"label_{k}" for k, v in names.items())
+    res = runner.invoke(main, ["qa", "compare", str(seg), str(tmp_path / "lab.nii.gz"), "--resample"])
+    assert res.exit_code == 0 and "mean of 31 structures" in res.output and "Dice 1.000" in res.output.splitlines()[-1]
     # Refusals: existing output without --force; the input as output.
     res = runner.invoke(main, ["convert", str(converted), "--ct", str(ct_dir), "-o", str(tmp_path / "lab.nii.gz")])
     assert res.exit_code == 4 and "--force" in res.output
@@ -136,7 +137,7 @@ def test_overlapping_rois_need_a_folder(paths, tmp_path, caplog):
     ]
     rs = write_new_rtstruct(tmp_path / "ov.dcm", ct, rois)
     assert_valid_rtstruct(rs)
-    with pytest.raises(InputError, match="overlap.*folder"):
+    with pytest.raises(InputError, match=r"2500 voxels are in several ROIs \('A'/'B': 2500 voxels\).*give a folder"):
         rtstruct_to_mask_files(rs, paths[1], tmp_path / "ov.nii.gz")
     res = rtstruct_to_mask_files(rs, paths[1], tmp_path / "ovdir")
     assert len(res.files) == 2

@@ -76,7 +76,7 @@ def test_json_layout_and_names(result):
     by_label, data, output = result
     assert data["tolerance_mm"] == 2.0
     assert set(by_label) == {SAME, SHIFTED, ERODED, GONE, SMALL_A, SMALL_B}
-    assert by_label[SHIFTED]["name"] == "Kidney" and by_label[SAME]["name"] == f"label {SAME}"
+    assert by_label[SHIFTED]["name"] == "Kidney" and by_label[SAME]["name"] == f"label_{SAME}"
     for s in by_label.values():
         for key in ("dice", "hd95_mm", "msd_mm", "surface_dice", "apl_mm", "volume_ref_ml",
                     "volume_test_ml", "slices"):
@@ -410,3 +410,35 @@ def test_drawn_with_rtstructs_matches_the_exact_polygon_scoring(data_dir, tmp_pa
     assert set(got) == set(exact)
     assert max(abs(got[n] - exact[n]) for n in got) < 0.03
     assert abs(np.mean(list(got.values())) - np.mean(list(exact.values()))) < 0.01
+
+
+def test_drawn_with_every_scores_what_the_benchmark_scores(data_dir, tmp_path):
+    """Vertebrae with drawn-empty kept slices: --drawn --every k leaves those out, so the
+    numbers are the benchmark's (bodies 0.710 / 0.845, discs 0.454 / 0.521 at k=3)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from cases import sparsify
+
+    src = sitk.ReadImage(str(data_dir / "volumes" / "ts_ct_vertebrae_body_3mm.nii.gz"))
+    full = sitk.GetArrayFromImage(src)
+    sparse, dropped = sparsify(full, 3)
+    p = {k: tmp_path / f"{k}.nii.gz" for k in ("full", "sparse", "plain", "every")}
+    _write_like(full, src, p["full"])
+    _write_like(sparse, src, p["sparse"])
+    assert _run(["fill", str(p["sparse"]), "-o", str(p["plain"])]).exit_code == 0
+    assert _run(["fill", str(p["sparse"]), "-o", str(p["every"]), "--every", "3"]).exit_code == 0
+    got = {}
+    for name in ("plain", "every"):
+        out = tmp_path / f"{name}.json"
+        res = _run(["qa", "compare", str(p["full"]), str(p[name]), "--drawn", str(p["sparse"]), "--every", "3", "--json", str(out)])
+        assert res.exit_code == 0, res.output
+        got[name] = {s["label"]: s for s in json.loads(out.read_text())["structures"]}
+    for lab, dz in dropped.items():
+        assert got["every"][lab]["scored_slices"] == dz.size  # the dropped slices, nothing else
+    assert got["plain"][1]["dice"] == pytest.approx(0.710, abs=0.002)
+    assert got["every"][1]["dice"] == pytest.approx(0.845, abs=0.002)
+    assert got["plain"][2]["dice"] == pytest.approx(0.454, abs=0.002)
+    assert got["every"][2]["dice"] == pytest.approx(0.521, abs=0.002)
+    res = CliRunner().invoke(main, ["qa", "compare", str(p["full"]), str(p["every"]), "--every", "3"])
+    assert res.exit_code == 2 and "--drawn" in res.output

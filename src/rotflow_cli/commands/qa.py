@@ -58,11 +58,12 @@ def command() -> None:
 @click.option("--ct", "ct", type=click.Path(path_type=Path), help="CT: the series folder of RTSTRUCT inputs; with label images, a CT image or series drawn under the report's contours.")
 @click.option("--resample", is_flag=True, help="Resample TEST onto the grid of REFERENCE (nearest neighbour) when the grids differ.")
 @click.option("--drawn", type=click.Path(path_type=Path), help="The input TEST was filled from (same kind and grid as REFERENCE): score only the slices the fill made, per structure.")
+@click.option("--every", type=click.IntRange(min=2), default=None, help="With --drawn: the fill's --every; the empty slices of that series were drawn empty and are not scored.")
 @_labels
 @_axis_option
 @_force
 @handle_errors
-def compare(reference, test, json_out, csv_out, report_out, tolerance, ct, resample, drawn, labels, axis, force):
+def compare(reference, test, json_out, csv_out, report_out, tolerance, ct, resample, drawn, every, labels, axis, force):
     """Compare TEST with REFERENCE, structure by structure.
 
     Both are label images on the same grid (every non-zero label is a structure, named
@@ -74,11 +75,13 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, ct, resam
 
     if report_out is not None:
         check_report_suffix(report_out)
+    if every and drawn is None:
+        raise click.UsageError("--every applies with --drawn")
     inputs = [reference, test] + [p for p in (ct, drawn) if p]
     _prepare_outputs([json_out, csv_out, report_out], inputs, force)
     result = compare_files(
         reference, test, tolerance_mm=tolerance, ct=ct, resample=resample,
-        labels=_labels_option(labels), axis=_AXES[axis.lower()], drawn=drawn,
+        labels=_labels_option(labels), axis=_AXES[axis.lower()], drawn=drawn, every=every,
     )
     for line in result.summary_lines():
         click.echo(line)

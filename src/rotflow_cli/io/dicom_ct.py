@@ -20,8 +20,7 @@ from rotflow_cli.errors import InputError
 __all__ = ["SliceGeometry", "read_ct_series", "derived_uid"]
 
 log = logging.getLogger(__name__)
-#: CT folders already warned about missing Study/Series UIDs (one warning per process).
-_WARNED_UIDS: set[str] = set()
+
 
 #: Two slices closer than this along the normal (mm) are duplicates.
 DUPLICATE_TOL_MM = 0.01
@@ -85,6 +84,8 @@ class SliceGeometry:
     sop_class_uids: list[str] = field(default_factory=list)
     patient: dict = field(default_factory=dict)
     source: Path | None = None
+    #: Which of "Study", "Series" Instance UID the series lacked (derived UIDs stand in).
+    derived_uids: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         self.origins = np.asarray(self.origins, dtype=float).reshape(-1, 3)
@@ -257,12 +258,8 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
     study_uid = str(_first(ds0, "StudyInstanceUID"))
     series_uid = str(_first(ds0, "SeriesInstanceUID"))
     missing = [what for what, uid in (("Study", study_uid), ("Series", series_uid)) if not uid]
-    if missing and str(folder) not in _WARNED_UIDS:  # once per folder and process
-        _WARNED_UIDS.add(str(folder))
-        log.warning(
-            "%s: CT has no %s Instance UID; outputs reference UIDs derived from its slices",
-            folder, " or ".join(missing),
-        )
+    if missing:  # the RTSTRUCT writers warn: only what they write references these
+        log.info("%s: CT has no %s Instance UID; UIDs derived from its slices stand in", folder, " or ".join(missing))
     study_uid = study_uid or derived_uid("study", for_uid, *sop_uids)
     series_uid = series_uid or derived_uid("series", for_uid, *sop_uids)
     patient = {
@@ -287,6 +284,7 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
         sop_class_uids=sop_classes,
         patient=patient,
         source=folder,
+        derived_uids=tuple(missing),
     )
 
 

@@ -426,6 +426,21 @@ def check_rtstruct_output(path: Path | str) -> None:
         )
 
 
+#: CT folders already warned about derived UIDs (one warning per folder and process).
+_WARNED_UIDS: set[str] = set()
+
+
+def _warn_derived_uids(ct) -> None:
+    missing = getattr(ct, "derived_uids", ())
+    key = str(getattr(ct, "source", ""))
+    if missing and key not in _WARNED_UIDS:
+        _WARNED_UIDS.add(key)
+        log.warning(
+            "%s: CT has no %s Instance UID; the RTSTRUCT references UIDs derived from its slices",
+            key, " or ".join(missing),
+        )
+
+
 def _save(ds: Dataset, path: Path) -> None:
     check_rtstruct_output(path)
     try:
@@ -523,6 +538,8 @@ def write_filled_rtstruct(
             f"contours interpolated by rotflow {__version__} (Contour Number >= {GENERATED_CONTOUR_BASE})"
         ),
     )
+    if ct is not None:
+        _warn_derived_uids(ct)
     _save(ds, path)
     return path
 
@@ -578,5 +595,6 @@ def write_new_rtstruct(path: Path | str, ct, rois: Sequence[NewROI], *, label: s
     ds.ROIContourSequence = DicomSequence(contours_seq)
     ds.RTROIObservationsSequence = DicomSequence(obs)
     _finalize(ds, for_uid=ct.frame_of_reference_uid, description=f"created by rotflow {__version__} convert")
+    _warn_derived_uids(ct)
     _save(ds, path)
     return path

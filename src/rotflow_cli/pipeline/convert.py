@@ -140,8 +140,13 @@ def labels_to_rtstruct(
     return ConvertResult(seg_path, output, "labels to RTSTRUCT ROIs", len(rois))
 
 
-def roi_plane_polygons(rs: RTStructure, ct: SliceGeometry, *, rois=None) -> dict[str, dict[int, list[np.ndarray]]]:
-    """Closed contours of each ROI as ``(row, col)`` pixel polygons per CT slice index."""
+def roi_plane_polygons(
+    rs: RTStructure, ct: SliceGeometry, *, rois=None, numbers: dict[str, int] | None = None
+) -> dict[str, dict[int, list[np.ndarray]]]:
+    """Closed contours of each ROI as ``(row, col)`` pixel polygons per CT slice index.
+
+    ``numbers`` (optional) is filled with the ROI Number of each returned name.
+    """
     if rs.frame_of_reference_uid and rs.frame_of_reference_uid != ct.frame_of_reference_uid:
         raise InputError(
             f"{rs.path}: contours are in Frame of Reference {rs.frame_of_reference_uid}, the CT "
@@ -184,11 +189,14 @@ def roi_plane_polygons(rs: RTStructure, ct: SliceGeometry, *, rois=None) -> dict
         while name in out:
             name = f"{name}_{roi.number}"
         out[name] = planes
+        if numbers is not None:
+            numbers[name] = int(roi.number)
     return out
 
 
 def rtstruct_to_masks(
-    rs_path: Path | str, ct_dir: Path | str, *, rois=None, share: int = 1
+    rs_path: Path | str, ct_dir: Path | str, *, rois=None, share: int = 1,
+    numbers: dict[str, int] | None = None,
 ) -> tuple[dict[str, np.ndarray], SliceGeometry]:
     """The ROIs of an RTSTRUCT as boolean masks ``(Z, rows, cols)`` on the CT grid.
 
@@ -201,7 +209,7 @@ def rtstruct_to_masks(
     """
     rs = read_rtstruct(rs_path)
     ct = read_ct_series(ct_dir)
-    polygons = roi_plane_polygons(rs, ct, rois=rois)
+    polygons = roi_plane_polygons(rs, ct, rois=rois, numbers=numbers)
     # One boolean volume per ROI, all held at once (a label map and QA need them together),
     # ``share`` such sets at a time (QA compares two or three), plus 4 bytes per voxel for
     # the label map and its per-voxel ROI count.
@@ -220,6 +228,17 @@ def rtstruct_to_masks(
             m[k] = rasterize(polys, ct.shape[1:], rule="evenodd")
         masks[name] = m
     return masks, ct
+
+
+def _overlap_pairs(masks: dict[str, np.ndarray], names: list[str], shared: np.ndarray, top: int = 3) -> str:
+    """``"'A'/'B': 120, 'A'/'C': 14 voxels"``: the ROI pairs sharing the most voxels."""
+    inside = np.stack([masks[n][shared] for n in names], axis=1).astype(np.int32)  # voxels x ROIs
+    pairs = inside.T @ inside
+    found = [(int(pairs[i, j]), i, j) for i in range(len(names)) for j in range(i + 1, len(names)) if pairs[i, j]]
+    found.sort(key=lambda p: (-p[0], p[1], p[2]))
+    text = ", ".join(f"{names[i]!r}/{names[j]!r}: {c}" for c, i, j in found[:top])
+    more = f", and {len(found) - top} more pairs" if len(found) > top else ""
+    return f"{text} voxels{more}"
 
 
 def _safe_name(name: str) -> str:
@@ -246,7 +265,8 @@ def rtstruct_to_mask_files(
         raise OutputError(f"{output}: exists and is not a folder (an image output needs {', '.join(WRITE_SUFFIXES)})")
     if is_file:
         check_output(output, [rs_path], force=force)
-    masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=rois)
+    numbers: dict[str, int] = {}
+    masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=rois, numbers=numbers)
     if not masks:
         raise InputError(f"{rs_path}: has no ROIs to convert")
     if is_file:
@@ -256,25 +276,32 @@ def rtstruct_to_mask_files(
         count = np.zeros(ct.shape, dtype=np.uint16)  # ROIs per voxel, without a stacked copy
         for n in names:
             count += masks[n]
-        contested = int((count > 1).sum())
+        shared = count > 1
+        contested = int(shared.sum())
         if contested and overlap == "error":
-            both = np.unravel_index(int(np.argmax(count > 1)), count.shape)
-            pair = [n for n in names if masks[n][both]][:2]
             raise InputError(
-                f"{rs_path}: ROIs {pair[0]!r} and {pair[1]!r} overlap ({contested} voxels "
-                "in several ROIs); a label map cannot hold them: give a folder as -o to get one file per "
-                "ROI, or --overlap smaller to give each shared voxel to the smaller ROI"
+                f"{rs_path}: {contested} voxels are in several ROIs ({_overlap_pairs(masks, names, shared)}); "
+                "a label map cannot hold them: give a folder as -o to get one file per ROI, or "
+                "--overlap smaller to give each shared voxel to the smaller ROI"
             )
-        dtype = np.uint8 if len(names) < 256 else np.uint16
+        # Label values are the ROI Numbers (a convert round trip gives the labels back),
+        # unless they do not fit a label map: then 1..N in ROI order, with a warning.
+        values = [numbers[n] for n in names]
+        if len(set(values)) != len(values) or min(values) < 1 or max(values) > 65535:
+            log.warning("%s: ROI Numbers %s cannot be label values; the label map numbers the ROIs 1..%d",
+                        rs_path, values[:8], len(names))
+            values = list(range(1, len(names) + 1))
+        dtype = np.uint8 if max(values) < 256 else np.uint16
         labels = np.zeros(ct.shape, dtype=dtype)
         # Largest ROI first, so a shared voxel ends with the smaller one (equal: the earlier).
         volumes = [int(masks[n].sum()) for n in names]
         for i in sorted(range(len(names)), key=lambda i: (-volumes[i], -i)):
-            labels[masks[names[i]]] = i + 1
+            labels[masks[names[i]]] = values[i]
         if contested:
-            log.warning("%s: %d voxels are in several ROIs; each went to the smaller ROI", rs_path, contested)
+            log.warning("%s: %d voxels are in several ROIs (%s); each went to the smaller ROI", rs_path,
+                        contested, _overlap_pairs(masks, names, shared))
             for i, n in enumerate(names):
-                kept = int((labels == i + 1).sum())
+                kept = int((labels == values[i]).sum())
                 if volumes[i] and kept < 0.5 * volumes[i]:
                     log.warning(
                         "%s: ROI %r keeps %d of its %d voxels in the label map (%s)", rs_path, n, kept,
@@ -283,7 +310,7 @@ def rtstruct_to_mask_files(
         check_output(sidecar_path(output), [rs_path], force=force)
         write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path])
         try:
-            sidecar = write_label_names(output, {i + 1: n for i, n in enumerate(names)})
+            sidecar = write_label_names(output, dict(zip(values, names)))
         except OutputError:
             output.unlink(missing_ok=True)  # no label map without its names
             raise

@@ -195,13 +195,14 @@ class Comparison:
     def summary_lines(self) -> list[str]:
         """One line per structure, then the means over structures (undefined values left out)."""
 
-        def f(x, unit=""):
-            return "n/a" if not math.isfinite(x) else f"{x:.3f}{unit}"
+        def f(x, spec, unit=""):  # fixed width, so that the columns line up
+            width = len(format(0.0, spec))
+            return ("n/a".rjust(width) if not math.isfinite(x) else format(x, spec)) + unit
 
         def line(head, dice, hd95, msd, sd, apl):
             return (
-                f"{head} Dice {f(dice)}  HD95 {f(hd95, ' mm')}  MSD {f(msd, ' mm')}  "
-                f"sDice@{self.tolerance_mm:g} {f(sd)}  APL {f(apl, ' mm')}"
+                f"{head} Dice {f(dice, '5.3f')}  HD95 {f(hd95, '6.2f', ' mm')}  MSD {f(msd, '5.2f', ' mm')}  "
+                f"sDice@{self.tolerance_mm:g} {f(sd, '5.3f')}  APL {f(apl, '8.1f', ' mm')}"
             )
 
         out = []
@@ -288,9 +289,11 @@ def compare_structure(
     )
 
 
-def filled_slices(drawn: np.ndarray, axis: int = 0) -> np.ndarray | None:
+def filled_slices(drawn: np.ndarray, axis: int = 0, every: int | None = None) -> np.ndarray | None:
     """The slices a fill of ``drawn`` makes: inside its extent along ``axis``, not drawn.
 
+    With ``every`` (the fill's ``--every``), the slices of the drawing series from the
+    first drawn one are drawn too, even when empty, and are not counted.
     Returns a bool array (one per slice), or None when ``drawn`` is empty.
 
     Examples
@@ -298,6 +301,9 @@ def filled_slices(drawn: np.ndarray, axis: int = 0) -> np.ndarray | None:
     >>> d = np.zeros((7, 2, 2), bool); d[[1, 4, 5], 0, 0] = True
     >>> filled_slices(d).astype(int).tolist()
     [0, 0, 1, 1, 0, 0, 0]
+    >>> d = np.zeros((8, 2, 2), bool); d[[0, 6, 7], 0, 0] = True
+    >>> filled_slices(d, every=3).astype(int).tolist()  # slice 3 was drawn empty
+    [0, 1, 1, 0, 1, 1, 0, 0]
     """
     present = np.moveaxis(np.asarray(drawn, bool), axis, 0).reshape(drawn.shape[axis], -1).any(axis=1)
     idx = np.flatnonzero(present)
@@ -305,17 +311,19 @@ def filled_slices(drawn: np.ndarray, axis: int = 0) -> np.ndarray | None:
         return None
     on = np.zeros(present.size, bool)
     on[idx[0] : idx[-1] + 1] = True
+    if every:
+        on[np.arange(idx[0], idx[-1] + 1, int(every))] = False
     return on & ~present
 
 
-def _scored(structures, results_of, drawn_of, where: str):
+def _scored(structures, results_of, drawn_of, where: str, every: int | None = None):
     """Compare each structure, on the slices its drawn input lacks (``drawn_of`` given)."""
     out = []
     for s in structures:
         on = None
         if drawn_of is not None:
             d = drawn_of(s)
-            on = None if d is None else filled_slices(d[0], d[1])
+            on = None if d is None else filled_slices(d[0], d[1], every)
             if on is None:
                 log.warning("%s: structure %s is not in the drawn input; not scored", where, s.name)
                 continue
@@ -340,7 +348,7 @@ def _image_structures(
         present = set(labels)
     out = []
     for lab in sorted(present):
-        name = next((n[lab] for n in names if lab in n), f"label {lab}")
+        name = next((n[lab] for n in names if lab in n), f"label_{lab}")
         out.append(Structure(lab, name))
     return out
 
@@ -387,6 +395,7 @@ def compare_files(
     labels: Sequence[int] | None = None,
     axis: int = 0,
     drawn: Path | str | None = None,
+    every: int | None = None,
 ) -> Comparison:
     """Compare two label images on one grid, or two RTSTRUCTs on the CT series ``ct``.
 
@@ -412,7 +421,7 @@ def compare_files(
             )
         if drawn is not None and not _is_dicom(Path(drawn)):
             raise InputError(f"{drawn}: --drawn must be an RTSTRUCT, like REFERENCE and TEST")
-        return _compare_rtstructs(reference, test, ct, tolerance_mm=tolerance_mm, drawn=drawn)
+        return _compare_rtstructs(reference, test, ct, tolerance_mm=tolerance_mm, drawn=drawn, every=every)
     if drawn is not None and _is_dicom(Path(drawn)):
         raise InputError(f"{drawn}: --drawn must be a label image, like REFERENCE and TEST")
     from rotflow_cli.io.grid import check_same_grid, grid_difference, read_ct_on_grid, resample_like
@@ -447,7 +456,7 @@ def compare_files(
             s, ref_img.array == s.label, test_img.array == s.label, ref_img.spacing,
             tolerance_mm=tolerance_mm, axis=axis, on=on,
         ),
-        drawn_of, str(drawn),
+        drawn_of, str(drawn), every,
     )
     if not results:
         raise InputError(f"{drawn}: no structure has slices between its drawn slices to score")
@@ -462,7 +471,7 @@ def compare_files(
     )
 
 
-def _compare_rtstructs(reference: Path, test: Path, ct, *, tolerance_mm: float, drawn=None) -> Comparison:
+def _compare_rtstructs(reference: Path, test: Path, ct, *, tolerance_mm: float, drawn=None, every=None) -> Comparison:
     share = 3 if drawn is not None else 2  # sets of masks held at once
     ref_masks, spacing, _ = _rtstruct_masks(reference, ct, share)
     test_masks, spacing_t, _ = _rtstruct_masks(test, ct, share)
@@ -485,7 +494,7 @@ def _compare_rtstructs(reference: Path, test: Path, ct, *, tolerance_mm: float, 
             s, ref_masks.get(s.name, empty), test_masks.get(s.name, empty), spacing,
             tolerance_mm=tolerance_mm, axis=0, on=on,
         ),
-        drawn_of, str(drawn),
+        drawn_of, str(drawn), every,
     )
     if not results:
         raise InputError(f"{drawn}: no ROI has planes between its drawn planes to score")
