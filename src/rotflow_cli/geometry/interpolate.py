@@ -168,6 +168,12 @@ def _zone(regions: list[Region], idx: list[int], shape, spacing, margin_px: int 
     return zone
 
 
+def regions_mm(mask: np.ndarray, spacing: Sequence[float]) -> list[Region]:
+    """:func:`extract_regions` of a slice, in mm ``(x, y)`` for pixel size ``(row_mm, col_mm)``."""
+    scale_xy = np.asarray(spacing, dtype=float)[::-1]  # (x, y) = (col, row)
+    return [r.scaled(scale_xy) for r in extract_regions(mask)]
+
+
 def interpolate_pair(
     mask0: np.ndarray,
     mask1: np.ndarray,
@@ -176,6 +182,7 @@ def interpolate_pair(
     spacing: Sequence[float],
     method: Method = Method.ROTATIONAL,
     correspondence: Correspondence = Correspondence.SHIFT,
+    regions: tuple[list[Region], list[Region]] | None = None,
 ) -> list[np.ndarray]:
     """In-between slices of one label from its drawn slices ``mask0`` and ``mask1``.
 
@@ -192,6 +199,9 @@ def interpolate_pair(
         Parameters of the slices wanted, in (0, 1), from physical positions.
     spacing : (float, float)
         Pixel size ``(row_mm, col_mm)``.
+    regions : (list of Region, list of Region), optional
+        ``extract_regions`` of the two masks, already in mm (``(x, y)``), when the caller
+        has them (a drawn slice is the end of one gap and the start of the next).
 
     Returns
     -------
@@ -202,9 +212,9 @@ def interpolate_pair(
     spacing = np.asarray(spacing, dtype=float)
     if method is Method.SDF:
         return sdf_interpolate(mask0, mask1, ts, spacing=spacing)
-    scale_xy = spacing[::-1]  # (x, y) = (col, row)
-    reg0 = [r.scaled(scale_xy) for r in extract_regions(mask0)]
-    reg1 = [r.scaled(scale_xy) for r in extract_regions(mask1)]
+    if regions is None:
+        regions = (regions_mm(mask0, spacing), regions_mm(mask1, spacing))
+    reg0, reg1 = regions
     out = [np.zeros(shape, dtype=bool) for _ in ts]
     fallback = np.zeros(shape, dtype=bool)
     step = 0.5 * float(spacing.min())

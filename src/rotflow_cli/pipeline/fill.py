@@ -16,7 +16,7 @@ from scipy import ndimage
 
 from rotflow_cli.errors import AxisError, InputError
 from rotflow_cli.geometry.correspondence import Correspondence
-from rotflow_cli.geometry.interpolate import Method, interpolate_pair, vanish
+from rotflow_cli.geometry.interpolate import Method, interpolate_pair, regions_mm, vanish
 
 __all__ = ["FillReport", "LabelReport", "gap_counts", "detect_axis", "fill_volume"]
 
@@ -261,6 +261,13 @@ def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence
     if every:  # empty slices of the drawing series are drawn slices too (drawn empty)
         drawn = np.union1d(drawn, np.arange(drawn[0], drawn[-1] + 1, int(every)))
     fills = []
+    cache: dict[int, list] = {}  # a drawn slice ends one gap and starts the next: extract once
+
+    def regions(k):
+        if k not in cache:
+            cache[k] = regions_mm(mask[k], plane_spacing)
+        return cache[k]
+
     for i, j in zip(drawn[:-1], drawn[1:]):
         if j - i < 2:
             continue
@@ -278,6 +285,7 @@ def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence
             slices = interpolate_pair(
                 mask[i], mask[j], ts, spacing=plane_spacing, method=method,
                 correspondence=correspondence,
+                regions=(regions(i), regions(j)) if Method(method) is Method.ROTATIONAL else None,
             )
         fills.extend(((k, rs, cs), f) for k, f in enumerate(slices, start=zi + 1))
     return rep, fills
