@@ -558,3 +558,36 @@ def test_outputs_written_into_the_ct_folder_do_not_make_resume_redo_cases(tmp_pa
     os.utime(victim, ns=(victim.stat().st_atime_ns, victim.stat().st_mtime_ns + 10**9))
     assert _batch(manifest, "-o", ct).exit_code == 0
     assert set(_statuses(ct).values()) == {"done"}
+
+
+def test_holes_option_applies_to_rtstruct_rows_only(tmp_path, data_dir, sample_dir):
+    import sys
+
+    import pydicom
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from rt_scoring import sparsify
+
+    from rotflow_cli.pipeline.convert import labels_to_rtstruct
+
+    ct = data_dir / "dicom" / "ts_ct_series"
+    full = tmp_path / "full.dcm"
+    labels_to_rtstruct(data_dir / "dicom" / "ts_ct_seg.nii.gz", ct, full)
+    sparsify(full, tmp_path / "rs.dcm")
+    shutil.copy(sample_dir / SAMPLE, tmp_path / SAMPLE)
+    manifest = tmp_path / "cases.csv"
+    manifest.write_text(f"input,output,ct\nrs.dcm,rs_filled.dcm,{ct}\n{SAMPLE},{SAMPLE}\n")
+    out = tmp_path / "out"
+    res = _batch(manifest, "-o", out, "--holes", "keyhole")
+    assert res.exit_code == 0, res.output
+    assert set(_statuses(out).values()) == {"done"}  # the label image row ignores --holes
+    ref = tmp_path / "ref.dcm"
+    assert CliRunner().invoke(main, ["fill", str(tmp_path / "rs.dcm"), "--ct", str(ct), "-o", str(ref), "--holes", "keyhole"]).exit_code == 0
+
+    def n_contours(p):
+        return sum(len(rc.ContourSequence) for rc in pydicom.dcmread(p).ROIContourSequence)
+
+    assert n_contours(out / "rs_filled.dcm") == n_contours(ref)
+    xor = tmp_path / "xor.dcm"
+    assert CliRunner().invoke(main, ["fill", str(tmp_path / "rs.dcm"), "--ct", str(ct), "-o", str(xor)]).exit_code == 0
+    assert n_contours(ref) < n_contours(xor)  # holes joined: fewer contours

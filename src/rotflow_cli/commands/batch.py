@@ -60,7 +60,7 @@ def _line(row: dict, n: int, total: int) -> str:
 
 
 #: the fill options, taken from ``rotflow fill`` itself so defaults and choices stay the same
-_FILL_OPTIONS = ("axis", "method", "correspondence", "labels", "every")
+_FILL_OPTIONS = ("axis", "method", "correspondence", "labels", "every", "holes")
 
 
 def _fill_options(func):
@@ -83,7 +83,7 @@ def _option_kwargs(p: click.Option) -> dict:
 @_fill_options
 @click.option("--force", is_flag=True, help="Redo every case, replacing existing outputs.")
 @handle_errors
-def command(input, output_dir, jobs, pattern, scheduler, axis, method, correspondence, labels, every, force):
+def command(input, output_dir, jobs, pattern, scheduler, axis, method, correspondence, labels, every, holes, force):
     """Fill every case of INPUT into OUTPUT_DIR, in parallel; rerun to resume.
 
     INPUT is a folder of label images (outputs keep their file names and sub-folders) or
@@ -98,7 +98,7 @@ def command(input, output_dir, jobs, pattern, scheduler, axis, method, correspon
     from rotflow_cli.pipeline.batch import FillOptions, discover_cases, run_batch
 
     options = FillOptions(axis=axis, method=method, correspondence=correspondence,
-                          labels=_labels_option(labels), every=every)
+                          labels=_labels_option(labels), every=every, holes=holes)
     cases = discover_cases(input, output_dir, pattern=pattern)
     progress = _Progress()
     try:

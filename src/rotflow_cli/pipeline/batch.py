@@ -121,6 +121,8 @@ class FillOptions:
     correspondence: Correspondence = Correspondence.SHIFT
     labels: tuple[int, ...] | None = None
     every: int | None = None
+    #: RTSTRUCT cases only: how generated contours write holes ("xor" or "keyhole").
+    holes: str | None = None
 
     def __post_init__(self):
         from rotflow_cli.pipeline.images import parse_axis
@@ -143,6 +145,8 @@ class FillOptions:
             ) from exc
         if self.labels is not None:
             object.__setattr__(self, "labels", tuple(sorted({int(v) for v in self.labels})))
+        if self.holes not in (None, "xor", "keyhole"):
+            raise ValueError(f"holes must be 'xor' or 'keyhole', not {self.holes!r}")
 
     def as_dict(self) -> dict:
         """Plain JSON-able form, as recorded in the state file."""
@@ -152,6 +156,7 @@ class FillOptions:
             "correspondence": self.correspondence.value,
             "labels": list(self.labels) if self.labels is not None else None,
             "every": self.every,
+            "holes": self.holes,
         }
 
 
@@ -335,7 +340,7 @@ def run_case(
         ``"failed"``), ``seconds``, ``structures_filled``, ``filled_slices``, ``error``
         (one line, empty when done), ``warnings`` (list of logged warnings).
     """
-    from rotflow_cli.pipeline.dispatch import fill_any
+    from rotflow_cli.pipeline.dispatch import fill_any, is_dicom
 
     start = time.perf_counter()
     handler = _ListHandler()
@@ -352,6 +357,7 @@ def run_case(
             correspondence=options.correspondence,
             labels=list(options.labels) if options.labels is not None else None,
             ct_dir=str(case.ct) if case.ct else None, rois=[], force=force, every=options.every,
+            holes=options.holes if is_dicom(case.input) else None,
             **({"workers": threads} if threads else {}),
         )
         row["structures_filled"], row["filled_slices"] = _structures_filled(result)
