@@ -86,3 +86,33 @@ def test_plastimatch_draws_filled_rtstruct_like_rotflow(ts):
 def test_keyhole_applies_to_rtstruct_outputs_only(ts, tmp_path):
     res = CliRunner().invoke(main, ["fill", str(ts["seg"]), "-o", str(tmp_path / "o.nii.gz"), "--holes", "keyhole"])
     assert res.exit_code == 3 and "--holes" in res.output
+
+
+def test_rtstruct_agrees_with_its_ct_series_for_dcentvfy(data_dir, tmp_path):
+    """dcentvfy (dicom3tools) checks that the objects of one patient and study agree on the
+    Patient and Study attributes. The shared CT series is anonymised without Study, Series
+    and SOP UIDs in its datasets (dcentvfy rejects it as it is), so the test fills them in
+    on a copy, as rotflow does when it reads it, then checks CT + RTSTRUCT together."""
+    import pydicom
+
+    from rotflow_cli.io.dicom_ct import read_ct_series
+
+    src = data_dir / "dicom" / "ts_ct_series"
+    ct = read_ct_series(src)
+    fixed = tmp_path / "ct"
+    fixed.mkdir()
+    for p in sorted(src.iterdir()):
+        ds = pydicom.dcmread(p)
+        ds.StudyInstanceUID = ds.get("StudyInstanceUID") or ct.study_uid
+        ds.SeriesInstanceUID = ds.get("SeriesInstanceUID") or ct.series_uid
+        ds.SOPInstanceUID = ds.get("SOPInstanceUID") or ds.file_meta.MediaStorageSOPInstanceUID
+        ds.SOPClassUID = ds.get("SOPClassUID") or ds.file_meta.MediaStorageSOPClassUID
+        ds.save_as(fixed / p.name)
+    rs = tmp_path / "rs.dcm"
+    res = CliRunner().invoke(main, ["convert", str(data_dir / "dicom" / "ts_ct_seg.nii.gz"), "--ct", str(fixed), "-o", str(rs)])
+    assert res.exit_code == 0, res.output
+    exe = shutil.which("dcentvfy")
+    assert exe, "dcentvfy (Debian package dicom3tools) is required"
+    out = subprocess.run([exe, *map(str, sorted(fixed.iterdir())), str(rs)], capture_output=True, text=True, timeout=120)
+    lines = [ln for ln in (out.stdout + out.stderr).splitlines() if ln.strip()]
+    assert not lines, lines[:5]  # measured: silent (before copying every Patient/Study attribute: 120 warnings)

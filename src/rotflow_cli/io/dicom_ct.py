@@ -7,6 +7,7 @@ Pixel data is never decoded (the headers are all rotflow needs).
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import logging
 from dataclasses import dataclass, field
@@ -262,15 +263,7 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
         log.info("%s: CT has no %s Instance UID; UIDs derived from its slices stand in", folder, " or ".join(missing))
     study_uid = study_uid or derived_uid("study", for_uid, *sop_uids)
     series_uid = series_uid or derived_uid("series", for_uid, *sop_uids)
-    patient = {
-        k: ds0.get(k)
-        for k in (
-            "PatientName", "PatientID", "PatientBirthDate", "PatientSex", "StudyDate",
-            "StudyTime", "StudyID", "AccessionNumber", "ReferringPhysicianName",
-            "StudyDescription", "SpecificCharacterSet",
-        )
-        if k in ds0
-    }
+    patient = {k: copy.deepcopy(ds0[k].value) for k in PATIENT_STUDY_KEYWORDS if k in ds0}
     return SliceGeometry(
         origins=origins,
         row_dir=row_dir,
@@ -287,6 +280,24 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
         derived_uids=tuple(missing),
     )
 
+
+#: Patient and Study information-entity attributes (Patient, General Study, Patient Study
+#: modules) a derived object copies from its CT, so that the two agree (dcentvfy checks it).
+PATIENT_STUDY_KEYWORDS = (
+    "SpecificCharacterSet",
+    # Patient
+    "PatientName", "PatientID", "IssuerOfPatientID", "IssuerOfPatientIDQualifiersSequence",
+    "PatientBirthDate", "PatientBirthTime", "PatientSex", "OtherPatientIDsSequence",
+    "PatientComments", "EthnicGroup", "PatientIdentityRemoved", "DeidentificationMethod",
+    "DeidentificationMethodCodeSequence",
+    # General Study
+    "StudyDate", "StudyTime", "ReferringPhysicianName", "StudyID", "AccessionNumber",
+    "IssuerOfAccessionNumberSequence", "StudyDescription", "PhysiciansOfRecord",
+    "NameOfPhysiciansReadingStudy", "ProcedureCodeSequence",
+    # Patient Study
+    "AdmittingDiagnosesDescription", "PatientAge", "PatientSize", "PatientWeight",
+    "Occupation", "AdditionalPatientHistory", "PregnancyStatus", "SmokingStatus",
+)
 
 #: A label image voxel centre must fall this close (in voxels) to a CT voxel centre.
 GRID_TOL_VOXELS = 0.01
