@@ -88,18 +88,18 @@ def test_keyhole_applies_to_rtstruct_outputs_only(ts, tmp_path):
     assert res.exit_code == 3 and "--holes" in res.output
 
 
-def test_rtstruct_agrees_with_its_ct_series_for_dcentvfy(data_dir, tmp_path):
-    """dcentvfy (dicom3tools) checks that the objects of one patient and study agree on the
-    Patient and Study attributes. The shared CT series is anonymised without Study, Series
-    and SOP UIDs in its datasets (dcentvfy rejects it as it is), so the test fills them in
-    on a copy, as rotflow does when it reads it, then checks CT + RTSTRUCT together."""
+@pytest.fixture(scope="module")
+def ct_with_uids(data_dir, tmp_path_factory):
+    """The shared CT series is anonymised without Study, Series and SOP UIDs in its datasets
+    (dcentvfy rejects it as it is, rt-utils cannot match contours to it): a copy with them
+    filled in, as rotflow does when it reads the series."""
     import pydicom
 
     from rotflow_cli.io.dicom_ct import read_ct_series
 
     src = data_dir / "dicom" / "ts_ct_series"
     ct = read_ct_series(src)
-    fixed = tmp_path / "ct"
+    fixed = tmp_path_factory.mktemp("ct_uids") / "ct"
     fixed.mkdir()
     for p in sorted(src.iterdir()):
         ds = pydicom.dcmread(p)
@@ -108,11 +108,51 @@ def test_rtstruct_agrees_with_its_ct_series_for_dcentvfy(data_dir, tmp_path):
         ds.SOPInstanceUID = ds.get("SOPInstanceUID") or ds.file_meta.MediaStorageSOPInstanceUID
         ds.SOPClassUID = ds.get("SOPClassUID") or ds.file_meta.MediaStorageSOPClassUID
         ds.save_as(fixed / p.name)
-    rs = tmp_path / "rs.dcm"
+    rs = fixed.parent / "rs.dcm"
     res = CliRunner().invoke(main, ["convert", str(data_dir / "dicom" / "ts_ct_seg.nii.gz"), "--ct", str(fixed), "-o", str(rs)])
     assert res.exit_code == 0, res.output
+    return fixed, rs
+
+
+def test_rtstruct_agrees_with_its_ct_series_for_dcentvfy(ct_with_uids):
+    """dcentvfy (dicom3tools) checks that the objects of one patient and study agree on the
+    Patient and Study attributes: CT + RTSTRUCT together."""
+    fixed, rs = ct_with_uids
     exe = shutil.which("dcentvfy")
     assert exe, "dcentvfy (Debian package dicom3tools) is required"
     out = subprocess.run([exe, *map(str, sorted(fixed.iterdir())), str(rs)], capture_output=True, text=True, timeout=120)
     lines = [ln for ln in (out.stdout + out.stderr).splitlines() if ln.strip()]
     assert not lines, lines[:5]  # measured: silent (before copying every Patient/Study attribute: 120 warnings)
+
+
+def test_rt_utils_reads_our_rtstructs(ct_with_uids, tmp_path):
+    """rt-utils (a third reader; it matches contours to CT images by SOP Instance UID) finds
+    every ROI. It rasterises with OpenCV, which also fills the pixels a contour passes
+    through: for contours on voxel edges its masks contain ours and stay within one pixel of
+    them (measured: exactly); for filled contours, which it rounds to whole pixels (and
+    whose thin spikes it draws as lines), each mask stays within two pixels of the other and
+    all but 0.5 % within one (measured: 2 voxels of 1,239 for the worst ROI)."""
+    from rt_utils import RTStructBuilder
+    from scipy import ndimage
+
+    fixed, rs = ct_with_uids
+    sparse, filled = tmp_path / "sparse.dcm", tmp_path / "filled.dcm"
+    sparsify(rs, sparse)
+    res = CliRunner().invoke(main, ["fill", str(sparse), "--ct", str(fixed), "-o", str(filled), "--holes", "keyhole"])
+    assert res.exit_code == 0, res.output
+    near = np.zeros((3, 3, 3), bool)
+    near[1] = ndimage.generate_binary_structure(2, 2)
+    for path in (rs, filled):
+        theirs = RTStructBuilder.create_from(dicom_series_path=str(fixed), rt_struct_path=str(path))
+        ours, _ = rtstruct_to_masks(path, fixed)
+        assert sorted(theirs.get_roi_names()) == sorted(ours)
+        for name, o in ours.items():
+            m = np.moveaxis(theirs.get_roi_mask_by_name(name), 2, 0)
+            if path == rs:
+                assert not (o & ~m).any(), name
+                assert not (m & ~ndimage.binary_dilation(o, near)).any(), name
+                continue
+            for a, b in ((o, m), (m, o)):
+                far1 = a & ~ndimage.binary_dilation(b, near)
+                assert far1.sum() <= 0.005 * a.sum(), (name, int(far1.sum()), int(a.sum()))
+                assert not (a & ~ndimage.binary_dilation(b, near, iterations=2)).any(), name
