@@ -299,37 +299,39 @@ def _contour_item(points: np.ndarray, number: int, ref: tuple[str, str] | None) 
 _MAX_SHORT_VALUE = 0xFFFE
 
 
-def _has_long_contour(ds: Dataset) -> bool:
-    """Whether some Contour Data, as DS text, is longer than Explicit VR can hold."""
+def _contour_items(ds: Dataset):
+    """Every item of every ROI's Contour Sequence that has Contour Data."""
     for roi in ds.get("ROIContourSequence", []):
         for c in roi.get("ContourSequence", []):
-            if "ContourData" not in c:
-                continue
-            v = c.ContourData
-            values = v if isinstance(v, (list, pydicom.multival.MultiValue)) else [v]
-            if sum(len(str(x)) for x in values) + len(values) - 1 > _MAX_SHORT_VALUE:
-                return True
+            if "ContourData" in c:
+                yield c
+
+
+def _has_long_contour(ds: Dataset) -> bool:
+    """Whether some Contour Data, as DS text, is longer than Explicit VR can hold."""
+    for c in _contour_items(ds):
+        v = c.ContourData
+        values = v if isinstance(v, (list, pydicom.multival.MultiValue)) else [v]
+        if sum(len(str(x)) for x in values) + len(values) - 1 > _MAX_SHORT_VALUE:
+            return True
     return False
 
 
 def _fix_contour_ds(ds: Dataset) -> None:
     """DS values longer than 16 characters (an invalid input) are re-formatted."""
-    for roi in ds.get("ROIContourSequence", []):
-        for c in roi.get("ContourSequence", []):
-            if "ContourData" not in c:
-                continue
-            values = c.ContourData
-            if isinstance(values, bytes):
-                # Stored as UN (another writer's Explicit VR file with a value over 64 kB).
-                floats = _contour_floats(c)
-                del c.ContourData
-                c.add_new("ContourData", "DS", [format_ds(float(v)) for v in floats])
-            else:
-                values = values if isinstance(values, (list, pydicom.multival.MultiValue)) else [values]
-                if any(len(str(v)) > 16 for v in values):
-                    c.ContourData = [format_ds(float(v)) for v in values]
-            if "NumberOfContourPoints" not in c or int(c.NumberOfContourPoints) * 3 != len(c.ContourData):
-                c.NumberOfContourPoints = len(c.ContourData) // 3
+    for c in _contour_items(ds):
+        values = c.ContourData
+        if isinstance(values, bytes):
+            # Stored as UN (another writer's Explicit VR file with a value over 64 kB).
+            floats = _contour_floats(c)
+            del c.ContourData
+            c.add_new("ContourData", "DS", [format_ds(float(v)) for v in floats])
+        else:
+            values = values if isinstance(values, (list, pydicom.multival.MultiValue)) else [values]
+            if any(len(str(v)) > 16 for v in values):
+                c.ContourData = [format_ds(float(v)) for v in values]
+        if "NumberOfContourPoints" not in c or int(c.NumberOfContourPoints) * 3 != len(c.ContourData):
+            c.NumberOfContourPoints = len(c.ContourData) // 3
 
 
 def _referenced_series_item(ct, uids: Sequence[int] | None = None) -> Dataset:
