@@ -591,3 +591,11 @@ def test_holes_option_applies_to_rtstruct_rows_only(tmp_path, data_dir, sample_d
     xor = tmp_path / "xor.dcm"
     assert CliRunner().invoke(main, ["fill", str(tmp_path / "rs.dcm"), "--ct", str(ct), "-o", str(xor)]).exit_code == 0
     assert n_contours(ref) < n_contours(xor)  # holes joined: fewer contours
+
+
+def test_holes_does_not_redo_label_image_cases(cases_dir, tmp_path):
+    out = tmp_path / "out"
+    assert _batch(cases_dir, "-o", out, "--pattern", SAMPLE).exit_code == 0
+    for extra in (["--holes", "xor"], ["--holes", "keyhole"], []):
+        assert _batch(cases_dir, "-o", out, "--pattern", SAMPLE, *extra).exit_code == 0
+        assert _statuses(out)[SAMPLE] == "skipped", extra

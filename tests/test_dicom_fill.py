@@ -155,3 +155,23 @@ def test_fill_every_keeps_drawn_empty_planes_empty(data_dir, tmp_path):
     assert areas[3][3] == pytest.approx(areas[None][3])  # gaps between drawn planes unchanged
     res = CliRunner().invoke(main, ["fill", str(rs), "-o", str(tmp_path / "x.dcm"), "--every", "3"])
     assert res.exit_code == 3 and "--ct" in res.output
+
+
+def test_fill_with_ct_refuses_planes_between_ct_slices(data_dir, tmp_path):
+    # A plane 0.1 mm off its CT slice would get a second, generated contour on that slice
+    # (and --every would take the slice as drawn empty): refused with --ct, as convert does.
+    from rotflow_cli.io.rtstruct import NewContour, NewROI, write_new_rtstruct
+
+    ct_dir = data_dir / "dicom" / "ts_ct_series"
+    ct = read_ct_series(ct_dir)
+    a = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    disc = np.c_[256 + 30 * np.cos(a), 256 + 30 * np.sin(a)]
+    contours = [NewContour(ct.index_to_patient(disc, k), k) for k in (2, 5, 8)]
+    contours[1].points[:, 2] += 0.1
+    rs = write_new_rtstruct(tmp_path / "rs.dcm", ct, [NewROI(1, "GTV", contours)])
+    for extra in ([], ["--every", "3"]):
+        res = CliRunner().invoke(main, ["fill", str(rs), "--ct", str(ct_dir), "-o", str(tmp_path / "o.dcm"), *extra])
+        assert res.exit_code == 3 and "between CT slices" in res.output and "0.100 mm away" in res.output, res.output
+        assert not (tmp_path / "o.dcm").exists()
+    res = CliRunner().invoke(main, ["fill", str(rs), "-o", str(tmp_path / "o.dcm")])
+    assert res.exit_code == 0, res.output

@@ -107,6 +107,13 @@ def ct_with_uids(data_dir, tmp_path_factory):
         ds.SeriesInstanceUID = ds.get("SeriesInstanceUID") or ct.series_uid
         ds.SOPInstanceUID = ds.get("SOPInstanceUID") or ds.file_meta.MediaStorageSOPInstanceUID
         ds.SOPClassUID = ds.get("SOPClassUID") or ds.file_meta.MediaStorageSOPClassUID
+        # Patient/Study attributes the real series lacks, which a derived object must copy too
+        ds.OtherPatientNames = "Doe^J"
+        ds.PatientSpeciesDescription = "Homo sapiens"
+        ds.ResponsiblePerson = "Roe^R"
+        person = pydicom.Dataset()
+        person.InstitutionName = "Test Hospital"
+        ds.ReferringPhysicianIdentificationSequence = [person]
         ds.save_as(fixed / p.name)
     rs = fixed.parent / "rs.dcm"
     res = CliRunner().invoke(main, ["convert", str(data_dir / "dicom" / "ts_ct_seg.nii.gz"), "--ct", str(fixed), "-o", str(rs)])
@@ -122,7 +129,7 @@ def test_rtstruct_agrees_with_its_ct_series_for_dcentvfy(ct_with_uids):
     assert exe, "dcentvfy (Debian package dicom3tools) is required"
     out = subprocess.run([exe, *map(str, sorted(fixed.iterdir())), str(rs)], capture_output=True, text=True, timeout=120)
     lines = [ln for ln in (out.stdout + out.stderr).splitlines() if ln.strip()]
-    assert not lines, lines[:5]  # measured: silent (before copying every Patient/Study attribute: 120 warnings)
+    assert not lines, lines[:5]  # measured: silent (with the first, shorter list: 120, then 80 warnings)
 
 
 def test_rt_utils_reads_our_rtstructs(ct_with_uids, tmp_path):

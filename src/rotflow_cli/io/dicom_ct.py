@@ -285,18 +285,34 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
 #: modules) a derived object copies from its CT, so that the two agree (dcentvfy checks it).
 PATIENT_STUDY_KEYWORDS = (
     "SpecificCharacterSet",
-    # Patient
+    # Patient module
     "PatientName", "PatientID", "IssuerOfPatientID", "IssuerOfPatientIDQualifiersSequence",
-    "PatientBirthDate", "PatientBirthTime", "PatientSex", "OtherPatientIDsSequence",
-    "PatientComments", "EthnicGroup", "PatientIdentityRemoved", "DeidentificationMethod",
-    "DeidentificationMethodCodeSequence",
-    # General Study
-    "StudyDate", "StudyTime", "ReferringPhysicianName", "StudyID", "AccessionNumber",
-    "IssuerOfAccessionNumberSequence", "StudyDescription", "PhysiciansOfRecord",
-    "NameOfPhysiciansReadingStudy", "ProcedureCodeSequence",
-    # Patient Study
-    "AdmittingDiagnosesDescription", "PatientAge", "PatientSize", "PatientWeight",
-    "Occupation", "AdditionalPatientHistory", "PregnancyStatus", "SmokingStatus",
+    "TypeOfPatientID", "PatientBirthDate", "PatientBirthTime", "PatientBirthDateInAlternativeCalendar",
+    "PatientDeathDateInAlternativeCalendar", "PatientAlternativeCalendar", "PatientSex",
+    "ReferencedPatientPhotoSequence", "QualityControlSubject", "ReferencedPatientSequence",
+    "OtherPatientIDsSequence", "OtherPatientNames", "EthnicGroup", "EthnicGroupCodeSequence",
+    "PatientComments", "PatientSpeciesDescription", "PatientSpeciesCodeSequence",
+    "PatientBreedDescription", "PatientBreedCodeSequence", "BreedRegistrationSequence",
+    "StrainDescription", "StrainNomenclature", "StrainCodeSequence", "StrainAdditionalInformation",
+    "StrainStockSequence", "GeneticModificationsSequence", "ResponsiblePerson",
+    "ResponsiblePersonRole", "ResponsibleOrganization", "PatientIdentityRemoved",
+    "DeidentificationMethod", "DeidentificationMethodCodeSequence", "SourcePatientGroupIdentificationSequence",
+    "GroupOfPatientsIdentificationSequence",
+    # General Study module
+    "StudyDate", "StudyTime", "ReferringPhysicianName", "ReferringPhysicianIdentificationSequence",
+    "ConsultingPhysicianName", "ConsultingPhysicianIdentificationSequence", "StudyID",
+    "AccessionNumber", "IssuerOfAccessionNumberSequence", "StudyDescription", "PhysiciansOfRecord",
+    "PhysiciansOfRecordIdentificationSequence", "NameOfPhysiciansReadingStudy",
+    "PhysiciansReadingStudyIdentificationSequence", "RequestingServiceCodeSequence",
+    "ReferencedStudySequence", "ProcedureCodeSequence", "ReasonForPerformedProcedureCodeSequence",
+    # Patient Study module
+    "AdmittingDiagnosesDescription", "AdmittingDiagnosesCodeSequence", "PatientAge", "PatientSize",
+    "PatientSizeCodeSequence", "PatientBodyMassIndex", "MeasuredAPDimension", "MeasuredLateralDimension",
+    "PatientWeight", "MedicalAlerts", "Allergies", "Occupation", "SmokingStatus",
+    "AdditionalPatientHistory", "PregnancyStatus", "LastMenstrualDate", "PatientSexNeutered",
+    "ReasonForVisit", "ReasonForVisitCodeSequence", "AdmissionID", "IssuerOfAdmissionIDSequence",
+    "ServiceEpisodeID", "ServiceEpisodeDescription", "IssuerOfServiceEpisodeIDSequence",
+    "PatientState",
 )
 
 #: A label image voxel centre must fall this close (in voxels) to a CT voxel centre.

@@ -147,6 +147,7 @@ class FillOptions:
             object.__setattr__(self, "labels", tuple(sorted({int(v) for v in self.labels})))
         if self.holes not in (None, "xor", "keyhole"):
             raise ValueError(f"holes must be 'xor' or 'keyhole', not {self.holes!r}")
+        object.__setattr__(self, "holes", self.holes or "xor")  # the default, said or not
 
     def as_dict(self) -> dict:
         """Plain JSON-able form, as recorded in the state file."""
@@ -357,7 +358,7 @@ def run_case(
             correspondence=options.correspondence,
             labels=list(options.labels) if options.labels is not None else None,
             ct_dir=str(case.ct) if case.ct else None, rois=[], force=force, every=options.every,
-            holes=options.holes if is_dicom(case.input) else None,
+            holes=(options.holes or "xor") if is_dicom(case.input) else None,
             **({"workers": threads} if threads else {}),
         )
         row["structures_filled"], row["filled_slices"] = _structures_filled(result)
@@ -414,13 +415,22 @@ def _identity(path: Path) -> tuple | None:
     return (st.st_ino, st.st_size, st.st_mtime_ns)
 
 
+def _is_dicom_file(path: Path) -> bool:
+    from rotflow_cli.pipeline.dispatch import is_dicom
+
+    return is_dicom(path)
+
+
 def _fingerprint(case: Case, options: FillOptions, exclude: frozenset[str] = frozenset()) -> dict:
+    opts = options.as_dict()
+    if not _is_dicom_file(case.input):
+        opts.pop("holes")  # label images ignore --holes: it must not redo them
     return {
         "input": str(case.input),
         "input_stat": _stat(case.input),
         "ct": str(case.ct) if case.ct else None,
         "ct_stat": _stat(case.ct, exclude),
-        "options": options.as_dict(),
+        "options": opts,
         "rotflow": __version__,  # another version may fill differently: redo
     }
 

@@ -231,9 +231,18 @@ def rtstruct_to_masks(
 
 
 def _overlap_pairs(masks: dict[str, np.ndarray], names: list[str], shared: np.ndarray, top: int = 3) -> str:
-    """``"'A'/'B': 120, 'A'/'C': 14 voxels"``: the ROI pairs sharing the most voxels."""
-    inside = np.stack([masks[n][shared] for n in names], axis=1).astype(np.int32)  # voxels x ROIs
-    pairs = inside.T @ inside
+    """``"'A'/'B': 120, 'A'/'C': 14 voxels"``: the ROI pairs sharing the most voxels.
+
+    Counted over chunks of the shared voxels, so that the extra memory stays under ~64 MB
+    whatever their number.
+    """
+    idx = np.flatnonzero(shared.ravel())
+    pairs = np.zeros((len(names), len(names)), dtype=np.int64)
+    chunk = max(1, (64 << 20) // (4 * max(len(names), 1)))
+    for start in range(0, idx.size, chunk):
+        part = idx[start : start + chunk]
+        inside = np.stack([masks[n].ravel()[part] for n in names], axis=1).astype(np.int32)
+        pairs += inside.T @ inside
     found = [(int(pairs[i, j]), i, j) for i in range(len(names)) for j in range(i + 1, len(names)) if pairs[i, j]]
     found.sort(key=lambda p: (-p[0], p[1], p[2]))
     text = ", ".join(f"{names[i]!r}/{names[j]!r}: {c}" for c, i, j in found[:top])

@@ -403,6 +403,7 @@ def fill_structure(
     step: float = DEFAULT_STEP_MM,
     holes: str = "xor",
     series: Callable[[float, float], list[float]] | None = None,
+    check_planes: Callable[[str, Sequence[float]], None] | None = None,
 ) -> tuple[dict[int, list[NewContour]], list[RoiFillReport]]:
     """New contours for the planes between drawn planes of each ROI.
 
@@ -417,6 +418,9 @@ def fill_structure(
         ``series(first, last)`` -> positions of the planes the ROI was drawn on, from its
         first to its last drawn plane (``--every``): those without contours were drawn
         empty; nothing is bridged across them and the ROI ends next to them.
+    check_planes : callable, optional
+        ``check_planes(where, positions)`` raises when an ROI's drawn planes are not where
+        they must be (on CT slices).
 
     Returns
     -------
@@ -432,6 +436,8 @@ def fill_structure(
             continue
         where = f"{rs.path}: ROI {roi.name!r}"
         planes = plane_geometries([(c.points, c.geometric_type) for c in roi.contours], frame, where=where)
+        if check_planes is not None:
+            check_planes(where, sorted(planes))
         rep = RoiFillReport(roi.number, roi.name, len(planes))
         reports.append(rep)
         pos = sorted(planes)
@@ -503,6 +509,18 @@ def fill_rtstruct_file(
             idx = np.flatnonzero((ct_pos > s0 + tol) & (ct_pos < s1 - tol))
             return [(float(ct_pos[k]), int(k)) for k in idx]
 
+        def check_planes(where, positions):
+            # A drawn plane must be a CT slice: else new contours could land on the slice
+            # beside it, and --every would take that slice as drawn empty.
+            for s in positions:
+                k = int(np.argmin(np.abs(ct_pos - s)))
+                if abs(ct_pos[k] - s) > tol:
+                    raise InputError(
+                        f"{where}: contours at {s:.3f} mm lie between CT slices (nearest "
+                        f"{ct_pos[k]:.3f} mm, {abs(ct_pos[k] - s):.3f} mm away); fill without --ct "
+                        "to fill on the drawn planes' own spacing"
+                    )
+
         def series(first, last):  # every k-th CT slice from the ROI's first drawn one
             f, la = (int(np.argmin(np.abs(ct_pos - s))) for s in (first, last))
             return [float(ct_pos[k]) for k in range(f, la + 1, int(every))]
@@ -522,11 +540,13 @@ def fill_rtstruct_file(
             n = int(round((s1 - s0) / spacing))
             return [(s0 + j * (s1 - s0) / n, None) for j in range(1, n)]
 
+        check_planes = series = None
         step = DEFAULT_STEP_MM
         planes_from = f"planes every {spacing:g} mm (inferred)" if spacing else "no inferred planes"
     generated, reports = fill_structure(
         rs, frame=frame, targets=targets, rois=rois or None, method=method,
         correspondence=correspondence, step=step, holes=holes, series=series if every else None,
+        check_planes=check_planes,
     )
     write_filled_rtstruct(rs, output, generated, ct=ct)
     return RTFillResult(path, output, planes_from, reports)
