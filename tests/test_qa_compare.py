@@ -319,6 +319,7 @@ def test_rtstructs_give_the_numbers_of_their_label_images(rtstructs):
     im = {f"label_{s['label']}": s for s in json.loads((d / "img.json").read_text())["structures"]}
     assert set(rt) == set(im) == {"label_1", "label_6", "label_32"}
     for name, s in rt.items():
+        assert s["label"] == im[name]["label"]  # ROI Number = the label it was made from
         for key in ("dice", "hd95_mm", "msd_mm", "surface_dice", "apl_mm", "volume_ref_ml"):
             assert s[key] == pytest.approx(im[name][key], abs=1e-6), (name, key)
     assert rt["label_1"]["dice"] == 1.0 and rt["label_6"]["surface_dice"] < 0.5
@@ -331,6 +332,8 @@ def test_check_rtstruct(rtstructs):
     assert res.exit_code == 0, res.output
     data = json.loads((rtstructs["dir"] / "c.json").read_text())
     assert {s["name"] for s in data["structures"]} == {"label_1", "label_6", "label_32"}
+    # structures carry their ROI Numbers (here the label values the RTSTRUCT was made from)
+    assert {s["label"]: s["name"] for s in data["structures"]} == {1: "label_1", 6: "label_6", 32: "label_32"}
     assert data["errors"] == 0
     res = CliRunner().invoke(main, ["qa", "check", str(rtstructs["test"])])
     assert res.exit_code == ExitCode.BAD_INPUT and "--ct" in res.output

@@ -353,14 +353,14 @@ def _image_structures(
     return out
 
 
-def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1):
+def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None):
     if not ct_dir:
         raise InputError(f"{path}: an RTSTRUCT input needs --ct CT_DIR (its CT series)")
     try:
         from rotflow_cli.pipeline.convert import rtstruct_to_masks
     except ImportError as exc:
         raise InputError(f"{path}: RTSTRUCT support needs the DICOM module") from exc
-    masks, geometry = rtstruct_to_masks(path, ct_dir, share=share)
+    masks, geometry = rtstruct_to_masks(path, ct_dir, share=share, numbers=numbers)
     positions = np.asarray(geometry.positions, float)
     gaps = np.diff(positions)
     dz = float(np.median(gaps)) if gaps.size else 1.0
@@ -471,16 +471,27 @@ def compare_files(
     )
 
 
+def _numbered(names: list[str], numbers: dict[str, int]) -> list[Structure]:
+    """Structures of ROI ``names`` labelled by their ROI Numbers (the reference's first), or
+    by position 1..N when those are missing or collide (a name only in TEST, say)."""
+    values = [numbers.get(n) for n in names]
+    if None in values or len(set(values)) != len(values):
+        values = list(range(1, len(names) + 1))
+    return [Structure(int(v), n) for v, n in zip(values, names)]
+
+
 def _compare_rtstructs(reference: Path, test: Path, ct, *, tolerance_mm: float, drawn=None, every=None) -> Comparison:
     share = 3 if drawn is not None else 2  # sets of masks held at once
-    ref_masks, spacing, _ = _rtstruct_masks(reference, ct, share)
-    test_masks, spacing_t, _ = _rtstruct_masks(test, ct, share)
+    ref_numbers: dict[str, int] = {}
+    test_numbers: dict[str, int] = {}
+    ref_masks, spacing, _ = _rtstruct_masks(reference, ct, share, ref_numbers)
+    test_masks, spacing_t, _ = _rtstruct_masks(test, ct, share, test_numbers)
     names = list(ref_masks) + [n for n in test_masks if n not in ref_masks]
     if not names:
         raise InputError(f"{reference}, {test}: no ROI with contours in either RTSTRUCT")
     shape = next(iter((ref_masks or test_masks).values())).shape
     empty = np.zeros(shape, bool)
-    structures = [Structure(i + 1, n) for i, n in enumerate(names)]
+    structures = _numbered(names, {**test_numbers, **ref_numbers})
     for s in structures:
         if s.name not in ref_masks or s.name not in test_masks:
             log.warning("ROI %r is only in %s", s.name, reference if s.name in ref_masks else test)
@@ -937,9 +948,10 @@ def check_files(
     """``qa check`` on a label image (every label, or ``labels``) or an RTSTRUCT with its CT."""
     path = Path(input)
     if _is_dicom(path):
-        masks, spacing, positions = _rtstruct_masks(path, ct)
+        numbers: dict[str, int] = {}
+        masks, spacing, positions = _rtstruct_masks(path, ct, numbers=numbers)
         drawn = _rtstruct_polygons(path, ct)
-        structures = [Structure(i + 1, n) for i, n in enumerate(masks)]
+        structures = _numbered(list(masks), numbers)
         checks = [
             check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
                             polygons=drawn.get(s.name), thresholds=thresholds)
