@@ -151,7 +151,7 @@ def test_fill_every_keeps_drawn_empty_planes_empty(data_dir, tmp_path):
     assert sorted(areas[None]) == list(range(2, 12))  # bridged across slice 8
     assert 8 not in areas[3] and sorted(areas[3]) == [2, 3, 4, 5, 6, 7, 9, 10, 11]
     assert areas[3][5] > areas[3][6] > areas[3][7] > 0 and 0 < areas[3][9] < areas[3][10] < areas[3][11]
-    assert abs(areas[3][6] / areas[3][5] - 2 / 3) < 0.1 and abs(areas[3][10] / areas[3][11] - 2 / 3) < 0.1
+    assert abs(areas[3][6] / areas[3][5] - 2 / 3) < 0.03 and abs(areas[3][10] / areas[3][11] - 2 / 3) < 0.03
     assert areas[3][3] == pytest.approx(areas[None][3])  # gaps between drawn planes unchanged
     res = CliRunner().invoke(main, ["fill", str(rs), "-o", str(tmp_path / "x.dcm"), "--every", "3"])
     assert res.exit_code == 3 and "--ct" in res.output

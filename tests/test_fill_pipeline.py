@@ -138,7 +138,7 @@ def test_every_keeps_drawn_empty_slices_empty():
     areas = [int((out[z] == 1).sum()) for z in range(7)]
     assert areas[0] > areas[1] > areas[2] > 0 and 0 < areas[4] < areas[5] < areas[6]
     # the area falls about linearly to zero at the empty drawn slice (t = 1/3, 2/3)
-    assert abs(areas[1] / areas[0] - 2 / 3) < 0.12 and abs(areas[2] / areas[0] - 1 / 3) < 0.12
+    assert abs(areas[1] / areas[0] - 2 / 3) < 0.02 and abs(areas[2] / areas[0] - 1 / 3) < 0.02
     # gaps between two drawn non-empty slices are filled as without --every
     b = np.zeros((7, 24, 24), np.uint8)
     b[0, 4:16, 4:16] = b[3, 5:17, 5:17] = b[6, 6:18, 6:18] = 1
@@ -151,7 +151,7 @@ def test_every_on_real_vertebrae(data_dir):
     """ts_ct_vertebrae_body_3mm at k=3: label 2 (the discs) ends and restarts between drawn
     slices, label 1 (the bodies) runs through. Told the drawing step, rotflow keeps the
     discs' empty drawn slices empty, and no longer bridges them over the bodies (measured
-    by the benchmark: bodies 0.845 vs 0.710 without, discs 0.521 vs 0.454)."""
+    by the benchmark: bodies 0.855 vs 0.710 without, discs 0.548 vs 0.454)."""
     import sys
     from pathlib import Path
 
@@ -165,5 +165,5 @@ def test_every_on_real_vertebrae(data_dir):
     for every in (None, 3):
         out, _ = fill_volume(sparse, img.GetSpacing()[::-1], axis=0, every=every)
         dice[every] = {lab: _dice(full[d] == lab, out[d] == lab) for lab, d in dropped.items()}
-    assert dice[3][1] >= 0.835 and dice[3][1] >= dice[None][1] + 0.1, dice
+    assert dice[3][1] >= 0.845 and dice[3][1] >= dice[None][1] + 0.1, dice
     assert dice[3][2] >= dice[None][2] + 0.05, dice

@@ -417,7 +417,7 @@ def test_drawn_with_rtstructs_matches_the_exact_polygon_scoring(data_dir, tmp_pa
 
 def test_drawn_with_every_scores_what_the_benchmark_scores(data_dir, tmp_path):
     """Vertebrae with drawn-empty kept slices: --drawn --every k leaves those out, so the
-    numbers are the benchmark's (bodies 0.710 / 0.845, discs 0.454 / 0.521 at k=3)."""
+    numbers are the benchmark's (bodies 0.710 / 0.855, discs 0.454 / 0.548 at k=3)."""
     import sys
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
@@ -440,8 +440,8 @@ def test_drawn_with_every_scores_what_the_benchmark_scores(data_dir, tmp_path):
     for lab, dz in dropped.items():
         assert got["every"][lab]["scored_slices"] == dz.size  # the dropped slices, nothing else
     assert got["plain"][1]["dice"] == pytest.approx(0.710, abs=0.002)
-    assert got["every"][1]["dice"] == pytest.approx(0.845, abs=0.002)
+    assert got["every"][1]["dice"] == pytest.approx(0.855, abs=0.002)
     assert got["plain"][2]["dice"] == pytest.approx(0.454, abs=0.002)
-    assert got["every"][2]["dice"] == pytest.approx(0.521, abs=0.002)
+    assert got["every"][2]["dice"] == pytest.approx(0.548, abs=0.002)
     res = CliRunner().invoke(main, ["qa", "compare", str(p["full"]), str(p["every"]), "--every", "3"])
     assert res.exit_code == 2 and "--drawn" in res.output

@@ -63,27 +63,42 @@ def signed_distance(mask: np.ndarray, spacing: Sequence[float]) -> np.ndarray:
 
 def vanish(mask: np.ndarray, ts: Sequence[float], *, spacing: Sequence[float]) -> list[np.ndarray]:
     """A structure drawn on one slice and drawn *absent* on the next (t = 1): each region
-    shrinks by erosion so that its area falls linearly to zero at t = 1.
+    shrinks by erosion, its area falling linearly to zero at t = 1.
 
-    Region ``R`` with deepest interior point at depth ``D`` (mm) becomes the voxels deeper
-    than ``D (1 - sqrt(1 - t))``: for a disc the area is ``(1 - t)`` times the drawn one
-    (up to the pixel grid), the expected area when the structure's end is equally likely
-    anywhere in the gap. Nothing of the region remains at t = 1.
+    At ``t`` a region keeps the ``(1 - t)`` share of its pixels that lie deepest inside it
+    (distance to its boundary in mm; ties by position), so a disc shrinks to a concentric
+    disc, a ring to a thinner ring round its middle, and the area is ``(1 - t)`` times the
+    drawn one whatever the shape: the expected area when the structure's end is equally
+    likely anywhere in the gap.
 
     Examples
     --------
-    >>> yy, xx = np.mgrid[:41, :41]; disc = (yy - 20) ** 2 + (xx - 20) ** 2 <= 15 ** 2
+    >>> yy, xx = np.mgrid[:41, :41]; r2 = (yy - 20) ** 2 + (xx - 20) ** 2
+    >>> disc, ring = r2 <= 15 ** 2, (r2 <= 15 ** 2) & (r2 > 10 ** 2)
     >>> [round(float(m.sum() / disc.sum()), 2) for m in vanish(disc, [0.25, 0.5, 0.75], spacing=(1, 1))]
-    [0.77, 0.53, 0.27]
+    [0.75, 0.5, 0.25]
+    >>> [round(float(m.sum() / ring.sum()), 2) for m in vanish(ring, [1 / 3, 2 / 3], spacing=(1, 1))]
+    [0.67, 0.33]
     """
     mask = np.asarray(mask, dtype=bool)
+    out = [np.zeros(mask.shape, dtype=bool) for _ in ts]
     if not mask.any():
-        return [np.zeros(mask.shape, dtype=bool) for _ in ts]
+        return out
     depth = ndimage.distance_transform_edt(mask, sampling=spacing)
     lab, n = ndimage.label(mask)
-    deepest = np.asarray(ndimage.maximum(depth, lab, index=np.arange(1, n + 1)), dtype=float)
-    full = np.r_[0.0, deepest][lab]  # each voxel: its region's deepest depth
-    return [mask & (depth > full * (1.0 - np.sqrt(max(1.0 - t, 0.0)))) for t in ts]
+    flat_lab, flat_depth = lab.ravel(), depth.ravel()
+    idx = np.flatnonzero(flat_lab)
+    # deepest first within each region (stable: ties by position)
+    order = idx[np.lexsort((idx, -flat_depth[idx], flat_lab[idx]))]
+    starts = np.searchsorted(flat_lab[order], np.arange(1, n + 2))
+    for k, t in enumerate(ts):
+        keep = np.zeros(mask.size, dtype=bool)
+        share = max(0.0, 1.0 - float(t))
+        for r in range(n):
+            a, b = starts[r], starts[r + 1]
+            keep[order[a : a + int(round(share * (b - a)))]] = True
+        out[k] = keep.reshape(mask.shape)
+    return out
 
 
 def sdf_interpolate(
