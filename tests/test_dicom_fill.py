@@ -46,8 +46,8 @@ def test_fill_with_ct_accuracy(ts):
     assert len(score["per_plane"]) > 250
     # Area-weighted over all 31 structures and dropped planes (measured 0.963).
     assert score["pooled"] >= 0.90, score["pooled"]
-    # Mean of the per-structure Dice (measured 0.846; shape-based 0.845): small ribs on a
-    # segmentation resampled from thicker planes. Below the 0.90 (open).
+    # Mean of the per-structure Dice (measured 0.847; shape-based 0.851): small ribs on a
+    # segmentation resampled from thicker planes. Below the 0.90 (blocked: no method gets there).
     assert np.mean(list(score["per_roi"].values())) >= 0.835
     big = [v for k, v in score["per_roi"].items() if k in ("label_1", "label_5", "label_6")]
     assert min(big) >= 0.95
@@ -175,3 +175,13 @@ def test_fill_with_ct_refuses_planes_between_ct_slices(data_dir, tmp_path):
         assert not (tmp_path / "o.dcm").exists()
     res = CliRunner().invoke(main, ["fill", str(rs), "-o", str(tmp_path / "o.dcm")])
     assert res.exit_code == 0, res.output
+
+
+def test_fill_with_and_without_ct_agree_on_the_same_planes(ts, tmp_path):
+    # On an axial series whose slices are the inferred planes, --ct only adds the image
+    # references: same point step (0.5 mm) and in-plane axes, so the same contours
+    # (before this, the step was half a CT pixel and small ROIs differed by up to 5 % Dice).
+    no_ct = tmp_path / "no_ct.dcm"
+    fill_rtstruct_file(ts["sparse"], no_ct)
+    score = dropped_plane_dice(ts["filled"], no_ct, ts["kept"])
+    assert min(score["per_roi"].values()) > 0.999, score["per_roi"]

@@ -525,7 +525,7 @@ def fill_rtstruct_file(
             f, la = (int(np.argmin(np.abs(ct_pos - s))) for s in (first, last))
             return [float(ct_pos[k]) for k in range(f, la + 1, int(every))]
 
-        step = 0.5 * float(ct.spacing.min())
+        step = DEFAULT_STEP_MM  # as without a CT: the same contours on the same planes
         planes_from = f"the CT slices of {ct_dir}"
     else:
         if not closed:
