@@ -145,7 +145,7 @@ def _valid(fmt: str) -> bytes:
 
 def _read_any(path: Path):
     """The reader rotflow uses for a file of this name (as the CLI dispatches it)."""
-    from rotflow_cli.pipeline.dispatch import is_dicom
+    from rotflow_cli.io.atomic import is_dicom
 
     if is_dicom(path) or path.suffix == ".dcm":
         return read_rtstruct(path)

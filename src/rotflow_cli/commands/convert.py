@@ -27,8 +27,8 @@ def convert(input, ct_dir, output, names, rois, holes, overlap, force):
     The direction comes from INPUT: a DICOM RTSTRUCT gives masks, a label image
     (NIfTI, NRRD, MHA) gives an RTSTRUCT with one ROI per label.
     """
+    from rotflow_cli.io.atomic import is_dicom
     from rotflow_cli.pipeline.convert import labels_to_rtstruct, rtstruct_to_mask_files
-    from rotflow_cli.pipeline.dispatch import is_dicom
 
     if is_dicom(Path(input)):
         if names:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from rotflow_cli.errors import InputError, OutputError
 
-__all__ = ["check_input_file", "check_output", "atomic_path", "compound_suffix"]
+__all__ = ["check_input_file", "check_output", "atomic_path", "compound_suffix", "is_dicom"]
 
 
 def check_input_file(path: Path, *, expected: str = "a label image") -> None:
@@ -20,6 +20,16 @@ def check_input_file(path: Path, *, expected: str = "a label image") -> None:
         raise InputError(f"{path}: no such file")
     if path.is_dir():
         raise InputError(f"{path}: is a folder; {expected} file is expected")
+
+
+def is_dicom(path: Path) -> bool:
+    """True when ``path`` is a file with the DICOM Part 10 preamble (``DICM`` at 128)."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(128)
+            return fh.read(4) == b"DICM"
+    except OSError:
+        return False
 
 
 def compound_suffix(path: Path) -> str:

@@ -46,7 +46,7 @@ from rotflow_cli import __version__
 from rotflow_cli.errors import InputError, OutputError, RotflowError
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method
-from rotflow_cli.io.atomic import atomic_path, compound_suffix
+from rotflow_cli.io.atomic import atomic_path, compound_suffix, is_dicom
 from rotflow_cli.io.images import READ_SUFFIXES
 from rotflow_cli.io.labelnames import sidecar_path
 
@@ -341,7 +341,7 @@ def run_case(
         ``"failed"``), ``seconds``, ``structures_filled``, ``filled_slices``, ``error``
         (one line, empty when done), ``warnings`` (list of logged warnings).
     """
-    from rotflow_cli.pipeline.dispatch import fill_any, is_dicom
+    from rotflow_cli.pipeline.dispatch import fill_any
 
     start = time.perf_counter()
     handler = _ListHandler()
@@ -358,7 +358,7 @@ def run_case(
             correspondence=options.correspondence,
             labels=list(options.labels) if options.labels is not None else None,
             ct_dir=str(case.ct) if case.ct else None, rois=[], force=force, every=options.every,
-            holes=(options.holes or "xor") if is_dicom(case.input) else None,
+            holes=options.holes if is_dicom(case.input) else None,
             **({"workers": threads} if threads else {}),
         )
         row["structures_filled"], row["filled_slices"] = _structures_filled(result)
@@ -415,15 +415,9 @@ def _identity(path: Path) -> tuple | None:
     return (st.st_ino, st.st_size, st.st_mtime_ns)
 
 
-def _is_dicom_file(path: Path) -> bool:
-    from rotflow_cli.pipeline.dispatch import is_dicom
-
-    return is_dicom(path)
-
-
 def _fingerprint(case: Case, options: FillOptions, exclude: frozenset[str] = frozenset()) -> dict:
     opts = options.as_dict()
-    if not _is_dicom_file(case.input):
+    if not is_dicom(case.input):
         opts.pop("holes")  # label images ignore --holes: it must not redo them
     return {
         "input": str(case.input),

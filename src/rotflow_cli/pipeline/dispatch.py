@@ -5,19 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from rotflow_cli.errors import InputError
+from rotflow_cli.io.atomic import is_dicom
 from rotflow_cli.pipeline.images import fill_image_file
 
 __all__ = ["fill_any", "is_dicom"]
-
-
-def is_dicom(path: Path) -> bool:
-    """True when ``path`` is a file with the DICOM Part 10 preamble (``DICM`` at 128)."""
-    try:
-        with open(path, "rb") as fh:
-            fh.seek(128)
-            return fh.read(4) == b"DICM"
-    except OSError:
-        return False
 
 
 def fill_any(

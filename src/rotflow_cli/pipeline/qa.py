@@ -23,6 +23,7 @@ from rotflow_cli.errors import InputError
 from rotflow_cli.geometry import metrics
 from rotflow_cli.geometry.contours import extract_regions
 from rotflow_cli.geometry.interpolate import interpolate_pair
+from rotflow_cli.io.atomic import is_dicom
 
 __all__ = [
     "Structure",
@@ -379,12 +380,6 @@ def _rtstruct_polygons(path: Path, ct_dir) -> dict[str, dict[int, list[np.ndarra
     return roi_plane_polygons(read_rtstruct(path), read_ct_series(ct_dir))
 
 
-def _is_dicom(path: Path) -> bool:
-    from rotflow_cli.pipeline.dispatch import is_dicom
-
-    return is_dicom(path)
-
-
 def compare_files(
     reference: Path | str,
     test: Path | str,
@@ -411,7 +406,7 @@ def compare_files(
     reference, test = Path(reference), Path(test)
     if not (tolerance_mm >= 0 and math.isfinite(tolerance_mm)):
         raise InputError(f"--tolerance must be a non-negative number of mm, not {tolerance_mm}")
-    dicom = [_is_dicom(reference), _is_dicom(test)]
+    dicom = [is_dicom(reference), is_dicom(test)]
     if any(dicom):
         if not all(dicom):
             which = test if dicom[0] else reference
@@ -419,10 +414,10 @@ def compare_files(
                 f"{which}: both inputs must be RTSTRUCTs, or both label images "
                 f"({reference.name} and {test.name} are not the same kind)"
             )
-        if drawn is not None and not _is_dicom(Path(drawn)):
+        if drawn is not None and not is_dicom(Path(drawn)):
             raise InputError(f"{drawn}: --drawn must be an RTSTRUCT, like REFERENCE and TEST")
         return _compare_rtstructs(reference, test, ct, tolerance_mm=tolerance_mm, drawn=drawn, every=every)
-    if drawn is not None and _is_dicom(Path(drawn)):
+    if drawn is not None and is_dicom(Path(drawn)):
         raise InputError(f"{drawn}: --drawn must be a label image, like REFERENCE and TEST")
     from rotflow_cli.io.grid import check_same_grid, grid_difference, read_ct_on_grid, resample_like
     from rotflow_cli.io.images import read_label_image
@@ -947,7 +942,7 @@ def check_files(
 ) -> CheckResult:
     """``qa check`` on a label image (every label, or ``labels``) or an RTSTRUCT with its CT."""
     path = Path(input)
-    if _is_dicom(path):
+    if is_dicom(path):
         numbers: dict[str, int] = {}
         masks, spacing, positions = _rtstruct_masks(path, ct, numbers=numbers)
         drawn = _rtstruct_polygons(path, ct)
