@@ -72,7 +72,8 @@ FALLBACK_MAX_PX = 1500
 SIMPLIFY_FRACTION = 0.25
 #: Accepted area of a flowed region relative to the linear blend of the drawn areas.
 AREA_RANGE = (0.5, 1.6)
-#: Contour-point step (mm) of the correspondence when there is no CT pixel size.
+#: Contour-point step (mm) of the correspondence, with or without a CT (so that both give
+#: the same contours on the same planes).
 DEFAULT_STEP_MM = 0.5
 
 
@@ -301,6 +302,16 @@ def _rasterize_regions(regions: Sequence[Region], lo, h, shape) -> np.ndarray:
     return rasterize(polys, shape, rule="evenodd")
 
 
+def _recontour(mask: np.ndarray, lo, h) -> shapely.Geometry:
+    """A mask on the local grid (``lo``, step ``h``) back to an in-plane geometry in mm.
+
+    Marching squares puts a point every grid step; those within a quarter step of the line
+    through their neighbours (straight runs), which no reader can tell apart, are dropped.
+    """
+    regs = [Region(r.outer * h + lo, [q * h + lo for q in r.holes]) for r in extract_regions(mask)]
+    return _polygonal(shapely.simplify(regions_geometry(regs), SIMPLIFY_FRACTION * h))
+
+
 def shape_based(regions0: Sequence[Region], regions1: Sequence[Region], ts: Sequence[float], *, step: float) -> list[shapely.Geometry]:
     """Signed-distance blend of two groups of regions on a local grid; one geometry per t.
 
@@ -320,14 +331,7 @@ def shape_based(regions0: Sequence[Region], regions1: Sequence[Region], ts: Sequ
         d0 = d1 - d1.min()
     if d1 is None:
         d1 = d0 - d0.min()
-    out = []
-    for t in ts:
-        m = (1.0 - t) * d0 + t * d1 < 0
-        regs = [Region(r.outer * h + lo, [q * h + lo for q in r.holes]) for r in extract_regions(m)]
-        # Marching squares puts a point every grid step; drop those within a quarter step of
-        # the line through their neighbours (straight runs), which no reader can tell apart.
-        out.append(_polygonal(shapely.simplify(regions_geometry(regs), SIMPLIFY_FRACTION * h)))
-    return out
+    return [_recontour((1.0 - t) * d0 + t * d1 < 0, lo, h) for t in ts]
 
 
 def vanishing(regions: Sequence[Region], ts: Sequence[float], *, step: float) -> list[shapely.Geometry]:
@@ -335,11 +339,7 @@ def vanishing(regions: Sequence[Region], ts: Sequence[float], *, step: float) ->
     grid so that each one's area falls linearly to zero (:func:`~rotflow_cli.geometry.interpolate.vanish`)."""
     lo, h, shape = _local_grid(regions, step, margin=2 * step + 1.0)
     mask = _rasterize_regions(regions, lo, h, shape)
-    out = []
-    for m in vanish(mask, ts, spacing=(h, h)):
-        regs = [Region(r.outer * h + lo, [q * h + lo for q in r.holes]) for r in extract_regions(m)]
-        out.append(_polygonal(shapely.simplify(regions_geometry(regs), SIMPLIFY_FRACTION * h)))
-    return out
+    return [_recontour(m, lo, h) for m in vanish(mask, ts, spacing=(h, h))]
 
 
 def _area_ok(geom, a0: float, a1: float, t: float) -> bool:
@@ -436,11 +436,11 @@ def fill_structure(
             continue
         where = f"{rs.path}: ROI {roi.name!r}"
         planes = plane_geometries([(c.points, c.geometric_type) for c in roi.contours], frame, where=where)
+        pos = sorted(planes)
         if check_planes is not None:
-            check_planes(where, sorted(planes))
+            check_planes(where, pos)
         rep = RoiFillReport(roi.number, roi.name, len(planes))
         reports.append(rep)
-        pos = sorted(planes)
         if series is not None and pos:
             for s in series(pos[0], pos[-1]):
                 if min(abs(s - p) for p in pos) > PLANE_MERGE_MM:
@@ -525,7 +525,6 @@ def fill_rtstruct_file(
             f, la = (int(np.argmin(np.abs(ct_pos - s))) for s in (first, last))
             return [float(ct_pos[k]) for k in range(f, la + 1, int(every))]
 
-        step = DEFAULT_STEP_MM  # as without a CT: the same contours on the same planes
         planes_from = f"the CT slices of {ct_dir}"
     else:
         if not closed:
@@ -541,11 +540,10 @@ def fill_rtstruct_file(
             return [(s0 + j * (s1 - s0) / n, None) for j in range(1, n)]
 
         check_planes = series = None
-        step = DEFAULT_STEP_MM
         planes_from = f"planes every {spacing:g} mm (inferred)" if spacing else "no inferred planes"
     generated, reports = fill_structure(
         rs, frame=frame, targets=targets, rois=rois or None, method=method,
-        correspondence=correspondence, step=step, holes=holes, series=series if every else None,
+        correspondence=correspondence, step=DEFAULT_STEP_MM, holes=holes, series=series if every else None,
         check_planes=check_planes,
     )
     write_filled_rtstruct(rs, output, generated, ct=ct)
