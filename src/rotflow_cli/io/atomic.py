@@ -53,7 +53,7 @@ def check_output(output: Path, inputs: list[Path], *, force: bool) -> None:
         if same:
             raise OutputError(f"{out}: output is the same file as the input; choose another path")
     if out.is_dir():
-        raise OutputError(f"{out}: output is a folder; give a file name")
+        raise OutputError(f"{out}: output is a folder; give a file name (such as filled.nii.gz or out.dcm)")
     if out.exists() and not force:
         raise OutputError(f"{out}: output exists; pass --force to replace it")
     parent = out.parent if str(out.parent) else Path(".")

@@ -398,8 +398,8 @@ def write_volume_on_ct(path: Path | str, array: np.ndarray, ct: SliceGeometry, *
     from rotflow_cli.io.images import check_write_suffix
 
     path = Path(path)
-    check_write_suffix(path)
     check_output(path, list(inputs), force=force)
+    check_write_suffix(path)
     gaps = np.diff(ct.positions)
     dz = float(gaps.mean()) if gaps.size else 1.0
     if gaps.size and np.ptp(gaps) > 0.01 * dz:

@@ -215,8 +215,6 @@ def read_label_image(path: Path | str) -> LabelImage:
 
 def check_write_suffix(path: Path) -> None:
     suffix = compound_suffix(Path(path))
-    if Path(path).is_dir():
-        raise OutputError(f"{path}: is a folder; -o takes a file name such as filled.nii.gz")
     if suffix not in WRITE_SUFFIXES:
         raise OutputError(
             f"{path}: unknown output extension {suffix or '(none)'!r}; use one of "
@@ -229,8 +227,8 @@ def write_label_image(
 ) -> None:
     """Write ``array`` with the geometry and pixel type of ``like``, atomically."""
     path = Path(path)
-    check_write_suffix(path)
     check_output(path, [like.path], force=force)
+    check_write_suffix(path)
     out = sitk.GetImageFromArray(np.ascontiguousarray(array.astype(like.array.dtype, copy=False)))
     out.CopyInformation(like.image)
     try:

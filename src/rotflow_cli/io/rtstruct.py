@@ -418,8 +418,6 @@ def name_list(names: Sequence[str], *, limit: int = 8) -> str:
 def check_rtstruct_output(path: Path | str) -> None:
     """Raise :class:`OutputError` unless ``path`` ends in ``.dcm``."""
     path = Path(path)
-    if path.is_dir():
-        raise OutputError(f"{path}: is a folder; an RTSTRUCT output is a file name ending in .dcm")
     if path.suffix.lower() != RTSTRUCT_SUFFIX:
         suffix = compound_suffix(path)
         raise OutputError(

@@ -67,8 +67,8 @@ def fill_image_file(
     """Fill the label image ``input`` and write it to ``output`` (format from extension)."""
     input, output = Path(input), Path(output)
     check_input_file(input)
-    check_write_suffix(output)
     check_output(output, [input], force=force)
+    check_write_suffix(output)
     names = read_label_names(input)  # the sidecar's names go with the output
     side_in, side_out = sidecar_path(input), sidecar_path(output)
     same_sidecar = os.path.realpath(side_in) == os.path.realpath(side_out)  # a.nii.gz -> a.nii
