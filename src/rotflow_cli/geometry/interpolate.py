@@ -81,9 +81,8 @@ def vanish(mask: np.ndarray, ts: Sequence[float], *, spacing: Sequence[float]) -
     [0.67, 0.33]
     """
     mask = np.asarray(mask, dtype=bool)
-    out = [np.zeros(mask.shape, dtype=bool) for _ in ts]
     if not mask.any():
-        return out
+        return [np.zeros(mask.shape, dtype=bool) for _ in ts]
     depth = ndimage.distance_transform_edt(mask, sampling=spacing)
     lab, n = ndimage.label(mask)
     flat_lab, flat_depth = lab.ravel(), depth.ravel()
@@ -91,13 +90,14 @@ def vanish(mask: np.ndarray, ts: Sequence[float], *, spacing: Sequence[float]) -
     # deepest first within each region (stable: ties by position)
     order = idx[np.lexsort((idx, -flat_depth[idx], flat_lab[idx]))]
     starts = np.searchsorted(flat_lab[order], np.arange(1, n + 2))
-    for k, t in enumerate(ts):
+    out = []
+    for t in ts:
         keep = np.zeros(mask.size, dtype=bool)
         share = max(0.0, 1.0 - float(t))
         for r in range(n):
             a, b = starts[r], starts[r + 1]
             keep[order[a : a + int(round(share * (b - a)))]] = True
-        out[k] = keep.reshape(mask.shape)
+        out.append(keep.reshape(mask.shape))
     return out
 
 

@@ -431,8 +431,7 @@ _WARNED_UIDS: set[str] = set()
 
 
 def _warn_derived_uids(ct) -> None:
-    missing = getattr(ct, "derived_uids", ())
-    key = str(getattr(ct, "source", ""))
+    missing, key = ct.derived_uids, str(ct.source)
     if missing and key not in _WARNED_UIDS:
         _WARNED_UIDS.add(key)
         log.warning(

@@ -199,6 +199,8 @@ def fill_volume(
         raise InputError(f"array must be 3-D, not {array.ndim}-D")
     if axis not in (0, 1, 2):
         raise AxisError(f"axis must be 0, 1 or 2, not {axis!r}")
+    if every is not None and (int(every) != every or every < 2):
+        raise InputError(f"every must be an integer >= 2, not {every!r}")
     spacing = np.asarray(spacing, dtype=float)
     src = np.moveaxis(array, axis, 0)
     out_full = array if inplace else array.copy()
@@ -216,9 +218,6 @@ def fill_volume(
     for lab in sorted(wanted - set(boxes)):
         log.warning("label %d is not in the image", lab)
     todo = sorted(wanted & set(boxes))
-
-    if every is not None and (int(every) != every or every < 2):
-        raise InputError(f"every must be an integer >= 2, not {every!r}")
 
     def job(lab):
         return _label_fills(
