@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+# The tests share the benchmarks' case builders and scoring (cases, scoring, rt_scoring).
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
 def shared_data() -> Path:

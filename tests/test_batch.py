@@ -533,9 +533,6 @@ def test_another_rotflow_version_or_an_edited_ct_folder_redoes_a_case(cases_dir,
 def test_outputs_written_into_the_ct_folder_do_not_make_resume_redo_cases(tmp_path, data_dir):
     # Two RTSTRUCTs of one CT series, their outputs written into the CT folder itself: the
     # CT fingerprint must leave out what the batch writes, or each run redoes a case.
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from rt_scoring import sparsify
 
     from rotflow_cli.pipeline.convert import labels_to_rtstruct
@@ -561,11 +558,7 @@ def test_outputs_written_into_the_ct_folder_do_not_make_resume_redo_cases(tmp_pa
 
 
 def test_holes_option_applies_to_rtstruct_rows_only(tmp_path, data_dir, sample_dir):
-    import sys
-
     import pydicom
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from rt_scoring import sparsify
 
     from rotflow_cli.pipeline.convert import labels_to_rtstruct

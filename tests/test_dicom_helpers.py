@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,11 +17,10 @@ if not hasattr(pydicom.dicomio, "read_file"):
     pydicom.dicomio.read_file = pydicom.dcmread
 from dicompylercore import dicomparser  # noqa: E402
 
-from rotflow_cli.io.rtstruct import read_rtstruct
-
-# Thinning and exact scoring live with the DICOM benchmark, which uses the same functions.
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+# Thinning and exact scoring live with the DICOM benchmark (on sys.path by conftest).
 from rt_scoring import dropped_plane_dice, sparsify  # noqa: E402,F401
+
+from rotflow_cli.io.rtstruct import read_rtstruct
 
 
 def dciodvfy_errors(path: Path) -> list[str]:

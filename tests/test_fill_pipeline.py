@@ -152,10 +152,6 @@ def test_every_on_real_vertebrae(data_dir):
     slices, label 1 (the bodies) runs through. Told the drawing step, rotflow keeps the
     discs' empty drawn slices empty, and no longer bridges them over the bodies (measured
     by the benchmark: bodies 0.855 vs 0.710 without, discs 0.548 vs 0.454)."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from cases import sparsify
 
     img = sitk.ReadImage(str(data_dir / "volumes" / "ts_ct_vertebrae_body_3mm.nii.gz"))

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -345,9 +344,6 @@ def test_check_rtstruct(rtstructs):
 def test_drawn_scores_only_the_filled_slices_against_brute_force(pair, tmp_path):
     """--drawn: Dice over the filled slices; surface voxels on them against the whole
     other surface (cdist), anisotropic spacing; agrees with the benchmark's scoring."""
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from cases import sparsify
     from scoring import score
 
@@ -418,9 +414,6 @@ def test_drawn_with_rtstructs_matches_the_exact_polygon_scoring(data_dir, tmp_pa
 def test_drawn_with_every_scores_what_the_benchmark_scores(data_dir, tmp_path):
     """Vertebrae with drawn-empty kept slices: --drawn --every k leaves those out, so the
     numbers are the benchmark's (bodies 0.710 / 0.855, discs 0.454 / 0.548 at k=3)."""
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from cases import sparsify
 
     src = sitk.ReadImage(str(data_dir / "volumes" / "ts_ct_vertebrae_body_3mm.nii.gz"))
