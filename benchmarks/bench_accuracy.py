@@ -48,7 +48,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--k", type=int, nargs="+", default=[3, 5])
     ap.add_argument("--methods", nargs="+", default=list(METHODS))
-    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
+    ap.add_argument("--data", type=Path, default=ROOT / "tests" / "data")
     ap.add_argument("--only", choices=["synthetic", "real", "all"], default="all")
     ap.add_argument("--limit-openkbp", type=int, default=None)
     ap.add_argument("--cases", nargs="+", default=None, help="only cases whose name contains one of these")

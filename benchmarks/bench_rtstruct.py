@@ -2,7 +2,7 @@
 
 Two cases, as the issue sets them:
 
-* ``ts_ct`` - the 31-label segmentation of the CT series in ``../shared/data/dicom`` converted
+* ``ts_ct`` - the 31-label segmentation of the CT series in ``tests/data/dicom`` converted
   to an RTSTRUCT, every k-th plane of each ROI kept (and its last), ``rotflow fill --ct``.
   The same segmentation and the same kept planes are also filled as a label image by every
   peer (ITK MorphologicalContourInterpolator, shape-based, nearest-slice copy), and two
@@ -178,7 +178,7 @@ def write_results(md: str) -> None:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--k", type=int, nargs="+", default=[3])
-    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
+    ap.add_argument("--data", type=Path, default=ROOT / "tests" / "data")
     ap.add_argument("--out", type=Path, default=HERE / "out" / "rtstruct")
     ap.add_argument("--write-results", action="store_true", help="put the table into benchmarks/RESULTS.md")
     args = ap.parse_args(argv)

@@ -1,4 +1,4 @@
-"""Benchmark cases: a synthetic suite and the real volumes of ../shared/data.
+"""Benchmark cases: a synthetic suite and the real volumes of tests/data.
 
 Every case is ``(name, kind, array (z, y, x), spacing (z, y, x) mm)``; the slice axis is
 array axis 0. All generation is deterministic.

@@ -95,7 +95,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("rows", type=Path)
     ap.add_argument("--out", type=Path, default=HERE)
-    ap.add_argument("--data", type=Path, default=HERE.parents[1] / "shared" / "data")
+    ap.add_argument("--data", type=Path, default=HERE.parent / "tests" / "data")
     a = ap.parse_args(argv)
     rows = json.loads(a.rows.read_text())
     dice_vs_k(rows, a.out / "dice_vs_k.png")

@@ -68,7 +68,7 @@ Command: `python benchmarks/bench_accuracy.py --k 2 3 5 8 --methods {' '.join(me
 
 Cases: the synthetic suite of `benchmarks/cases.py` (twisting ellipse, thin tube moving more than
 its width, branching Y, drifting ring with a moving hole, three components one of which ends,
-three touching labels) and every volume of `../shared/data/volumes` (OpenKBP head-and-neck,
+three touching labels) and every volume of `tests/data/volumes` (OpenKBP head-and-neck,
 SlicerRT prostate phantom, TotalSegmentator CT and MR, multi-label). Every k-th slice of each
 structure's extent is kept, and its last; Dice, HD95 and mean surface distance (MSD) are scored on
 the dropped slices only (surface voxels on dropped slices against the other mask's whole surface).

@@ -1,8 +1,7 @@
-"""Shared fixtures: where the real data of ../shared/data lives."""
+"""Shared fixtures: where the project's real test data lives (tests/data, see its README)."""
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
@@ -14,13 +13,11 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
 def shared_data() -> Path:
-    env = os.environ.get("ROTFLOW_SHARED_DATA")
-    path = Path(env) if env else ROOT.parent / "shared" / "data"
+    """The real data the tests and benchmarks use, carried in the project (tests/data)."""
+    path = ROOT / "tests" / "data"
     if not path.is_dir():
         # Never skip: the real-data tests are the hard cases.
-        raise RuntimeError(
-            f"real test data not found at {path}; set ROTFLOW_SHARED_DATA to the shared/data folder"
-        )
+        raise RuntimeError(f"real test data not found at {path}")
     return path
 
 
