@@ -143,18 +143,12 @@ def fill(input, output, axis, method, correspondence, labels, every, ct_dir, roi
     click.echo(result.summary(), err=True)
 
 
-def _register_optional_commands() -> None:
-    """Commands that live in their own modules (DICOM convert, QA, batch)."""
-    import importlib
+# The subcommands that live in their own modules (imported here, after ``main`` exists:
+# they use its error handling).
+from rotflow_cli.commands import batch as _batch  # noqa: E402
+from rotflow_cli.commands import convert as _convert  # noqa: E402
+from rotflow_cli.commands import qa as _qa  # noqa: E402
 
-    for name in ("convert", "qa", "batch"):
-        try:
-            mod = importlib.import_module(f"rotflow_cli.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"rotflow_cli.commands.{name}":
-                raise
-            continue
-        main.add_command(mod.command)
-
-
-_register_optional_commands()
+main.add_command(_convert.command)
+main.add_command(_qa.command)
+main.add_command(_batch.command)

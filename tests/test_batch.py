@@ -20,16 +20,9 @@ from click.testing import CliRunner
 
 from rotflow_cli.cli import main
 from rotflow_cli.errors import ExitCode, InputError
-from rotflow_cli.pipeline.batch import (
-    STATE_FILE,
-    SUMMARY_CSV,
-    SUMMARY_JSON,
-    Case,
-    FillOptions,
-    discover_cases,
-    read_manifest,
-    run_case,
-)
+from rotflow_cli.pipeline.batch.cases import Case, FillOptions, discover_cases, read_manifest
+from rotflow_cli.pipeline.batch.state import STATE_FILE, SUMMARY_CSV, SUMMARY_JSON
+from rotflow_cli.pipeline.batch.worker import run_case
 
 SAMPLE = "twist_tube_sparse.nii.gz"
 
@@ -331,9 +324,9 @@ def test_interrupt_then_rerun_completes(tmp_path, sample_dir, sig, code):
 
 _STOP_IN_WORKER = """
 import os, signal, time
-from rotflow_cli.pipeline import batch
+from rotflow_cli.pipeline.batch import run
 
-_run_case = batch.run_case
+_run_case = run.run_case
 
 
 def run_case(case, options, **kwargs):
@@ -365,7 +358,7 @@ def test_signal_between_rename_and_result(tmp_path, sample_dir, sig, code):
     out = tmp_path / "out"
     args = ["batch", str(manifest), "-o", str(out), "-j", "1"]
     launcher = (f"import sys; sys.path.insert(0, {str(helpers)!r}); "
-                "import stop_in_worker, rotflow_cli.pipeline.batch as b; "
+                "import stop_in_worker, rotflow_cli.pipeline.batch.run as b; "
                 "b.run_case = stop_in_worker.run_case; "
                 "from rotflow_cli.cli import main; main()")
     proc = subprocess.run([sys.executable, "-c", launcher, *args], capture_output=True,
@@ -411,7 +404,7 @@ def test_dask_scheduler_on_loopback(cases_dir, tmp_path, monkeypatch):
         res = _batch(cases_dir, "-o", out, "--scheduler", address)
         assert res.exit_code == ExitCode.PARTIAL
         assert set(_statuses(out).values()) == {"skipped", "failed"}
-    monkeypatch.setattr("rotflow_cli.pipeline.batch.CONNECT_TIMEOUT", "1s")
+    monkeypatch.setattr("rotflow_cli.pipeline.batch.executors.CONNECT_TIMEOUT", "1s")
     res = _batch(cases_dir, "-o", out, "--scheduler", "tcp://127.0.0.1:1", "--force")
     assert res.exit_code == ExitCode.BAD_INPUT and "cannot connect" in res.stderr
 
@@ -454,7 +447,7 @@ def _crash_or_fill(case, options, **kwargs):
 
 
 def test_worker_that_dies_fails_only_its_case(cases_dir, tmp_path, monkeypatch):
-    import rotflow_cli.pipeline.batch as batch
+    import rotflow_cli.pipeline.batch.run as batch
 
     _sparse_volume(cases_dir / "crash.nii.gz")
     for k in range(3):
@@ -479,7 +472,7 @@ def _die_after_fill(case, options, **kwargs):
 
 
 def test_worker_that_dies_after_its_output_is_in_place(cases_dir, tmp_path, monkeypatch):
-    import rotflow_cli.pipeline.batch as batch
+    import rotflow_cli.pipeline.batch.run as batch
 
     _sparse_volume(cases_dir / "late_death.nii.gz")
     monkeypatch.setattr(batch, "run_case", _die_after_fill)
@@ -498,7 +491,7 @@ def test_worker_that_dies_after_its_output_is_in_place(cases_dir, tmp_path, monk
 
 
 def test_structures_filled_counts_rtstruct_rois(tmp_path):
-    from rotflow_cli.pipeline.batch import _structures_filled
+    from rotflow_cli.pipeline.batch.worker import _structures_filled
     from rotflow_cli.pipeline.rtfill import RoiFillReport, RTFillResult
 
     result = RTFillResult(tmp_path / "rs.dcm", tmp_path / "o.dcm", "contours", [
@@ -510,7 +503,7 @@ def test_structures_filled_counts_rtstruct_rois(tmp_path):
 
 
 def test_another_rotflow_version_or_an_edited_ct_folder_redoes_a_case(cases_dir, tmp_path, monkeypatch):
-    import rotflow_cli.pipeline.batch as batch_mod
+    import rotflow_cli.pipeline.batch.state as batch_mod
 
     out = tmp_path / "out"
     assert _batch(cases_dir, "-o", out, "--pattern", SAMPLE).exit_code == 0

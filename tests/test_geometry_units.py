@@ -257,7 +257,7 @@ def test_keyhole_on_real_holes(data_dir):
 def _check_keyhole(outer, holes):
     import shapely
 
-    from rotflow_cli.pipeline.qa import polygon_problems
+    from rotflow_cli.pipeline.qa.polygons import polygon_problems
 
     ring, left = keyhole(outer, holes)
     region = shapely.Polygon(outer, holes)

@@ -11,7 +11,9 @@ from click.testing import CliRunner
 
 from rotflow_cli.cli import main
 from rotflow_cli.errors import ExitCode
-from rotflow_cli.pipeline import qa
+from rotflow_cli.pipeline.qa.check import FindingKind, check_structure
+from rotflow_cli.pipeline.qa.polygons import polygon_problems
+from rotflow_cli.pipeline.qa.structures import Structure
 
 PHANTOM = "volumes/slicerrt_prostate_phantom__{}.nii.gz"  # 1 x 1 x 2.5 mm
 BLADDER, RECTUM = 1, 2
@@ -107,30 +109,30 @@ def _blob_volume():
 
 
 def test_check_structure_unit_cases():
-    s = qa.Structure(1, "tube")
+    s = Structure(1, "tube")
     sp = (2.0, 1.0, 1.5)
     m = _blob_volume()
-    assert qa.check_structure(s, m, sp).findings == []
+    assert check_structure(s, m, sp).findings == []
 
     frag = m.copy()
     frag[10, 2:4, 40:42] = True  # 4 px = 6 mm² beside the tube
-    kinds = {f.kind for f in qa.check_structure(s, frag, sp).findings}
-    assert qa.FindingKind.TINY_FRAGMENT in kinds
+    kinds = {f.kind for f in check_structure(s, frag, sp).findings}
+    assert FindingKind.TINY_FRAGMENT in kinds
 
     jump = m.copy()
     from scipy import ndimage
 
     jump[12] = ndimage.binary_dilation(m[12], iterations=6)
-    found = qa.check_structure(s, jump, sp).findings
-    assert any(f.kind is qa.FindingKind.AREA_JUMP and f.slices == [11, 12] for f in found)
+    found = check_structure(s, jump, sp).findings
+    assert any(f.kind is FindingKind.AREA_JUMP and f.slices == [11, 12] for f in found)
 
     moved = m.copy()
     moved[12] = np.roll(m[12], 12, axis=0)  # 12 rows = 12 mm
-    found = qa.check_structure(s, moved, sp).findings
-    assert any(f.kind is qa.FindingKind.CENTROID_JUMP for f in found)
-    assert [f.slices for f in found if f.kind is qa.FindingKind.INCONSISTENT_SLICE] == [[12]]
+    found = check_structure(s, moved, sp).findings
+    assert any(f.kind is FindingKind.CENTROID_JUMP for f in found)
+    assert [f.slices for f in found if f.kind is FindingKind.INCONSISTENT_SLICE] == [[12]]
 
-    assert qa.check_structure(s, np.zeros_like(m), sp).findings == []
+    assert check_structure(s, np.zeros_like(m), sp).findings == []
 
 
 def test_uneven_slice_positions_set_t():
@@ -138,19 +140,19 @@ def test_uneven_slice_positions_set_t():
     z = np.array([0, 1, 2, 4, 5, 8, 9, 10, 13], float) * 2.0
     y, x = np.mgrid[0:40, 0:40]
     m = np.stack([((y - 8 - 0.8 * zz) ** 2 + (x - 20) ** 2) <= 25 for zz in z])
-    s = qa.Structure(1, "tube")
-    res = qa.check_structure(s, m, (2.0, 1.0, 1.0), positions=z)
-    assert not [f for f in res.findings if f.kind is qa.FindingKind.INCONSISTENT_SLICE]
+    s = Structure(1, "tube")
+    res = check_structure(s, m, (2.0, 1.0, 1.0), positions=z)
+    assert not [f for f in res.findings if f.kind is FindingKind.INCONSISTENT_SLICE]
     assert max(sc.msd_mm for sc in res.scores) < 1.0
 
 
 def test_polygon_problems():
     bowtie = np.array([[0, 0], [2, 2], [2, 0], [0, 2]], float)
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
-    assert qa.polygon_problems([square]) == []
-    (why,) = qa.polygon_problems([bowtie])
+    assert polygon_problems([square]) == []
+    (why,) = polygon_problems([bowtie])
     assert "Self-intersection" in why
-    assert "fewer than 3" in qa.polygon_problems([square[:2]])[0]
+    assert "fewer than 3" in polygon_problems([square[:2]])[0]
 
 
 def test_check_errors(phantom, tmp_path):
@@ -164,7 +166,6 @@ def test_check_errors(phantom, tmp_path):
 
 def test_keyholes_are_not_drawing_errors_but_crossings_are():
     from rotflow_cli.geometry.contours import extract_regions, region_rings
-    from rotflow_cli.pipeline.qa import polygon_problems
 
     m = np.zeros((60, 60), bool)
     m[5:55, 5:55] = True

@@ -95,7 +95,8 @@ def command(input, output_dir, jobs, pattern, scheduler, axis, method, correspon
     Exit codes: 0 every case done or skipped, 5 some cases failed, 3 bad folder or
     manifest, 130 interrupted by Ctrl-C (143 by SIGTERM).
     """
-    from rotflow_cli.pipeline.batch import FillOptions, discover_cases, run_batch
+    from rotflow_cli.pipeline.batch.cases import FillOptions, discover_cases
+    from rotflow_cli.pipeline.batch.run import run_batch
 
     options = FillOptions(axis=axis, method=method, correspondence=correspondence,
                           labels=_labels_option(labels), every=every, holes=holes)

@@ -70,7 +70,7 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, ct, resam
     from <stem>.labels.json), or both RTSTRUCTs of the CT series given with --ct.
     Prints a table; --json/--csv/--report write the metrics and the visual report.
     """
-    from rotflow_cli.pipeline.qa import compare_files
+    from rotflow_cli.pipeline.qa.compare import compare_files
     from rotflow_cli.pipeline.report import check_report_suffix, write_report
 
     if report_out is not None:
@@ -88,7 +88,7 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, ct, resam
     if json_out is not None:
         _write_text(json_out, _json_text(result.to_dict()))
     if csv_out is not None:
-        from rotflow_cli.pipeline.qa import CSV_FIELDS
+        from rotflow_cli.pipeline.qa.compare import CSV_FIELDS
 
         buf = io.StringIO()
         writer = csv.DictWriter(buf, fieldnames=list(CSV_FIELDS), lineterminator="\n")
@@ -116,7 +116,7 @@ def check(input, ct_dir, json_out, fail_on, labels, axis, force):
     rotational-flow prediction from the drawn slices beside them. One line per finding
     on stdout; exit status 6 when findings reach --fail-on.
     """
-    from rotflow_cli.pipeline.qa import Severity, check_files
+    from rotflow_cli.pipeline.qa.check import Severity, check_files
 
     _prepare_outputs([json_out], [input] + ([ct_dir] if ct_dir else []), force)
     result = check_files(input, ct=ct_dir, labels=_labels_option(labels), axis=_AXES[axis.lower()])

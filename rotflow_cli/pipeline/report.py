@@ -25,7 +25,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from rotflow_cli.errors import OutputError  # noqa: E402
 from rotflow_cli.geometry.contours import extract_contours  # noqa: E402
 from rotflow_cli.io.atomic import atomic_path, compound_suffix  # noqa: E402
-from rotflow_cli.pipeline.qa import Comparison, StructureComparison  # noqa: E402
+from rotflow_cli.pipeline.qa.compare import Comparison, StructureComparison  # noqa: E402
 
 __all__ = ["REPORT_SUFFIXES", "check_report_suffix", "render_comparison", "write_report"]
 

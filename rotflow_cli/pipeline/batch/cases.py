@@ -1,0 +1,239 @@
+"""The cases of a batch: one input and its output each, from a folder or a CSV manifest,
+and the fill options they share.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from rotflow_cli.errors import InputError
+from rotflow_cli.geometry.correspondence import Correspondence
+from rotflow_cli.geometry.interpolate import Method
+from rotflow_cli.io.atomic import compound_suffix
+from rotflow_cli.io.images import READ_SUFFIXES
+
+__all__ = [
+    "Case",
+    "FillOptions",
+    "find_cases",
+    "read_manifest",
+    "discover_cases",
+]
+
+#: input extension -> output extension for formats that are read but not written
+_OUTPUT_SUFFIX = {".mhd": ".mha", ".nhdr": ".nrrd"}
+
+
+@dataclass(frozen=True)
+class Case:
+    """One input to fill and where its output goes.
+
+    Attributes
+    ----------
+    input : Path
+        Label image or RTSTRUCT, absolute.
+    output : Path
+        Output file, absolute.
+    ct : Path or None
+        CT series folder, for an RTSTRUCT input.
+    name : str
+        Short name for messages: the path relative to the input folder, or the
+        manifest's input cell.
+    """
+
+    input: Path
+    output: Path
+    ct: Path | None = None
+    name: str = ""
+
+    def __post_init__(self):
+        object.__setattr__(self, "input", Path(self.input))
+        object.__setattr__(self, "output", Path(self.output))
+        if self.ct is not None:
+            object.__setattr__(self, "ct", Path(self.ct))
+        if not self.name:
+            object.__setattr__(self, "name", self.input.name)
+
+
+@dataclass(frozen=True)
+class FillOptions:
+    """The fill options shared by every case of a batch (those of ``rotflow fill``)."""
+
+    axis: str = "auto"
+    method: Method = Method.ROTATIONAL
+    correspondence: Correspondence = Correspondence.SHIFT
+    labels: tuple[int, ...] | None = None
+    every: int | None = None
+    #: RTSTRUCT cases only: how generated contours write holes ("xor" or "keyhole").
+    holes: str | None = None
+
+    def __post_init__(self):
+        from rotflow_cli.pipeline.images import parse_axis
+
+        axis = str(self.axis).lower()
+        parse_axis(axis)  # raises AxisError on a bad value
+        object.__setattr__(self, "axis", axis)
+        try:
+            object.__setattr__(self, "method", Method(self.method))
+        except ValueError as exc:
+            raise ValueError(
+                f"method must be one of {[m.value for m in Method]}, not {self.method!r}"
+            ) from exc
+        try:
+            object.__setattr__(self, "correspondence", Correspondence(self.correspondence))
+        except ValueError as exc:
+            raise ValueError(
+                "correspondence must be one of "
+                f"{[c.value for c in Correspondence]}, not {self.correspondence!r}"
+            ) from exc
+        if self.labels is not None:
+            object.__setattr__(self, "labels", tuple(sorted({int(v) for v in self.labels})))
+        if self.holes not in (None, "xor", "keyhole"):
+            raise ValueError(f"holes must be 'xor' or 'keyhole', not {self.holes!r}")
+        object.__setattr__(self, "holes", self.holes or "xor")  # the default, said or not
+
+    def as_dict(self) -> dict:
+        """Plain JSON-able form, as recorded in the state file."""
+        return {
+            "axis": self.axis,
+            "method": self.method.value,
+            "correspondence": self.correspondence.value,
+            "labels": list(self.labels) if self.labels is not None else None,
+            "every": self.every,
+            "holes": self.holes,
+        }
+
+
+def _output_name(rel: Path) -> Path:
+    suffix = compound_suffix(rel)
+    if suffix in _OUTPUT_SUFFIX:
+        return rel.with_name(rel.name[: -len(suffix)] + _OUTPUT_SUFFIX[suffix])
+    return rel
+
+
+def find_cases(folder: Path | str, output_dir: Path | str, *, pattern: str | None = None) -> list[Case]:
+    """Every label image in ``folder`` that matches ``pattern``, one case each.
+
+    Parameters
+    ----------
+    folder : Path
+        Folder of label images.
+    output_dir : Path
+        Outputs get the same path relative to ``output_dir`` as the input has relative to
+        ``folder`` (``.mhd`` becomes ``.mha`` and ``.nhdr`` becomes ``.nrrd``, which
+        rotflow reads but does not write).
+    pattern : str, optional
+        Glob relative to ``folder``; ``**`` recurses (``**/*.nii.gz``). Default ``*``.
+        Only files with a label image extension are taken; hidden files (names starting
+        with ``.``, such as temporary files) and files inside ``output_dir`` never are.
+
+    Raises
+    ------
+    InputError
+        The folder does not exist, the pattern is invalid, or nothing matches.
+    """
+    folder = Path(folder).resolve()
+    output_dir = Path(output_dir).resolve()
+    pattern = pattern or "*"
+    if not folder.is_dir():
+        raise InputError(f"{folder}: no such folder")
+    if folder == output_dir:
+        raise InputError(f"{folder}: the output folder is the input folder; choose another")
+    try:
+        matches = sorted(folder.glob(pattern))
+    except (ValueError, NotImplementedError) as exc:
+        raise InputError(f"--pattern {pattern!r}: {exc}") from exc
+    cases = []
+    for path in matches:
+        rel = path.relative_to(folder)
+        if any(part.startswith(".") for part in rel.parts) or not path.is_file():
+            continue
+        if compound_suffix(path) not in READ_SUFFIXES:
+            continue
+        if output_dir in path.parents or output_dir in path.resolve().parents:
+            continue
+        cases.append(Case(input=path, output=output_dir / _output_name(rel), name=str(rel)))
+    if not cases:
+        raise InputError(
+            f"{folder}: no label images ({', '.join(READ_SUFFIXES)}) match --pattern {pattern!r}"
+        )
+    return cases
+
+
+def read_manifest(manifest: Path | str, output_dir: Path | str) -> list[Case]:
+    """Cases from a CSV manifest with rows ``input,output[,ct]``.
+
+    An optional header row starting with ``input`` is skipped, as are blank rows and
+    rows whose first cell starts with ``#``. Relative ``input`` and ``ct`` paths are
+    relative to the manifest's folder; relative ``output`` paths are relative to
+    ``output_dir``.
+
+    Raises
+    ------
+    InputError
+        The manifest cannot be read, a row has the wrong number of cells or an empty
+        cell, two rows write the same output, or there are no rows.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> _ = (d / "m.csv").write_text("input,output\\na.nii.gz,filled/a.nii.gz\\n")
+    >>> [c.output.relative_to(d / "out").as_posix() for c in read_manifest(d / "m.csv", d / "out")]
+    ['filled/a.nii.gz']
+    """
+    manifest = Path(manifest).resolve()
+    output_dir = Path(output_dir).resolve()
+    try:
+        text = manifest.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{manifest}: cannot be read as a CSV manifest: {exc}") from exc
+    base = manifest.parent
+    cases: list[Case] = []
+    seen: dict[Path, int] = {}
+    for lineno, row in enumerate(csv.reader(io.StringIO(text)), start=1):
+        cells = [c.strip() for c in row]
+        if not any(cells) or cells[0].startswith("#"):
+            continue
+        if lineno == 1 and cells[0].lower() == "input":
+            continue
+        while cells and not cells[-1] and len(cells) > 2:
+            cells.pop()
+        if len(cells) not in (2, 3) or not cells[0] or not cells[1]:
+            raise InputError(
+                f"{manifest}, line {lineno}: expected 'input,output[,ct]', got {','.join(row)!r}"
+            )
+        inp = base / cells[0]
+        out = output_dir / cells[1]
+        ct = base / cells[2] if len(cells) == 3 and cells[2] else None
+        out = Path(os.path.normpath(out))
+        if out in seen:
+            raise InputError(
+                f"{manifest}, line {lineno}: output {out} is also the output of line {seen[out]}"
+            )
+        seen[out] = lineno
+        cases.append(Case(input=Path(os.path.normpath(inp)), output=out,
+                          ct=Path(os.path.normpath(ct)) if ct else None, name=cells[0]))
+    if not cases:
+        raise InputError(f"{manifest}: the manifest has no cases")
+    return cases
+
+
+def discover_cases(
+    input: Path | str, output_dir: Path | str, *, pattern: str | None = None
+) -> list[Case]:
+    """Cases from a folder (:func:`find_cases`) or a ``.csv`` manifest (:func:`read_manifest`)."""
+    path = Path(input)
+    if path.is_dir():
+        return find_cases(path, output_dir, pattern=pattern)
+    if not path.exists():
+        raise InputError(f"{path}: no such file or folder")
+    if path.suffix.lower() != ".csv":
+        raise InputError(f"{path}: batch input is a folder of label images or a .csv manifest")
+    if pattern is not None:
+        raise InputError("--pattern applies to a folder input, not a manifest")
+    return read_manifest(path, output_dir)

@@ -1,0 +1,111 @@
+"""What ``qa compare`` and ``qa check`` share: structures and their masks from label images
+or RTSTRUCTs (with the CT), and JSON numbers.
+
+Volumes are arrays ``(slice, row, col)`` after moving the slice axis to the front.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from rotflow_cli.errors import InputError
+
+__all__ = [
+    "Structure",
+    "json_number",
+]
+
+log = logging.getLogger(__name__)
+
+
+def json_number(x: float | None, digits: int = 6) -> float | None:
+    """``x`` rounded for JSON, or ``None`` when it is missing, NaN or infinite.
+
+    Examples
+    --------
+    >>> json_number(float("inf")) is None, json_number(0.12345678)
+    (True, 0.123457)
+    """
+    if x is None:
+        return None
+    x = float(x)
+    if not math.isfinite(x):
+        return None
+    return round(x, digits)
+
+
+@dataclass(frozen=True)
+class Structure:
+    """One structure: a label value of an image (or the ROI number of an RTSTRUCT) and a name."""
+
+    label: int
+    name: str
+
+
+def _bbox(mask: np.ndarray, margin: int) -> tuple[slice, ...] | None:
+    box = ndimage.find_objects(mask.astype(np.uint8))
+    if not box or box[0] is None:
+        return None
+    return tuple(
+        slice(max(s.start - margin, 0), min(s.stop + margin, n)) for s, n in zip(box[0], mask.shape)
+    )
+
+
+def _image_structures(
+    arrays: Sequence[np.ndarray], names: Sequence[dict], labels, where: str
+) -> list[Structure]:
+    present: set[int] = set()
+    for a in arrays:
+        present.update(int(v) for v in np.unique(a) if v != 0)
+    if labels is not None:
+        missing = sorted(set(labels) - present)
+        if missing:
+            raise InputError(f"{where}: no voxel has label(s) {', '.join(map(str, missing))}")
+        present = set(labels)
+    out = []
+    for lab in sorted(present):
+        name = next((n[lab] for n in names if lab in n), f"label_{lab}")
+        out.append(Structure(lab, name))
+    return out
+
+
+def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None):
+    if not ct_dir:
+        raise InputError(f"{path}: an RTSTRUCT input needs --ct CT_DIR (its CT series)")
+    try:
+        from rotflow_cli.pipeline.convert import rtstruct_to_masks
+    except ImportError as exc:
+        raise InputError(f"{path}: RTSTRUCT support needs the DICOM module") from exc
+    masks, geometry = rtstruct_to_masks(path, ct_dir, share=share, numbers=numbers)
+    positions = np.asarray(geometry.positions, float)
+    gaps = np.diff(positions)
+    dz = float(np.median(gaps)) if gaps.size else 1.0
+    if gaps.size and np.ptp(gaps) > 0.01 * dz:
+        log.warning("%s: slices are unevenly spaced; volume metrics use the median gap %.3g mm", ct_dir, dz)
+    spacing = np.array([dz, *np.asarray(geometry.spacing, float)])
+    return {str(k): np.asarray(v, bool) for k, v in masks.items()}, spacing, positions
+
+
+def _rtstruct_polygons(path: Path, ct_dir) -> dict[str, dict[int, list[np.ndarray]]]:
+    """The contours of each ROI as drawn, in CT pixel ``(row, col)`` per slice index."""
+    from rotflow_cli.io.dicom_ct import read_ct_series
+    from rotflow_cli.io.rtstruct import read_rtstruct
+    from rotflow_cli.pipeline.convert import roi_plane_polygons
+
+    return roi_plane_polygons(read_rtstruct(path), read_ct_series(ct_dir))
+
+
+def _numbered(names: list[str], numbers: dict[str, int]) -> list[Structure]:
+    """Structures of ROI ``names`` labelled by their ROI Numbers (the reference's first), or
+    by position 1..N when those are missing or collide (a name only in TEST, say)."""
+    values = [numbers.get(n) for n in names]
+    if None in values or len(set(values)) != len(values):
+        values = list(range(1, len(names) + 1))
+    return [Structure(int(v), n) for v, n in zip(values, names)]
