@@ -18,6 +18,10 @@ from scipy.spatial.distance import cdist
 
 from rotflow_cli.geometry import metrics as M
 
+#: The tests in this file check the voxel-count model against brute force; the surfel model
+#: is checked against the reference implementation in test_surfels.py.
+V = "voxels"
+
 SPACINGS = [(2.5, 0.7, 1.3), (0.5, 3.0, 1.1), (1.7, 1.0, 0.4)]
 
 
@@ -126,11 +130,11 @@ def test_metrics_match_brute_force(pair, tol):
     a, b, spacing = pair
     want = bf_all(a, b, spacing, tol)
     assert _close(M.dice(a, b), want["dice"])
-    assert _close(M.hd95(a, b, spacing), want["hd95"])
-    assert _close(M.hausdorff(a, b, spacing), want["hd"])
-    assert _close(M.mean_surface_distance(a, b, spacing), want["msd"])
-    assert _close(M.surface_dice(a, b, spacing, tol), want["sd"])
-    together = M.surface_metrics(a, b, spacing, tol)
+    assert _close(M.hd95(a, b, spacing, surface=V), want["hd95"])
+    assert _close(M.hausdorff(a, b, spacing, surface=V), want["hd"])
+    assert _close(M.mean_surface_distance(a, b, spacing, surface=V), want["msd"])
+    assert _close(M.surface_dice(a, b, spacing, tol, surface=V), want["sd"])
+    together = M.surface_metrics(a, b, spacing, tol, surface=V)
     assert _close(together["hd95_mm"], want["hd95"]) and _close(together["hd_mm"], want["hd"])
     assert _close(together["msd_mm"], want["msd"]) and _close(together["surface_dice"], want["sd"])
 
@@ -139,7 +143,7 @@ def test_metrics_match_brute_force(pair, tol):
 @given(mask_pairs())
 def test_directed_distances_match_brute_force(pair):
     a, b, spacing = pair
-    got = np.sort(M.surface_distances(a, b, spacing))
+    got = np.sort(M.surface_distances(a, b, spacing, surface=V))
     want = np.sort(bf_directed(a, b, spacing))
     assert got.shape == want.shape
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
@@ -149,7 +153,7 @@ def test_directed_distances_match_brute_force(pair):
 @given(mask_pairs(), st.floats(0.0, 5.0), st.integers(0, 2))
 def test_added_path_length_matches_brute_force(pair, tol, axis):
     ref, test, spacing = pair
-    got = M.added_path_length(ref, test, spacing, tol, axis=axis)
+    got = M.added_path_length(ref, test, spacing, tol, axis=axis, surface=V)
     assert got == pytest.approx(bf_apl(ref, test, spacing, tol, axis), rel=1e-9, abs=1e-9)
 
 
@@ -162,9 +166,9 @@ def test_surface_inside_larger_volume_is_cropped_correctly(spacing):
     a[0:4, 2:9, 1:5] = True  # touches two borders
     b[1:6, 0:7, 3:8] = rng.random((5, 7, 5)) > 0.3
     want = bf_all(a, b, np.array(spacing), 2.0)
-    assert _close(M.hd95(a, b, spacing), want["hd95"])
-    assert _close(M.mean_surface_distance(a, b, spacing), want["msd"])
-    assert _close(M.surface_dice(a, b, spacing, 2.0), want["sd"])
+    assert _close(M.hd95(a, b, spacing, surface=V), want["hd95"])
+    assert _close(M.mean_surface_distance(a, b, spacing, surface=V), want["msd"])
+    assert _close(M.surface_dice(a, b, spacing, 2.0, surface=V), want["sd"])
 
 
 def test_surface_definition_on_a_cube():
@@ -183,8 +187,8 @@ def test_known_values_with_anisotropic_spacing():
     sp = (3.0, 0.5, 1.5)
     assert M.dice(a, b) == pytest.approx(2 * 2 * 3 * 1 / (2 * 18))
     # every surface voxel moves by exactly 2 columns = 3 mm, or finds a closer one
-    assert M.hausdorff(a, b, sp) == pytest.approx(3.0)
-    assert M.surface_dice(a, b, sp, 3.0) == 1.0
+    assert M.hausdorff(a, b, sp, surface=V) == pytest.approx(3.0)
+    assert M.surface_dice(a, b, sp, 3.0, surface=V) == 1.0
     assert M.volume_ml(a, sp) == pytest.approx(18 * 2.25 / 1000)
 
 
@@ -194,24 +198,24 @@ def test_empty_conventions():
     o[1, 1, 1] = True
     sp = (1.0, 2.0, 3.0)
     assert M.dice(z, z) == 1.0 and M.dice(z, o) == 0.0
-    assert M.hd95(z, z, sp) == 0.0 and math.isinf(M.hd95(z, o, sp))
-    assert M.mean_surface_distance(z, z, sp) == 0.0 and math.isinf(M.mean_surface_distance(o, z, sp))
-    assert M.surface_dice(z, z, sp, 2.0) == 1.0 and M.surface_dice(o, z, sp, 2.0) == 0.0
-    assert M.added_path_length(z, o, sp, 2.0) == 0.0
-    assert M.added_path_length(o, z, sp, 2.0) == pytest.approx(2 * 2.0 + 2 * 3.0)
-    assert M.surface_distances(z, o, sp).size == 0
+    assert M.hd95(z, z, sp, surface=V) == 0.0 and math.isinf(M.hd95(z, o, sp, surface=V))
+    assert M.mean_surface_distance(z, z, sp, surface=V) == 0.0 and math.isinf(M.mean_surface_distance(o, z, sp, surface=V))
+    assert M.surface_dice(z, z, sp, 2.0, surface=V) == 1.0 and M.surface_dice(o, z, sp, 2.0, surface=V) == 0.0
+    assert M.added_path_length(z, o, sp, 2.0, surface=V) == 0.0
+    assert M.added_path_length(o, z, sp, 2.0, surface=V) == pytest.approx(2 * 2.0 + 2 * 3.0)
+    assert M.surface_distances(z, o, sp, surface=V).size == 0
 
 
 def test_bad_arguments():
     a = np.zeros((3, 3, 3), bool)
     with pytest.raises(ValueError, match="same shape"):
-        M.hd95(a, np.zeros((3, 3, 4), bool), (1, 1, 1))
+        M.hd95(a, np.zeros((3, 3, 4), bool), (1, 1, 1), surface=V)
     with pytest.raises(ValueError, match="spacing"):
-        M.hd95(a, a, (1, 1))
+        M.hd95(a, a, (1, 1), surface=V)
     with pytest.raises(ValueError, match="spacing"):
-        M.hd95(a, a, (1, 0, 1))
+        M.hd95(a, a, (1, 0, 1), surface=V)
     with pytest.raises(ValueError, match="tolerance_mm"):
-        M.surface_dice(a, a, (1, 1, 1), -1.0)
+        M.surface_dice(a, a, (1, 1, 1), -1.0, surface=V)
 
 
 def test_geometry_metrics_do_not_import_io():
@@ -232,15 +236,15 @@ def test_surface_metrics_on_selected_slices_edge_cases():
     b = a.copy()
     on = np.array([0, 0, 1, 0, 0], bool)
     # identical masks: every distance 0 on the selected slice
-    assert M.surface_metrics(a, b, (2.0, 1.0, 1.0), 1.0, on=on) == {
+    assert M.surface_metrics(a, b, (2.0, 1.0, 1.0), 1.0, on=on, surface=V) == {
         "hd_mm": 0.0, "hd95_mm": 0.0, "msd_mm": 0.0, "surface_dice": 1.0}
     # nothing of either mask on the selected slices -> perfect by definition
     off = np.array([0, 0, 0, 0, 1], bool)
-    assert M.surface_metrics(a, b, (2.0, 1.0, 1.0), 1.0, on=off)["msd_mm"] == 0.0
+    assert M.surface_metrics(a, b, (2.0, 1.0, 1.0), 1.0, on=off, surface=V)["msd_mm"] == 0.0
     # only the reference has surface there: its distances to the other's whole surface
     c = np.zeros_like(a)
     c[3, 1:5, 1:5] = True
-    m = M.surface_metrics(a, c, (2.0, 1.0, 1.0), 1.0, on=on)  # 12 ring voxels, each 2 mm below c
+    m = M.surface_metrics(a, c, (2.0, 1.0, 1.0), 1.0, on=on, surface=V)  # 12 ring voxels, each 2 mm below c
     assert m["hd_mm"] == m["msd_mm"] == 2.0 and m["surface_dice"] == 0.0
     # APL counts the selected slices only
-    assert M.added_path_length(a, c, (2.0, 1.0, 1.0), 0.0, on=on) == 16.0
+    assert M.added_path_length(a, c, (2.0, 1.0, 1.0), 0.0, on=on, surface=V) == 16.0

@@ -1,58 +1,71 @@
 """Overlap and surface-distance metrics between two binary masks, in millimetres.
 
-Pure numpy/scipy; every function works on masks of any dimension (a volume
+Pure numpy/scipy; every function works on masks of two or three dimensions (a volume
 ``(slice, row, col)`` or one slice ``(row, col)``) with one voxel size per array axis.
 
-Definitions
------------
-Surface
-    The surface of a mask is the set of its voxels that have at least one face
-    neighbour (6-neighbour in 3-D, 4-neighbour in 2-D) outside the mask. Outside the
-    array counts as outside the mask, so voxels on the array border are surface voxels.
-    A one-voxel-thick mask is all surface.
-Distance
-    Centre to centre, Euclidean, in mm: voxel index times ``spacing`` per axis. The
-    directed distance of a surface voxel of A to B is the distance to the nearest
-    surface voxel of B (0 when the surfaces share that voxel).
+Surface models (:class:`Surface`)
+---------------------------------
+``surfels``
+    Surface elements with their areas, as DeepMind's ``surface-distance`` computes them
+    (Nikolov et al. 2018, arXiv:1809.04430): surfels on the voxel corners, each weighted by
+    the area of the marching-cubes surface in its 2×2×2 cube (contour elements weighted by
+    their length in 2-D); distances corner to corner. See :mod:`.surfels`.
+``voxels``
+    Surface voxels, each counted once (MONAI's default without sub-voxels); distances voxel
+    centre to voxel centre. See :mod:`.voxels`.
+
+Definitions (``d(A->B)``: the distances of A's surface elements to B's surface; ``w``: their
+areas with surfels, 1 each with voxels; ``tau``: the tolerance)
+-----------------------------------------------------------------------------------------
+Hausdorff distance (HD)
+    ``max(max d(A->B), max d(B->A))``.
 HD95
-    ``max(P95(d(A->B)), P95(d(B->A)))``, the larger of the two directed 95th
-    percentiles (``numpy.percentile``, linear interpolation), as in MONAI and the
-    DeepMind ``surface-distance`` package (unweighted: every surface voxel counts once).
+    ``max(P95(d(A->B)), P95(d(B->A)))``. Surfels: the area-weighted percentile of
+    ``compute_robust_hausdorff`` (the smallest distance whose cumulative area share reaches
+    95 %). Voxels: ``numpy.percentile`` (linear interpolation), as MONAI.
 Mean surface distance (MSD)
-    Mean of both directed distance sets pooled:
-    ``(sum d(A->B) + sum d(B->A)) / (|dA| + |dB|)``.
-Surface Dice at tolerance tau
-    ``(#{d(A->B) <= tau} + #{d(B->A) <= tau}) / (|dA| + |dB|)``, counting surface voxels
-    (a distance equal to tau, within ``DISTANCE_EPS_MM``, is within it).
-Added path length (APL)
-    Slice-wise along ``axis``: on each slice, the 2-D contour of the reference (pixels with
-    a 4-neighbour outside, as above) is compared with the 2-D contour of the test; a
-    reference contour pixel farther than ``tolerance_mm`` (in-plane, centre to centre) from
-    every test contour pixel must be drawn by hand. Its length is the total length of its
-    pixel edges that face outside the reference (an edge between two pixels of the same row
-    is as long as the row spacing, one between two pixels of the same column as long as the
-    column spacing), so APL is the crack length of the missed contour, in mm.
+    Both directions pooled, weighted: ``(sum w d(A->B) + sum w d(B->A)) / (sum w_A + sum w_B)``.
+    With surfels this is DeepMind's two ``compute_average_surface_distance`` values averaged
+    with the surface areas as weights.
+Surface Dice at tolerance tau (Nikolov et al. 2018)
+    ``(sum w[d(A->B) <= tau] + sum w[d(B->A) <= tau]) / (sum w_A + sum w_B)``, as
+    ``compute_surface_dice_at_tolerance``; a distance equal to tau within
+    ``DISTANCE_EPS_MM`` counts as within it.
+Added path length (APL; Vaassen et al. 2020, Phys. Imaging Radiat. Oncol. 13:1-6)
+    Slice by slice along ``axis``, the length (mm) of the reference contour that lies
+    farther than tau (in-plane) from the test contour, i.e. the part a person would have
+    to draw; summed over slices. Surfels: the contour is the slice's 2-D contour elements
+    (marching squares through the pixel corners) with their lengths, distances to the test
+    slice's elements. Voxels: the contour pixels (a 4-neighbour outside), each as long as
+    its pixel edges facing outside (crack length), distances to the test contour pixels.
+    Vaassen et al. count contour pixels times the pixel size; a length of contour elements
+    measures the same path without the undercount of pixel counting on oblique edges.
 
 Empty masks
 -----------
-Both empty: Dice 1, HD95 0, MSD 0, surface Dice 1, APL 0 (the two agree perfectly).
-Exactly one empty: Dice 0, surface Dice 0, HD95 and MSD ``inf`` (no finite distance
-exists; write them as JSON ``null``). APL with an empty test is the full reference
-contour length; with an empty reference it is 0 (nothing to add).
+Both empty: Dice 1, HD/HD95/MSD 0, surface Dice 1, APL 0 (the two agree perfectly).
+Exactly one empty: Dice 0, surface Dice 0, HD/HD95/MSD ``inf`` (no finite distance exists;
+write them as JSON ``null``). APL with an empty test is the full reference contour length;
+with an empty reference it is 0 (nothing to add).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from enum import Enum
 
 import numpy as np
 from scipy import ndimage
 
+from rotflow_cli.geometry import surfels as _surfels
+from rotflow_cli.geometry import voxels as _voxels
+from rotflow_cli.geometry.voxels import surface
+
 __all__ = [
+    "Surface",
     "dice",
     "surface",
     "surface_distances",
-    "symmetric_surface_distances",
     "hausdorff",
     "hd95",
     "mean_surface_distance",
@@ -68,6 +81,25 @@ __all__ = [
 DISTANCE_EPS_MM = 1e-9
 
 
+class Surface(str, Enum):
+    """Surface model of the distance metrics (see the module docstring)."""
+
+    SURFELS = "surfels"
+    VOXELS = "voxels"
+
+    @classmethod
+    def coerce(cls, value: Surface | str) -> Surface:
+        try:
+            return cls(value)
+        except ValueError:
+            valid = ", ".join(m.value for m in cls)
+            raise ValueError(f"surface must be one of {valid}, got {value!r}") from None
+
+
+#: Surface model of every function here when none is given.
+DEFAULT_SURFACE = Surface.VOXELS
+
+
 def _check_pair(a, b, spacing) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     a = np.asarray(a, dtype=bool)
     b = np.asarray(b, dtype=bool)
@@ -81,16 +113,9 @@ def _check_pair(a, b, spacing) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return a, b, sp
 
 
-def _bbox(mask: np.ndarray, pad: int = 1) -> tuple[slice, ...] | None:
-    """Bounding box of ``mask``, grown by ``pad`` and clipped to the array."""
-    if not mask.any():
-        return None
-    box = []
-    for ax in range(mask.ndim):
-        other = tuple(i for i in range(mask.ndim) if i != ax)
-        idx = np.flatnonzero(mask.any(axis=other))
-        box.append(slice(max(int(idx[0]) - pad, 0), min(int(idx[-1]) + pad + 1, mask.shape[ax])))
-    return tuple(box)
+def _check_tolerance(tolerance_mm: float) -> None:
+    if not (tolerance_mm >= 0 and np.isfinite(tolerance_mm)):
+        raise ValueError(f"tolerance_mm must be >= 0, got {tolerance_mm}")
 
 
 def dice(a: np.ndarray, b: np.ndarray) -> float:
@@ -114,92 +139,51 @@ def dice(a: np.ndarray, b: np.ndarray) -> float:
     return 2.0 * int(np.logical_and(a, b).sum()) / total
 
 
-def surface(mask: np.ndarray) -> np.ndarray:
-    """Surface voxels: voxels of ``mask`` with a face neighbour outside it (or off the array).
-
-    Parameters
-    ----------
-    mask : ndarray of bool, any shape
-
-    Returns
-    -------
-    surface : ndarray of bool, same shape
-
-    Examples
-    --------
-    >>> m = np.zeros((5, 5), bool); m[1:4, 1:4] = True
-    >>> surface(m).astype(int)[1:4, 1:4]
-    array([[1, 1, 1],
-           [1, 0, 1],
-           [1, 1, 1]])
-    """
-    mask = np.asarray(mask, dtype=bool)
-    if mask.ndim == 0 or not mask.any():
-        return np.zeros(mask.shape, dtype=bool)
-    structure = ndimage.generate_binary_structure(mask.ndim, 1)
-    inner = ndimage.binary_erosion(mask, structure=structure, border_value=0)
-    return mask & ~inner
+def _weighted(a, b, sp, on, surface_: Surface):
+    """``(d_ab, w_a, d_ba, w_b)`` of the chosen surface model."""
+    if surface_ is Surface.SURFELS:
+        sd = _surfels.surfel_distances(a, b, sp, on=on)
+        return sd.d_ab, sd.area_a, sd.d_ba, sd.area_b
+    dab, dba = _voxels.surface_voxel_distances(a, b, sp, on=on)
+    return dab, np.ones(dab.size), dba, np.ones(dba.size)
 
 
-def _distances_between(sa: np.ndarray, sb: np.ndarray, sp: np.ndarray) -> np.ndarray:
-    """Distances (mm) from every True voxel of ``sa`` to the nearest True voxel of ``sb``."""
-    if not sa.any():
-        return np.zeros(0)
-    if not sb.any():
-        return np.full(int(sa.sum()), np.inf)
-    # Every voxel of both surfaces lies in the union box, so the EDT inside it is exact.
-    box = _bbox(sa | sb, pad=0)
-    a, b = sa[box], sb[box]
-    edt = ndimage.distance_transform_edt(~b, sampling=sp)
-    return edt[a]
+def _percentile(d: np.ndarray, w: np.ndarray, q: float, surface_: Surface) -> float:
+    if surface_ is Surface.SURFELS:
+        return _surfels.weighted_percentile(d, w, q)
+    return float(np.percentile(d, q))
 
 
 def surface_distances(
-    a: np.ndarray, b: np.ndarray, spacing: Sequence[float]
+    a: np.ndarray, b: np.ndarray, spacing: Sequence[float], *, surface: Surface | str = DEFAULT_SURFACE
 ) -> np.ndarray:
-    """Directed distances (mm) from each surface voxel of ``a`` to the surface of ``b``.
+    """Directed distances (mm) from each surface element of ``a`` to the surface of ``b``.
 
     Parameters
     ----------
     a, b : ndarray of bool, same shape
     spacing : sequence of float
         Voxel size in mm per array axis.
+    surface : Surface or str
+        Surface model: surfels (their corners) or surface voxels.
 
     Returns
     -------
     distances : ndarray of shape (N,)
-        One value per surface voxel of ``a`` (in C order); empty when ``a`` is empty,
-        all ``inf`` when ``b`` is empty and ``a`` is not.
+        One value per surface element of ``a``; empty when ``a`` is empty, all ``inf``
+        when ``b`` is empty and ``a`` is not.
 
     Examples
     --------
     >>> a = np.zeros((1, 6), bool); a[0, 0] = True
     >>> b = np.zeros((1, 6), bool); b[0, 3:5] = True
-    >>> surface_distances(a, b, (1.0, 2.0)).tolist()
+    >>> surface_distances(a, b, (1.0, 2.0), surface="voxels").tolist()
     [6.0]
-    """
-    return symmetric_surface_distances(a, b, spacing)[0]
-
-
-def symmetric_surface_distances(
-    a: np.ndarray, b: np.ndarray, spacing: Sequence[float], *, on: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Both directed distance sets ``(d(a->b), d(b->a))``, surfaces computed once.
-
-    ``on`` (bool, one per index of axis 0) keeps only the surface voxels on those slices;
-    their distances are still to the whole other surface.
+    >>> surface_distances(a, b, (1.0, 2.0), surface="surfels").tolist()  # the four corners of a's pixel
+    [6.0, 4.0, 6.0, 4.0]
     """
     a, b, sp = _check_pair(a, b, spacing)
-    box = _bbox(a | b, pad=1)
-    if box is None:
-        return np.zeros(0), np.zeros(0)
-    # Crop with a one-voxel margin (clipped at the array border, where the border rule
-    # of `surface` applies): the surfaces inside the crop are those of the full arrays.
-    sa, sb = surface(a[box]), surface(b[box])
-    if on is None:
-        return _distances_between(sa, sb, sp), _distances_between(sb, sa, sp)
-    sel = np.asarray(on, bool)[box[0]].reshape((-1,) + (1,) * (a.ndim - 1))
-    return _distances_between(sa & sel, sb, sp), _distances_between(sb & sel, sa, sp)
+    return _weighted(a, b, sp, None, Surface.coerce(surface))[0]
 
 
 def _empty_cases(a: np.ndarray, b: np.ndarray) -> float | None:
@@ -212,7 +196,8 @@ def _empty_cases(a: np.ndarray, b: np.ndarray) -> float | None:
 
 
 def hausdorff(
-    a: np.ndarray, b: np.ndarray, spacing: Sequence[float], *, percentile: float = 100.0
+    a: np.ndarray, b: np.ndarray, spacing: Sequence[float], *, percentile: float = 100.0,
+    surface: Surface | str = DEFAULT_SURFACE,
 ) -> float:
     """Symmetric (percentile) Hausdorff distance in mm: max of the two directed percentiles.
 
@@ -223,76 +208,72 @@ def hausdorff(
     special = _empty_cases(a, b)
     if special is not None:
         return special
-    dab, dba = symmetric_surface_distances(a, b, sp)
-    return float(max(np.percentile(dab, percentile), np.percentile(dba, percentile)))
+    s = Surface.coerce(surface)
+    dab, wa, dba, wb = _weighted(a, b, sp, None, s)
+    if percentile >= 100:
+        return float(max(dab.max(), dba.max()))
+    return max(_percentile(dab, wa, percentile, s), _percentile(dba, wb, percentile, s))
 
 
-def hd95(a: np.ndarray, b: np.ndarray, spacing: Sequence[float]) -> float:
+def hd95(
+    a: np.ndarray, b: np.ndarray, spacing: Sequence[float], *, surface: Surface | str = DEFAULT_SURFACE
+) -> float:
     """95th-percentile Hausdorff distance in mm (see the module docstring).
 
     Examples
     --------
     >>> a = np.zeros((3, 8), bool); a[1, 1:3] = True
     >>> b = np.zeros((3, 8), bool); b[1, 4:6] = True
-    >>> hd95(a, b, (1.0, 0.5))  # directed distances [1.5, 1.0] both ways, P95 by interpolation
+    >>> hd95(a, b, (1.0, 0.5), surface="voxels")  # [1.5, 1.0] both ways, P95 interpolated
     1.475
+    >>> hd95(a, b, (1.0, 0.5), surface="surfels")  # corners 1.5 mm apart at most
+    1.5
     """
-    return hausdorff(a, b, spacing, percentile=95.0)
+    return hausdorff(a, b, spacing, percentile=95.0, surface=surface)
 
 
-def mean_surface_distance(a: np.ndarray, b: np.ndarray, spacing: Sequence[float]) -> float:
-    """Mean of both directed surface-distance sets pooled, in mm.
+def mean_surface_distance(
+    a: np.ndarray, b: np.ndarray, spacing: Sequence[float], *, surface: Surface | str = DEFAULT_SURFACE
+) -> float:
+    """Mean of both directed surface-distance sets pooled (area-weighted with surfels), in mm.
 
     Examples
     --------
     >>> a = np.zeros((1, 8), bool); a[0, 1] = True
     >>> b = np.zeros((1, 8), bool); b[0, 1:3] = True
-    >>> mean_surface_distance(a, b, (1.0, 1.0))
+    >>> mean_surface_distance(a, b, (1.0, 1.0), surface="voxels")
     0.3333333333333333
     """
-    a, b, sp = _check_pair(a, b, spacing)
-    special = _empty_cases(a, b)
-    if special is not None:
-        return special
-    dab, dba = symmetric_surface_distances(a, b, sp)
-    return float((dab.sum() + dba.sum()) / (dab.size + dba.size))
+    return surface_metrics(a, b, spacing, 0.0, surface=surface)["msd_mm"]
 
 
 def surface_dice(
-    a: np.ndarray, b: np.ndarray, spacing: Sequence[float], tolerance_mm: float
+    a: np.ndarray, b: np.ndarray, spacing: Sequence[float], tolerance_mm: float,
+    *, surface: Surface | str = DEFAULT_SURFACE,
 ) -> float:
-    """Fraction of both surfaces within ``tolerance_mm`` of the other surface.
+    """Share of both surfaces (by area with surfels) within ``tolerance_mm`` of the other.
 
     Examples
     --------
     >>> a = np.zeros((1, 8), bool); a[0, 1] = True
     >>> b = np.zeros((1, 8), bool); b[0, 1:4] = True
-    >>> surface_dice(a, b, (1.0, 1.0), 1.0)  # d(a->b) = [0], d(b->a) = [0, 1, 2]
+    >>> surface_dice(a, b, (1.0, 1.0), 1.0, surface="voxels")  # d(a->b) = [0], d(b->a) = [0, 1, 2]
     0.75
     """
-    a, b, sp = _check_pair(a, b, spacing)
-    if tolerance_mm < 0 or not np.isfinite(tolerance_mm):
-        raise ValueError(f"tolerance_mm must be >= 0, got {tolerance_mm}")
-    ea, eb = not a.any(), not b.any()
-    if ea and eb:
-        return 1.0
-    if ea or eb:
-        return 0.0
-    dab, dba = symmetric_surface_distances(a, b, sp)
-    lim = tolerance_mm + DISTANCE_EPS_MM
-    ok = int((dab <= lim).sum()) + int((dba <= lim).sum())
-    return ok / (dab.size + dba.size)
+    return surface_metrics(a, b, spacing, tolerance_mm, surface=surface)["surface_dice"]
 
 
 def surface_metrics(
     a: np.ndarray, b: np.ndarray, spacing: Sequence[float], tolerance_mm: float,
-    *, on: np.ndarray | None = None,
+    *, on: np.ndarray | None = None, surface: Surface | str = DEFAULT_SURFACE,
 ) -> dict[str, float]:
     """HD, HD95, MSD and surface Dice from one computation of the surface distances.
 
-    ``on`` (bool, one per index of axis 0): only the surface voxels on those slices count,
+    ``on`` (bool, one per index of axis 0): only the surface on those slices counts,
     measured against the other mask's whole surface (the leave-slices-out scoring of a
-    fill); both masks without surface there -> 0 mm, surface Dice 1.
+    fill; how a surfel between two slices is shared is in
+    :func:`.surfels.surfel_distances`); both masks without surface there -> 0 mm, surface
+    Dice 1.
 
     Returns
     -------
@@ -305,47 +286,30 @@ def surface_metrics(
     --------
     >>> a = np.zeros((1, 8), bool); a[0, 1] = True
     >>> b = np.zeros((1, 8), bool); b[0, 1:3] = True
-    >>> surface_metrics(a, b, (1.0, 1.0), 0.5)["surface_dice"]
+    >>> surface_metrics(a, b, (1.0, 1.0), 0.5, surface="voxels")["surface_dice"]
     0.6666666666666666
     """
     a, b, sp = _check_pair(a, b, spacing)
+    _check_tolerance(tolerance_mm)
+    s = Surface.coerce(surface)
     special = _empty_cases(a, b)
     if special is not None:
         sd = 1.0 if special == 0.0 else 0.0
         return {"hd_mm": special, "hd95_mm": special, "msd_mm": special, "surface_dice": sd}
-    dab, dba = symmetric_surface_distances(a, b, sp, on=on)
-    n = dab.size + dba.size
-    if n == 0:  # no surface on the selected slices in either mask
+    dab, wa, dba, wb = _weighted(a, b, sp, on, s)
+    sides = [(d, w) for d, w in ((dab, wa), (dba, wb)) if d.size]
+    if not sides:  # no surface on the selected slices in either mask
         return {"hd_mm": 0.0, "hd95_mm": 0.0, "msd_mm": 0.0, "surface_dice": 1.0}
-    if not dab.size or not dba.size:  # one side has no surface there: pool what there is
-        d = dab if dab.size else dba
-        return {
-            "hd_mm": float(d.max()), "hd95_mm": float(np.percentile(d, 95)), "msd_mm": float(d.mean()),
-            "surface_dice": int((d <= tolerance_mm + DISTANCE_EPS_MM).sum()) / d.size,
-        }
-    lim = tolerance_mm + DISTANCE_EPS_MM
+    # One side without surface there (only with `on`): the other side's values alone.
+    d = np.concatenate([d for d, _ in sides])
+    w = np.concatenate([w for _, w in sides])
+    total = float(w.sum())
     return {
-        "hd_mm": float(max(dab.max(), dba.max())),
-        "hd95_mm": float(max(np.percentile(dab, 95), np.percentile(dba, 95))),
-        "msd_mm": float((dab.sum() + dba.sum()) / n),
-        "surface_dice": (int((dab <= lim).sum()) + int((dba <= lim).sum())) / n,
+        "hd_mm": float(d.max()),
+        "hd95_mm": max(_percentile(dd, ww, 95.0, s) for dd, ww in sides),
+        "msd_mm": float(np.dot(w, d) / total),
+        "surface_dice": float(w[d <= tolerance_mm + DISTANCE_EPS_MM].sum() / total),
     }
-
-
-def _edge_length(mask2d: np.ndarray, sp2: np.ndarray) -> np.ndarray:
-    """Per pixel of a 2-D mask: total length (mm) of its edges facing outside it."""
-    padded = np.pad(mask2d, 1)
-    out = np.zeros(mask2d.shape, dtype=float)
-    core = padded[1:-1, 1:-1]
-    # Neighbour above/below shares an edge running along the row: its length is col spacing.
-    for nb, length in (
-        (padded[:-2, 1:-1], sp2[1]),
-        (padded[2:, 1:-1], sp2[1]),
-        (padded[1:-1, :-2], sp2[0]),
-        (padded[1:-1, 2:], sp2[0]),
-    ):
-        out += np.where(core & ~nb, length, 0.0)
-    return out
 
 
 def added_path_length(
@@ -356,13 +320,13 @@ def added_path_length(
     *,
     axis: int = 0,
     on: np.ndarray | None = None,
+    surface: Surface | str = DEFAULT_SURFACE,
 ) -> float:
     """Added path length in mm: reference contour farther than the tolerance from the test.
 
-    ``on`` (bool, one per slice along ``axis``) limits the sum to those slices.
-
-    Slice by slice along ``axis`` (see the module docstring for the contour and length
-    definitions). The result is the sum over slices.
+    Slice by slice along ``axis`` (Vaassen et al. 2020; contour and length of each surface
+    model in the module docstring), summed over the slices; ``on`` (bool, one per slice
+    along ``axis``) limits the sum to those slices.
 
     Parameters
     ----------
@@ -376,21 +340,53 @@ def added_path_length(
     Examples
     --------
     >>> ref = np.zeros((1, 4, 4), bool); ref[0, 1:3, 1:3] = True
-    >>> added_path_length(ref, np.zeros_like(ref), (3.0, 1.0, 2.0), 0.0)
+    >>> added_path_length(ref, np.zeros_like(ref), (3.0, 1.0, 2.0), 0.0, surface="voxels")
     12.0
-    >>> added_path_length(ref, ref, (3.0, 1.0, 2.0), 0.0)
+    >>> round(added_path_length(ref, np.zeros_like(ref), (3.0, 1.0, 2.0), 0.0, surface="surfels"), 3)  # 4 corner cuts, 4 sides
+    10.472
+    >>> added_path_length(ref, ref, (3.0, 1.0, 2.0), 0.0, surface="surfels")
     0.0
     """
     ref, test, sp = _check_pair(ref, test, spacing)
     if ref.ndim != 3:
         raise ValueError(f"added_path_length needs 3-D masks, got {ref.ndim}-D")
-    if tolerance_mm < 0 or not np.isfinite(tolerance_mm):
-        raise ValueError(f"tolerance_mm must be >= 0, got {tolerance_mm}")
+    _check_tolerance(tolerance_mm)
+    s = Surface.coerce(surface)
     ax = int(axis) % 3
     r = np.moveaxis(ref, ax, 0)
     t = np.moveaxis(test, ax, 0)
     sp2 = np.delete(sp, ax)
-    box = _bbox(r, pad=1)
+    lim = tolerance_mm + DISTANCE_EPS_MM
+    if s is Surface.SURFELS:
+        return _apl_surfels(r, t, sp2, lim, on)
+    return _apl_voxels(r, t, sp2, lim, on)
+
+
+def _apl_surfels(r: np.ndarray, t: np.ndarray, sp2: np.ndarray, lim: float, on) -> float:
+    box = _voxels.bbox(r | t, pad=0)
+    if box is None or not r.any():
+        return 0.0
+    rc, tc = r[box], t[box]
+    table = _surfels.element_table(sp2)
+    codes_r = _surfels.corner_codes(rc, axes=(1, 2))
+    codes_t = _surfels.corner_codes(tc, axes=(1, 2))
+    border_r = (codes_r != 0) & (codes_r != 15)
+    border_t = (codes_t != 0) & (codes_t != 15)
+    total = 0.0
+    for k in range(rc.shape[0]):
+        if not border_r[k].any() or (on is not None and not on[box[0].start + k]):
+            continue
+        length = table[codes_r[k][border_r[k]]]
+        if not border_t[k].any():
+            total += float(length.sum())
+            continue
+        d = ndimage.distance_transform_edt(~border_t[k], sampling=sp2)[border_r[k]]
+        total += float(length[d > lim].sum())
+    return total
+
+
+def _apl_voxels(r: np.ndarray, t: np.ndarray, sp2: np.ndarray, lim: float, on) -> float:
+    box = _voxels.bbox(r, pad=1)
     if box is None:
         return 0.0
     total = 0.0
@@ -399,20 +395,13 @@ def added_path_length(
         if not rs.any() or (on is not None and not on[k]):
             continue
         # In-plane crop around both slices (margin 1, clipped: border rule of `surface`).
-        b2 = _bbox(rs | t[k], pad=1)
+        b2 = _voxels.bbox(rs | t[k], pad=1)
         rs, ts = rs[b2], t[k][b2]
         sr, st = surface(rs), surface(ts)
-        missed = sr & ~(_distance_mask(sr, st, sp2) <= tolerance_mm + DISTANCE_EPS_MM)
+        missed = sr & ~(_voxels.distance_map(sr.shape, st, sp2) <= lim)
         if missed.any():
-            total += float(_edge_length(rs, sp2)[missed].sum())
+            total += float(_voxels.edge_length(rs, sp2)[missed].sum())
     return total
-
-
-def _distance_mask(sa: np.ndarray, sb: np.ndarray, sp: np.ndarray) -> np.ndarray:
-    """Distance map (mm) to the nearest True voxel of ``sb`` (inf everywhere if none)."""
-    if not sb.any():
-        return np.full(sa.shape, np.inf)
-    return ndimage.distance_transform_edt(~sb, sampling=sp)
 
 
 def volume_ml(mask: np.ndarray, spacing: Sequence[float]) -> float:
