@@ -12,7 +12,7 @@ import numpy as np
 import SimpleITK as sitk
 
 from rotflow_cli.errors import InputError
-from rotflow_cli.io.images import LabelImage
+from rotflow_cli.io.images import LabelImage, quiet_itk
 
 __all__ = [
     "GRID_SPACING_TOL_MM",
@@ -80,23 +80,27 @@ def read_ct(path: Path | str) -> sitk.Image:
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
     try:
-        if path.is_dir():
-            reader = sitk.ImageSeriesReader()
-            ids = reader.GetGDCMSeriesIDs(str(path))
-            if not ids:
-                raise InputError(f"{path}: no DICOM image series in this folder")
-            if len(ids) > 1:
-                raise InputError(f"{path}: holds {len(ids)} DICOM series; point --ct at one")
-            reader.SetFileNames(reader.GetGDCMSeriesFileNames(str(path), ids[0]))
-            image = reader.Execute()
-        else:
-            image = sitk.ReadImage(str(path))
+        with quiet_itk():
+            image = _read_ct_image(path)
     except RuntimeError as exc:
         line = str(exc).strip().splitlines()[-1][:160] if str(exc).strip() else ""
         raise InputError(f"{path}: cannot be read as a CT image{': ' + line if line else ''}") from exc
     if image.GetDimension() != 3 or image.GetNumberOfComponentsPerPixel() != 1:
         raise InputError(f"{path}: a CT must be a 3-D single-component image")
     return image
+
+
+def _read_ct_image(path: Path) -> sitk.Image:
+    if not path.is_dir():
+        return sitk.ReadImage(str(path))
+    reader = sitk.ImageSeriesReader()
+    ids = reader.GetGDCMSeriesIDs(str(path))
+    if not ids:
+        raise InputError(f"{path}: no DICOM image series in this folder")
+    if len(ids) > 1:
+        raise InputError(f"{path}: holds {len(ids)} DICOM series; point --ct at one")
+    reader.SetFileNames(reader.GetGDCMSeriesFileNames(str(path), ids[0]))
+    return reader.Execute()
 
 
 def read_ct_on_grid(path: Path | str, like: sitk.Image) -> np.ndarray:

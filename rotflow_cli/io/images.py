@@ -6,8 +6,14 @@ names x, y, z are the image's first, second and third axes, i.e. array axes 2, 1
 
 from __future__ import annotations
 
+import contextlib
+import gzip
+import logging
 import os
 import re
+import tempfile
+import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +26,7 @@ from rotflow_cli.io.atomic import atomic_path, check_input_file, check_output, c
 __all__ = [
     "LabelImage",
     "read_label_image",
+    "check_label_header",
     "write_label_image",
     "READ_SUFFIXES",
     "WRITE_SUFFIXES",
@@ -29,14 +36,16 @@ __all__ = [
     "max_memory",
     "fill_memory_bytes",
     "check_memory",
+    "quiet_itk",
 ]
+
+log = logging.getLogger(__name__)
 
 READ_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
 WRITE_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".mha")
 #: voxel axis name -> numpy array axis
 AXIS_NAMES = {"x": 2, "y": 1, "z": 0}
 
-_INTEGER_KINDS = "ui"
 
 
 @dataclass
@@ -71,11 +80,37 @@ class LabelImage:
         return m
 
 
+@contextlib.contextmanager
+def quiet_itk() -> Iterator[None]:
+    """Keep what ITK writes straight to the process's stderr (MetaIO's "data not read
+    completely", writers' metadata warnings) out of rotflow's stderr; it goes to the debug log.
+
+    rotflow's own message says what went wrong (the exception ITK raises carries it).
+    """
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr to protect
+        yield
+        return
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            text = sink.read().decode("utf-8", "replace").strip()
+            if text:
+                log.debug("ITK: %s", " | ".join(ln.strip() for ln in text.splitlines() if ln.strip()))
+
+
 def estimated_bytes(path: Path) -> int:
     """Bytes the voxels of ``path`` take in memory, from its header alone."""
     reader = sitk.ImageFileReader()
     reader.SetFileName(str(path))
-    reader.ReadImageInformation()
+    with quiet_itk():
+        reader.ReadImageInformation()
     n = int(np.prod(reader.GetSize(), dtype=object)) * reader.GetNumberOfComponents()
     size = sitk.GetPixelIDValueAsString(reader.GetPixelID())
     per = 8 if "64" in size else 4 if ("32" in size or "float" in size) else 2 if "16" in size else 1
@@ -134,7 +169,8 @@ def check_memory(path: Path) -> None:
     try:
         reader = sitk.ImageFileReader()
         reader.SetFileName(str(path))
-        reader.ReadImageInformation()
+        with quiet_itk():
+            reader.ReadImageInformation()
         n_voxels = int(np.prod(reader.GetSize(), dtype=object))
         voxel_bytes = estimated_bytes(path)
     except RuntimeError:
@@ -168,14 +204,120 @@ def _check_nifti_complete(path: Path, image: sitk.Image, dtype: np.dtype) -> Non
         raise InputError(f"{path}: cannot be read: file is truncated ({have} of {need} bytes)")
 
 
+def _check_gzip_complete(path: Path, need: int) -> None:
+    """ITK reads a ``.nii.gz`` cut short without complaint (the rest comes back as zeros).
+
+    The gzip trailer's ISIZE (the last 4 bytes: uncompressed length mod 2**32) equal to the
+    ``need`` bytes header and voxels take says a whole file at the cost of one read; any
+    other ending (a cut file, or several gzip members) is decompressed to the end to be sure.
+    """
+    if not path.name.lower().endswith(".gz"):
+        return
+    with open(path, "rb") as fh:
+        fh.seek(0, os.SEEK_END)
+        if fh.tell() >= 18:
+            fh.seek(-4, os.SEEK_END)
+            if int.from_bytes(fh.read(4), "little") == need % 2**32:
+                return
+    have = 0
+    try:
+        with gzip.open(path, "rb") as fh:
+            while chunk := fh.read(1 << 22):
+                have += len(chunk)
+    except (EOFError, OSError, zlib.error) as exc:
+        raise InputError(
+            f"{path}: cannot be read: compressed data is truncated or damaged ({exc}); "
+            "copy the file again"
+        ) from exc
+    if have < need:
+        raise InputError(f"{path}: cannot be read: file is truncated ({have} of {need} bytes uncompressed)")
+
+
+def _nifti_voxel_offset(path: Path) -> int | None:
+    """``vox_offset`` of a NIfTI-1 header (bytes 108-111, a float32 in the byte order that
+    ``sizeof_hdr`` = 348 at bytes 0-3 tells), or None when ``path`` is not NIfTI-1."""
+    opener = gzip.open if path.name.lower().endswith(".gz") else open
+    try:
+        with opener(path, "rb") as fh:
+            head = fh.read(112)
+    except (EOFError, OSError, zlib.error):
+        return None
+    if len(head) < 112:
+        return None
+    for order in "<>":
+        if np.frombuffer(head[:4], f"{order}i4")[0] == 348:
+            return int(np.frombuffer(head[108:112], f"{order}f4")[0])
+    return None
+
+
+def _itk_read(path: Path) -> sitk.Image:
+    """``sitk.ReadImage`` with ITK's own stderr lines (MetaIO prints some) kept out of ours."""
+    with quiet_itk():
+        return sitk.ReadImage(str(path))
+
+
+_INTEGER_PIXELS = {
+    sitk.sitkUInt8, sitk.sitkInt8, sitk.sitkUInt16, sitk.sitkInt16,
+    sitk.sitkUInt32, sitk.sitkInt32, sitk.sitkUInt64, sitk.sitkInt64,
+}
+
+
+def _check_label_kind(path: Path, reader_or_image) -> None:
+    """The header properties of a label image: one component, 3-D, not empty, integer."""
+    n = reader_or_image.GetNumberOfComponents() if isinstance(reader_or_image, sitk.ImageFileReader) \
+        else reader_or_image.GetNumberOfComponentsPerPixel()
+    if n != 1:
+        raise InputError(f"{path}: has {n} components per voxel; a label image has one")
+    dim = reader_or_image.GetDimension()
+    if dim != 3:
+        raise InputError(f"{path}: is {dim}-D; a 3-D label volume is needed")
+    if any(s < 1 for s in reader_or_image.GetSize()):
+        raise InputError(f"{path}: is empty")
+    pixel = reader_or_image.GetPixelID()
+    if pixel not in _INTEGER_PIXELS:
+        raise InputError(
+            f"{path}: voxels are {sitk.GetPixelIDValueAsString(pixel)}; a label image has "
+            "integer voxels (uint8 or uint16)"
+        )
+
+
+def check_label_header(path: Path | str) -> None:
+    """Raise :class:`InputError` unless ``path`` is a label image by its header (no voxel is
+    read): a file SimpleITK reads, 3-D, one integer component per voxel; and
+    :class:`TooLargeError` when filling it would exceed :func:`max_memory`.
+
+    Commands check this before they judge their outputs, so a wrong input is named first.
+    """
+    path = Path(path)
+    check_input_file(path)
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(str(path))
+    try:
+        with quiet_itk():
+            reader.ReadImageInformation()
+    except RuntimeError as exc:
+        raise _unreadable(path, exc) from exc
+    _check_label_kind(path, reader)
+    check_memory(path)
+
+
+def _unreadable(path: Path, exc: RuntimeError) -> InputError:
+    lines = str(exc).strip().splitlines()
+    hint = next((ln for ln in lines if "ERROR" in ln or "rror" in ln), "")
+    what = "an image (NIfTI, NRRD, MHA/MHD)"
+    if compound_suffix(path) == ".dcm":
+        what = "an image (NIfTI, NRRD, MHA/MHD) nor as DICOM (damaged or truncated?)"
+    return InputError(f"{path}: cannot be read as {what}{': ' + hint.strip()[:160] if hint else ''}")
+
+
 def read_label_image(path: Path | str) -> LabelImage:
     """Read and validate a 3-D integer label image.
 
     Raises
     ------
     InputError
-        The file is missing or unreadable, or is not a 3-D, single-component image of
-        non-negative integers.
+        The file is missing or unreadable, truncated (also inside a compressed
+        ``.nii.gz``), or is not a 3-D, single-component image of non-negative integers.
     TooLargeError
         Filling it would need more memory than :func:`max_memory` (checked from the
         header, before any voxel is read).
@@ -184,29 +326,16 @@ def read_label_image(path: Path | str) -> LabelImage:
     check_input_file(path)
     check_memory(path)
     try:
-        image = sitk.ReadImage(str(path))
+        image = _itk_read(path)
     except RuntimeError as exc:
-        first = str(exc).strip().splitlines()
-        hint = next((ln for ln in first if "ERROR" in ln or "rror" in ln), "")
-        raise InputError(
-            f"{path}: cannot be read as an image (NIfTI, NRRD, MHA/MHD){': ' + hint.strip()[:160] if hint else ''}"
-        ) from exc
-    if image.GetNumberOfComponentsPerPixel() != 1:
-        raise InputError(
-            f"{path}: has {image.GetNumberOfComponentsPerPixel()} components per voxel; "
-            "a label image has one"
-        )
-    if image.GetDimension() != 3:
-        raise InputError(f"{path}: is {image.GetDimension()}-D; a 3-D label volume is needed")
-    if any(s < 1 for s in image.GetSize()):
-        raise InputError(f"{path}: is empty")
+        raise _unreadable(path, exc) from exc
+    _check_label_kind(path, image)
     array = sitk.GetArrayFromImage(image)
-    if array.dtype.kind not in _INTEGER_KINDS:
-        raise InputError(
-            f"{path}: voxels are {image.GetPixelIDTypeAsString()}; a label image has "
-            "integer voxels (uint8 or uint16)"
-        )
     _check_nifti_complete(path, image, array.dtype)
+    if path.name.lower().endswith(".nii.gz"):
+        offset = _nifti_voxel_offset(path)
+        if offset is not None:
+            _check_gzip_complete(path, offset + array.nbytes)
     if array.dtype.kind == "i" and array.size and array.min() < 0:
         raise InputError(f"{path}: has negative values ({array.min()}); labels are >= 0")
     spacing = np.array(image.GetSpacing(), dtype=float)[::-1]
@@ -232,7 +361,7 @@ def write_label_image(
     out = sitk.GetImageFromArray(np.ascontiguousarray(array.astype(like.array.dtype, copy=False)))
     out.CopyInformation(like.image)
     try:
-        with atomic_path(path) as tmp:
+        with atomic_path(path) as tmp, quiet_itk():
             sitk.WriteImage(out, str(tmp), useCompression=compound_suffix(path) != ".nii")
     except RuntimeError as exc:
         raise OutputError(f"{path}: cannot be written: {str(exc).strip().splitlines()[-1][:160]}") from exc
