@@ -27,9 +27,10 @@ def convert(input, ct_dir, output, names, rois, holes, overlap, force):
     The direction comes from INPUT: a DICOM RTSTRUCT gives masks, a label image
     (NIfTI, NRRD, MHA) gives an RTSTRUCT with one ROI per label.
     """
-    from rotflow_cli.io.atomic import is_dicom
+    from rotflow_cli.io.atomic import check_input_file, is_dicom
     from rotflow_cli.pipeline.convert import labels_to_rtstruct, rtstruct_to_mask_files
 
+    check_input_file(Path(input), expected="a label image or RTSTRUCT")
     if is_dicom(Path(input)):
         if names:
             raise click.UsageError("--names applies to a label image input")

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from rotflow_cli.errors import InputError, OutputError
 
-__all__ = ["check_input_file", "check_output", "atomic_path", "compound_suffix", "is_dicom"]
+__all__ = ["check_input_file", "check_output", "atomic_path", "compound_suffix", "is_dicom", "has_dicom_preamble"]
 
 
 def check_input_file(path: Path, *, expected: str = "a label image") -> None:
@@ -22,12 +22,46 @@ def check_input_file(path: Path, *, expected: str = "a label image") -> None:
         raise InputError(f"{path}: is a folder; {expected} file is expected")
 
 
-def is_dicom(path: Path) -> bool:
+def has_dicom_preamble(path: Path) -> bool:
     """True when ``path`` is a file with the DICOM Part 10 preamble (``DICM`` at 128)."""
     try:
         with open(path, "rb") as fh:
             fh.seek(128)
             return fh.read(4) == b"DICM"
+    except OSError:
+        return False
+
+
+def _starts_like_dicom(head: bytes) -> bool:
+    """A data set written without the 128-byte preamble (as older systems and pydicom's own
+    ``rtstruct.dcm`` do): it opens with a little-endian element of group 0002 (file meta) or
+    0008, in explicit VR (two capital letters) or implicit VR (a 32-bit length)."""
+    if len(head) < 8:
+        return False
+    group = int.from_bytes(head[0:2], "little")
+    if group not in (0x0002, 0x0008):
+        return False
+    vr = head[4:6]
+    if vr.isalpha() and vr.isupper():
+        return True
+    return int.from_bytes(head[4:8], "little") < 1 << 16
+
+
+def is_dicom(path: Path) -> bool:
+    """True when ``path`` is a DICOM file, with its preamble or without (by content).
+
+    Examples
+    --------
+    >>> _starts_like_dicom(b"\\x08\\x00\\x05\\x00CS\\x0a\\x00ISO_IR 100")
+    True
+    >>> _starts_like_dicom(b"\\x5c\\x01\\x00\\x00" + bytes(4))  # a NIfTI-1 header
+    False
+    """
+    if has_dicom_preamble(path):
+        return True
+    try:
+        with open(path, "rb") as fh:
+            return _starts_like_dicom(fh.read(8))
     except OSError:
         return False
 

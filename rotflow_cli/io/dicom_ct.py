@@ -17,6 +17,7 @@ import numpy as np
 import pydicom
 
 from rotflow_cli.errors import InputError
+from rotflow_cli.io.atomic import has_dicom_preamble, is_dicom
 
 __all__ = ["SliceGeometry", "read_ct_series", "derived_uid"]
 
@@ -172,7 +173,7 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
     slices = []
     for path in sorted(p for p in folder.iterdir() if p.is_file()):
         try:
-            ds = pydicom.dcmread(path, stop_before_pixels=True)
+            ds = pydicom.dcmread(path, stop_before_pixels=True, force=not has_dicom_preamble(path) and is_dicom(path))
         except Exception as exc:  # not DICOM, or damaged: not a slice of the series
             log.debug("%s: skipped, not readable DICOM (%s)", path, exc)
             continue

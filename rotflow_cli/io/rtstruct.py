@@ -30,7 +30,13 @@ from pydicom.uid import ExplicitVRLittleEndian, ImplicitVRLittleEndian, generate
 
 from rotflow_cli import __version__
 from rotflow_cli.errors import InputError, OutputError
-from rotflow_cli.io.atomic import atomic_path, check_input_file, compound_suffix
+from rotflow_cli.io.atomic import (
+    atomic_path,
+    check_input_file,
+    compound_suffix,
+    has_dicom_preamble,
+    is_dicom,
+)
 
 __all__ = [
     "Contour",
@@ -207,7 +213,7 @@ def _check_complete(ds: Dataset, path: Path) -> None:
 def _read_rtstruct(path: Path) -> RTStructure:
     check_input_file(path, expected="an RTSTRUCT")
     try:
-        ds = pydicom.dcmread(path)
+        ds = pydicom.dcmread(path, force=not has_dicom_preamble(path) and is_dicom(path))
     except Exception as exc:  # any failure to parse the file is a bad input
         raise InputError(f"{path}: cannot be read as DICOM: {str(exc).splitlines()[0][:200]}") from exc
     _check_complete(ds, path)
@@ -415,14 +421,13 @@ def name_list(names: Sequence[str], *, limit: int = 8) -> str:
     return f"{len(names)} ROI{'s' if len(names) != 1 else ''}: {shown}{more}"
 
 
-def check_rtstruct_output(path: Path | str) -> None:
-    """Raise :class:`OutputError` unless ``path`` ends in ``.dcm``."""
+def check_rtstruct_output(path: Path | str, *, hint: str = " (for masks of an RTSTRUCT, use rotflow convert)") -> None:
+    """Raise :class:`OutputError` unless ``path`` ends in ``.dcm`` (``hint`` ends the message)."""
     path = Path(path)
     if path.suffix.lower() != RTSTRUCT_SUFFIX:
         suffix = compound_suffix(path)
         raise OutputError(
-            f"{path}: unknown extension {suffix or '(none)'!r} for an RTSTRUCT output; use .dcm "
-            "(for masks of an RTSTRUCT, use rotflow convert)"
+            f"{path}: unknown extension {suffix or '(none)'!r} for an RTSTRUCT output; use .dcm{hint}"
         )
 
 

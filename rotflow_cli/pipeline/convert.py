@@ -22,7 +22,7 @@ from rotflow_cli.geometry.contours import extract_regions, region_rings
 from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.io.atomic import check_output, compound_suffix
 from rotflow_cli.io.dicom_ct import SliceGeometry, align_to_ct, read_ct_series, write_volume_on_ct
-from rotflow_cli.io.images import WRITE_SUFFIXES, max_memory, read_label_image
+from rotflow_cli.io.images import WRITE_SUFFIXES, check_label_header, max_memory, read_label_image
 from rotflow_cli.io.labelnames import (
     read_label_names,
     read_names_file,
@@ -116,12 +116,13 @@ def labels_to_rtstruct(
     readers that fill every contour of a plane.
     """
     seg_path, output = Path(seg_path), Path(output)
-    check_output(output, [seg_path], force=force)
-    check_rtstruct_output(output)
+    check_label_header(seg_path)  # inputs before outputs: a wrong input is named first
+    label_names = parse_names(names, seg_path)
     ct = read_ct_series(ct_dir)
+    check_output(output, [seg_path], force=force)
+    check_rtstruct_output(output, hint=" (an RTSTRUCT input gives masks: a label map or a folder)")
     img = read_label_image(seg_path)
     volume = align_to_ct(img.array, img.affine, ct, name=str(seg_path))
-    label_names = parse_names(names, seg_path)
     labels = [int(v) for v in np.unique(volume) if v != 0]
     if not labels:
         raise InputError(f"{seg_path}: has no labelled voxels")
@@ -196,7 +197,7 @@ def roi_plane_polygons(
 
 def rtstruct_to_masks(
     rs_path: Path | str, ct_dir: Path | str, *, rois=None, share: int = 1,
-    numbers: dict[str, int] | None = None,
+    numbers: dict[str, int] | None = None, read: tuple[RTStructure, SliceGeometry] | None = None,
 ) -> tuple[dict[str, np.ndarray], SliceGeometry]:
     """The ROIs of an RTSTRUCT as boolean masks ``(Z, rows, cols)`` on the CT grid.
 
@@ -207,8 +208,7 @@ def rtstruct_to_masks(
     geometry : SliceGeometry
         The CT grid (slice origins, directions, spacing).
     """
-    rs = read_rtstruct(rs_path)
-    ct = read_ct_series(ct_dir)
+    rs, ct = read if read is not None else (read_rtstruct(rs_path), read_ct_series(ct_dir))
     polygons = roi_plane_polygons(rs, ct, rois=rois, numbers=numbers)
     # One boolean volume per ROI, all held at once (a label map and QA need them together),
     # ``share`` such sets at a time (QA compares two or three), plus 4 bytes per voxel for
@@ -267,6 +267,7 @@ def rtstruct_to_mask_files(
     ``output`` is a folder that gets one binary ``NAME.nii.gz`` per ROI.
     """
     rs_path, output = Path(rs_path), Path(output)
+    read = read_rtstruct(rs_path), read_ct_series(ct_dir)  # inputs before outputs
     if output.exists() and output.resolve() == rs_path.resolve():
         raise OutputError(f"{output}: output is the same file as the input; choose another path")
     is_file = compound_suffix(output) in WRITE_SUFFIXES
@@ -275,7 +276,7 @@ def rtstruct_to_mask_files(
     if is_file:
         check_output(output, [rs_path], force=force)
     numbers: dict[str, int] = {}
-    masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=rois, numbers=numbers)
+    masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=rois, numbers=numbers, read=read)
     if not masks:
         raise InputError(f"{rs_path}: has no ROIs to convert")
     if is_file:

@@ -5,35 +5,42 @@ from __future__ import annotations
 from pathlib import Path
 
 from rotflow_cli.errors import InputError
-from rotflow_cli.io.atomic import is_dicom
+from rotflow_cli.io.atomic import check_input_file, is_dicom
+from rotflow_cli.io.images import check_label_header
 from rotflow_cli.pipeline.images import fill_image_file
 
 __all__ = ["fill_any", "is_dicom"]
 
 
+def _applies(given: list[str], kind: str, path: Path, hint: str) -> InputError:
+    verb = "applies" if len(given) == 1 else "apply"
+    return InputError(f"{path}: {' and '.join(given)} {verb} to {kind}{hint}")
+
+
 def fill_any(
     input, output, *, axis, method, correspondence, labels, ct_dir, rois, force, workers=None,
-    holes=None, every=None,
+    holes=None, every=None, spacing=None,
 ):
-    """Fill ``input`` (label image or RTSTRUCT) into ``output``; returns a result with ``summary()``."""
+    """Fill ``input`` (label image or RTSTRUCT) into ``output``; returns a result with ``summary()``.
+
+    The input is judged first (it exists, and is an RTSTRUCT or a label image by its
+    content), then the options that apply to one kind only, then the output.
+    """
     path = Path(input)
+    check_input_file(path, expected="a label image or RTSTRUCT")
     if is_dicom(path):
-        try:
-            from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
-        except ModuleNotFoundError as exc:  # pragma: no cover - until the DICOM pipeline lands
-            raise InputError(f"{path}: DICOM input is not supported by this build") from exc
+        from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
+
         return fill_rtstruct_file(
             path, output, ct_dir=ct_dir, rois=rois, force=force, correspondence=correspondence,
-            method=method, holes=holes or "xor", every=every,
+            method=method, holes=holes or "xor", every=every, spacing=spacing,
         )
-    given = [name for name, v in (("--ct", ct_dir), ("--roi", rois), ("--holes", holes)) if v]
+    check_label_header(path)
+    given = [name for name, v in (("--ct", ct_dir), ("--roi", rois), ("--holes", holes), ("--spacing", spacing)) if v]
     if given:
-        raise InputError(
-            f"{path}: {' and '.join(given)} {'applies' if len(given) == 1 else 'apply'} to an RTSTRUCT "
-            "input, not a label image (to make an RTSTRUCT from labels, use rotflow convert)"
-        )
-    result = fill_image_file(
+        raise _applies(given, "an RTSTRUCT input, not a label image", path,
+                       " (to make an RTSTRUCT from labels, use rotflow convert)")
+    return fill_image_file(
         path, output, axis=axis, method=method, correspondence=correspondence,
         labels=labels, force=force, workers=workers, every=every,
     )
-    return result
