@@ -27,6 +27,26 @@ def _labels_option(value: str | None) -> list[int] | None:
     return labels
 
 
+def _label_selection(value: str | None) -> list[int | str] | None:
+    """``--labels 1,3`` or ``--labels Liver,3``: label values, or names from the image's
+    ``.labels.json`` sidecar (resolved, and checked against the image, by the fill)."""
+    if value is None:
+        return None
+    out: list[int | str] = []
+    for token in (t.strip() for t in value.split(",")):
+        if not token:
+            continue
+        if token.lstrip("+-").isdigit():
+            if int(token) < 1:
+                raise click.BadParameter(f"labels are positive integers or names, got {token!r}")
+            out.append(int(token))
+        else:
+            out.append(token)
+    if not out:
+        raise click.BadParameter(f"expected comma-separated labels (numbers or names), got {value!r}")
+    return out
+
+
 #: An error line is cut to this many characters (an exception may quote a whole DICOM value).
 MAX_ERROR_CHARS = 400
 
@@ -121,14 +141,15 @@ def main(debug: bool, verbose: int) -> None:
 @click.option("--axis", default="auto", show_default=True, type=click.Choice(["auto", "x", "y", "z"], case_sensitive=False), help="Slice axis: the image's first (x), second (y) or third (z) voxel axis.")
 @click.option("--method", default="rotational", show_default=True, type=click.Choice(["rotational", "sdf"]), help="rotational flows, or shape-based (signed distance) interpolation.")
 @click.option("--correspondence", default="shift", show_default=True, type=click.Choice(["shift", "dp"]), help="Contour point matching: equal arc length with the best cyclic shift, or dynamic programming (non-uniform arc length).")
-@click.option("--labels", default=None, help="Comma-separated labels to fill (default: all).")
+@click.option("--labels", default=None, help="Comma-separated labels to fill, values or names from the INPUT.labels.json sidecar, e.g. 'Liver,3' (default: all).")
 @click.option("--every", type=click.IntRange(min=2), default=None, help="The structures were drawn on every K-th slice or plane (from each one's first); an empty one of that series was drawn empty, so the structure ends there instead of being bridged.")
 @click.option("--ct", "ct_dir", default=None, type=click.Path(path_type=str), help="RTSTRUCT input: CT series folder whose slice positions to fill on.")
+@click.option("--spacing", type=click.FloatRange(min=0, min_open=True), default=None, help="RTSTRUCT input without --ct: the plane spacing (mm) to fill on, when the drawn planes cannot tell it (every ROI drawn on every k-th plane).")
 @click.option("--roi", "rois", multiple=True, help="RTSTRUCT input: fill only this ROI (repeatable).")
 @click.option("--holes", default=None, type=click.Choice(["xor", "keyhole"]), help="RTSTRUCT input: write holes of new contours as contours of their own (xor, the default) or joined to the outer contour by a zero-width channel (keyhole, for readers that fill every contour).")
 @click.option("--force", is_flag=True, help="Replace an existing output.")
 @handle_errors
-def fill(input, output, axis, method, correspondence, labels, every, ct_dir, rois, holes, force):
+def fill(input, output, axis, method, correspondence, labels, every, ct_dir, spacing, rois, holes, force):
     """Fill the empty slices between drawn slices of INPUT and write OUTPUT.
 
     INPUT is a label image (NIfTI, NRRD, MHA/MHD) or a DICOM RTSTRUCT.
@@ -137,8 +158,8 @@ def fill(input, output, axis, method, correspondence, labels, every, ct_dir, roi
 
     result = fill_any(
         input, output, axis=axis, method=method, correspondence=correspondence,
-        labels=_labels_option(labels), ct_dir=ct_dir, rois=list(rois), force=force, holes=holes,
-        every=every,
+        labels=_label_selection(labels), ct_dir=ct_dir, rois=list(rois), force=force, holes=holes,
+        every=every, spacing=spacing,
     )
     click.echo(result.summary(), err=True)
 

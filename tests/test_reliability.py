@@ -321,7 +321,7 @@ def test_ids_unique():
     [
         ["fill", "IN", "-o", "OUT", "--axis", "w"],
         ["fill", "IN", "-o", "OUT", "--method", "spline"],
-        ["fill", "IN", "-o", "OUT", "--labels", "a,b"],
+        ["fill", "IN", "-o", "OUT", "--labels", ",,"],
         ["fill", "IN", "-o", "OUT", "--labels", "0"],
         ["fill", "IN"],
         ["convert", "IN", "-o", "OUT"],

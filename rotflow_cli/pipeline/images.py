@@ -13,13 +13,14 @@ from rotflow_cli.geometry.interpolate import Method
 from rotflow_cli.io.atomic import check_output
 from rotflow_cli.io.images import (
     AXIS_NAMES,
-    check_input_file,
+    check_label_header,
     check_write_suffix,
     read_label_image,
     write_label_image,
 )
 from rotflow_cli.io.labelnames import read_label_names, sidecar_path, write_label_names
-from rotflow_cli.pipeline.fill import FillReport, detect_axis, fill_volume
+from rotflow_cli.pipeline.axis import choose_axis, resolve_labels
+from rotflow_cli.pipeline.fill import FillReport, fill_volume
 
 __all__ = ["fill_image_file", "FillResult"]
 
@@ -32,14 +33,36 @@ class FillResult:
     output: Path
     axis: str
     report: FillReport
+    #: why nothing was filled, when nothing was (see :meth:`summary`)
+    nothing: str = ""
 
     def summary(self) -> str:
-        """One line for the user: what was filled, where."""
+        """One line for the user: what was filled, where; or why nothing was."""
         n = len([r for r in self.report.labels if r.filled_slices])
+        if not self.report.filled_slices:
+            return f"rotflow: {self.nothing or 'nothing was filled'} -> {self.output}"
         return (
             f"rotflow: filled {self.report.filled_slices} slices of {n} label(s) along "
             f"{self.axis} -> {self.output}"
         )
+
+
+def _why_nothing(report: FillReport, axis: str, names: dict[int, str]) -> str:
+    """Per label, why a fill along ``axis`` filled nothing (grouped by reason)."""
+    reasons: dict[str, list[str]] = {}
+    for r in report.labels:
+        if r.drawn_slices < 2:
+            why = "drawn on one slice"
+        elif not r.gaps:
+            why = "no empty slice inside the extent"
+        else:
+            why = "only slices drawn empty (--every) or taken by other labels between drawn slices"
+        reasons.setdefault(why, []).append(f"{r.label}{' (' + names[r.label] + ')' if r.label in names else ''}")
+    if not reasons:
+        return f"nothing to fill along {axis}: the image has no labelled voxels; the output is an unchanged copy"
+    parts = [f"{why}: label{'s' if len(labs) > 1 else ''} {', '.join(labs[:8])}{' ...' if len(labs) > 8 else ''}"
+             for why, labs in reasons.items()]
+    return f"nothing to fill along {axis} ({'; '.join(parts)}); the output is an unchanged copy"
 
 
 def parse_axis(axis: str) -> int | None:
@@ -59,14 +82,19 @@ def fill_image_file(
     axis: str = "auto",
     method: Method | str = Method.ROTATIONAL,
     correspondence: Correspondence | str = Correspondence.SHIFT,
-    labels: list[int] | None = None,
+    labels: list[int | str] | None = None,
     force: bool = False,
     workers: int | None = None,
     every: int | None = None,
 ) -> FillResult:
-    """Fill the label image ``input`` and write it to ``output`` (format from extension)."""
+    """Fill the label image ``input`` and write it to ``output`` (format from extension).
+
+    ``labels`` are label values or names of the ``INPUT.labels.json`` sidecar; each must
+    be in the image. ``axis="auto"`` follows :func:`~rotflow_cli.pipeline.axis.choose_axis`.
+    A fill that fills nothing writes an unchanged copy and says why in its summary.
+    """
     input, output = Path(input), Path(output)
-    check_input_file(input)
+    check_label_header(input)  # the input first: a wrong input is named before the output
     check_output(output, [input], force=force)
     check_write_suffix(output)
     names = read_label_names(input)  # the sidecar's names go with the output
@@ -77,9 +105,12 @@ def fill_image_file(
         # an earlier output would name this one's labels wrongly
         check_output(side_out, [side_in], force=force)
     img = read_label_image(input)
+    labels = resolve_labels(labels, img.array, names, where=str(input))
     ax = parse_axis(axis)
+    choice = None
     if ax is None:
-        ax = detect_axis(img.array, labels)
+        choice = choose_axis(img.array, img.spacing, labels)
+        ax = choice.axis
     axis_names = {v: k for k, v in AXIS_NAMES.items()}
     filled, report = fill_volume(
         img.array, img.spacing, axis=ax, method=Method(method),
@@ -94,4 +125,8 @@ def fill_image_file(
         else:
             side_out.unlink(missing_ok=True)
     log.info("filled %d slices along %s", report.filled_slices, axis_names[ax])
-    return FillResult(input=input, output=output, axis=axis_names[ax], report=report)
+    nothing = ""
+    if not report.filled_slices:
+        gapless = choice is not None and not choice.gaps[ax]
+        nothing = choice.nothing_to_fill(img.spacing) if gapless else _why_nothing(report, axis_names[ax], names)
+    return FillResult(input=input, output=output, axis=axis_names[ax], report=report, nothing=nothing)

@@ -127,12 +127,32 @@ class RTFillResult:
     output: Path
     planes_from: str
     rois: list[RoiFillReport] = field(default_factory=list)
+    with_ct: bool = False
 
     @property
     def filled_planes(self) -> int:
         return sum(r.filled_planes for r in self.rois)
 
+    def why_nothing(self) -> str:
+        """Per ROI (grouped), why no plane was filled."""
+        reasons: dict[str, list[str]] = {}
+        for r in self.rois:
+            if not r.drawn_planes:
+                why = "no closed contour"
+            elif r.drawn_planes == 1:
+                why = "drawn on one plane"
+            else:
+                why = ("drawn on consecutive CT slices" if self.with_ct
+                       else "drawn planes one plane spacing apart")
+            reasons.setdefault(why, []).append(repr(r.name))
+        if not reasons:
+            return "no ROI to fill"
+        return "; ".join(f"{why}: {', '.join(n[:8])}{' ...' if len(n) > 8 else ''}" for why, n in reasons.items())
+
     def summary(self) -> str:
+        if not self.filled_planes:
+            return (f"rotflow: nothing to fill on {self.planes_from} ({self.why_nothing()}); the output "
+                    f"is a copy with no new contour -> {self.output}")
         n = sum(1 for r in self.rois if r.filled_planes)
         flows = sum(r.flow_groups for r in self.rois)
         fb = sum(r.fallback_groups for r in self.rois)
@@ -476,13 +496,17 @@ def fill_structure(
 
 def fill_rtstruct_file(
     path, output, *, ct_dir=None, rois=(), force=False, correspondence="shift", method="rotational",
-    holes="xor", every=None,
+    holes="xor", every=None, spacing=None,
 ) -> RTFillResult:
-    """``rotflow fill RS.dcm [--ct CT] -o OUT.dcm [--roi NAME ...]``: read, fill, write a new RTSTRUCT."""
+    """``rotflow fill RS.dcm [--ct CT | --spacing MM] -o OUT.dcm [--roi NAME ...]``: read, fill,
+    write a new RTSTRUCT.
+
+    The planes filled are the CT's slices (``ct_dir``), else planes ``spacing`` mm apart,
+    else planes at the spacing inferred from the drawn planes. When nothing can be
+    inferred (every ROI drawn on evenly spaced planes), :class:`InputError` asks for one.
+    """
     path, output = Path(path), Path(output)
-    check_output(output, [path], force=force)
-    check_rtstruct_output(output)
-    rs = read_rtstruct(path)
+    rs = read_rtstruct(path)  # the input first: a wrong input is named before the output
     rois = list(rois or [])
     names = [r.name for r in rs.rois]
     missing = [n for n in rois if n not in names]
@@ -490,7 +514,14 @@ def fill_rtstruct_file(
         raise InputError(f"{path}: no ROI named {', '.join(map(repr, missing))}; it has {name_list(names)}")
     if every and not ct_dir:
         raise InputError(f"{path}: --every counts CT slices: give the CT series with --ct")
+    if spacing is not None and ct_dir:
+        raise InputError(f"{path}: --spacing sets the planes without a CT; with --ct the CT's slices are filled")
+    if spacing is not None and not spacing > 0:
+        raise InputError(f"{path}: --spacing must be a positive number of mm, not {spacing!r}")
     ct = read_ct_series(ct_dir) if ct_dir else None
+    given, found = spacing, {}
+    check_output(output, [path], force=force)
+    check_rtstruct_output(output)
     closed = [c.points for r in rs.rois if not rois or r.name in rois for c in r.contours if c.geometric_type == "CLOSED_PLANAR"]
     if ct is not None:
         if rs.frame_of_reference_uid and rs.frame_of_reference_uid != ct.frame_of_reference_uid:
@@ -531,20 +562,35 @@ def fill_rtstruct_file(
             raise InputError(f"{path}: has no closed planar contours to fill")
         frame = infer_frame(closed, where=str(path))
         drawn_pos = [c.points @ frame.n for r in rs.rois for c in r.contours if c.geometric_type == "CLOSED_PLANAR" and len(c.points)]
-        spacing = infer_plane_spacing([float(s.mean()) for s in drawn_pos])
+        if spacing is None:
+            spacing = infer_plane_spacing([float(s.mean()) for s in drawn_pos])
 
         def targets(s0, s1):
             if not spacing:
                 return []
             n = int(round((s1 - s0) / spacing))
+            if given is not None and abs((s1 - s0) - n * spacing) > max(PLANE_MERGE_MM, 0.02 * spacing):
+                raise InputError(
+                    f"{path}: drawn planes at {s0:.2f} and {s1:.2f} mm are {s1 - s0:.2f} mm apart, not a "
+                    f"multiple of --spacing {spacing:g} mm"
+                )
+            found["some"] = found.get("some", False) or n > 1
             return [(s0 + j * (s1 - s0) / n, None) for j in range(1, n)]
 
         check_planes = series = None
-        planes_from = f"planes every {spacing:g} mm (inferred)" if spacing else "no inferred planes"
+        how = "given" if given is not None else "inferred"
+        planes_from = f"planes every {spacing:g} mm ({how})" if spacing else "no inferred planes"
     generated, reports = fill_structure(
         rs, frame=frame, targets=targets, rois=rois or None, method=method,
         correspondence=correspondence, step=DEFAULT_STEP_MM, holes=holes, series=series if every else None,
         check_planes=check_planes,
     )
+    if ct is None and given is None and not found.get("some") and any(r.drawn_planes > 1 for r in reports):
+        gap = f"{spacing:g} mm" if spacing else "one plane"
+        raise InputError(
+            f"{path}: no plane between drawn planes can be inferred: every ROI's drawn planes are "
+            f"{gap} apart, the plane spacing itself as far as the contours tell; give the CT "
+            "series with --ct, or the plane spacing with --spacing MM (drawn on every plane, it has nothing to fill)"
+        )
     write_filled_rtstruct(rs, output, generated, ct=ct)
-    return RTFillResult(path, output, planes_from, reports)
+    return RTFillResult(path, output, planes_from, reports, with_ct=ct is not None)

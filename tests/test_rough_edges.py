@@ -1,0 +1,224 @@
+"""Issue 12: nothing silently wrong. Each test builds its bad input from the real files of
+tests/data (or pydicom's own RTSTRUCT test file) and runs the command as a user would."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pydicom
+import pytest
+import SimpleITK as sitk
+from click.testing import CliRunner
+from pydicom.data import get_testdata_file
+
+from rotflow_cli.cli import main
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def _cut(src: Path, dst: Path, fraction: float = 0.5) -> Path:
+    data = src.read_bytes()
+    dst.write_bytes(data[: int(len(data) * fraction)])
+    return dst
+
+
+def _array(path: Path) -> np.ndarray:
+    return sitk.GetArrayFromImage(sitk.ReadImage(str(path)))
+
+
+@pytest.fixture(scope="module")
+def seg(data_dir) -> Path:
+    """The real complete 31-label segmentation (0.98 x 0.98 x 2 mm, complete along z)."""
+    return data_dir / "dicom" / "ts_ct_seg.nii.gz"
+
+
+@pytest.fixture(scope="module")
+def pydicom_rs(tmp_path_factory) -> Path:
+    """pydicom's rtstruct.dcm: no 128-byte preamble, ROIs drawn every 10 mm, same phase."""
+    out = tmp_path_factory.mktemp("pyd") / "rtstruct.dcm"
+    shutil.copy(get_testdata_file("rtstruct.dcm"), out)
+    return out
+
+
+# ------------------------------------------------------------------ 1. truncated compressed
+
+
+@pytest.mark.parametrize("suffix", [".nii.gz", ".nrrd", ".mha"])
+def test_truncated_compressed_input_is_an_input_error(seg, tmp_path, suffix):
+    full = tmp_path / f"full{suffix}"
+    if suffix == ".nii.gz":
+        shutil.copy(seg, full)
+    else:
+        sitk.WriteImage(sitk.ReadImage(str(seg)), str(full), useCompression=True)
+    cut = _cut(full, tmp_path / f"cut{suffix}")
+    r = run("fill", cut, "-o", tmp_path / "o.nii.gz")
+    assert r.exit_code == 3, r.output
+    assert f"cut{suffix}" in r.stderr and not (tmp_path / "o.nii.gz").exists()
+    assert run("fill", full, "-o", tmp_path / "o.nii.gz", "--axis", "x").exit_code == 0
+
+
+def test_itk_own_stderr_lines_do_not_leak(seg, tmp_path):
+    """MetaIO prints "data not read completely" itself; ITK's writer warns about NIfTI
+    metadata it cannot put in an .mha. Only rotflow's one line reaches stderr."""
+    full = tmp_path / "full.mha"
+    sitk.WriteImage(sitk.ReadImage(str(seg)), str(full), useCompression=True)
+    cut = _cut(full, tmp_path / "cut.mha")
+    cmd = [sys.executable, "-m", "rotflow_cli"]
+    p = subprocess.run([*cmd, "fill", str(cut), "-o", str(tmp_path / "o.nii.gz")], capture_output=True, text=True)
+    assert p.returncode == 3 and p.stderr.count("\n") == 1 and "M_ReadElementsData" not in p.stderr, p.stderr
+    p = subprocess.run([*cmd, "fill", str(seg), "-o", str(tmp_path / "o.mha"), "--axis", "x"], capture_output=True, text=True)
+    assert p.returncode == 0 and "WARNING" not in p.stderr and p.stderr.count("\n") == 1, p.stderr
+
+
+# ------------------------------------------------------------------ 2. --axis auto, complete
+
+
+def test_auto_axis_leaves_a_complete_segmentation_unchanged(seg, tmp_path):
+    out = tmp_path / "o.nii.gz"
+    r = run("fill", seg, "-o", out)
+    assert r.exit_code == 0, r.output
+    assert "nothing to fill along z" in r.stderr and "acquisition axis" in r.stderr and "--axis" in r.stderr
+    assert np.array_equal(_array(out), _array(seg))
+    # asked for explicitly, the other axis is still filled
+    r = run("fill", seg, "-o", tmp_path / "x.nii.gz", "--axis", "x")
+    assert r.exit_code == 0 and (_array(tmp_path / "x.nii.gz") != _array(seg)).sum() > 0
+
+
+def test_batch_leaves_complete_cases_unchanged(seg, tmp_path):
+    cases = tmp_path / "cases"
+    cases.mkdir()
+    shutil.copy(seg, cases / "a.nii.gz")
+    r = run("batch", cases, "-o", tmp_path / "out", "--jobs", "1")
+    assert r.exit_code == 0, r.output
+    assert np.array_equal(_array(tmp_path / "out" / "a.nii.gz"), _array(seg))
+
+
+def test_auto_axis_still_fills_a_sparse_segmentation_along_z(data_dir, tmp_path):
+    from cases import sparsify
+
+    img = sitk.ReadImage(str(data_dir / "volumes" / "ts_ct_total_1mm_dicomgrid.nii.gz"))
+    sparse, _ = sparsify(sitk.GetArrayFromImage(img), 3)
+    src = tmp_path / "sparse.nii.gz"
+    out = sitk.GetImageFromArray(sparse)
+    out.CopyInformation(img)
+    sitk.WriteImage(out, str(src))
+    r = run("fill", src, "-o", tmp_path / "o.nii.gz")
+    assert r.exit_code == 0 and "along z" in r.stderr and "filled" in r.stderr, r.output
+
+
+# ------------------------------------------------------------------ 3. fills that fill nothing
+
+
+def test_rtstruct_planes_that_cannot_be_inferred(pydicom_rs, tmp_path):
+    r = run("fill", pydicom_rs, "-o", tmp_path / "o.dcm")
+    assert r.exit_code == 3, r.output
+    assert "--ct" in r.stderr and "--spacing MM" in r.stderr and "10 mm" in r.stderr
+    assert not (tmp_path / "o.dcm").exists()
+    r = run("fill", pydicom_rs, "-o", tmp_path / "o.dcm", "--spacing", "2.5")
+    assert r.exit_code == 0 and "every 2.5 mm (given)" in r.stderr, r.output
+    src, out = pydicom.dcmread(pydicom_rs, force=True), pydicom.dcmread(tmp_path / "o.dcm")
+    n_in = sum(len(i.get("ContourSequence", [])) for i in src.ROIContourSequence)
+    n_out = sum(len(i.get("ContourSequence", [])) for i in out.ROIContourSequence)
+    assert n_out > n_in
+    z = {round(float(c.ContourData[2]), 2) for i in out.ROIContourSequence for c in i.get("ContourSequence", [])}
+    assert {-197.5, -195.0, -192.5} <= z, sorted(z)
+    # a spacing the drawn planes do not fit is refused, --spacing with --ct too
+    assert run("fill", pydicom_rs, "-o", tmp_path / "p.dcm", "--spacing", "3").exit_code == 3
+    r = run("fill", pydicom_rs, "-o", tmp_path / "p.dcm", "--spacing", "2.5", "--ct", tmp_path)
+    assert r.exit_code == 3 and "--spacing" in r.stderr
+
+
+def test_rtstruct_nothing_to_fill_says_why_per_roi(data_dir, tmp_path):
+    ct = data_dir / "dicom" / "ts_ct_series"
+    rs = tmp_path / "complete.dcm"
+    assert run("convert", data_dir / "dicom" / "ts_ct_seg.nii.gz", "--ct", ct, "-o", rs).exit_code == 0
+    r = run("fill", rs, "--ct", ct, "-o", tmp_path / "o.dcm")
+    assert r.exit_code == 0 and "nothing to fill" in r.stderr and "consecutive CT slices" in r.stderr, r.output
+
+
+def test_label_image_nothing_to_fill_says_why(sample_dir, tmp_path):
+    full = sample_dir / "twist_tube_full.nii.gz"
+    r = run("fill", full, "-o", tmp_path / "o.nii.gz", "--axis", "z")
+    assert r.exit_code == 0 and "nothing to fill along z" in r.stderr and "no empty slice" in r.stderr, r.output
+    assert "moving_tube" in r.stderr
+
+
+# ------------------------------------------------------------------ 4. --labels
+
+
+def test_labels_not_in_the_image_is_an_error(sample_dir, tmp_path):
+    r = run("fill", sample_dir / "twist_tube_sparse.nii.gz", "-o", tmp_path / "o.nii.gz", "--labels", "999")
+    assert r.exit_code == 3 and "999" in r.stderr and "not in the image" in r.stderr, r.output
+    assert not (tmp_path / "o.nii.gz").exists()
+    r = run("fill", sample_dir / "twist_tube_sparse.nii.gz", "-o", tmp_path / "o.nii.gz", "--labels", "Liver")
+    assert r.exit_code == 3 and "'Liver'" in r.stderr and "twisting_ellipse" in r.stderr, r.output
+
+
+def test_labels_by_name_from_the_sidecar(sample_dir, tmp_path):
+    src = sample_dir / "twist_tube_sparse.nii.gz"
+    by_value, by_name = tmp_path / "v.nii.gz", tmp_path / "n.nii.gz"
+    assert run("fill", src, "-o", by_value, "--labels", "2").exit_code == 0
+    r = run("fill", src, "-o", by_name, "--labels", "Twisting_Ellipse")
+    assert r.exit_code == 0, r.output
+    assert np.array_equal(_array(by_value), _array(by_name))
+    both = tmp_path / "b.nii.gz"
+    assert run("fill", src, "-o", both, "--labels", "twisting_ellipse,1").exit_code == 0
+    assert np.array_equal(_array(both), _array(tmp_path / "v.nii.gz")) is False
+
+
+# ------------------------------------------------------------------ 6. DICOM without preamble
+
+
+def test_dicom_without_preamble_is_recognised(pydicom_rs, data_dir, tmp_path):
+    assert pydicom_rs.read_bytes()[128:132] != b"DICM"
+    r = run("qa", "check", pydicom_rs)
+    assert r.exit_code == 3 and "needs --ct" in r.stderr, r.output  # an RTSTRUCT, not "an image"
+    # the real RTSTRUCT with its preamble and file meta stripped, as old systems wrote them
+    ds = pydicom.dcmread(data_dir / "dicom" / "rtstruct" / "slicerrt_prostate_phantom_RS.dcm")
+    bare = tmp_path / "bare.dcm"
+    pydicom.dcmwrite(bare, ds, enforce_file_format=False, implicit_vr=True, little_endian=True)
+    bare.write_bytes(bare.read_bytes()[132:] if bare.read_bytes()[128:132] == b"DICM" else bare.read_bytes())
+    assert bare.read_bytes()[128:132] != b"DICM"
+    r = run("fill", bare, "-o", tmp_path / "o.dcm", "--spacing", "2.5")  # complete: drawn every 2.5 mm
+    assert r.exit_code == 0 and "nothing to fill" in r.stderr, r.output
+    assert len(pydicom.dcmread(tmp_path / "o.dcm").StructureSetROISequence) == len(ds.StructureSetROISequence)
+
+
+def test_truncated_rtstruct_is_an_input_error(data_dir, tmp_path):
+    rs = data_dir / "dicom" / "rtstruct" / "slicerrt_prostate_phantom_RS.dcm"
+    for n in (100, 5000):
+        cut = tmp_path / f"cut{n}.dcm"
+        cut.write_bytes(rs.read_bytes()[:n])
+        r = run("fill", cut, "-o", tmp_path / "o.dcm")
+        assert r.exit_code == 3 and f"cut{n}.dcm" in r.stderr and "extension" not in r.stderr, r.output
+
+
+# ------------------------------------------------------------------ 10. inputs first
+
+
+def test_inputs_are_judged_before_options_and_outputs(sample_dir, data_dir, tmp_path):
+    keep = tmp_path / "existing.nii.gz"
+    keep.write_bytes(b"keep")
+    png = tmp_path / "r.png"
+    sitk.WriteImage(sitk.Image([8, 8], sitk.sitkUInt8), str(png))
+    cases = [
+        (["fill", tmp_path / "nothere.nii.gz", "--ct", data_dir, "-o", tmp_path / "o.nii.gz"], "no such file"),
+        (["fill", tmp_path / "nothere.nii.gz", "--roi", "A", "-o", tmp_path / "o.nii.gz"], "no such file"),
+        (["convert", tmp_path / "nothere.dcm", "--ct", data_dir, "-o", tmp_path / "a.nii.gz"], "no such file"),
+        (["fill", png, "-o", keep], "2-D"),
+    ]
+    for args, words in cases:
+        r = run(*args)
+        assert r.exit_code == 3 and words in r.stderr, (args, r.output)
+    assert keep.read_bytes() == b"keep"
+
+
+def test_convert_hint_does_not_send_convert_to_itself(data_dir, tmp_path):
+    r = run("convert", data_dir / "dicom" / "ts_ct_seg.nii.gz", "--ct", data_dir / "dicom" / "ts_ct_series", "-o", tmp_path / "a.nii.gz")
+    assert r.exit_code == 4 and "extension" in r.stderr and "use rotflow convert" not in r.stderr, r.output
