@@ -2,13 +2,8 @@
 
 ``surface_distance`` is DeepMind's code as published (Apache-2.0), a test dependency only;
 rotflow's own code shares nothing with it. Every case compares rotflow's surface Dice, HD95,
-HD and MSD with the reference's ``compute_surface_dice_at_tolerance``,
-``compute_robust_hausdorff`` (95 and 100) and the area-weighted pool of the two
-``compute_average_surface_distance`` values; the targets are 0.005 and 0.05 mm, and the
-values agree to rounding (1e-9) since the model is the same.
-
-The reference was written for numpy 1: with one mask empty it reaches for ``np.Inf``
-(gone in numpy 2), which the ``reference`` fixture restores for the test's duration.
+HD and MSD with the reference's (the ``deepmind`` fixture of conftest.py); the targets are
+0.005 and 0.05 mm, and the values agree to rounding (1e-9) since the model is the same.
 """
 
 from __future__ import annotations
@@ -19,7 +14,6 @@ import math
 import numpy as np
 import pytest
 import SimpleITK as sitk
-import surface_distance
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
@@ -35,27 +29,8 @@ TOLERANCES = (2.0, 1.3)
 SPACINGS = [(2.5, 0.7, 1.1), (0.6, 3.0, 1.4), (1.3, 0.9, 2.7)]
 
 
-@pytest.fixture
-def reference(monkeypatch):
-    monkeypatch.setattr(np, "Inf", np.inf, raising=False)
-    return surface_distance
-
-
-def ref_metrics(sd_module, a, b, spacing, tol) -> dict[str, float]:
-    sd = sd_module.compute_surface_distances(a, b, spacing)
-    asd = sd_module.compute_average_surface_distance(sd)
-    areas = (sd["surfel_areas_gt"].sum(), sd["surfel_areas_pred"].sum())
-    sides = [(m, w) for m, w in zip(asd, areas) if w > 0]  # an empty side's mean is 0/0
-    return {
-        "surface_dice": float(sd_module.compute_surface_dice_at_tolerance(sd, tol)),
-        "hd95_mm": float(sd_module.compute_robust_hausdorff(sd, 95)),
-        "hd_mm": float(sd_module.compute_robust_hausdorff(sd, 100)),
-        "msd_mm": float(sum(m * w for m, w in sides) / sum(w for _, w in sides)),
-    }
-
-
-def assert_matches(sd_module, a, b, spacing, tol):
-    want = ref_metrics(sd_module, a, b, spacing, tol)
+def assert_matches(deepmind, a, b, spacing, tol):
+    want = deepmind.metrics(a, b, spacing, tol)
     got = M.surface_metrics(a, b, spacing, tol, **SF)
     assert abs(got["surface_dice"] - want["surface_dice"]) <= 0.005, (got, want)
     for key in ("hd95_mm", "hd_mm", "msd_mm"):
@@ -113,55 +88,55 @@ def test_a_unit_cube_has_the_area_of_its_marching_cubes_surface():
 # ------------------------------------------------------------------ synthetic cases vs reference
 @pytest.mark.parametrize("spacing", SPACINGS)
 @pytest.mark.parametrize("tol", TOLERANCES)
-def test_shifted_balls(reference, spacing, tol):
+def test_shifted_balls(deepmind, spacing, tol):
     """Ball of 12 mm shifted 6 mm along each axis in turn, and 2.6 mm obliquely."""
     shape = tuple(int(math.ceil(44 / s)) for s in spacing)
     centre = np.array([22.0, 22.0, 22.0])
     a = ball(shape, centre, 12.0, spacing)
     for shift in ([6.0, 0, 0], [0, 6.0, 0], [0, 0, 6.0], [1.5, -1.5, 1.5]):
         b = ball(shape, centre + np.array(shift), 12.0, spacing)
-        assert_matches(reference, a, b, spacing, tol)
+        assert_matches(deepmind, a, b, spacing, tol)
 
 
 @pytest.mark.parametrize("spacing", SPACINGS)
-def test_grown_and_shrunk(reference, spacing):
+def test_grown_and_shrunk(deepmind, spacing):
     shape = tuple(int(math.ceil(40 / s)) for s in spacing)
     a = ball(shape, (20.0, 20.0, 20.0), 10.0, spacing)
-    assert_matches(reference, a, ball(shape, (20.0, 20.0, 20.0), 13.0, spacing), spacing, 2.0)
-    assert_matches(reference, a, ndimage.binary_dilation(a, iterations=2), spacing, 2.0)
-    assert_matches(reference, ndimage.binary_erosion(a, iterations=2), a, spacing, 1.3)
+    assert_matches(deepmind, a, ball(shape, (20.0, 20.0, 20.0), 13.0, spacing), spacing, 2.0)
+    assert_matches(deepmind, a, ndimage.binary_dilation(a, iterations=2), spacing, 2.0)
+    assert_matches(deepmind, ndimage.binary_erosion(a, iterations=2), a, spacing, 1.3)
 
 
 @pytest.mark.parametrize("spacing", SPACINGS)
-def test_one_voxel_structures(reference, spacing):
+def test_one_voxel_structures(deepmind, spacing):
     a = np.zeros((7, 8, 9), bool)
     a[3, 4, 4] = True
     b = np.zeros_like(a)
     b[4, 2, 5] = True
-    assert_matches(reference, a, a, spacing, 2.0)
-    assert_matches(reference, a, b, spacing, 2.0)
+    assert_matches(deepmind, a, a, spacing, 2.0)
+    assert_matches(deepmind, a, b, spacing, 2.0)
     c = np.zeros_like(a)
     c[2:5, 2:7, 3:7] = True
-    assert_matches(reference, a, c, spacing, 1.3)
+    assert_matches(deepmind, a, c, spacing, 1.3)
 
 
-def test_structures_on_the_array_border(reference):
+def test_structures_on_the_array_border(deepmind):
     """Cropping to the bounding box keeps the border rule: off the array is outside."""
     sp = (2.5, 0.7, 1.1)
     a = np.zeros((6, 9, 8), bool)
     a[0:4, 2:9, 0:5] = True
     b = np.zeros_like(a)
     b[1:6, 0:7, 3:8] = True
-    assert_matches(reference, a, b, sp, 2.0)
+    assert_matches(deepmind, a, b, sp, 2.0)
 
 
-def test_empty_structures(reference):
+def test_empty_structures(deepmind):
     sp = (2.5, 0.7, 1.1)
     z = np.zeros((5, 6, 7), bool)
     o = z.copy()
     o[1:3, 2:5, 2:4] = True
     for a, b in ((o, z), (z, o)):
-        got = assert_matches(reference, a, b, sp, 2.0)
+        got = assert_matches(deepmind, a, b, sp, 2.0)
         assert got["surface_dice"] == 0.0 and math.isinf(got["hd95_mm"])
     # Both empty: the reference has no value (0/0); rotflow calls the agreement perfect.
     assert M.surface_metrics(z, z, sp, 2.0, **SF) == {"hd_mm": 0.0, "hd95_mm": 0.0, "msd_mm": 0.0, "surface_dice": 1.0}
@@ -182,21 +157,21 @@ def small_pairs(draw):
 
 @settings(max_examples=150, deadline=None)
 @given(small_pairs(), st.floats(0.0, 5.0))
-def test_random_masks_match_the_reference(pair, tol):
+def test_random_masks_match_the_reference(deepmind, pair, tol):
     a, b, spacing = pair
-    if not a.any() or not b.any():
-        return  # empty cases: test_empty_structures (the reference needs np.Inf there)
-    assert_matches(surface_distance, a, b, spacing, tol)
+    if not a.any() and not b.any():
+        return  # both empty: the reference has no value (test_empty_structures)
+    assert_matches(deepmind, a, b, spacing, tol)
 
 
 @settings(max_examples=60, deadline=None)
 @given(small_pairs())
-def test_2d_contour_distances_match_the_reference(pair):
+def test_2d_contour_distances_match_the_reference(deepmind, pair):
     a, b, spacing = pair
     a, b, sp = a[0], b[0], spacing[1:]
     if not a.any() or not b.any():
         return
-    want = surface_distance.compute_surface_distances(a, b, sp)
+    want = deepmind.sd.compute_surface_distances(a, b, sp)
     got = S.surfel_distances(a, b, sp)
     order = np.lexsort((got.area_a, got.d_ab))
     np.testing.assert_allclose(got.d_ab[order], want["distances_gt_to_pred"], rtol=1e-12)
@@ -204,20 +179,8 @@ def test_2d_contour_distances_match_the_reference(pair):
 
 
 # ------------------------------------------------------------------------- added path length
-def ref_apl(sd_module, ref, test, spacing, tol):
-    """Vaassen's APL on the reference's 2-D contour elements: per slice, the length of the
-    reference's elements farther than tol from the test's."""
-    total = 0.0
-    for k in range(ref.shape[0]):
-        if not ref[k].any():
-            continue
-        sd = sd_module.compute_surface_distances(ref[k], test[k], spacing[1:])
-        total += float(sd["surfel_areas_gt"][sd["distances_gt_to_pred"] > tol].sum())
-    return total
-
-
 @pytest.mark.parametrize("spacing", SPACINGS)
-def test_added_path_length_on_reference_contours(reference, spacing):
+def test_added_path_length_on_reference_contours(deepmind, spacing):
     shape = tuple(int(math.ceil(40 / s)) for s in spacing)
     a = ball(shape, (20.0, 20.0, 20.0), 11.0, spacing)
     for b in (
@@ -228,7 +191,7 @@ def test_added_path_length_on_reference_contours(reference, spacing):
     ):
         for tol in TOLERANCES:
             got = M.added_path_length(a, b, spacing, tol, **SF)
-            assert got == pytest.approx(ref_apl(reference, a, b, spacing, tol), rel=1e-9, abs=1e-9)
+            assert got == pytest.approx(deepmind.apl(a, b, spacing, tol), rel=1e-9, abs=1e-9)
     assert M.added_path_length(a, a, spacing, 0.0, **SF) == 0.0
 
 
@@ -250,19 +213,19 @@ def _read(path):
 
 
 @pytest.mark.parametrize("patient", ["pt_21", "pt_24"])
-def test_real_nested_targets(reference, data_dir, patient):
+def test_real_nested_targets(deepmind, data_dir, patient):
     """Clinical PTV70 inside PTV56 (OpenKBP, 3.9 × 3.9 × 2.5–3 mm voxels)."""
     v = data_dir / "volumes"
     p70, sp = _read(v / f"openkbp__{patient}__PTV70.nii.gz")
     p56, sp56 = _read(v / f"openkbp__{patient}__PTV56.nii.gz")
     assert sp == sp56
     for tol in TOLERANCES:
-        assert_matches(reference, p70 > 0, p56 > 0, sp, tol)
+        assert_matches(deepmind, p70 > 0, p56 > 0, sp, tol)
         got = M.added_path_length(p56 > 0, p70 > 0, sp, tol, **SF)
-        assert got == pytest.approx(ref_apl(reference, p56 > 0, p70 > 0, sp, tol), rel=1e-9)
+        assert got == pytest.approx(deepmind.apl(p56 > 0, p70 > 0, sp, tol), rel=1e-9)
 
 
-def test_real_ct_structures_against_their_fill(reference, data_dir):
+def test_real_ct_structures_against_their_fill(deepmind, data_dir):
     """The 31-label TotalSegmentator CT (0.98 × 0.98 × 2 mm): the three largest labels
     against rotflow's fill of every third slice."""
     from rotflow_cli.pipeline.fill import fill_volume
@@ -273,9 +236,9 @@ def test_real_ct_structures_against_their_fill(reference, data_dir):
     filled, _ = fill_volume(thinned, sp, axis=0, labels=[int(x) for x in labels])
     for lab in labels:
         r, t = arr == lab, filled == lab
-        got = assert_matches(reference, r, t, sp, 2.0)
+        got = assert_matches(deepmind, r, t, sp, 2.0)
         assert 0.5 < got["surface_dice"] < 1.0
-        assert M.added_path_length(r, t, sp, 2.0, **SF) == pytest.approx(ref_apl(reference, r, t, sp, 2.0), rel=1e-9)
+        assert M.added_path_length(r, t, sp, 2.0, **SF) == pytest.approx(deepmind.apl(r, t, sp, 2.0), rel=1e-9)
 
 
 # ----------------------------------------------------------------------- slices and options
@@ -303,3 +266,21 @@ def test_surface_model_is_an_enum_with_a_clear_error():
         M.hd95(a, a, (1, 1, 1), surface="mesh")
     with pytest.raises(ValueError, match="tolerance_mm"):
         M.surface_dice(a, a, (1, 1, 1), -1.0, **SF)
+
+
+@settings(max_examples=60, deadline=None)
+@given(small_pairs(), st.lists(st.booleans(), min_size=6, max_size=6))
+def test_selected_slices_share_each_surfel_between_its_two_slices(pair, pick):
+    """Scoring complementary sets of slices splits every surfel's area between them: areas
+    and area-weighted distances of the two add up to those of the whole surface."""
+    a, b, spacing = pair
+    if not a.any() or not b.any():
+        return
+    on = np.array(pick[: a.shape[0]], bool)
+    full = S.surfel_distances(a, b, spacing)
+    parts = [S.surfel_distances(a, b, spacing, on=m) for m in (on, ~on)]
+    for d, w in (("d_ab", "area_a"), ("d_ba", "area_b")):
+        whole = getattr(full, w)
+        assert sum(getattr(p, w).sum() for p in parts) == pytest.approx(whole.sum(), rel=1e-12)
+        assert sum(np.dot(getattr(p, w), getattr(p, d)) for p in parts) == pytest.approx(
+            np.dot(whole, getattr(full, d)), rel=1e-12, abs=1e-12)

@@ -206,8 +206,9 @@ def surfel_distances(
     The work is done in the bounding box of ``a | b`` (its corner grid holds every surfel).
     ``on`` (bool, one per index of axis 0) keeps only the surface of those slices: a surfel's
     cube spans half of the slice before its corner plane and half of the one after, and its
-    area is weighted by the share of that span on selected slices (0, ½ or 1); surfels of
-    weight 0 are dropped. Their distances are still to the other mask's whole surface.
+    area is weighted by the share of that span on selected slices (0, ½ or 1; a corner plane
+    at either end of the array belongs to its one slice); surfels of weight 0 are dropped.
+    Their distances are still to the other mask's whole surface.
 
     Examples
     --------
@@ -226,7 +227,8 @@ def surfel_distances(
     border_a, area_a = surfels(a[box], sp)
     border_b, area_b = surfels(b[box], sp)
     if on is not None:
-        sel = np.concatenate([[False], np.asarray(on, bool), [False]]).astype(float)
+        # The end planes of the array have one slice only: it takes the whole cube.
+        sel = np.pad(np.asarray(on, bool).astype(float), 1, mode="edge")
         # Corner plane i (of the crop) lies between voxel slices box0.start + i - 1 and + i.
         planes = np.arange(box[0].start, box[0].stop + 1)
         w = 0.5 * (sel[planes] + sel[planes + 1])
