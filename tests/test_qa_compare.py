@@ -104,25 +104,41 @@ def test_shifted_structure(result):
     assert max(sl["hd_mm"] for sl in s["slices"]) <= 6.0 + 1e-9
 
 
-def test_eroded_structure(result, pair):
+def test_eroded_structure(result, pair, deepmind):
     s = result[0][ERODED]
-    # The eroded surface is one voxel (3 mm) inside: no surface voxel within 2 mm ...
-    assert s["surface_dice"] == 0.0
-    assert s["msd_mm"] >= 3.0 - 1e-9 and s["hd95_mm"] >= 3.0 - 1e-9
+    m, e = pair["ref_array"] == ERODED, pair["test_array"] == ERODED
     assert s["volume_test_ml"] < s["volume_ref_ml"]
     vox = 27.0 / 1000.0
-    assert s["volume_ref_ml"] == pytest.approx(np.sum(pair["ref_array"] == ERODED) * vox)
+    assert s["volume_ref_ml"] == pytest.approx(np.sum(m) * vox)
+    # Surfels (the default) give DeepMind's numbers: a one-voxel erosion of a real organ keeps
+    # many surfel corners in common (a corner between an outside voxel and, diagonally, an
+    # interior one belongs to both surfaces), so a third of the surface is within 2 mm.
+    want = deepmind.metrics(m, e, (3.0, 3.0, 3.0), 2.0)
+    for key, value in want.items():
+        assert s[key] == pytest.approx(value, rel=1e-6, abs=1e-6), key
+    assert 0.2 < s["surface_dice"] < 0.5 and s["hd95_mm"] == pytest.approx(3.0)
+    assert s["apl_mm"] == pytest.approx(deepmind.apl(m, e, (3.0, 3.0, 3.0), 2.0), rel=1e-6)
+    # Surface voxels: the eroded surface is one voxel (3 mm) inside, none within 2 mm ...
+    out = pair["dir"] / "eroded_voxels.json"
+    res = _run(["qa", "compare", str(pair["ref"]), str(pair["test"]), "--surface", "voxels",
+                "--labels", str(ERODED), "--json", str(out), "--force"])
+    assert res.exit_code == 0
+    data = json.loads(out.read_text())
+    assert data["surface"] == "voxels"
+    v = data["structures"][0]
+    assert v["surface_dice"] == 0.0
+    assert v["msd_mm"] >= 3.0 - 1e-9 and v["hd95_mm"] >= 3.0 - 1e-9
     # ... so the whole reference contour has to be drawn again: APL = its full length.
     from rotflow_cli.geometry.metrics import added_path_length
 
-    m = pair["ref_array"] == ERODED
-    assert s["apl_mm"] == pytest.approx(added_path_length(m, np.zeros_like(m), (3, 3, 3), 2.0), abs=1e-3)
+    full = added_path_length(m, np.zeros_like(m), (3, 3, 3), 2.0, surface="voxels")
+    assert v["apl_mm"] == pytest.approx(full, abs=1e-3)
     # at a 3 mm tolerance most of it is within
-    res = _run(["qa", "compare", str(pair["ref"]), str(pair["test"]), "--tolerance", "3",
+    res = _run(["qa", "compare", str(pair["ref"]), str(pair["test"]), "--tolerance", "3", "--surface", "voxels",
                 "--labels", str(ERODED), "--json", str(pair["dir"] / "t3.json"), "--force"])
     assert res.exit_code == 0
     s3 = json.loads((pair["dir"] / "t3.json").read_text())["structures"][0]
-    assert s3["surface_dice"] > 0.5 and s3["apl_mm"] < s["apl_mm"]
+    assert s3["surface_dice"] > 0.5 and s3["apl_mm"] < v["apl_mm"]
 
 
 def test_structure_missing_from_test_is_null_not_nan(result):
@@ -153,14 +169,15 @@ def _bf_surface(mask):
 
 
 def test_anisotropic_spacing_against_brute_force(pair, tmp_path):
-    """Different spacing on all three axes: JSON numbers equal cdist on surface points."""
+    """Different spacing on all three axes, surface voxels: JSON numbers equal cdist on
+    surface points."""
     spacing_xyz = (0.7, 1.9, 2.6)  # image x, y, z  -> array axes 2, 1, 0
     ref, test = tmp_path / "r.nii.gz", tmp_path / "t.nii.gz"
     _write_like(pair["ref_array"], pair["image"], ref, spacing=spacing_xyz)
     _write_like(pair["test_array"], pair["image"], test, spacing=spacing_xyz)
     out = tmp_path / "a.json"
     res = _run(["qa", "compare", str(ref), str(test), "--labels", f"{SMALL_A},{SMALL_B}",
-                "--tolerance", "1.5", "--json", str(out)])
+                "--tolerance", "1.5", "--surface", "voxels", "--json", str(out)])
     assert res.exit_code == 0, res.output
     got = {s["label"]: s for s in json.loads(out.read_text())["structures"]}
     sp = np.array(spacing_xyz[::-1])
@@ -189,6 +206,33 @@ def test_anisotropic_spacing_against_brute_force(pair, tmp_path):
             qb_ = np.argwhere(bk & ~ndimage.binary_erosion(bk, border_value=0)) * sp[1:]
             dd = cdist(qa_, qb_)
             assert sl["hd_mm"] == pytest.approx(max(dd.min(1).max(), dd.min(0).max()), rel=1e-6)
+
+
+def test_surfels_by_default_give_deepmind_numbers(pair, tmp_path, deepmind):
+    """Different spacing on all three axes, the default surface: every structure's HD, HD95,
+    MSD, surface Dice and APL, and every slice's HD, as DeepMind's surface-distance."""
+    spacing_xyz = (0.7, 1.9, 2.6)
+    ref, test = tmp_path / "r.nii.gz", tmp_path / "t.nii.gz"
+    _write_like(pair["ref_array"], pair["image"], ref, spacing=spacing_xyz)
+    _write_like(pair["test_array"], pair["image"], test, spacing=spacing_xyz)
+    out = tmp_path / "s.json"
+    res = _run(["qa", "compare", str(ref), str(test), "--tolerance", "1.5", "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    data = json.loads(out.read_text())
+    assert data["surface"] == "surfels"
+    sp = np.array(spacing_xyz[::-1])
+    for s in data["structures"]:
+        a, b = pair["ref_array"] == s["label"], pair["test_array"] == s["label"]
+        if not a.any() or not b.any():
+            assert s["hd95_mm"] is None and s["surface_dice"] == 0.0
+            continue
+        for key, value in deepmind.metrics(a, b, sp, 1.5).items():
+            assert s[key] == pytest.approx(value, rel=1e-6, abs=1e-6), (s["label"], key)
+        assert s["apl_mm"] == pytest.approx(deepmind.apl(a, b, sp, 1.5), rel=1e-6, abs=1e-6)
+        for sl in s["slices"]:
+            ak, bk = a[sl["index"]], b[sl["index"]]
+            if ak.any() and bk.any():
+                assert sl["hd_mm"] == pytest.approx(deepmind.metrics(ak, bk, sp[1:], 1.5)["hd_mm"], rel=1e-6)
 
 
 def test_grids_that_differ_are_an_error_naming_both(pair, tmp_path):
@@ -221,6 +265,7 @@ def test_report_png_and_html(pair, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     text = page.read_text()
     assert "data:image/png;base64," in text and "<table" in text and "Kidney" in text
+    assert "surface elements weighted by their areas" in text  # the surface model is named
     assert "src=\"http" not in text  # self-contained
     assert not list(tmp_path.glob(".*tmp*"))  # no temporary left behind
 
@@ -342,8 +387,8 @@ def test_check_rtstruct(rtstructs):
 
 
 def test_drawn_scores_only_the_filled_slices_against_brute_force(pair, tmp_path):
-    """--drawn: Dice over the filled slices; surface voxels on them against the whole
-    other surface (cdist), anisotropic spacing; agrees with the benchmark's scoring."""
+    """--drawn --surface voxels: Dice over the filled slices; surface voxels on them against
+    the whole other surface (cdist), anisotropic spacing; agrees with the benchmark's scoring."""
     from cases import sparsify
     from scoring import score
 
@@ -357,7 +402,7 @@ def test_drawn_scores_only_the_filled_slices_against_brute_force(pair, tmp_path)
     filled = sitk.GetArrayFromImage(sitk.ReadImage(str(paths["filled"])))
     out = tmp_path / "d.json"
     res = _run(["qa", "compare", str(paths["full"]), str(paths["filled"]), "--drawn", str(paths["sparse"]),
-                "--tolerance", "1.5", "--json", str(out)])
+                "--tolerance", "1.5", "--surface", "voxels", "--json", str(out)])
     assert res.exit_code == 0, res.output
     assert "filled slices only" in res.output.splitlines()[-1]
     got = {s["label"]: s for s in json.loads(out.read_text())["structures"]}

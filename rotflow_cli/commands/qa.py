@@ -55,6 +55,7 @@ def command() -> None:
 @click.option("--csv", "csv_out", type=click.Path(path_type=Path), help="Write one row per structure as CSV.")
 @click.option("--report", "report_out", type=click.Path(path_type=Path), help="Write a visual report (.png or .html).")
 @click.option("--tolerance", default=2.0, show_default=True, type=float, help="Tolerance (mm) of surface Dice and added path length.")
+@click.option("--surface", "surface", default="surfels", show_default=True, type=click.Choice(["surfels", "voxels"]), help="Surface of HD, HD95, MSD, surface Dice and APL: surface elements weighted by their areas (DeepMind's surface-distance), or surface voxels counted once.")
 @click.option("--ct", "ct", type=click.Path(path_type=Path), help="CT: the series folder of RTSTRUCT inputs; with label images, a CT image or series drawn under the report's contours.")
 @click.option("--resample", is_flag=True, help="Resample TEST onto the grid of REFERENCE (nearest neighbour) when the grids differ.")
 @click.option("--drawn", type=click.Path(path_type=Path), help="The input TEST was filled from (same kind and grid as REFERENCE): score only the slices the fill made, per structure.")
@@ -63,7 +64,7 @@ def command() -> None:
 @_axis_option
 @_force
 @handle_errors
-def compare(reference, test, json_out, csv_out, report_out, tolerance, ct, resample, drawn, every, labels, axis, force):
+def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, axis, force):
     """Compare TEST with REFERENCE, structure by structure.
 
     Both are label images on the same grid (every non-zero label is a structure, named
@@ -80,7 +81,7 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, ct, resam
     inputs = [reference, test] + [p for p in (ct, drawn) if p]
     _prepare_outputs([json_out, csv_out, report_out], inputs, force)
     result = compare_files(
-        reference, test, tolerance_mm=tolerance, ct=ct, resample=resample,
+        reference, test, tolerance_mm=tolerance, surface=surface, ct=ct, resample=resample,
         labels=_labels_option(labels), axis=_AXES[axis.lower()], drawn=drawn, every=every,
     )
     for line in result.summary_lines():

@@ -5,7 +5,7 @@ Pure numpy/scipy; every function works on masks of two or three dimensions (a vo
 
 Surface models (:class:`Surface`)
 ---------------------------------
-``surfels``
+``surfels`` (the default)
     Surface elements with their areas, as DeepMind's ``surface-distance`` computes them
     (Nikolov et al. 2018, arXiv:1809.04430): surfels on the voxel corners, each weighted by
     the area of the marching-cubes surface in its 2×2×2 cube (contour elements weighted by
@@ -97,7 +97,7 @@ class Surface(str, Enum):
 
 
 #: Surface model of every function here when none is given.
-DEFAULT_SURFACE = Surface.VOXELS
+DEFAULT_SURFACE = Surface.SURFELS
 
 
 def _check_pair(a, b, spacing) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -185,6 +185,15 @@ def _png_bytes(fig: Figure) -> bytes:
     return buf.getvalue()
 
 
+#: How the report names each surface model of the distance metrics.
+_SURFACE_TEXT = {
+    "surfels": "surface elements weighted by their areas (DeepMind's surface-distance); "
+    "distances corner to corner in mm",
+    "voxels": "voxels with a face neighbour outside the mask, each counted once; distances "
+    "centre to centre in mm",
+}
+
+
 def _html(comp: Comparison, png: bytes) -> str:
     rows = "\n".join(
         "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
@@ -201,7 +210,7 @@ td,th{{border:1px solid #bbb;padding:2px 8px;text-align:right}}th{{background:#d
 <h1>{html.escape(title)}</h1>
 <p>Reference: {html.escape(comp.reference)}<br>Test: {html.escape(comp.test)}<br>
 Tolerance (surface Dice, added path length): {comp.tolerance_mm:g} mm.
-Surface: voxels with a face neighbour outside the mask; distances centre to centre in mm.</p>
+Surface: {_SURFACE_TEXT[comp.surface.value]}.</p>
 <table><thead><tr>{head}</tr></thead><tbody>
 {rows}
 </tbody></table>

@@ -49,6 +49,10 @@ __all__ = [
 #: In-plane margin (pixels) kept around a structure when slices are cropped for QA.
 _MARGIN = 8
 
+#: The consistency check's thresholds were set on the surface-voxel MSD of slices, so it
+#: keeps that model (``qa compare`` defaults to surfels).
+_VOXELS = metrics.Surface.VOXELS
+
 
 class Severity(str, Enum):
     """How bad a finding is; ``--fail-on`` names the lowest severity that fails."""
@@ -368,10 +372,10 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add) -> list[SliceScor
         scores.append(
             SliceScore(
                 index=k,
-                msd_mm=metrics.mean_surface_distance(pred, m[k], sp2),
+                msd_mm=metrics.mean_surface_distance(pred, m[k], sp2, surface=_VOXELS),
                 dice=metrics.dice(pred, m[k]),
                 neighbours=(prev, nxt),
-                neighbour_msd_mm=metrics.mean_surface_distance(m[prev], m[nxt], sp2),
+                neighbour_msd_mm=metrics.mean_surface_distance(m[prev], m[nxt], sp2, surface=_VOXELS),
             )
         )
     vals = np.array([s.msd_mm for s in scores])

@@ -131,12 +131,14 @@ class Comparison:
     structures: list[StructureComparison]
     mask_pair: Callable[[int], tuple[np.ndarray, np.ndarray]] | None = None
     ct: np.ndarray | None = None
+    surface: metrics.Surface = metrics.Surface.SURFELS
 
     def to_dict(self) -> dict:
         return {
             "reference": self.reference,
             "test": self.test,
             "tolerance_mm": float(self.tolerance_mm),
+            "surface": metrics.Surface(self.surface).value,
             "slice_axis": "zyx"[self.axis],
             "spacing_mm": [float(s) for s in self.spacing],
             "structures": [s.to_dict() for s in self.structures],
@@ -187,12 +189,13 @@ def compare_structure(
     tolerance_mm: float = 2.0,
     axis: int = 0,
     on: np.ndarray | None = None,
+    surface: metrics.Surface | str = metrics.Surface.SURFELS,
 ) -> StructureComparison:
     """All metrics of one structure; ``ref`` and ``test`` are boolean volumes on one grid.
 
     With ``on`` (bool, one per slice along ``axis``) only those slices are scored: Dice
-    over them, surface voxels on them against the other mask's whole surface, APL and
-    the per-slice table on them; volumes stay those of the whole structures.
+    over them, their surface against the other mask's whole surface, APL and the
+    per-slice table on them; volumes stay those of the whole structures.
 
     Parameters
     ----------
@@ -203,7 +206,11 @@ def compare_structure(
         Tolerance of surface Dice and of the added path length.
     axis : int
         Slice axis (array axis) of the per-slice metrics and of the APL.
+    surface : Surface or str
+        Surface model of the distance metrics: surfels with their areas (DeepMind's
+        surface-distance, the default) or surface voxels counted once.
     """
+    surface = metrics.Surface.coerce(surface)
     ref = np.moveaxis(np.asarray(ref, bool), axis, 0)
     test = np.moveaxis(np.asarray(test, bool), axis, 0)
     sp = np.asarray(spacing, float)
@@ -214,7 +221,7 @@ def compare_structure(
         box = (slice(0, 1),) * 3
     r, t = ref[box], test[box]
     sel = None if on is None else np.asarray(on, bool)[box[0]]
-    surf = metrics.surface_metrics(r, t, sp, tolerance_mm, on=sel)
+    surf = metrics.surface_metrics(r, t, sp, tolerance_mm, on=sel, surface=surface)
     px_mm2 = float(sp[1] * sp[2])
     slices = []
     for k in range(r.shape[0]):
@@ -225,7 +232,7 @@ def compare_structure(
             SliceComparison(
                 index=int(box[0].start + k),
                 dice=metrics.dice(rk, tk),
-                hd_mm=metrics.hausdorff(rk, tk, sp[1:]),
+                hd_mm=metrics.hausdorff(rk, tk, sp[1:], surface=surface),
                 area_ref_mm2=float(rk.sum()) * px_mm2,
                 area_test_mm2=float(tk.sum()) * px_mm2,
             )
@@ -238,7 +245,7 @@ def compare_structure(
         hd95_mm=surf["hd95_mm"],
         msd_mm=surf["msd_mm"],
         surface_dice=surf["surface_dice"],
-        apl_mm=metrics.added_path_length(r, t, sp, tolerance_mm, axis=0, on=sel),
+        apl_mm=metrics.added_path_length(r, t, sp, tolerance_mm, axis=0, on=sel, surface=surface),
         volume_ref_ml=metrics.volume_ml(r, sp),
         volume_test_ml=metrics.volume_ml(t, sp),
         slices=slices,
@@ -302,8 +309,13 @@ def compare_files(
     axis: int = 0,
     drawn: Path | str | None = None,
     every: int | None = None,
+    surface: metrics.Surface | str = metrics.Surface.SURFELS,
 ) -> Comparison:
     """Compare two label images on one grid, or two RTSTRUCTs on the CT series ``ct``.
+
+    ``surface``: surface model of HD, HD95, MSD, surface Dice and APL (see
+    :mod:`rotflow_cli.geometry.metrics`): surfels with their areas (the default) or
+    surface voxels.
 
     ``drawn`` (the input a fill started from; same kind and grid as ``reference``): score
     only the slices the fill made, per structure (see :func:`filled_slices`).
@@ -315,6 +327,7 @@ def compare_files(
     contours. RTSTRUCTs: structures are paired by ROI name; ``ct`` is required.
     """
     reference, test = Path(reference), Path(test)
+    surface = metrics.Surface.coerce(surface)
     if not (tolerance_mm >= 0 and math.isfinite(tolerance_mm)):
         raise InputError(f"--tolerance must be a non-negative number of mm, not {tolerance_mm}")
     dicom = [is_dicom(reference), is_dicom(test)]
@@ -327,7 +340,9 @@ def compare_files(
             )
         if drawn is not None and not is_dicom(Path(drawn)):
             raise InputError(f"{drawn}: --drawn must be an RTSTRUCT, like REFERENCE and TEST")
-        return _compare_rtstructs(reference, test, ct, tolerance_mm=tolerance_mm, drawn=drawn, every=every)
+        return _compare_rtstructs(
+            reference, test, ct, tolerance_mm=tolerance_mm, drawn=drawn, every=every, surface=surface
+        )
     if drawn is not None and is_dicom(Path(drawn)):
         raise InputError(f"{drawn}: --drawn must be a label image, like REFERENCE and TEST")
     from rotflow_cli.io.grid import check_same_grid, grid_difference, read_ct_on_grid, resample_like
@@ -360,7 +375,7 @@ def compare_files(
         structures,
         lambda s, on: compare_structure(
             s, ref_img.array == s.label, test_img.array == s.label, ref_img.spacing,
-            tolerance_mm=tolerance_mm, axis=axis, on=on,
+            tolerance_mm=tolerance_mm, axis=axis, on=on, surface=surface,
         ),
         drawn_of, str(drawn), every,
     )
@@ -372,12 +387,14 @@ def compare_files(
 
     ct_array = read_ct_on_grid(ct, ref_img.image) if ct else None
     return Comparison(
-        reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, axis=axis,
+        reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=axis,
         spacing=ref_img.spacing, structures=results, mask_pair=mask_pair, ct=ct_array,
     )
 
 
-def _compare_rtstructs(reference: Path, test: Path, ct, *, tolerance_mm: float, drawn=None, every=None) -> Comparison:
+def _compare_rtstructs(
+    reference: Path, test: Path, ct, *, tolerance_mm: float, drawn=None, every=None, surface=metrics.Surface.SURFELS
+) -> Comparison:
     share = 3 if drawn is not None else 2  # sets of masks held at once
     ref_numbers: dict[str, int] = {}
     test_numbers: dict[str, int] = {}
@@ -400,7 +417,7 @@ def _compare_rtstructs(reference: Path, test: Path, ct, *, tolerance_mm: float, 
         structures,
         lambda s, on: compare_structure(
             s, ref_masks.get(s.name, empty), test_masks.get(s.name, empty), spacing,
-            tolerance_mm=tolerance_mm, axis=0, on=on,
+            tolerance_mm=tolerance_mm, axis=0, on=on, surface=surface,
         ),
         drawn_of, str(drawn), every,
     )
@@ -414,7 +431,7 @@ def _compare_rtstructs(reference: Path, test: Path, ct, *, tolerance_mm: float, 
 
     ct_array = _ct_slices(ct, shape)
     return Comparison(
-        reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, axis=0,
+        reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=0,
         spacing=spacing, structures=results, mask_pair=mask_pair, ct=ct_array,
     )
 
