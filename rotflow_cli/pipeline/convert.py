@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -42,8 +43,10 @@ from rotflow_cli.io.rtstruct import (
 __all__ = [
     "ConvertResult",
     "labels_to_rtstruct",
+    "masks_to_rois",
     "rtstruct_to_masks",
     "rtstruct_to_mask_files",
+    "masks_to_files",
     "roi_plane_polygons",
     "drop_collinear",
     "parse_names",
@@ -126,19 +129,29 @@ def labels_to_rtstruct(
     labels = [int(v) for v in np.unique(volume) if v != 0]
     if not labels:
         raise InputError(f"{seg_path}: has no labelled voxels")
-    rois = []
-    for lab in labels:
-        zs = np.flatnonzero((volume == lab).any(axis=(1, 2)))
-        contours = []
-        for k in zs:
-            for ring in region_rings(extract_regions(volume[k] == lab), holes=holes):
-                rc = drop_collinear(ring)[:, ::-1]  # (x, y) = (col, row) -> (row, col)
-                contours.append(NewContour(ct.index_to_patient(rc, int(k)), int(k)))
-        rois.append(NewROI(number=lab, name=label_names.get(lab, f"label_{lab}"), contours=contours,
-                           generation_algorithm="AUTOMATIC",
-                           generation_description=f"rotflow convert of {seg_path.name}"))
+    items = ((lab, label_names.get(lab, f"label_{lab}"), volume == lab) for lab in labels)
+    rois = masks_to_rois(items, ct, holes=holes, description=f"rotflow convert of {seg_path.name}")
     write_new_rtstruct(output, ct, rois)
     return ConvertResult(seg_path, output, "labels to RTSTRUCT ROIs", len(rois))
+
+
+def masks_to_rois(
+    items: Iterable[tuple[int, str, np.ndarray]], ct: SliceGeometry, *, holes: str = "xor", description: str = ""
+) -> list[NewROI]:
+    """ROIs of closed planar contours for masks on the CT grid: ``(number, name, mask)`` items
+    (read one at a time) with masks of shape ``ct.shape``; one contour per ring of each
+    slice's regions."""
+    rois = []
+    for number, name, mask in items:
+        zs = np.flatnonzero(mask.any(axis=(1, 2)))
+        contours = []
+        for k in zs:
+            for ring in region_rings(extract_regions(mask[k]), holes=holes):
+                rc = drop_collinear(ring)[:, ::-1]  # (x, y) = (col, row) -> (row, col)
+                contours.append(NewContour(ct.index_to_patient(rc, int(k)), int(k)))
+        rois.append(NewROI(number=number, name=name, contours=contours,
+                           generation_algorithm="AUTOMATIC", generation_description=description))
+    return rois
 
 
 def roi_plane_polygons(
@@ -279,6 +292,17 @@ def rtstruct_to_mask_files(
     masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=rois, numbers=numbers, read=read)
     if not masks:
         raise InputError(f"{rs_path}: has no ROIs to convert")
+    return masks_to_files(rs_path, masks, numbers, ct, output, force=force, overlap=overlap, what="ROIs")
+
+
+def masks_to_files(
+    rs_path: Path, masks: dict[str, np.ndarray], numbers: dict[str, int], ct: SliceGeometry,
+    output: Path, *, force: bool, overlap: str = "error", what: str = "ROIs",
+) -> ConvertResult:
+    """Write named masks on the grid ``ct`` as one label map (``output`` with an image
+    extension; label values from ``numbers``) or as one binary image per mask in the
+    folder ``output``. Overlaps in a label map: see :func:`rtstruct_to_mask_files`."""
+    is_file = compound_suffix(output) in WRITE_SUFFIXES
     if is_file:
         names = list(masks)
         if len(names) > 65535:
@@ -324,7 +348,7 @@ def rtstruct_to_mask_files(
         except OutputError:
             output.unlink(missing_ok=True)  # no label map without its names
             raise
-        return ConvertResult(rs_path, output, "ROIs to a label map", len(names), [output, sidecar])
+        return ConvertResult(rs_path, output, f"{what} to a label map", len(names), [output, sidecar])
     output.mkdir(parents=False, exist_ok=True) if output.parent.is_dir() else None
     if not output.is_dir():
         raise OutputError(f"{output}: folder {output.parent} does not exist")
@@ -341,4 +365,4 @@ def rtstruct_to_mask_files(
         check_output(path, [rs_path], force=force)
     for path, m in zip(files, masks.values()):
         write_volume_on_ct(path, m.astype(np.uint8), ct, force=force, inputs=[rs_path])
-    return ConvertResult(rs_path, output, "ROIs to mask files", len(files), files)
+    return ConvertResult(rs_path, output, f"{what} to mask files", len(files), files)

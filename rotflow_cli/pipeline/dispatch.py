@@ -1,4 +1,4 @@
-"""Choose the fill pipeline for an input: label image or RTSTRUCT."""
+"""Choose the fill pipeline for an input: label image, RTSTRUCT or SEG."""
 
 from __future__ import annotations
 
@@ -17,17 +17,36 @@ def _applies(given: list[str], kind: str, path: Path, hint: str) -> InputError:
     return InputError(f"{path}: {' and '.join(given)} {verb} to {kind}{hint}")
 
 
+def _is_seg(path: Path) -> bool:
+    from rotflow_cli.io.seg import is_seg  # pydicom: only for DICOM inputs
+
+    return is_seg(path)
+
+
 def fill_any(
     input, output, *, axis, method, correspondence, labels, ct_dir, rois, force, workers=None,
     holes=None, every=None, spacing=None,
 ):
-    """Fill ``input`` (label image or RTSTRUCT) into ``output``; returns a result with ``summary()``.
+    """Fill ``input`` (label image, RTSTRUCT or SEG) into ``output``; returns a result with ``summary()``.
 
     The input is judged first (it exists, and is an RTSTRUCT or a label image by its
     content), then the options that apply to one kind only, then the output.
     """
     path = Path(input)
-    check_input_file(path, expected="a label image or RTSTRUCT")
+    check_input_file(path, expected="a label image, RTSTRUCT or SEG")
+    if is_dicom(path) and _is_seg(path):
+        from rotflow_cli.pipeline.segfill import fill_seg_file
+
+        given = [name for name, v in (("--roi", rois), ("--holes", holes), ("--spacing", spacing)) if v]
+        if str(axis).lower() != "auto":
+            given.append("--axis")
+        if given:
+            raise _applies(given, "an RTSTRUCT or a label image, not a SEG", path,
+                           " (a SEG is filled along its frames' normal)")
+        return fill_seg_file(
+            path, output, ct_dir=ct_dir, method=method, correspondence=correspondence, labels=labels,
+            force=force, every=every, workers=workers,
+        )
     if is_dicom(path):
         from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
 

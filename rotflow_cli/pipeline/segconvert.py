@@ -1,0 +1,152 @@
+"""DICOM SEG <-> label map, masks and RTSTRUCT.
+
+A SEG is read onto its own voxel grid, or onto a CT series' with ``--ct`` (see
+:mod:`rotflow_cli.io.seg`). Label values: a segment rotflow wrote from label value N
+gives N back, any other segment its Segment Number; segment labels are the names
+(``.labels.json`` sidecar, ROI names). Label maps and RTSTRUCTs become SEGs on the CT
+series, one segment per label or ROI.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from rotflow_cli.errors import InputError
+from rotflow_cli.io.atomic import check_output
+from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series
+from rotflow_cli.io.images import read_label_image
+from rotflow_cli.io.rtstruct import check_rtstruct_output, write_new_rtstruct
+from rotflow_cli.io.seg import SegImage, grid_of, new_segments, write_seg
+from rotflow_cli.pipeline.convert import (
+    ConvertResult,
+    masks_to_files,
+    masks_to_rois,
+    parse_names,
+    rtstruct_to_masks,
+)
+from rotflow_cli.pipeline.segfill import read_seg_grid
+
+__all__ = [
+    "labels_to_seg",
+    "seg_to_mask_files",
+    "seg_to_rtstruct",
+    "rtstruct_to_seg",
+    "segment_values",
+]
+
+log = logging.getLogger(__name__)
+
+
+def segment_values(image: SegImage) -> dict[int, int]:
+    """``{segment number: label value}``: the values rotflow recorded when they are
+    distinct, else the segment numbers (with a warning)."""
+    values = {s.number: s.value for s in image.segments}
+    if len(set(values.values())) != len(values):
+        log.warning("%s: recorded label values repeat; the segment numbers are the label values", image.path)
+        return {s.number: s.number for s in image.segments}
+    return values
+
+
+def _write_segments(output, items, ct, *, description, force, inputs):
+    """``items``: ``[(value, name, mask), ...]`` on the CT grid -> a SEG (labels when no
+    voxel is in two masks, else a stack)."""
+    segments = new_segments([(v, n) for v, n, _ in items], description=description)
+    count = np.zeros(ct.shape, np.uint16)
+    for _, _, m in items:
+        count += m
+    if count.max() <= 1:
+        labels = np.zeros(ct.shape, np.uint16)
+        for seg, (_, _, m) in zip(segments, items):
+            labels[m] = seg.number
+        out = {"labels": labels}
+    else:
+        out = {"stack": np.stack([m for _, _, m in items])}
+    write_seg(output, segments=segments, ct=ct, description=description, force=force, inputs=inputs, **out)
+    return segments
+
+
+def labels_to_seg(
+    label_path: Path | str, ct_dir: Path | str, output: Path | str, *, names: str | None = None,
+    force: bool = False,
+) -> ConvertResult:
+    """A label image on the CT grid -> a SEG on the CT series, one segment per label."""
+    label_path, output = Path(label_path), Path(output)
+    check_output(output, [label_path], force=force)
+    ct = read_ct_series(ct_dir)
+    img = read_label_image(label_path)
+    volume = align_to_ct(img.array, img.affine, ct, name=str(label_path))
+    label_names = parse_names(names, label_path)
+    values = [int(v) for v in np.unique(volume) if v != 0]
+    if not values:
+        raise InputError(f"{label_path}: has no labelled voxels")
+    if max(values) > 65535:
+        raise InputError(f"{label_path}: label values above 65535 cannot be recorded in a SEG")
+    segments = new_segments(
+        [(v, label_names.get(v, f"label_{v}")) for v in values],
+        description=f"rotflow convert of {label_path.name}",
+    )
+    lut = np.zeros(max(values) + 1, np.uint16)
+    lut[values] = [s.number for s in segments]
+    write_seg(output, segments=segments, labels=lut[volume], ct=ct,
+              description=f"rotflow convert of {label_path.name}", force=force, inputs=[label_path])
+    return ConvertResult(label_path, output, "labels to SEG segments", len(segments))
+
+
+def seg_to_mask_files(
+    seg_path: Path | str, output: Path | str, *, ct_dir: Path | str | None = None,
+    force: bool = False, overlap: str = "error",
+) -> ConvertResult:
+    """A SEG -> one label map (image extension) or one mask file per segment (a folder),
+    on the SEG's own grid or on the CT series ``ct_dir``."""
+    seg_path, output = Path(seg_path), Path(output)
+    image, ct = read_seg_grid(seg_path, ct_dir)
+    grid = ct if ct is not None else grid_of(image)
+    values = segment_values(image)
+    masks = {}
+    numbers = {}
+    for s in image.segments:
+        name = s.label
+        while name in masks:
+            name = f"{name}_{s.number}"
+        masks[name] = image.mask(s.number)
+        numbers[name] = values[s.number]
+    return masks_to_files(seg_path, masks, numbers, grid, output, force=force, overlap=overlap, what="segments")
+
+
+def seg_to_rtstruct(
+    seg_path: Path | str, ct_dir: Path | str, output: Path | str, *, force: bool = False,
+    holes: str = "xor",
+) -> ConvertResult:
+    """A SEG -> an RTSTRUCT on the CT series: one ROI per segment (ROI Number = label value)."""
+    seg_path, output = Path(seg_path), Path(output)
+    check_output(output, [seg_path], force=force)
+    check_rtstruct_output(output)
+    image, ct = read_seg_grid(seg_path, ct_dir)
+    values = segment_values(image)
+    items = ((values[s.number], s.label, image.mask(s.number)) for s in image.segments)
+    rois = masks_to_rois(items, ct, holes=holes, description=f"rotflow convert of {seg_path.name}")
+    rois = [r for r in rois if r.contours]
+    if not rois:
+        raise InputError(f"{seg_path}: every segment is empty")
+    write_new_rtstruct(output, ct, rois)
+    return ConvertResult(seg_path, output, "segments to RTSTRUCT ROIs", len(rois))
+
+
+def rtstruct_to_seg(
+    rs_path: Path | str, ct_dir: Path | str, output: Path | str, *, force: bool = False, rois=None,
+) -> ConvertResult:
+    """An RTSTRUCT -> a SEG on the CT series: one segment per ROI (its ROI Number recorded
+    as the label value, ROIs may overlap)."""
+    rs_path, output = Path(rs_path), Path(output)
+    check_output(output, [rs_path], force=force)
+    numbers: dict[str, int] = {}
+    masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=rois, numbers=numbers)
+    items = [(numbers[n], n, m) for n, m in masks.items() if m.any()]
+    if not items:
+        raise InputError(f"{rs_path}: has no ROI with contours to convert")
+    _write_segments(output, items, ct, description=f"rotflow convert of {rs_path.name}", force=force,
+                    inputs=[rs_path])
+    return ConvertResult(rs_path, output, "ROIs to SEG segments", len(items))

@@ -1,0 +1,112 @@
+"""Fill a DICOM SEG: its segments as labels, through the label-image engine.
+
+The SEG is read onto its voxel grid (or the CT's, with ``--ct``) as the label path's
+``(slice, row, col)`` volume, slices along the frames' normal; segments that do not
+overlap are filled together as one label map (:func:`~rotflow_cli.pipeline.fill.fill_volume`,
+exactly as a label image), overlapping ones each on its own. The result is a new SEG
+of the same study and Frame of Reference with the same segments, those that were
+filled marked as such (rotflow as their first algorithm, MANUAL -> SEMIAUTOMATIC).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rotflow_cli.errors import InputError, OutputError
+from rotflow_cli.geometry.correspondence import Correspondence
+from rotflow_cli.geometry.interpolate import Method
+from rotflow_cli.io.atomic import check_output
+from rotflow_cli.io.dicom_ct import read_ct_series
+from rotflow_cli.io.seg import filled_segment, place_on_ct, read_seg, write_seg
+from rotflow_cli.pipeline.fill import FillReport, LabelReport, fill_volume
+
+__all__ = ["SegFillResult", "fill_seg_file", "read_seg_grid"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SegFillResult:
+    input: Path
+    output: Path
+    report: FillReport
+
+    def summary(self) -> str:
+        n = len([r for r in self.report.labels if r.filled_slices])
+        return (
+            f"rotflow: filled {self.report.filled_slices} frames of {n} segment(s) along the "
+            f"frames' normal -> {self.output}"
+        )
+
+
+def read_seg_grid(path: Path | str, ct_dir: Path | str | None = None):
+    """The SEG at ``path`` on its own grid, or on the CT series ``ct_dir``: ``(image, ct)``."""
+    image = read_seg(path)
+    ct = None
+    if ct_dir is not None:
+        ct = read_ct_series(ct_dir)
+        image = place_on_ct(image, ct)
+    return image, ct
+
+
+def fill_seg_file(
+    input: Path | str,
+    output: Path | str,
+    *,
+    ct_dir: Path | str | None = None,
+    method: Method | str = Method.ROTATIONAL,
+    correspondence: Correspondence | str = Correspondence.SHIFT,
+    labels: list[int] | None = None,
+    force: bool = False,
+    every: int | None = None,
+    workers: int | None = None,
+) -> SegFillResult:
+    """``rotflow fill SEG.dcm -o OUT.dcm [--ct CT]``: read, fill each segment, write a new SEG.
+
+    ``labels`` selects segment numbers to fill (the others are copied unchanged).
+    """
+    input, output = Path(input), Path(output)
+    check_output(output, [input], force=force)
+    if output.suffix.lower() != ".dcm":
+        raise OutputError(f"{output}: a SEG input is filled into a DICOM SEG: give an output ending in .dcm")
+    image, ct = read_seg_grid(input, ct_dir)
+    numbers = [s.number for s in image.segments]
+    if labels:
+        missing = sorted(set(labels) - set(numbers))
+        if missing:
+            raise InputError(f"{input}: no segment numbered {', '.join(map(str, missing))}; it has 1..{len(numbers)}")
+    spacing = image.spacing
+    positions = ct.positions if ct is not None else None
+    options = dict(
+        axis=0, method=Method(method), correspondence=Correspondence(correspondence),
+        positions=positions, workers=workers, inplace=True, every=every,
+    )
+    if image.labels is not None:
+        filled, report = fill_volume(image.labels, spacing, labels=labels, **options)
+        out = {"labels": filled}
+    else:  # overlapping segments: each is a label image of its own
+        report = FillReport(axis=0)
+        stack = image.stack
+        for i, n in enumerate(numbers):
+            if labels and n not in labels:
+                continue
+            layer, rep = fill_volume(stack[i].view(np.uint8), spacing, **options)
+            stack[i] = layer.view(bool)
+            report.conflicts += rep.conflicts
+            report.labels.extend(LabelReport(n, r.drawn_slices, r.filled_slices, r.gaps) for r in rep.labels)
+        out = {"stack": stack}
+    filled_numbers = {r.label for r in report.labels if r.filled_slices}
+    params = {"method": Method(method).value, "correspondence": Correspondence(correspondence).value}
+    if every:
+        params["every"] = str(every)
+    segments = [filled_segment(s, parameters=params) if s.number in filled_numbers else s for s in image.segments]
+    write_seg(
+        output, segments=segments, ct=ct, like=None if ct is not None else image, affine=image.affine,
+        description=f"rotflow fill of {input.name}", force=force, inputs=[input], **out,
+    )
+    log.info("filled %d frames", report.filled_slices)
+    return SegFillResult(input=input, output=output, report=report)
