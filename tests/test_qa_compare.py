@@ -423,6 +423,22 @@ def test_drawn_scores_only_the_filled_slices_against_brute_force(pair, tmp_path)
         ref_score = score(a, b, dz, sp)  # the benchmark's own scoring
         assert s["dice"] == pytest.approx(ref_score["dice"], abs=1e-6)
         assert s["msd_mm"] == pytest.approx(ref_score["msd"], rel=1e-5)
+    # The default surfels on the same slices: the metrics' values on the whole arrays (the
+    # pipeline crops each structure), and the surfel model named in the JSON.
+    from rotflow_cli.geometry import metrics
+
+    res = _run(["qa", "compare", str(paths["full"]), str(paths["filled"]), "--drawn", str(paths["sparse"]),
+                "--tolerance", "1.5", "--json", str(tmp_path / "ds.json")])
+    data = json.loads((tmp_path / "ds.json").read_text())
+    assert res.exit_code == 0 and data["surface"] == "surfels"
+    for s in data["structures"]:
+        a, b, dz = full == s["label"], filled == s["label"], dropped[s["label"]]
+        on = np.isin(np.arange(full.shape[0]), dz)
+        want = metrics.surface_metrics(a, b, sp, 1.5, on=on, surface="surfels")
+        for key, value in want.items():
+            assert s[key] == pytest.approx(value, rel=1e-6, abs=1e-6), (s["label"], key)
+        apl = metrics.added_path_length(a, b, sp, 1.5, on=on, surface="surfels")
+        assert s["apl_mm"] == pytest.approx(apl, rel=1e-6, abs=1e-6)
     # Without --drawn the same pair is scored on every slice, the drawn ones (equal) too.
     res = _run(["qa", "compare", str(paths["full"]), str(paths["filled"]), "--json", str(tmp_path / "all.json")])
     every = {s["label"]: s for s in json.loads((tmp_path / "all.json").read_text())["structures"]}
