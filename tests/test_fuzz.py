@@ -78,8 +78,17 @@ def _check_fill(a, out):
     assert set(np.unique(out).tolist()) <= set(np.unique(a).tolist()), "a label was invented"
 
 
+def _two_boxes():
+    """An example that always has a gap to fill: one box drawn on slices 0 and 4."""
+    a = np.zeros((5, 10, 10), np.uint8)
+    a[0, 2:6, 2:6] = a[4, 3:8, 3:7] = 1
+    return a, (1.0, 1.0, 2.5), 0
+
+
 @FUZZ
 @given(label_volumes(), st.sampled_from([Method.ROTATIONAL, Method.SDF]))
+@example(_two_boxes(), Method.ROTATIONAL)
+@example(_two_boxes(), Method.SDF)
 def test_fill_volume_properties(vol, method):
     a, spacing, axis = vol
     before = a.copy()
@@ -98,7 +107,38 @@ def test_fill_volume_properties(vol, method):
     assert np.array_equal(out, again), "not deterministic"
     parallel, _ = fill_volume(a, spacing, axis=axis, method=method, workers=2)
     assert np.array_equal(out, parallel), "workers=2 differs from workers=1"
-    assert report.filled_slices >= 0
+    _check_gaps_filled(a, out, axis)
+    gained, gaps = _gap_slices(a, out, axis)
+    # Each slice that gained a label was counted; nothing counted outside the gaps.
+    assert gained <= report.filled_slices <= gaps
+
+
+def _check_gaps_filled(a, out, axis):
+    """Every slice of a gap between two drawn slices of a label receives voxels of it, when the
+    two drawn masks overlap (seen along the slice axis) on a pixel no other label draws there:
+    on such a pixel both signed distances are negative, so any blend of them is inside."""
+    v, o = np.moveaxis(a, axis, 0), np.moveaxis(out, axis, 0)
+    for lab in np.unique(a[a != 0]):
+        m = v == lab
+        idx = np.flatnonzero(m.any(axis=(1, 2)))
+        for z0, z1 in zip(idx[:-1], idx[1:]):
+            free = m[z0] & m[z1] & (v[z0 + 1 : z1] == 0).all(axis=0)
+            if z1 - z0 > 1 and free.any():
+                got = (o[z0 + 1 : z1] == lab).any(axis=(1, 2))
+                assert got.all(), f"label {lab}: slices {z0 + 1}..{z1 - 1} got {got.tolist()}"
+
+
+def _gap_slices(a, out, axis):
+    """(label, slice) pairs empty in the input that hold the label in the output, and the
+    number of empty (label, slice) pairs inside the labels' drawn extents."""
+    v, o = np.moveaxis(a, axis, 0), np.moveaxis(out, axis, 0)
+    gained = gaps = 0
+    for lab in np.unique(a[a != 0]):
+        present = (v == lab).any(axis=(1, 2))
+        idx = np.flatnonzero(present)
+        gained += int(((o == lab).any(axis=(1, 2)) & ~present).sum())
+        gaps += int(idx[-1] - idx[0] + 1 - idx.size)
+    return gained, gaps
 
 
 @FUZZ

@@ -23,6 +23,7 @@ from rotflow_cli.geometry.correspondence import Correspondence, correspond, resa
 from rotflow_cli.geometry.interpolate import Method, interpolate_pair, signed_distance
 from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.geometry.topology import match_regions
+from rotflow_cli.pipeline.fill import fill_volume
 
 
 def _disc(shape, cy, cx, r):
@@ -105,6 +106,35 @@ def test_correspondence_recovers_rotation(method):
     assert abs(np.degrees(ang) - 40) < 6
 
 
+def _egg(n=200):
+    """A closed contour with no symmetry (counter-clockwise), ``(n, 2)`` in mm."""
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    r = 20 + 4 * np.cos(t) + 3 * np.sin(2 * t)
+    return np.stack([r * np.cos(t), 0.6 * r * np.sin(t)], axis=1)
+
+
+@pytest.mark.parametrize("method", list(Correspondence))
+@pytest.mark.parametrize("roll", [37, 143])
+def test_correspondence_finds_a_known_nonzero_shift(method, roll):
+    # The second contour is the first scaled by 1.2, moved, and listed from another start
+    # point (rolled by ``roll`` of its 200 points): each matched pair must still be one
+    # material point, x1 = 1.2 x0 + d (within the half resampling step of the start point).
+    # A shift of the wrong sign pairs points 2 * roll / 200 of the way round apart.
+    # No rotation: the shift search's rotation penalty would bias the start (by ~4 mm at 25
+    # degrees here), which test_correspondence_recovers_rotation bounds.
+    p0 = _egg()
+    d = np.array([4.0, -2.0])
+    p1 = np.roll(1.2 * p0 + d, -roll, axis=0)
+    m = correspond(p0, p1, method=method, step=0.5)
+    err = np.hypot(*(1.2 * m.x0 + d - m.x1).T)
+    assert err.max() < 0.5, err.max()  # measured 0.014 (roll 37) and 0.149 (roll 143)
+    # the start point of p0 pairs with the point that p1 lists at index 200 - roll
+    assert np.hypot(*(m.x1[0] - p1[200 - roll])) < 0.5
+    # matched points have the same tangent
+    ang = np.angle((m.e1[:, 0] + 1j * m.e1[:, 1]) / (m.e0[:, 0] + 1j * m.e0[:, 1]))
+    assert np.abs(np.degrees(ang)).max() < 5
+
+
 def test_topology_groups():
     a = np.zeros((40, 40), bool)
     a |= _disc(a.shape, 10, 10, 4)
@@ -116,6 +146,38 @@ def test_topology_groups():
     groups = match_regions(extract_regions(a), extract_regions(b))
     sizes = sorted((len(g.first), len(g.second)) for g in groups)
     assert (1, 1) in sizes and sum(f for f, _ in sizes) == 2 and sum(s for _, s in sizes) == 3
+
+
+def test_two_thin_tubes_on_one_slice_each_keep_their_partner():
+    # Two tubes (radius 3 px) on each slice, each moving 10 px (more than its width, so
+    # nothing overlaps), and a region far from everything that ends: the tubes pair with
+    # their own partners by centroid distance, the far one is alone.
+    shape = (80, 80)
+    a = _disc(shape, 10, 10, 3) | _disc(shape, 30, 12, 3) | _disc(shape, 70, 70, 3)
+    b = _disc(shape, 10, 20, 3) | _disc(shape, 30, 22, 3)
+    ra, rb = extract_regions(a), extract_regions(b)
+
+    def where(regions, i):
+        return tuple(int(v) for v in np.round(regions[i].outer.mean(axis=0)))  # (x, y)
+
+    groups = {
+        (tuple(where(ra, i) for i in g.first), tuple(where(rb, j) for j in g.second))
+        for g in match_regions(ra, rb)
+    }
+    assert groups == {
+        (((10, 10),), ((20, 10),)),
+        (((12, 30),), ((22, 30),)),
+        (((70, 70),), ()),
+    }, groups
+    # The same through the fill: each tube is carried across, none vanishes midway.
+    vol = np.zeros((5, *shape), np.uint8)
+    vol[0], vol[4] = a, b
+    out, _ = fill_volume(vol, (2.0, 1.0, 1.0), axis=0)
+    for cy, cx0 in ((10, 10), (30, 12)):
+        for k in (1, 2, 3):
+            truth = _disc(shape, cy, cx0 + 2.5 * k, 3)
+            got = out[k].astype(bool) & _disc(shape, cy, cx0 + 2.5 * k, 8)
+            assert _dice(got, truth) > 0.85, (cy, k, _dice(got, truth))
 
 
 def test_signed_distance_sign_and_units():
