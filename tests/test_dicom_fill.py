@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pydicom
 import pytest
+import shapely
 from click.testing import CliRunner
 from test_dicom_helpers import assert_valid_rtstruct, dropped_plane_dice, sparsify
 
@@ -27,7 +30,7 @@ def ts(data_dir, tmp_path_factory):
     res = CliRunner().invoke(main, ["fill", str(sparse), "--ct", str(d / "ts_ct_series"), "-o", str(filled)])
     assert res.exit_code == 0, res.output
     assert "filled" in res.output
-    return {"full": full, "sparse": sparse, "filled": filled, "kept": kept, "ct": d / "ts_ct_series"}
+    return {"full": full, "sparse": sparse, "filled": filled, "kept": kept, "ct": d / "ts_ct_series", "output": res.output}
 
 
 @pytest.fixture(scope="module")
@@ -186,3 +189,79 @@ def test_fill_with_and_without_ct_agree_on_the_same_planes(ts, tmp_path):
     fill_rtstruct_file(ts["sparse"], no_ct)
     score = dropped_plane_dice(ts["filled"], no_ct, ts["kept"])
     assert min(score["per_roi"].values()) > 0.999, score["per_roi"]
+
+
+@pytest.fixture(scope="module")
+def ts_sdf(ts, tmp_path_factory):
+    """The same thinned RTSTRUCT filled with --method sdf (shape-based, same pipeline)."""
+    out = tmp_path_factory.mktemp("fill_ts_sdf") / "sdf.dcm"
+    res = CliRunner().invoke(main, ["fill", str(ts["sparse"]), "--ct", str(ts["ct"]), "-o", str(out), "--method", "sdf"])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def test_fill_with_ct_is_at_least_shape_based_on_the_same_planes(ts, ts_sdf):
+    # Rotational against the pipeline's own shape-based fill of the same planes: measured
+    # 0.847 / 0.851 (k = 3, per structure), pooled 0.963 / 0.965; a rotational fill that quietly used
+    # shape-based everywhere would score the same, so the flows must also have run.
+    rot = dropped_plane_dice(ts["full"], ts["filled"], ts["kept"])
+    sdf = dropped_plane_dice(ts["full"], ts_sdf, ts["kept"])
+    mean_rot, mean_sdf = (np.mean(list(s["per_roi"].values())) for s in (rot, sdf))
+    assert mean_rot >= mean_sdf - 0.01, (mean_rot, mean_sdf)
+    assert rot["pooled"] >= sdf["pooled"] - 0.005, (rot["pooled"], sdf["pooled"])
+    flows = int(re.search(r"(\d+) region flows", ts["output"]).group(1))
+    assert flows > 100, ts["output"]  # measured 151 region flows, 50 shape-based fallbacks
+
+
+def _ring(cx, cy, a, b, ang, n=90):
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    x, y = a * np.cos(t), b * np.sin(t)
+    return np.c_[cx + x * np.cos(ang) - y * np.sin(ang), cy + x * np.sin(ang) + y * np.cos(ang)]
+
+
+def test_fill_rtstruct_carries_a_moving_tube_and_a_twist_that_shape_based_loses(data_dir, tmp_path):
+    # Two ROIs drawn on every 3rd CT slice (2 mm apart): a tube of radius 4 mm moving 4 mm
+    # a slice (12 mm between drawn planes: more than its width, the drawn discs never
+    # overlap), and a 30 x 10 mm ellipse turning 15 degrees a slice. The truth on every
+    # CT slice between is known exactly; shape-based interpolation loses both.
+    from rotflow_cli.io.rtstruct import NewContour, NewROI, write_new_rtstruct
+    from rotflow_cli.pipeline.rtfill import PlaneFrame, plane_geometries
+
+    ct_dir = data_dir / "dicom" / "ts_ct_series"
+    ct = read_ct_series(ct_dir)
+    drawn = [2, 5, 8, 11, 14]
+    centre = ct.index_to_patient(np.array([[256.0, 256.0]]), 0)[0, :2]
+
+    def tube(k):
+        return _ring(centre[0] - 40 + 4 * k, centre[1], 4, 4, 0)
+
+    def twist(k):
+        return _ring(centre[0] + 40, centre[1], 15, 5, np.deg2rad(15 * k))
+
+    def contour(uv, k):
+        return NewContour(np.c_[uv, np.full(len(uv), ct.positions[k])], k)
+
+    rs = write_new_rtstruct(tmp_path / "rs.dcm", ct, [
+        NewROI(1, "tube", [contour(tube(k), k) for k in drawn]),
+        NewROI(2, "twist", [contour(twist(k), k) for k in drawn]),
+    ])
+    frame = PlaneFrame.from_ct(ct)
+    dice = {}
+    for method in ("rotational", "sdf"):
+        out = tmp_path / f"{method}.dcm"
+        res = CliRunner().invoke(main, ["fill", str(rs), "--ct", str(ct_dir), "-o", str(out), "--method", method])
+        assert res.exit_code == 0, res.output
+        for roi, truth in zip(read_rtstruct(out).rois, (tube, twist)):
+            planes = plane_geometries([(c.points, c.geometric_type) for c in roi.contours], frame)
+            inter = total = 0.0
+            for k in range(drawn[0] + 1, drawn[-1]):
+                if k in drawn:
+                    continue
+                g = next((g for s, g in planes.items() if abs(s - ct.positions[k]) < 0.05), shapely.Polygon())
+                t = shapely.Polygon(truth(k))
+                inter += g.intersection(t).area
+                total += g.area + t.area
+            dice[method, roi.name] = 2 * inter / total
+    # measured: rotational 0.999 / 0.983, shape-based 0.0 / 0.869
+    assert dice["rotational", "tube"] > 0.95 and dice["rotational", "twist"] > 0.95, dice
+    assert dice["sdf", "tube"] < 0.6 and dice["sdf", "twist"] < dice["rotational", "twist"] - 0.02, dice
