@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -217,6 +217,7 @@ def test_geometry_imports_no_io_libraries():
 
 @settings(max_examples=30, deadline=None)
 @given(st.floats(0.05, 0.95), st.floats(-60, 60), st.floats(0.6, 1.6))
+@example(0.5, 45.0, 1.0)
 def test_similar_ellipses_interpolate_to_a_rotated_scaled_ellipse(t, deg, sigma):
     """Theorem 3 through the whole slice path: contours, correspondence, flow, raster."""
     yy, xx = np.mgrid[0:120, 0:120].astype(float)
@@ -229,9 +230,18 @@ def test_similar_ellipses_interpolate_to_a_rotated_scaled_ellipse(t, deg, sigma)
     phi = np.deg2rad(deg)
     a, b = ell(0, 1.0), ell(phi, sigma)
     (got,) = interpolate_pair(a, b, [t], spacing=(1.0, 1.0))
+    (sdf,) = interpolate_pair(a, b, [t], spacing=(1.0, 1.0), method=Method.SDF)
     scale = 1 + t * (sigma - 1)  # the flows' scale is not linear in t, but close to it
     truth = ell(t * phi, scale)
-    assert _dice(got, truth) > 0.9
+    rot_dice, sdf_dice = _dice(got, truth), _dice(sdf, truth)
+    assert rot_dice > 0.9
+    # Against shape-based on the same input (which passes 0.9 too, except at large turns):
+    # never more than a rasterisation step behind (measured worst -0.012, at t = 0.2 and
+    # scale 0.6), and ahead once the turn is large (measured +0.027 to +0.195 for
+    # |turn| >= 30 degrees and t in [0.2, 0.8]).
+    assert rot_dice >= sdf_dice - 0.025, (rot_dice, sdf_dice)
+    if abs(deg) >= 30 and 0.2 <= t <= 0.8:
+        assert rot_dice >= sdf_dice + 0.015, (rot_dice, sdf_dice)
 
 
 @pytest.mark.parametrize(
