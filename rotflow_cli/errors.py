@@ -48,3 +48,25 @@ class TooLargeError(InputError):
     """The input would need more memory than rotflow's documented limit."""
 
     exit_code = ExitCode.TOO_LARGE
+
+
+def choice(enum, value, *, name: str):
+    """``value`` as a member of ``enum`` (a member, or its string value), else InputError.
+
+    The message names the parameter and lists the valid values.
+
+    Examples
+    --------
+    >>> from rotflow_cli.geometry.interpolate import Method
+    >>> choice(Method, "sdf", name="method")
+    <Method.SDF: 'sdf'>
+    >>> choice(Method, "linear", name="method")
+    Traceback (most recent call last):
+    ...
+    rotflow_cli.errors.InputError: method must be one of 'rotational', 'sdf', not 'linear'
+    """
+    try:
+        return enum(value)
+    except ValueError:
+        valid = ", ".join(repr(m.value) for m in enum)
+        raise InputError(f"{name} must be one of {valid}, not {value!r}") from None

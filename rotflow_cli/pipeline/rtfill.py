@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from rotflow_cli.errors import InputError
+from rotflow_cli.errors import InputError, choice
 from rotflow_cli.geometry.contours import (
     Region,
     extract_regions,
@@ -495,19 +495,51 @@ def fill_structure(
 
 
 def fill_rtstruct_file(
-    path, output, *, ct_dir=None, rois=(), force=False, correspondence="shift", method="rotational",
-    holes="xor", every=None, spacing=None,
+    path: str | Path, output: str | Path, *, ct_dir: str | Path | None = None,
+    rois: Sequence[str] | str = (), force: bool = False, correspondence: Correspondence | str = "shift",
+    method: Method | str = "rotational", holes: str = "xor", every: int | None = None,
+    spacing: float | None = None,
 ) -> RTFillResult:
-    """``rotflow fill RS.dcm [--ct CT | --spacing MM] -o OUT.dcm [--roi NAME ...]``: read, fill,
-    write a new RTSTRUCT.
+    """Fill the planes between the drawn planes of an RTSTRUCT's ROIs into a new RTSTRUCT.
 
-    The planes filled are the CT's slices (``ct_dir``), else planes ``spacing`` mm apart,
-    else planes at the spacing inferred from the drawn planes. When nothing can be
-    inferred (every ROI drawn on evenly spaced planes), :class:`InputError` asks for one.
+    What ``rotflow fill RS.dcm -o OUT.dcm [--ct CT | --spacing MM] [--roi NAME ...]`` does
+    (the command calls this), in contour space; the input is never modified.
+
+    Parameters
+    ----------
+    path, output : str or Path
+        The RTSTRUCT to fill, and the new one (``.dcm``; replaced only with ``force``).
+    ct_dir : str or Path, optional
+        CT series folder: fill on its slices. Else planes ``spacing`` mm apart, else at
+        the spacing inferred from the drawn planes (InputError when none can be).
+    rois : sequence of str, optional
+        Fill only these ROIs (names); the others are copied. Default: every ROI.
+    correspondence, method, holes, every
+        As ``--correspondence`` (``"shift"``, ``"dp"``), ``--method`` (``"rotational"``,
+        ``"sdf"``), ``--holes`` (``"xor"``, ``"keyhole"``) and ``--every`` (needs ``ct_dir``).
+
+    Returns
+    -------
+    RTFillResult
+        ``output``, ``filled_planes``, ``rois`` (per ROI: drawn and filled planes).
+
+    Examples
+    --------
+    A real bladder drawn every 2.5 mm, given planes every 1.25 mm (run from a clone's root):
+
+    >>> import pathlib, tempfile
+    >>> out = pathlib.Path(tempfile.mkdtemp()) / "filled.dcm"
+    >>> rs = "tests/data/dicom/rtstruct/slicerrt_prostate_phantom_RS.dcm"
+    >>> fill_rtstruct_file(rs, out, rois="Bladder", spacing=1.25).filled_planes
+    20
     """
     path, output = Path(path), Path(output)
+    method = choice(Method, method, name="method")
+    correspondence = choice(Correspondence, correspondence, name="correspondence")
+    if holes not in ("xor", "keyhole") or (every is not None and (int(every) != every or every < 2)):
+        raise InputError(f"holes must be 'xor' or 'keyhole' (not {holes!r}), every an integer >= 2 or None (not {every!r})")
     rs = read_rtstruct(path)  # the input first: a wrong input is named before the output
-    rois = list(rois or [])
+    rois = [rois] if isinstance(rois, str) else list(rois or [])
     names = [r.name for r in rs.rois]
     missing = [n for n in rois if n not in names]
     if missing:

@@ -1,21 +1,22 @@
 """``qa compare``: two segmentations compared structure by structure.
 
 The metrics come from :mod:`rotflow_cli.geometry.metrics` (surface definition there).
-File handling (label images, RTSTRUCT with its CT) is in :func:`compare_files`;
-everything else works on arrays.
+:func:`compare_masks` compares two label volumes held in memory; :func:`compare_files`
+reads label images (and calls it) or RTSTRUCTs with their CT.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Sequence
+import numbers
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from rotflow_cli.errors import InputError
+from rotflow_cli.errors import InputError, choice
 from rotflow_cli.geometry import metrics
 from rotflow_cli.io.atomic import is_dicom
 from rotflow_cli.pipeline.qa.structures import (
@@ -34,6 +35,7 @@ __all__ = [
     "CSV_FIELDS",
     "compare_structure",
     "filled_slices",
+    "compare_masks",
     "compare_files",
 ]
 
@@ -298,6 +300,141 @@ def _scored(structures, results_of, drawn_of, where: str, every: int | None = No
     return out
 
 
+def _check_tolerance(tolerance_mm, name: str) -> None:
+    if not (isinstance(tolerance_mm, numbers.Real) and tolerance_mm >= 0 and math.isfinite(tolerance_mm)):
+        raise InputError(f"{name} must be a non-negative number of mm, not {tolerance_mm}")
+
+
+def compare_masks(
+    reference: np.ndarray,
+    test: np.ndarray,
+    spacing: Sequence[float],
+    *,
+    tolerance_mm: float = 2.0,
+    axis: int = 0,
+    labels: Sequence[int] | None = None,
+    names: Mapping[int, str] | None = None,
+    drawn: np.ndarray | None = None,
+    every: int | None = None,
+    surface: metrics.Surface | str = metrics.Surface.SURFELS,
+) -> Comparison:
+    """Compare two label volumes on one grid, structure by structure.
+
+    The metrics of ``rotflow qa compare`` (the command calls this once it has read two
+    label images): Dice, HD95, HD, mean surface distance, surface Dice at
+    ``tolerance_mm``, added path length, volumes, and Dice, HD and areas per slice.
+
+    Parameters
+    ----------
+    reference, test : ndarray of int or bool, shape (Z, Y, X)
+        Label volumes on the same grid, 0 the background; every non-zero label of
+        either is a structure (a bool array is one structure, label 1).
+    spacing : sequence of 3 float
+        Voxel size in mm along each array axis.
+    tolerance_mm : float
+        Tolerance of surface Dice and of the added path length (default 2 mm).
+    axis : int
+        The slice axis (array axis) of the per-slice metrics and of the added path length.
+    labels : sequence of int, optional
+        Compare only these labels (each must be in one of the volumes).
+    names : dict of int to str, optional
+        Structure names by label value; default ``label_N``.
+    drawn : ndarray, optional
+        The volume ``test`` was filled from (``--drawn``): score only the slices the
+        fill made, per structure, between its drawn slices along ``axis``.
+    every : int, optional
+        With ``drawn``: the fill's ``every``; the empty slices of that series were drawn
+        empty and are not scored.
+    surface : {"surfels", "voxels"}
+        Surface model of the distance metrics (``--surface``): surface elements with their
+        areas (DeepMind's surface-distance, the default) or surface voxels counted once.
+
+    Returns
+    -------
+    Comparison
+        ``structures`` (one :class:`StructureComparison` each: ``dice``, ``hd95_mm``,
+        ``hd_mm``, ``msd_mm``, ``surface_dice``, ``apl_mm``, ``volume_ref_ml``,
+        ``volume_test_ml``, ``slices``), ``to_dict()`` (the JSON of ``--json``),
+        ``csv_rows()``, ``summary_lines()`` (the printed table); distances in mm,
+        ``inf`` (``None`` in JSON) where undefined.
+
+    Raises
+    ------
+    InputError
+        A parameter is not valid (the message names it), or there is no structure.
+
+    Examples
+    --------
+    Two 8 mm squares one pixel apart:
+
+    >>> import numpy as np
+    >>> from rotflow_cli import compare_masks
+    >>> a = np.zeros((3, 20, 20), np.uint8); a[:, 4:12, 4:12] = 1
+    >>> b = np.zeros_like(a); b[:, 5:13, 4:12] = 1
+    >>> s = compare_masks(a, b, (2.0, 1.0, 1.0), names={1: "square"}).structures[0]
+    >>> s.name, round(s.dice, 3), s.hd_mm
+    ('square', 0.875, 1.0)
+    """
+    _check_tolerance(tolerance_mm, "tolerance_mm")
+    surface = choice(metrics.Surface, surface, name="surface")
+    if axis not in (0, 1, 2):
+        raise InputError(f"axis must be 0, 1 or 2, not {axis!r}")
+    arrays = {"reference": np.asarray(reference), "test": np.asarray(test)}
+    if drawn is not None:
+        arrays["drawn"] = np.asarray(drawn)
+    for what, a in arrays.items():
+        if a.ndim != 3:
+            raise InputError(f"{what} must be a 3-D array, not {a.ndim}-D")
+        if not (a.dtype == bool or np.issubdtype(a.dtype, np.integer)):
+            raise InputError(f"{what} must be an integer or bool array, not {a.dtype}")
+        if a.shape != arrays["reference"].shape:
+            raise InputError(f"{what} has shape {a.shape}, reference {arrays['reference'].shape}")
+    sp = np.asarray(spacing, float)
+    if sp.shape != (3,) or not np.all(np.isfinite(sp) & (sp > 0)):
+        raise InputError(f"spacing must be 3 positive numbers (mm per array axis), not {spacing!r}")
+    if every is not None and drawn is None:
+        raise InputError("every applies with drawn")
+    if every is not None and (int(every) != every or every < 2):
+        raise InputError(f"every must be an integer >= 2, not {every!r}")
+    return _compare_label_arrays(
+        arrays["reference"], arrays["test"], sp, names=dict(names or {}), labels=labels,
+        tolerance_mm=tolerance_mm, axis=axis, drawn=arrays.get("drawn"), every=every, surface=surface,
+    )
+
+
+def _compare_label_arrays(
+    ref, test, spacing, *, names, labels, tolerance_mm, axis, drawn, every, surface,
+    names_of=("reference", "test", "drawn"),
+) -> Comparison:
+    """:func:`compare_masks` on checked arrays; ``names_of`` names the inputs in messages
+    and in the result (their paths, for :func:`compare_files`)."""
+    ref_name, test_name, drawn_name = names_of
+    structures = _image_structures([ref, test], [names], labels, f"{ref_name}, {test_name}")
+    if not structures:
+        raise InputError(f"{ref_name}, {test_name}: no structure (non-zero label) in either image")
+    drawn_of = None
+    if drawn is not None:
+        drawn_of = lambda s: (drawn == s.label, axis)  # noqa: E731
+    results = _scored(
+        structures,
+        lambda s, on: compare_structure(
+            s, ref == s.label, test == s.label, spacing,
+            tolerance_mm=tolerance_mm, axis=axis, on=on, surface=surface,
+        ),
+        drawn_of, drawn_name, every,
+    )
+    if not results:
+        raise InputError(f"{drawn_name}: no structure has slices between its drawn slices to score")
+
+    def mask_pair(label: int):
+        return ref == label, test == label
+
+    return Comparison(
+        reference=ref_name, test=test_name, tolerance_mm=tolerance_mm, surface=surface, axis=axis,
+        spacing=spacing, structures=results, mask_pair=mask_pair,
+    )
+
+
 def compare_files(
     reference: Path | str,
     test: Path | str,
@@ -328,8 +465,7 @@ def compare_files(
     """
     reference, test = Path(reference), Path(test)
     surface = metrics.Surface.coerce(surface)
-    if not (tolerance_mm >= 0 and math.isfinite(tolerance_mm)):
-        raise InputError(f"--tolerance must be a non-negative number of mm, not {tolerance_mm}")
+    _check_tolerance(tolerance_mm, "--tolerance")
     dicom = [is_dicom(reference), is_dicom(test)]
     if any(dicom):
         if not all(dicom):
@@ -360,36 +496,19 @@ def compare_files(
             ref_img, test_img,
             hint="pass --resample to resample TEST onto REFERENCE (nearest neighbour)",
         )
-    structures = _image_structures(
-        [ref_img.array, test_img.array], [read_label_names(reference), read_label_names(test)], labels,
-        f"{reference}, {test}",
-    )
-    if not structures:
-        raise InputError(f"{reference}, {test}: no structure (non-zero label) in either image")
-    drawn_of = None
+    drawn_array = None
     if drawn is not None:
         drawn_img = read_label_image(drawn)
         check_same_grid(ref_img, drawn_img, hint="--drawn must be on the grid of REFERENCE")
-        drawn_of = lambda s: (drawn_img.array == s.label, axis)  # noqa: E731
-    results = _scored(
-        structures,
-        lambda s, on: compare_structure(
-            s, ref_img.array == s.label, test_img.array == s.label, ref_img.spacing,
-            tolerance_mm=tolerance_mm, axis=axis, on=on, surface=surface,
-        ),
-        drawn_of, str(drawn), every,
+        drawn_array = drawn_img.array
+    result = _compare_label_arrays(
+        ref_img.array, test_img.array, ref_img.spacing,
+        names={**read_label_names(test), **read_label_names(reference)},  # the reference's first
+        labels=labels, tolerance_mm=tolerance_mm, axis=axis, drawn=drawn_array, every=every,
+        surface=surface, names_of=(str(reference), str(test), str(drawn)),
     )
-    if not results:
-        raise InputError(f"{drawn}: no structure has slices between its drawn slices to score")
-
-    def mask_pair(label: int):
-        return ref_img.array == label, test_img.array == label
-
-    ct_array = read_ct_on_grid(ct, ref_img.image) if ct else None
-    return Comparison(
-        reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=axis,
-        spacing=ref_img.spacing, structures=results, mask_pair=mask_pair, ct=ct_array,
-    )
+    result.ct = read_ct_on_grid(ct, ref_img.image) if ct else None
+    return result
 
 
 def _compare_rtstructs(
