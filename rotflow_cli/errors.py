@@ -10,7 +10,7 @@ from enum import IntEnum
 
 
 class ExitCode(IntEnum):
-    """Documented exit statuses of the ``rotflow`` command (see README)."""
+    """Documented exit statuses of the ``rotflow`` command (see docs/exit-codes.md)."""
 
     OK = 0
     INTERNAL = 1  # a bug: please report it (traceback with --debug)

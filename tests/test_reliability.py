@@ -3,7 +3,7 @@
 Each row of the table builds its inputs in ``tmp_path`` (or points at the read-only real
 data), runs the command through click's CliRunner and checks:
 
-- the exit code is the documented one (README, "Exit codes");
+- the exit code is the documented one (docs/exit-codes.md);
 - stderr has exactly one ``rotflow: error:`` line, and it names the offending file;
 - there is no traceback;
 - no output and no temporary file is left behind, and every input (every file in

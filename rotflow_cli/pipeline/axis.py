@@ -1,6 +1,6 @@
 """Which slice axis a label image was drawn along (``--axis auto``), and which labels to fill.
 
-The rule (README, *Use*): when one voxel spacing is at least :data:`ACQUISITION_RATIO`
+The rule (docs/fill.md, *--axis*): when one voxel spacing is at least :data:`ACQUISITION_RATIO`
 times the others, that axis is the acquisition axis (CT and most MR are acquired as
 thick slices of fine pixels, and contours are drawn on those slices): rotflow fills along
 it, and only along it. A segmentation with no empty slice inside any structure along it is

@@ -1,6 +1,6 @@
 """The resume state of a batch in its output folder, and which cases a rerun skips.
 
-Resume rules (see README, *Batch*):
+Resume rules (see docs/batch.md, *Resume*):
 
 - An output that exists was renamed into place whole (every output is written to a
   temporary name beside it first), so it is complete.

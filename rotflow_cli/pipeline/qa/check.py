@@ -87,7 +87,7 @@ SEVERITY = {
 
 @dataclass(frozen=True)
 class CheckThresholds:
-    """The thresholds of ``qa check`` (all documented in the README).
+    """The thresholds of ``qa check`` (all documented in docs/qa.md).
 
     Attributes
     ----------
