@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -54,6 +56,29 @@ def test_rotation_angle_range():
     e = np.array([[1.0, 0.0]])
     assert rotation_angle(e, -e)[0] == np.pi  # (-pi, pi]: a half turn is +pi
     assert np.isclose(rotation_angle(e, np.array([[0.0, -1.0]]))[0], -np.pi / 2)
+    # a half turn whose product has a negative zero imaginary part: np.angle gives -pi there
+    assert rotation_angle(-e, e)[0] == np.pi
+    assert np.angle((1 + 0j) * np.conj(-1 + 0j)) == -np.pi  # (that is the case above)
+
+
+def test_rotation_centres_of_straight_moves_are_at_infinity_without_warnings():
+    # theta = 0: the centre is at infinity (divide by tan 0, then inf times the move is not
+    # a number); silent, the caller is told by the non-finite result.
+    x0 = np.array([[0.0, 0.0], [1.0, 1.0]])
+    x1 = np.array([[2.0, 0.0], [1.0, 1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        c = rotation_centres(x0, x1, np.zeros(2))
+    assert not np.isfinite(c).any()
+
+
+def test_flow_points_compute_in_double_precision_whatever_the_input_dtype():
+    x0 = np.array([[1.0, 2.0], [-3.0, 0.5]])
+    x1 = np.array([[4.0, -1.0], [2.0, 2.5]])
+    theta = np.array([0.7, -2.9], dtype=np.float32)
+    t = np.float32(1 / 3)
+    want = flow_points(x0, x1, theta.astype(float), float(t))
+    np.testing.assert_allclose(flow_points(x0, x1, theta, t), want, rtol=1e-13, atol=1e-13)
 
 
 @settings(max_examples=200, deadline=None)
@@ -188,3 +213,13 @@ def test_theorem3_shape_kept_and_scale_monotone(data):
     elif sigma < 1:
         assert np.all(d < tol)
     assert scales.min() > 0  # never through a degenerate shape
+
+
+def test_complex_conversions_keep_leading_axes_and_double_precision():
+    z = np.array([[1 + 2j, -3 + 0.5j, 0.25 - 1j], [2j, 1.0, -1 - 1j]])  # (2, 3)
+    p = from_complex(z)
+    assert p.shape == (2, 3, 2)
+    np.testing.assert_array_equal(p[..., 0], z.real)
+    np.testing.assert_array_equal(as_complex(p), z)
+    p32 = np.array([[0.1, 0.2], [1 / 3, 2 / 3]], dtype=np.float32)
+    assert as_complex(p32).dtype == np.complex128
