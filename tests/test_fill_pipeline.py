@@ -163,3 +163,50 @@ def test_every_on_real_vertebrae(data_dir):
         dice[every] = {lab: _dice(full[d] == lab, out[d] == lab) for lab, d in dropped.items()}
     assert dice[3][1] >= 0.845 and dice[3][1] >= dice[None][1] + 0.1, dice
     assert dice[3][2] >= dice[None][2] + 0.05, dice
+
+
+#: The structures that lose to shape-based by more than 0.02 Dice (benchmarks/RESULTS.md,
+#: "Per structure, against the best peer"), at k = 3 and 5: (case, label, k, rotflow, sdf),
+#: measured with `python benchmarks/bench_accuracy.py --k 3 5 --methods rotflow rotflow-sdf
+#: nearest --only real --cases ts_mr_total_3mm ts_ct_vertebrae_body_3mm ts_ct_total_1mm_dicomgrid`.
+#: Why they lose is in RESULTS.md (planes repeated in pairs; structures that end and restart
+#: between drawn slices).
+LOSSES = [
+    ("ts_ct_total_1mm_dicomgrid", 8, 5, 0.8136, 0.8460),
+    ("ts_ct_total_1mm_dicomgrid", 63, 5, 0.9262, 0.9472),
+    ("ts_ct_total_1mm_dicomgrid", 70, 5, 0.9239, 0.9467),
+    ("ts_ct_total_1mm_dicomgrid", 98, 3, 0.8436, 0.8665),
+    ("ts_ct_total_1mm_dicomgrid", 101, 3, 0.8037, 0.8260),
+    ("ts_ct_total_1mm_dicomgrid", 102, 3, 0.7636, 0.8488),
+    ("ts_ct_total_1mm_dicomgrid", 103, 3, 0.7222, 0.8438),
+    ("ts_ct_total_1mm_dicomgrid", 103, 5, 0.7222, 0.8438),
+    ("ts_ct_total_1mm_dicomgrid", 110, 3, 0.8004, 0.8698),
+    ("ts_ct_total_1mm_dicomgrid", 110, 5, 0.7857, 0.8230),
+    ("ts_ct_total_1mm_dicomgrid", 113, 3, 0.7696, 0.8582),
+    ("ts_ct_total_1mm_dicomgrid", 113, 5, 0.7773, 0.8004),
+    ("ts_ct_vertebrae_body_3mm", 1, 3, 0.7101, 0.7758),
+    ("ts_ct_vertebrae_body_3mm", 1, 5, 0.6222, 0.6591),
+    ("ts_mr_total_3mm", 19, 3, 0.7275, 0.7563),
+    ("ts_mr_total_3mm", 20, 3, 0.2160, 0.2654),
+    ("ts_mr_total_3mm", 20, 5, 0.2986, 0.3255),
+]
+
+
+@pytest.mark.parametrize("case,k", sorted({(c, k) for c, _, k, _, _ in LOSSES}))
+def test_losses_to_shape_based_do_not_grow(data_dir, case, k):
+    """Each structure that loses to shape-based today keeps at least today's Dice and today's
+    margin to shape-based on the same input (within 0.01): a change may close the gap, not widen it."""
+    from cases import sparsify as drop_slices
+
+    img = sitk.ReadImage(str(data_dir / "volumes" / f"{case}.nii.gz"))
+    full = sitk.GetArrayFromImage(img)
+    spacing = img.GetSpacing()[::-1]
+    sparse, dropped = drop_slices(full, k)
+    out = {m: fill_volume(sparse, spacing, axis=0, method=m)[0] for m in ("rotational", "sdf")}
+    for c, lab, kk, rot_then, sdf_then in LOSSES:
+        if (c, kk) != (case, k):
+            continue
+        d = dropped[lab]
+        rot, sdf = (_dice(full[d] == lab, out[m][d] == lab) for m in ("rotational", "sdf"))
+        assert rot >= rot_then - 0.01, (lab, rot, rot_then)
+        assert rot - sdf >= (rot_then - sdf_then) - 0.01, (lab, rot, sdf, rot_then - sdf_then)
