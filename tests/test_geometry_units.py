@@ -106,6 +106,31 @@ def test_correspondence_recovers_rotation(method):
     assert abs(np.degrees(ang) - 40) < 6
 
 
+def _best_monotone_cost(cost):
+    """Least total cost of a path (0, 0) -> (n-1, m-1) with steps (1, 0), (0, 1), (1, 1),
+    by the textbook recurrence, one cell at a time."""
+    n, m = cost.shape
+    acc = np.full((n, m), np.inf)
+    for i in range(n):
+        for j in range(m):
+            prev = [acc[i - 1, j] if i else np.inf, acc[i, j - 1] if j else np.inf, acc[i - 1, j - 1] if i and j else np.inf]
+            acc[i, j] = cost[i, j] + (0.0 if i == j == 0 else min(prev))
+    return acc[-1, -1]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 7), st.integers(1, 7), st.integers(0, 2**32 - 1))
+def test_dp_path_is_a_least_cost_monotone_path(n, m, seed):
+    from rotflow_cli.geometry.correspondence import _dp_path
+
+    cost = np.random.default_rng(seed).random((n, m))
+    path = _dp_path(cost)
+    assert tuple(path[0]) == (0, 0) and tuple(path[-1]) == (n - 1, m - 1)
+    steps = {tuple(s) for s in np.diff(path, axis=0)}
+    assert steps <= {(1, 0), (0, 1), (1, 1)}
+    assert cost[path[:, 0], path[:, 1]].sum() == pytest.approx(_best_monotone_cost(cost), rel=1e-12)
+
+
 def _egg(n=200):
     """A closed contour with no symmetry (counter-clockwise), ``(n, 2)`` in mm."""
     t = np.linspace(0, 2 * np.pi, n, endpoint=False)
