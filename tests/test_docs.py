@@ -83,18 +83,23 @@ def test_ci_runs_the_readmes_test_command_word_for_word():
     assert setup[1] in (ROOT / ".ci" / "run").read_text(encoding="utf-8")
 
 
-def test_the_readmes_fill_and_compare_run_as_written(tmp_path):
-    """The set-up's fill and the 'look at the result' command, in a copy of the project's
-    sample folder, with this interpreter standing for .venv/bin/rotflow."""
+def test_the_readmes_commands_run_as_written(tmp_path):
+    """The set-up's fill and every .venv/bin/rotflow command of the README (qa compare, qa
+    check), in a copy of the project's sample folder, this interpreter standing for
+    .venv/bin/rotflow."""
     shutil.copytree(ROOT / "sample_data", tmp_path / "sample_data")
     lines = _sh_lines(ROOT / "README.md")
     fill = lines[0].split(" && ")[-1]
-    compare = next(line for line in lines if line.startswith(".venv/bin/rotflow qa compare"))
-    for line in (fill, compare):
+    commands = [line for line in lines if line.startswith(".venv/bin/rotflow")]
+    assert [shlex.split(c)[1:3] for c in commands] == [["qa", "compare"], ["qa", "check"]]
+    out = {}
+    for line in (fill, *commands):
         args = shlex.split(line)
         assert args[0] == ".venv/bin/rotflow"
         proc = subprocess.run([sys.executable, "-m", "rotflow_cli", *args[1:]], cwd=tmp_path,
                               capture_output=True, text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr
-    assert "moving_tube" in proc.stdout and "mean of 2 structures" in proc.stdout
+        out[" ".join(args[1:3])] = proc.stdout + proc.stderr
+    assert "moving_tube" in out["qa compare"] and "mean of 2 structures" in out["qa compare"]
     assert (tmp_path / "report.html").read_text().startswith("<!DOCTYPE html>")
+    assert "2 structure(s), 0 error(s)" in out["qa check"]
