@@ -8,6 +8,8 @@ two spacings or of a direction moves a point by millimetres.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pydicom
 import pytest
@@ -139,3 +141,56 @@ def test_write_volume_on_ct_round_trip(tmp_path, caplog):
     assert "uneven" not in caplog.text
     write_volume_on_ct(tmp_path / "u.nii.gz", vol, _ct(gaps=(2.0, 2.2, 2.0)), force=False)
     assert "uneven" in caplog.text and "2.067" in caplog.text
+
+
+def test_align_to_ct_tolerances_and_which_axis_is_refused():
+    # Mutants of align_to_ct's tolerances and of its axis search survived the tests above.
+    ct = _ct()
+    vol = np.zeros(SHAPE, np.uint8)
+    steps = _ct_steps(ct)
+    # a column step 0.01 mm off (within 1 % of the 1.1 mm voxel) is on the grid
+    ok = [steps[0], steps[1], steps[2] + 0.01 * ct.col_dir]
+    align_to_ct(vol, _affine(ok, ct.origins[0]), ct)
+    # a slice step sheared by 0.07 mm (its length within 0.1 % of its normal component)
+    align_to_ct(vol, _affine([steps[0] + 0.07 * ct.row_dir, steps[1], steps[2]], ct.origins[0]), ct)
+    # first voxel 0.05 of a column off: accepted; 0.105 off: refused (the limit is 0.1)
+    align_to_ct(vol, _affine(steps, ct.origins[0] + 0.05 * 1.1 * ct.row_dir), ct)
+    with pytest.raises(InputError, match="voxel centres"):
+        align_to_ct(vol, _affine(steps, ct.origins[0] + 0.105 * 1.1 * ct.row_dir), ct)
+    # 0.015 mm along the normal: within a hundredth of the 2 mm slice gap
+    align_to_ct(vol, _affine(steps, ct.origins[0] + 0.015 * ct.normal), ct)
+    # the array axis that does not fit is named: here the first one (axis 2 of the array's
+    # (x, y, z) = reversed order), a row step given the column spacing, before the slice axis
+    bad = [1.1 * ct.col_dir, steps[0], steps[2]]
+    with pytest.raises(InputError, match=r"voxel axis 2 does not step"):
+        align_to_ct(vol.transpose(1, 0, 2), _affine(bad, ct.origins[0]), ct)
+    # slices less than 1 mm apart, in the positive direction
+    close = _ct(gaps=(0.8, 0.8, 0.8))
+    out = align_to_ct(np.arange(np.prod(SHAPE)).reshape(SHAPE), _affine([0.8 * close.normal, steps[1], steps[2]], close.origins[0]), close)
+    np.testing.assert_array_equal(out, np.arange(np.prod(SHAPE)).reshape(SHAPE))
+    # one slice: the normal offset limit is 0.01 mm
+    one = SliceGeometry(origins=[ct.origins[0]], row_dir=ROW_DIR, col_dir=COL_DIR, spacing=[0.7, 1.1], shape=(1, 5, 7))
+    align_to_ct(vol[:1], _affine(steps, ct.origins[0] + 0.005 * ct.normal), one)
+    with pytest.raises(InputError, match="voxel centres"):
+        align_to_ct(vol[:1], _affine(steps, ct.origins[0] + 0.015 * ct.normal), one)
+
+
+def test_slice_index_takes_a_plane_exactly_at_the_tolerance():
+    ct = _ct()
+    s = ct.positions[2] + 0.25
+    tol = float(np.abs(ct.positions - s)[2])  # the distance as slice_index computes it
+    assert ct.slice_index(s, tol=tol) == 2
+
+
+def test_write_volume_on_ct_one_slice_force_and_near_even_spacing(tmp_path, caplog):
+    one = SliceGeometry(origins=[[1.0, 2.0, 3.0]], row_dir=ROW_DIR, col_dir=COL_DIR, spacing=[0.7, 1.1], shape=(1, 5, 7))
+    out = tmp_path / "one.nii.gz"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no mean of an empty list of gaps
+        write_volume_on_ct(out, np.ones((1, 5, 7), np.uint8), one, force=False)
+    assert sitk.ReadImage(str(out)).GetSpacing()[2] == pytest.approx(1.0)
+    write_volume_on_ct(out, np.zeros((1, 5, 7), np.uint8), one, force=True)  # replaced
+    assert sitk.GetArrayFromImage(sitk.ReadImage(str(out))).max() == 0
+    caplog.clear()
+    write_volume_on_ct(tmp_path / "n.nii.gz", np.zeros(SHAPE, np.uint8), _ct(gaps=(2.0, 2.01, 2.0)), force=False)
+    assert "uneven" not in caplog.text  # 0.01 mm is within 1 % of the 2 mm spacing
