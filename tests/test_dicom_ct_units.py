@@ -194,3 +194,10 @@ def test_write_volume_on_ct_one_slice_force_and_near_even_spacing(tmp_path, capl
     caplog.clear()
     write_volume_on_ct(tmp_path / "n.nii.gz", np.zeros(SHAPE, np.uint8), _ct(gaps=(2.0, 2.01, 2.0)), force=False)
     assert "uneven" not in caplog.text  # 0.01 mm is within 1 % of the 2 mm spacing
+
+
+def test_slice_geometry_holds_float_arrays_whatever_it_is_given():
+    g = SliceGeometry(origins=[0, 0, 0, 0, 0, 2], row_dir=[1, 0, 0], col_dir=[0, 1, 0], spacing=[1, 2], shape=(2, 3, 4))
+    assert g.origins.shape == (2, 3)
+    for a in (g.origins, g.row_dir, g.col_dir, g.spacing):
+        assert a.dtype == np.float64
