@@ -283,3 +283,58 @@ def test_refusals(ts, tmp_path):
     other.frame_of_reference_uid = "1.2.3"
     with pytest.raises(InputError, match="Frame of Reference"):
         place_on_ct(read_seg(ts["seg"]), other)
+
+
+def _qa(*args, out):
+    res = run("qa", *args, "--json", out)
+    assert res.exit_code in (0, 6), res.output
+    return json.loads(out.read_text())
+
+
+def test_qa_compare_seg_as_the_label_images(ts, thinned):
+    """qa compare of SEGs (own grid, and on --ct) gives the numbers of the same label images."""
+    tmp = ts["tmp"]
+    full_nii = tmp / "full_on_ct.nii.gz"
+    write_volume_on_ct(full_nii, ts["vol"], ts["ct"], force=True)
+    ref = _qa("compare", full_nii, tmp / "thin_f.nii.gz", "--drawn", tmp / "thin.nii.gz", out=tmp / "qa_nii.json")
+    for extra in ((), ("--ct", ts["ct_dir"])):
+        got = _qa("compare", ts["seg"], tmp / "thin_fct.dcm", "--drawn", tmp / "thin.dcm", *extra,
+                  out=tmp / f"qa_seg{len(extra)}.json")
+        a = {s["label"]: s for s in ref["structures"]}
+        b = {s["label"]: s for s in got["structures"]}
+        assert a.keys() == b.keys() and len(a) == 31  # labels: the recorded label values
+        for k in a:
+            assert b[k]["name"] == a[k]["name"]
+            assert b[k]["scored_slices"] == a[k]["scored_slices"]
+            assert b[k]["dice"] == pytest.approx(a[k]["dice"], abs=1e-9)
+            assert b[k]["hd95_mm"] == pytest.approx(a[k]["hd95_mm"], abs=1e-6)
+    res = run("qa", "compare", ts["seg"], tmp / "thin_f.nii.gz")
+    assert res.exit_code == 3 and "both inputs must be DICOM" in res.output
+
+
+def test_qa_check_seg_as_the_label_image(ts):
+    tmp = ts["tmp"]
+    full_nii = tmp / "full_on_ct2.nii.gz"
+    write_volume_on_ct(full_nii, ts["vol"], ts["ct"], force=True)
+    a = _qa("check", full_nii, out=tmp / "chk_nii.json")
+    b = _qa("check", ts["seg"], out=tmp / "chk_seg.json")
+    key = lambda r: sorted((s["label"], len(s["findings"])) for s in r["structures"])  # noqa: E731
+    assert key(a) == key(b) and len(key(b)) == 31
+
+
+def test_batch_manifest_with_a_seg_row(ts, thinned, tmp_path):
+    tmp = ts["tmp"]
+    (tmp_path / "m.csv").write_text(
+        "input,output,ct\n"
+        f"{tmp / 'thin.dcm'},seg_filled.dcm,\n"
+        f"{tmp / 'thin.dcm'},seg_filled_ct.dcm,{ts['ct_dir']}\n"
+        f"{tmp / 'thin.nii.gz'},nii_filled.nii.gz,\n"
+    )
+    res = run("batch", tmp_path / "m.csv", "-o", tmp_path / "out", "--jobs", "1")
+    assert res.exit_code == 0, res.output
+    want = place_on_ct(read_seg(tmp / "thin_fct.dcm"), ts["ct"]).labels
+    for name in ("seg_filled.dcm", "seg_filled_ct.dcm"):
+        got = place_on_ct(read_seg(tmp_path / "out" / name), ts["ct"]).labels
+        assert np.array_equal(got, want), name
+    rows = json.loads((tmp_path / "out" / "batch_summary.json").read_text())["cases"]
+    assert {r["status"] for r in rows} == {"done"} and all(r["filled_slices"] > 0 for r in rows)

@@ -13,7 +13,7 @@ from pathlib import Path
 from rotflow_cli.errors import InputError
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method
-from rotflow_cli.io.atomic import compound_suffix
+from rotflow_cli.io.atomic import compound_suffix, is_dicom
 from rotflow_cli.io.images import READ_SUFFIXES
 
 __all__ = [
@@ -106,6 +106,15 @@ class FillOptions:
             "every": self.every,
             "holes": self.holes,
         }
+
+
+def holes_apply(path: Path) -> bool:
+    """True for an RTSTRUCT input, the one kind ``holes`` applies to (not a label image or a SEG)."""
+    if not is_dicom(path):
+        return False
+    from rotflow_cli.io.seg import is_seg  # pydicom: only for DICOM inputs
+
+    return not is_seg(path)
 
 
 def _output_name(rel: Path) -> Path:

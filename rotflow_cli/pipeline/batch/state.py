@@ -27,8 +27,8 @@ from pathlib import Path
 
 from rotflow_cli import __version__
 from rotflow_cli.errors import OutputError
-from rotflow_cli.io.atomic import atomic_path, compound_suffix, is_dicom
-from rotflow_cli.pipeline.batch.cases import Case, FillOptions
+from rotflow_cli.io.atomic import atomic_path, compound_suffix
+from rotflow_cli.pipeline.batch.cases import Case, FillOptions, holes_apply
 
 __all__ = [
     "SUMMARY_JSON",
@@ -79,8 +79,8 @@ def _identity(path: Path) -> tuple | None:
 
 def _fingerprint(case: Case, options: FillOptions, exclude: frozenset[str] = frozenset()) -> dict:
     opts = options.as_dict()
-    if not is_dicom(case.input):
-        opts.pop("holes")  # label images ignore --holes: it must not redo them
+    if not holes_apply(case.input):
+        opts.pop("holes")  # label images and SEGs ignore --holes: it must not redo them
     return {
         "input": str(case.input),
         "input_stat": _stat(case.input),

@@ -9,8 +9,7 @@ import time
 import traceback
 
 from rotflow_cli.errors import RotflowError
-from rotflow_cli.io.atomic import is_dicom
-from rotflow_cli.pipeline.batch.cases import Case, FillOptions
+from rotflow_cli.pipeline.batch.cases import Case, FillOptions, holes_apply
 
 __all__ = [
     "run_case",
@@ -30,7 +29,7 @@ class _ListHandler(logging.Handler):
 
 
 def _structures_filled(result) -> tuple[int | None, int | None]:
-    """(structures with filled slices, filled slices) of a label image or RTSTRUCT result."""
+    """(structures with filled slices, filled slices) of a label image, SEG or RTSTRUCT result."""
     report = getattr(result, "report", None)
     items, attr = getattr(report, "labels", None), "filled_slices"  # label image: per label
     if items is None:
@@ -79,7 +78,7 @@ def run_case(
             correspondence=options.correspondence,
             labels=list(options.labels) if options.labels is not None else None,
             ct_dir=str(case.ct) if case.ct else None, rois=[], force=force, every=options.every,
-            holes=options.holes if is_dicom(case.input) else None,
+            holes=options.holes if holes_apply(case.input) else None,
             **({"workers": threads} if threads else {}),
         )
         row["structures_filled"], row["filled_slices"] = _structures_filled(result)

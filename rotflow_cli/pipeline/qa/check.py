@@ -26,9 +26,9 @@ from rotflow_cli.pipeline.qa.polygons import polygon_problems
 from rotflow_cli.pipeline.qa.structures import (
     Structure,
     _bbox,
+    _dicom_masks,
     _image_structures,
     _numbered,
-    _rtstruct_masks,
     _rtstruct_polygons,
     json_number,
 )
@@ -401,12 +401,14 @@ def check_files(
     axis: int = 0,
     thresholds: CheckThresholds = CheckThresholds(),
 ) -> CheckResult:
-    """``qa check`` on a label image (every label, or ``labels``) or an RTSTRUCT with its CT."""
+    """``qa check`` on a label image (every label, or ``labels``), an RTSTRUCT with its CT, or a SEG."""
     path = Path(input)
     if is_dicom(path):
+        from rotflow_cli.io.seg import is_seg
+
         numbers: dict[str, int] = {}
-        masks, spacing, positions = _rtstruct_masks(path, ct, numbers=numbers)
-        drawn = _rtstruct_polygons(path, ct)
+        masks, spacing, positions = _dicom_masks(path, ct, numbers=numbers)
+        drawn = {} if is_seg(path) else _rtstruct_polygons(path, ct)  # a SEG: regions of its masks
         structures = _numbered(list(masks), numbers)
         checks = [
             check_structure(s, masks[s.name], spacing, axis=0, positions=positions,

@@ -22,9 +22,9 @@ from rotflow_cli.io.atomic import is_dicom
 from rotflow_cli.pipeline.qa.structures import (
     Structure,
     _bbox,
+    _dicom_masks,
     _image_structures,
     _numbered,
-    _rtstruct_masks,
     json_number,
 )
 
@@ -448,7 +448,7 @@ def compare_files(
     every: int | None = None,
     surface: metrics.Surface | str = metrics.Surface.SURFELS,
 ) -> Comparison:
-    """Compare two label images on one grid, or two RTSTRUCTs on the CT series ``ct``.
+    """Compare two label images on one grid, or two RTSTRUCTs or SEGs (on the CT series ``ct``).
 
     ``surface``: surface model of HD, HD95, MSD, surface Dice and APL (see
     :mod:`rotflow_cli.geometry.metrics`): surfels with their areas (the default) or
@@ -461,7 +461,8 @@ def compare_files(
     ``<stem>.labels.json`` beside the reference (else the test). The two grids must
     match (size, spacing, origin, direction) unless ``resample``, which resamples TEST
     onto REFERENCE by nearest neighbour. ``ct`` (optional) is drawn under the report's
-    contours. RTSTRUCTs: structures are paired by ROI name; ``ct`` is required.
+    contours. RTSTRUCTs and SEGs: structures are paired by ROI name or segment label; ``ct``
+    is required for an RTSTRUCT (SEGs on one grid may go without).
     """
     reference, test = Path(reference), Path(test)
     surface = metrics.Surface.coerce(surface)
@@ -471,11 +472,11 @@ def compare_files(
         if not all(dicom):
             which = test if dicom[0] else reference
             raise InputError(
-                f"{which}: both inputs must be RTSTRUCTs, or both label images "
+                f"{which}: both inputs must be DICOM (RTSTRUCTs or SEGs), or both label images "
                 f"({reference.name} and {test.name} are not the same kind)"
             )
         if drawn is not None and not is_dicom(Path(drawn)):
-            raise InputError(f"{drawn}: --drawn must be an RTSTRUCT, like REFERENCE and TEST")
+            raise InputError(f"{drawn}: --drawn must be an RTSTRUCT or a SEG, like REFERENCE and TEST")
         return _compare_rtstructs(
             reference, test, ct, tolerance_mm=tolerance_mm, drawn=drawn, every=every, surface=surface
         )
@@ -517,8 +518,9 @@ def _compare_rtstructs(
     share = 3 if drawn is not None else 2  # sets of masks held at once
     ref_numbers: dict[str, int] = {}
     test_numbers: dict[str, int] = {}
-    ref_masks, spacing, _ = _rtstruct_masks(reference, ct, share, ref_numbers)
-    test_masks, spacing_t, _ = _rtstruct_masks(test, ct, share, test_numbers)
+    ref_masks, spacing, ref_pos = _dicom_masks(reference, ct, share, ref_numbers)
+    test_masks, spacing_t, test_pos = _dicom_masks(test, ct, share, test_numbers)
+    _check_same_slices(reference, test, ref_masks, test_masks, ref_pos, test_pos, spacing, spacing_t)
     names = list(ref_masks) + [n for n in test_masks if n not in ref_masks]
     if not names:
         raise InputError(f"{reference}, {test}: no ROI with contours in either RTSTRUCT")
@@ -530,7 +532,8 @@ def _compare_rtstructs(
             log.warning("ROI %r is only in %s", s.name, reference if s.name in ref_masks else test)
     drawn_of = None
     if drawn is not None:
-        drawn_masks = _rtstruct_masks(Path(drawn), ct, share)[0]
+        drawn_masks, spacing_d, drawn_pos = _dicom_masks(Path(drawn), ct, share)
+        _check_same_slices(reference, Path(drawn), ref_masks, drawn_masks, ref_pos, drawn_pos, spacing, spacing_d)
         drawn_of = lambda s: (drawn_masks[s.name], 0) if s.name in drawn_masks else None  # noqa: E731
     results = _scored(
         structures,
@@ -548,11 +551,24 @@ def _compare_rtstructs(
         n = by_label[label]
         return ref_masks.get(n, empty), test_masks.get(n, empty)
 
-    ct_array = _ct_slices(ct, shape)
+    ct_array = _ct_slices(ct, shape) if ct else None
     return Comparison(
         reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=0,
         spacing=spacing, structures=results, mask_pair=mask_pair, ct=ct_array,
     )
+
+
+def _check_same_slices(a: Path, b: Path, masks_a, masks_b, pos_a, pos_b, sp_a, sp_b) -> None:
+    """Masks of two DICOM inputs must be on one grid (always so on a CT; SEGs on their own
+    grids may differ)."""
+    shape_a = next(iter(masks_a.values())).shape if masks_a else None
+    shape_b = next(iter(masks_b.values())).shape if masks_b else None
+    same = (
+        shape_a is None or shape_b is None
+        or (shape_a == shape_b and np.allclose(pos_a, pos_b, atol=0.01) and np.allclose(sp_a, sp_b, atol=1e-3))
+    )
+    if not same:
+        raise InputError(f"{a}, {b}: the SEGs are not on the same voxel grid; pass --ct CT_DIR to put both on the CT's")
 
 
 def _ct_slices(ct_dir, shape) -> np.ndarray | None:

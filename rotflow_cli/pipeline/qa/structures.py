@@ -1,5 +1,5 @@
-"""What ``qa compare`` and ``qa check`` share: structures and their masks from label images
-or RTSTRUCTs (with the CT), and JSON numbers.
+"""What ``qa compare`` and ``qa check`` share: structures and their masks from label images,
+RTSTRUCTs (with the CT) or DICOM SEGs (on their own grid, or the CT's), and JSON numbers.
 
 Volumes are arrays ``(slice, row, col)`` after moving the slice axis to the front.
 """
@@ -91,6 +91,55 @@ def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbe
         log.warning("%s: slices are unevenly spaced; volume metrics use the median gap %.3g mm", ct_dir, dz)
     spacing = np.array([dz, *np.asarray(geometry.spacing, float)])
     return {str(k): np.asarray(v, bool) for k, v in masks.items()}, spacing, positions
+
+
+def _seg_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None):
+    """A SEG's segments as masks by segment label, on its own grid or the CT's (``ct_dir``);
+    ``numbers`` gets each label's value. Returns ``(masks, spacing, positions)``."""
+    from rotflow_cli.errors import TooLargeError
+    from rotflow_cli.io.images import max_memory
+    from rotflow_cli.pipeline.segconvert import segment_values
+    from rotflow_cli.pipeline.segfill import read_seg_grid
+
+    image, ct = read_seg_grid(path, ct_dir)
+    voxels = int(np.prod(image.shape))
+    need, limit = share * len(image.segments) * voxels, max_memory()
+    if need > limit:
+        raise TooLargeError(
+            f"{path}: {len(image.segments)} segments as masks need about {need / 1024**3:.2f} GiB, over the "
+            f"memory limit of {limit / 1024**3:.2f} GiB (set ROTFLOW_MAX_MEMORY)"
+        )
+    values = segment_values(image)
+    masks = {}
+    for seg in image.segments:
+        name = seg.label
+        while name in masks:
+            name = f"{name}_{seg.number}"
+        masks[name] = image.mask(seg.number)
+        if numbers is not None:
+            numbers[name] = values[seg.number]
+    if ct is not None:
+        positions = np.asarray(ct.positions, float)
+        gaps = np.diff(positions)
+        dz = float(np.median(gaps)) if gaps.size else 1.0
+        spacing = np.array([dz, *np.asarray(ct.spacing, float)])
+    else:
+        spacing = image.spacing
+        positions = image.affine[:3, 3] @ _unit(image.affine[:3, 0]) + spacing[0] * np.arange(image.shape[0])
+    return masks, spacing, positions
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _dicom_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None):
+    """Masks by name of an RTSTRUCT (on ``ct_dir``) or a SEG: ``(masks, spacing, positions)``."""
+    from rotflow_cli.io.seg import is_seg
+
+    if is_seg(path):
+        return _seg_masks(path, ct_dir, share, numbers)
+    return _rtstruct_masks(path, ct_dir, share, numbers)
 
 
 def _rtstruct_polygons(path: Path, ct_dir) -> dict[str, dict[int, list[np.ndarray]]]:
