@@ -331,13 +331,14 @@ def _stand_ins(image: SegImage) -> tuple[list, list]:
     for n, series in enumerate(ref.get("ReferencedSeriesSequence", [])):
         for inst in series.get("ReferencedInstanceSequence", []):
             ds = pydicom.Dataset()
-            for kw in PATIENT_STUDY_KEYWORDS:
-                if kw in ref:
-                    ds[kw] = copy.deepcopy(ref[kw])
-            for kw in ("PatientID", "PatientName", "PatientBirthDate", "PatientSex", "AccessionNumber",
-                       "StudyID", "StudyDate", "StudyTime", "ReferringPhysicianName"):
-                if kw not in ds:
-                    setattr(ds, kw, "")
+            if not source:  # highdicom copies patient and study from the first source image
+                for kw in PATIENT_STUDY_KEYWORDS:
+                    if kw in ref:
+                        ds[kw] = copy.deepcopy(ref[kw])
+                for kw in ("PatientID", "PatientName", "PatientBirthDate", "PatientSex", "AccessionNumber",
+                           "StudyID", "StudyDate", "StudyTime", "ReferringPhysicianName"):
+                    if kw not in ds:
+                        setattr(ds, kw, "")
             ds.StudyInstanceUID = ref.StudyInstanceUID
             ds.FrameOfReferenceUID = ref.FrameOfReferenceUID
             ds.SeriesInstanceUID = series.SeriesInstanceUID
