@@ -7,6 +7,7 @@ are ``(rows, cols)`` arrays; ``spacing`` is ``(row_mm, col_mm)``.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
@@ -14,26 +15,24 @@ from scipy import ndimage
 from scipy.ndimage import gaussian_filter1d
 
 from rotflow_cli import tolerances as tol
-from rotflow_cli.geometry.contours import Region, extract_regions, signed_area
+from rotflow_cli.geometry.contours import Region, extract_regions
 from rotflow_cli.geometry.correspondence import Correspondence, correspond
 from rotflow_cli.geometry.flows import flow_points, rotation_angle
-from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.geometry.topology import match_regions
 
 __all__ = [
     "Method",
     "signed_distance",
     "sdf_interpolate",
+    "Arc",
+    "contour_arc",
+    "region_arcs",
     "flow_contour",
     "flow_region",
     "interpolate_pair",
+    "regions_mm",
+    "vanish",
 ]
-
-#: Accepted range of the area of a flowed region, relative to the linear blend of the
-#: two drawn areas. Outside it the flow is taken to have failed (a bad correspondence)
-#: and the group falls back to shape-based interpolation.
-_AREA_RANGE = (0.5, 1.6)
-
 
 class Method(str, Enum):
     """Interpolation method of ``rotflow fill --method``."""
@@ -119,11 +118,32 @@ def sdf_interpolate(
     return out
 
 
-def flow_contour(p0: np.ndarray, p1: np.ndarray, ts: Sequence[float], *, correspondence, step):
-    """Rotational flow of closed contour ``p0`` onto ``p1``: one ``(M, 2)`` array per t."""
+@dataclass
+class Arc:
+    """The rotational flow of one contour pair: paired points ``x0`` -> ``x1`` (``(M, 2)``,
+    mm) turning by ``theta`` (``(M,)``); ``key`` names the contours, ``("outer",)`` or
+    ``("hole", i0, i1)`` (hole indices in the two regions)."""
+
+    key: tuple
+    x0: np.ndarray
+    x1: np.ndarray
+    theta: np.ndarray
+
+    def at(self, t: float) -> np.ndarray:
+        return flow_points(self.x0, self.x1, self.theta, t)
+
+
+def contour_arc(p0: np.ndarray, p1: np.ndarray, *, correspondence, step, key=("outer",)) -> Arc:
+    """Correspondence and regularised rotation angles of closed contours ``p0``, ``p1``."""
     m = correspond(p0, p1, method=correspondence, step=step)
     theta = regularise_angles(rotation_angle(m.e0, m.e1), step=step)
-    return [flow_points(m.x0, m.x1, theta, t) for t in ts]
+    return Arc(key, m.x0, m.x1, theta)
+
+
+def flow_contour(p0: np.ndarray, p1: np.ndarray, ts: Sequence[float], *, correspondence, step):
+    """Rotational flow of closed contour ``p0`` onto ``p1``: one ``(M, 2)`` array per t."""
+    arc = contour_arc(p0, p1, correspondence=correspondence, step=step)
+    return [arc.at(t) for t in ts]
 
 
 def regularise_angles(theta: np.ndarray, *, step: float) -> np.ndarray:
@@ -143,6 +163,26 @@ def regularise_angles(theta: np.ndarray, *, step: float) -> np.ndarray:
     return np.where(np.abs(w) > 1e-12, np.angle(w), theta)
 
 
+def region_arcs(r0: Region, r1: Region, *, correspondence=Correspondence.SHIFT, step=0.5) -> list[Arc] | None:
+    """The arcs carrying one region onto another: outer boundary first, then each pair of
+    matched holes; ``None`` when holes branch (not carried by flows)."""
+    pairs = []
+    if r0.holes or r1.holes:
+        h0 = [Region(h[::-1]) for h in r0.holes]  # as counter-clockwise regions
+        h1 = [Region(h[::-1]) for h in r1.holes]
+        for g in match_regions(h0, h1):
+            if g.one_to_one:
+                pairs.append((g.first[0], g.second[0]))
+            elif g.first and g.second:
+                return None  # holes that branch: not carried by flows
+            # A hole present on one side only closes (or opens) between the slices:
+            # it is dropped from the flow and left to the area check / fallback.
+    arcs = [contour_arc(r0.outer, r1.outer, correspondence=correspondence, step=step)]
+    for i, j in pairs:
+        arcs.append(contour_arc(r0.holes[i], r1.holes[j], correspondence=correspondence, step=step, key=("hole", i, j)))
+    return arcs
+
+
 def flow_region(
     r0: Region, r1: Region, ts: Sequence[float], *, correspondence=Correspondence.SHIFT, step=0.5
 ):
@@ -153,34 +193,10 @@ def flow_region(
     list of list of ndarray or None
         For each t, the boundaries (outer first, then holes) in ``(x, y)``.
     """
-    pairs = []
-    if r0.holes or r1.holes:
-        h0 = [Region(h[::-1]) for h in r0.holes]  # as counter-clockwise regions
-        h1 = [Region(h[::-1]) for h in r1.holes]
-        groups = match_regions(h0, h1)
-        for g in groups:
-            if g.one_to_one:
-                pairs.append((r0.holes[g.first[0]], r1.holes[g.second[0]]))
-            elif g.first and g.second:
-                return None  # holes that branch: not carried by flows
-            # A hole present on one side only closes (or opens) between the slices:
-            # it is dropped from the flow and left to the area check / fallback.
-    result = [[c] for c in flow_contour(r0.outer, r1.outer, ts, correspondence=correspondence, step=step)]
-    for a, b in pairs:
-        for k, c in enumerate(flow_contour(a, b, ts, correspondence=correspondence, step=step)):
-            result[k].append(c)
-    return result
-
-
-def _zone(regions: list[Region], idx: list[int], shape, spacing, margin_px: int = 3):
-    """Boolean box (in pixels) around the given regions (``(x, y)`` mm), with a margin."""
-    zone = np.zeros(shape, dtype=bool)
-    for i in idx:
-        o = regions[i].outer
-        c0, r0 = np.floor(o.min(axis=0) / spacing[::-1]).astype(int) - margin_px
-        c1, r1 = np.ceil(o.max(axis=0) / spacing[::-1]).astype(int) + margin_px + 1
-        zone[max(r0, 0) : max(r1, 0), max(c0, 0) : max(c1, 0)] = True
-    return zone
+    arcs = region_arcs(r0, r1, correspondence=correspondence, step=step)
+    if arcs is None:
+        return None
+    return [[arc.at(t) for arc in arcs] for t in ts]
 
 
 def regions_mm(mask: np.ndarray, spacing: Sequence[float]) -> list[Region]:
@@ -197,11 +213,11 @@ def interpolate_pair(
     spacing: Sequence[float],
     method: Method = Method.ROTATIONAL,
     correspondence: Correspondence = Correspondence.SHIFT,
-    regions: tuple[list[Region], list[Region]] | None = None,
 ) -> list[np.ndarray]:
     """In-between slices of one label from its drawn slices ``mask0`` and ``mask1``.
 
-    With ``Method.ROTATIONAL``, each group of regions that pair one-to-one (see
+    Two drawn slices through the stack engine (:func:`~rotflow_cli.geometry.stack.interpolate_stack`):
+    with ``Method.ROTATIONAL``, each group of regions that pair one-to-one (see
     :func:`match_regions`) is carried by rotational flows, holes included; groups that
     branch, merge, appear or vanish, and flows whose area goes out of range, are
     filled by shape-based interpolation inside a box around that group.
@@ -214,49 +230,22 @@ def interpolate_pair(
         Parameters of the slices wanted, in (0, 1), from physical positions.
     spacing : (float, float)
         Pixel size ``(row_mm, col_mm)``.
-    regions : (list of Region, list of Region), optional
-        ``extract_regions`` of the two masks, already in mm (``(x, y)``), when the caller
-        has them (a drawn slice is the end of one gap and the start of the next).
 
     Returns
     -------
     slices : list of ndarray of bool, shape (R, C)
     """
+    # imported here: the engine itself is built from this module's pieces
+    from rotflow_cli.geometry.stack import Grid, Plane, interpolate_stack
+
     method = Method(method)
-    shape = mask0.shape
     spacing = np.asarray(spacing, dtype=float)
-    if method is Method.SDF:
-        return sdf_interpolate(mask0, mask1, ts, spacing=spacing)
-    if regions is None:
-        regions = (regions_mm(mask0, spacing), regions_mm(mask1, spacing))
-    reg0, reg1 = regions
-    out = [np.zeros(shape, dtype=bool) for _ in ts]
-    fallback = np.zeros(shape, dtype=bool)
-    step = 0.5 * float(spacing.min())
-    for g in match_regions(reg0, reg1):
-        flowed = None
-        if g.one_to_one:
-            a, b = reg0[g.first[0]], reg1[g.second[0]]
-            flowed = flow_region(a, b, ts, correspondence=correspondence, step=step)
-            if flowed is not None and not _areas_plausible(flowed, a, b, ts):
-                flowed = None
-        if flowed is None:
-            fallback |= _zone(reg0, g.first, shape, spacing) | _zone(reg1, g.second, shape, spacing)
-            continue
-        for k, polys in enumerate(flowed):
-            pix = [p[:, ::-1] / spacing for p in polys]  # (x, y) mm -> (row, col) px
-            out[k] |= rasterize(pix, shape, rule="positive")
-    if fallback.any():
-        for k, s in enumerate(sdf_interpolate(mask0, mask1, ts, spacing=spacing)):
-            out[k] = np.where(fallback, out[k] | s, out[k])
-    return out
+    grid = Grid(np.zeros(2), spacing, mask0.shape)
+    rot = method is Method.ROTATIONAL
+    planes = [Plane(t, (lambda m=m: regions_mm(m, spacing)) if rot else [], m) for t, m in ((0.0, mask0), (1.0, mask1))]
+    (fills,) = interpolate_stack(
+        planes, [list(ts)], method=method, correspondence=correspondence,
+        step=0.5 * float(spacing.min()), grid=grid,
+    )
+    return [f.to_mask(grid) for f in fills]
 
-
-def _areas_plausible(flowed, a: Region, b: Region, ts) -> bool:
-    a0, a1 = a.area, b.area
-    for polys, t in zip(flowed, ts):
-        area = sum(signed_area(p) for p in polys)
-        ref = (1 - t) * a0 + t * a1
-        if not (_AREA_RANGE[0] * ref <= area <= _AREA_RANGE[1] * ref):
-            return False
-    return True

@@ -16,7 +16,8 @@ from scipy import ndimage
 
 from rotflow_cli.errors import AxisError, InputError
 from rotflow_cli.geometry.correspondence import Correspondence
-from rotflow_cli.geometry.interpolate import Method, interpolate_pair, regions_mm, vanish
+from rotflow_cli.geometry.interpolate import Method, regions_mm
+from rotflow_cli.geometry.stack import Grid, Plane, StackReport, interpolate_stack
 
 __all__ = ["FillReport", "LabelReport", "gap_counts", "detect_axis", "fill_volume"]
 
@@ -250,7 +251,11 @@ def fill_volume(
 
 
 def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence, every=None):
-    """Interpolated slices of one label: its report and ``[(region, mask), ...]``."""
+    """Interpolated slices of one label: its report and ``[(region, mask), ...]``.
+
+    The label's drawn slices become the stack engine's planes (regions in mm on the
+    label's pixel grid); the engine's fills come back as masks on that grid.
+    """
     zs, rs, cs = box
     rs = slice(max(rs.start - _MARGIN, 0), min(rs.stop + _MARGIN, src.shape[1]))
     cs = slice(max(cs.start - _MARGIN, 0), min(cs.stop + _MARGIN, src.shape[2]))
@@ -259,34 +264,22 @@ def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence
     rep = LabelReport(label=lab, drawn_slices=int(drawn.size), filled_slices=0, gaps=0)
     if every:  # empty slices of the drawing series are drawn slices too (drawn empty)
         drawn = np.union1d(drawn, np.arange(drawn[0], drawn[-1] + 1, int(every)))
+    grid = Grid(np.zeros(2), np.asarray(plane_spacing, dtype=float), mask.shape[1:])
+    rot = Method(method) is Method.ROTATIONAL
+    planes = [
+        Plane(positions[zs.start + i], (lambda m=mask[i]: regions_mm(m, plane_spacing)) if rot else [], mask[i])
+        for i in drawn
+    ]
+    targets = [positions[zs.start + i + 1 : zs.start + j] for i, j in zip(drawn[:-1], drawn[1:])]
+    stats = StackReport()
+    gaps = interpolate_stack(
+        planes, targets, method=method, correspondence=correspondence,
+        step=0.5 * float(min(plane_spacing)), grid=grid, report=stats,
+    )
+    rep.gaps = stats.gaps
     fills = []
-    cache: dict[int, list] = {}  # a drawn slice ends one gap and starts the next: extract once
-
-    def regions(k):
-        if k not in cache:
-            cache[k] = regions_mm(mask[k], plane_spacing)
-        return cache[k]
-
-    for i, j in zip(drawn[:-1], drawn[1:]):
-        if j - i < 2:
-            continue
-        empty_i, empty_j = not mask[i].any(), not mask[j].any()
-        if empty_i and empty_j:
-            continue
-        rep.gaps += 1
-        zi, zj = zs.start + i, zs.start + j
-        ts = (positions[zi + 1 : zj] - positions[zi]) / (positions[zj] - positions[zi])
-        if empty_j:
-            slices = vanish(mask[i], ts, spacing=plane_spacing)
-        elif empty_i:
-            slices = vanish(mask[j], 1.0 - ts, spacing=plane_spacing)
-        else:
-            slices = interpolate_pair(
-                mask[i], mask[j], ts, spacing=plane_spacing, method=method,
-                correspondence=correspondence,
-                regions=(regions(i), regions(j)) if Method(method) is Method.ROTATIONAL else None,
-            )
-        fills.extend(((k, rs, cs), f) for k, f in enumerate(slices, start=zi + 1))
+    for i, gap in zip(drawn[:-1], gaps):
+        fills.extend(((k, rs, cs), f.to_mask(grid)) for k, f in enumerate(gap, start=zs.start + i + 1))
     return rep, fills
 
 

@@ -3,13 +3,12 @@
 For each ROI, contours are grouped by plane; the contours of one plane combine as XOR
 (holes; keyhole contours are cleaned by shapely into a polygon with a hole). Plane
 points are mapped to 2-D in-plane mm along the plane frame ``(u, v)`` (the CT's row and
-column directions, or axes derived from the contours' normal without a CT). For each
-gap between two drawn planes, the regions are matched with
-:func:`~rotflow_cli.geometry.topology.match_regions`; one-to-one groups are carried by
-rotational flows (:func:`~rotflow_cli.geometry.interpolate.flow_region`); groups that
-branch, appear or vanish, and flows whose area goes out of range, are interpolated
-shape-based (signed distance blend) on a fine local grid around the group and
-re-contoured. Nothing is rasterised on the CT grid.
+column directions, or axes derived from the contours' normal without a CT). Each ROI's
+drawn planes, as regions in mm, go to the stack engine
+(:func:`~rotflow_cli.geometry.stack.interpolate_stack`, the same one label images use):
+one-to-one region groups are carried by rotational flows; groups that branch, appear or
+vanish, and flows whose area goes out of range, are interpolated shape-based on a fine
+local grid around the group and re-contoured here. Nothing is rasterised on the CT grid.
 
 Target planes: with a CT, the CT slice positions strictly between two drawn planes;
 without one, planes at the drawn-plane spacing (see :func:`infer_plane_spacing`).
@@ -26,17 +25,10 @@ import numpy as np
 import shapely
 
 from rotflow_cli.errors import InputError, choice
-from rotflow_cli.geometry.contours import (
-    Region,
-    extract_regions,
-    region_polygons,
-    region_rings,
-    signed_area,
-)
+from rotflow_cli.geometry.contours import Region, region_rings, signed_area
 from rotflow_cli.geometry.correspondence import Correspondence
-from rotflow_cli.geometry.interpolate import Method, flow_region, signed_distance, vanish
-from rotflow_cli.geometry.raster import rasterize
-from rotflow_cli.geometry.topology import match_regions
+from rotflow_cli.geometry.interpolate import Method
+from rotflow_cli.geometry.stack import Grid, Plane, PlaneFill, StackReport, interpolate_stack
 from rotflow_cli.io.atomic import check_output
 from rotflow_cli.io.dicom_ct import SliceGeometry, read_ct_series
 from rotflow_cli.io.rtstruct import (
@@ -56,7 +48,6 @@ __all__ = [
     "fill_structure",
     "plane_geometries",
     "infer_plane_spacing",
-    "interpolate_planes",
 ]
 
 log = logging.getLogger(__name__)
@@ -65,13 +56,8 @@ log = logging.getLogger(__name__)
 COPLANAR_TOL_MM = 0.05
 #: Two planes closer than this (mm) along the normal are one plane.
 PLANE_MERGE_MM = 0.05
-#: Shape-based fallback: local grid step (mm) and the largest grid side (pixels).
-FALLBACK_STEP_MM = 0.5
-FALLBACK_MAX_PX = 1500
 #: Shape-based contours are simplified within this fraction of the local grid step.
 SIMPLIFY_FRACTION = 0.25
-#: Accepted area of a flowed region relative to the linear blend of the drawn areas.
-AREA_RANGE = (0.5, 1.6)
 #: Contour-point step (mm) of the correspondence, with or without a CT (so that both give
 #: the same contours on the same planes).
 DEFAULT_STEP_MM = 0.5
@@ -308,92 +294,19 @@ def _flowed_geometry(boundaries: list[np.ndarray]) -> shapely.Geometry:
     return _polygonal(g)
 
 
-def _local_grid(regions: Sequence[Region], step: float, margin: float):
-    pts = np.concatenate([r.outer for r in regions])
-    lo = pts.min(axis=0) - margin
-    hi = pts.max(axis=0) + margin
-    h = max(step, float((hi - lo).max()) / FALLBACK_MAX_PX)
-    shape = (int(np.ceil((hi[1] - lo[1]) / h)) + 1, int(np.ceil((hi[0] - lo[0]) / h)) + 1)
-    return lo, h, shape
-
-
-def _rasterize_regions(regions: Sequence[Region], lo, h, shape) -> np.ndarray:
-    polys = [(p - lo)[:, ::-1] / h for p in region_polygons(list(regions))]  # (u, v) -> (row, col)
-    return rasterize(polys, shape, rule="evenodd")
-
-
-def _recontour(mask: np.ndarray, lo, h) -> shapely.Geometry:
-    """A mask on the local grid (``lo``, step ``h``) back to an in-plane geometry in mm.
+def _recontour(mask: np.ndarray, grid: Grid) -> shapely.Geometry:
+    """A mask on a local grid back to an in-plane geometry in mm.
 
     Marching squares puts a point every grid step; those within a quarter step of the line
     through their neighbours (straight runs), which no reader can tell apart, are dropped.
     """
-    regs = [Region(r.outer * h + lo, [q * h + lo for q in r.holes]) for r in extract_regions(mask)]
-    return _polygonal(shapely.simplify(regions_geometry(regs), SIMPLIFY_FRACTION * h))
+    return _polygonal(shapely.simplify(regions_geometry(grid.regions(mask)), SIMPLIFY_FRACTION * grid.spacing[0]))
 
 
-def shape_based(regions0: Sequence[Region], regions1: Sequence[Region], ts: Sequence[float], *, step: float) -> list[shapely.Geometry]:
-    """Signed-distance blend of two groups of regions on a local grid; one geometry per t.
-
-    A group present on one side only shrinks towards its medial axis and vanishes at
-    the other plane.
-    """
-    both = list(regions0) + list(regions1)
-    lo, h, shape = _local_grid(both, step, margin=4 * step + 2.0)
-    m0 = _rasterize_regions(regions0, lo, h, shape) if regions0 else np.zeros(shape, bool)
-    m1 = _rasterize_regions(regions1, lo, h, shape) if regions1 else np.zeros(shape, bool)
-    sp = (h, h)
-    d0 = signed_distance(m0, sp) if m0.any() else None
-    d1 = signed_distance(m1, sp) if m1.any() else None
-    if d0 is None and d1 is None:
-        return [shapely.Polygon() for _ in ts]
-    if d0 is None:
-        d0 = d1 - d1.min()
-    if d1 is None:
-        d1 = d0 - d0.min()
-    return [_recontour((1.0 - t) * d0 + t * d1 < 0, lo, h) for t in ts]
-
-
-def vanishing(regions: Sequence[Region], ts: Sequence[float], *, step: float) -> list[shapely.Geometry]:
-    """Regions drawn on one plane that end at a drawn-empty plane (t = 1): eroded on a local
-    grid so that each one's area falls linearly to zero (:func:`~rotflow_cli.geometry.interpolate.vanish`)."""
-    lo, h, shape = _local_grid(regions, step, margin=2 * step + 1.0)
-    mask = _rasterize_regions(regions, lo, h, shape)
-    return [_recontour(m, lo, h) for m in vanish(mask, ts, spacing=(h, h))]
-
-
-def _area_ok(geom, a0: float, a1: float, t: float) -> bool:
-    ref = (1 - t) * a0 + t * a1
-    return AREA_RANGE[0] * ref <= geom.area <= AREA_RANGE[1] * ref and geom.is_valid
-
-
-def interpolate_planes(
-    g0, g1, ts: Sequence[float], *, method: Method, correspondence: Correspondence, step: float,
-    report: RoiFillReport | None = None,
-) -> list[shapely.Geometry]:
-    """In-between geometries of two drawn planes ``g0`` (t=0) and ``g1`` (t=1)."""
-    r0, r1 = geometry_to_regions(g0), geometry_to_regions(g1)
-    pieces: list[list[shapely.Geometry]] = [[] for _ in ts]
-    for grp in match_regions(r0, r1):
-        a = [r0[i] for i in grp.first]
-        b = [r1[j] for j in grp.second]
-        result = None
-        if method is Method.ROTATIONAL and grp.one_to_one:
-            flowed = flow_region(a[0], b[0], ts, correspondence=correspondence, step=step)
-            if flowed is not None:
-                geoms = [_flowed_geometry(f) for f in flowed]
-                area0, area1 = a[0].area, b[0].area
-                if all(_area_ok(g, area0, area1, t) for g, t in zip(geoms, ts)):
-                    result = geoms
-        if result is None:
-            result = shape_based(a, b, ts, step=step)
-            if report:
-                report.fallback_groups += 1
-        elif report:
-            report.flow_groups += 1
-        for k, g in enumerate(result):
-            pieces[k].append(g)
-    return [_polygonal(shapely.union_all(p)) if p else shapely.Polygon() for p in pieces]
+def fill_geometry(fill: PlaneFill) -> shapely.Geometry:
+    """The engine's fill of one plane as one polygonal geometry in in-plane mm."""
+    pieces = [_flowed_geometry(f) for f in fill.flowed] + [_recontour(m, g) for g, m in fill.shaped]
+    return _polygonal(shapely.union_all(pieces)) if pieces else shapely.Polygon()
 
 
 def geometry_rings(geom, *, holes: str = "xor") -> list[np.ndarray]:
@@ -466,26 +379,18 @@ def fill_structure(
                 if min(abs(s - p) for p in pos) > PLANE_MERGE_MM:
                     planes[s] = shapely.Polygon()  # drawn empty
             pos = sorted(planes)
+        tgt = [targets(s0, s1) for s0, s1 in zip(pos[:-1], pos[1:])]
+        stack = [Plane(s, geometry_to_regions(planes[s])) for s in pos]
+        stats = StackReport()
+        gaps = interpolate_stack(
+            stack, [[s for s, _ in t] for t in tgt], method=method, correspondence=correspondence,
+            step=step, report=stats,
+        )
+        rep.flow_groups, rep.fallback_groups = stats.flow_groups, stats.fallback_groups
         new: list[NewContour] = []
-        for s0, s1 in zip(pos[:-1], pos[1:]):
-            tgt = targets(s0, s1)
-            if not tgt:
-                continue
-            ts = [(s - s0) / (s1 - s0) for s, _ in tgt]
-            empty0, empty1 = planes[s0].is_empty, planes[s1].is_empty
-            if empty0 and empty1:
-                continue
-            if empty1:
-                geoms = vanishing(geometry_to_regions(planes[s0]), ts, step=step)
-            elif empty0:
-                geoms = vanishing(geometry_to_regions(planes[s1]), [1.0 - t for t in ts], step=step)
-            else:
-                geoms = interpolate_planes(
-                    planes[s0], planes[s1], ts, method=method, correspondence=correspondence,
-                    step=step, report=rep,
-                )
-            for (s, k), g in zip(tgt, geoms):
-                rings = geometry_rings(g, holes=holes)
+        for t, fills in zip(tgt, gaps):
+            for (s, k), fill in zip(t, fills):
+                rings = geometry_rings(fill_geometry(fill), holes=holes)
                 if rings:
                     rep.filled_planes += 1
                 new.extend(NewContour(frame.from_plane(r, s), k) for r in rings)
