@@ -222,3 +222,121 @@ def test_inputs_are_judged_before_options_and_outputs(sample_dir, data_dir, tmp_
 def test_convert_hint_does_not_send_convert_to_itself(data_dir, tmp_path):
     r = run("convert", data_dir / "dicom" / "ts_ct_seg.nii.gz", "--ct", data_dir / "dicom" / "ts_ct_series", "-o", tmp_path / "a.nii.gz")
     assert r.exit_code == 4 and "extension" in r.stderr and "use rotflow convert" not in r.stderr, r.output
+
+
+# ------------------------------------------------------------------ 5, 7. invalid in, valid out
+
+
+@pytest.fixture(scope="module")
+def slicer_sparse(data_dir, tmp_path_factory) -> Path:
+    from test_dicom_helpers import sparsify
+
+    out = tmp_path_factory.mktemp("slicer") / "sparse.dcm"
+    sparsify(data_dir / "dicom" / "rtstruct" / "slicerrt_prostate_phantom_RS.dcm", out)
+    return out
+
+
+def test_invalid_rtstruct_input_gives_a_valid_output(slicer_sparse, tmp_path, caplog):
+    """A 17-character Study ID, no Contour Image Sequence anywhere, an empty Contour Data
+    and an ROI with an empty Contour Sequence: dciodvfy finds Errors in the input, none in
+    what rotflow writes from it; the empty contour is skipped with a warning."""
+    from test_dicom_helpers import assert_valid_rtstruct, dciodvfy_errors
+
+    ds = pydicom.dcmread(slicer_sparse)
+    ds.StudyID = "12345678901234567"
+    for fr in ds.ReferencedFrameOfReferenceSequence:
+        for st in fr.RTReferencedStudySequence:
+            for se in st.RTReferencedSeriesSequence:
+                del se.ContourImageSequence
+    for roi in ds.ROIContourSequence:
+        for c in roi.get("ContourSequence", []):
+            if "ContourImageSequence" in c:
+                del c.ContourImageSequence
+    ds.ROIContourSequence[0].ContourSequence[0].ContourData = []
+    ds.ROIContourSequence[0].ContourSequence[0].NumberOfContourPoints = 0
+    ds.ROIContourSequence[1].ContourSequence = pydicom.sequence.Sequence([])
+    bad = tmp_path / "bad.dcm"
+    ds.save_as(bad)
+    errors = " ".join(dciodvfy_errors(bad))
+    assert "Study ID" in errors and "ContourImageSequence" in errors and "ContourData" in errors
+    out = tmp_path / "out.dcm"
+    r = run("fill", bad, "-o", out)
+    assert r.exit_code == 0, r.output
+    assert "no points" in caplog.text and "Study ID" in caplog.text and "lists no images" in caplog.text
+    assert caplog.text.count("Study ID") == 1  # one warning per fix
+    assert_valid_rtstruct(out)
+    assert pydicom.dcmread(out).StudyID == "1234567890123456"
+
+
+def test_convert_from_an_invalid_ct_is_valid(data_dir, tmp_path, caplog):
+    """The CT says Patient Identity Removed = YES without a De-identification Method (Type 1C)
+    and has a 17-character Study ID; convert copies the Patient and Study attributes."""
+    from test_dicom_helpers import assert_valid_rtstruct
+
+    ct = tmp_path / "ct"
+    ct.mkdir()
+    for f in sorted((data_dir / "dicom" / "ts_ct_series").iterdir()):
+        ds = pydicom.dcmread(f)
+        ds.PatientIdentityRemoved = "YES"
+        ds.StudyID = "12345678901234567"
+        ds.save_as(ct / f.name)
+    assert "DeidentificationMethod" not in pydicom.dcmread(next(ct.iterdir()))
+    out = tmp_path / "rs.dcm"
+    r = run("convert", data_dir / "dicom" / "ts_ct_seg.nii.gz", "--ct", ct, "-o", out)
+    assert r.exit_code == 0, r.output
+    assert "De-identification Method" in caplog.text and "Study ID" in caplog.text
+    assert_valid_rtstruct(out)
+    assert pydicom.dcmread(out).PatientIdentityRemoved == "YES"
+
+
+def test_empty_contour_is_skipped_by_qa_check(data_dir, tmp_path, caplog):
+    ct = data_dir / "dicom" / "ts_ct_series"
+    rs = tmp_path / "rs.dcm"
+    assert run("convert", data_dir / "dicom" / "ts_ct_seg.nii.gz", "--ct", ct, "-o", rs).exit_code == 0
+    ds = pydicom.dcmread(rs)
+    ds.ROIContourSequence[0].ContourSequence[0].ContourData = []
+    ds.save_as(rs)
+    r = run("qa", "check", rs, "--ct", ct)
+    assert r.exit_code in (0, 6) and "structure(s)" in r.stderr, r.output  # it stopped: exit 3
+    assert "no points" in caplog.text
+
+
+# ------------------------------------------------------------------ 8. stale image references
+
+
+def test_stale_image_references_are_warned_and_not_listed(data_dir, tmp_path, caplog):
+    from test_dicom_helpers import assert_valid_rtstruct, sparsify
+
+    ct = data_dir / "dicom" / "ts_ct_series"
+    full, sparse = tmp_path / "full.dcm", tmp_path / "sparse.dcm"
+    assert run("convert", data_dir / "dicom" / "ts_ct_seg.nii.gz", "--ct", ct, "-o", full).exit_code == 0
+    sparsify(full, sparse)
+    ds = pydicom.dcmread(sparse)
+    stale = {}  # the drawn contours reference the images of an older series of the same CT
+    for roi in ds.ROIContourSequence:
+        for c in roi.get("ContourSequence", []):
+            ref = c.ContourImageSequence[0]
+            ref.ReferencedSOPInstanceUID = stale.setdefault(str(ref.ReferencedSOPInstanceUID), pydicom.uid.generate_uid())
+    series = ds.ReferencedFrameOfReferenceSequence[0].RTReferencedStudySequence[0].RTReferencedSeriesSequence
+    old = pydicom.Dataset()
+    old.SeriesInstanceUID = pydicom.uid.generate_uid()
+    old.ContourImageSequence = pydicom.sequence.Sequence()
+    for uid in stale.values():
+        item = pydicom.Dataset()
+        item.ReferencedSOPClassUID, item.ReferencedSOPInstanceUID = "1.2.840.10008.5.1.4.1.1.2", uid
+        old.ContourImageSequence.append(item)
+    series[0] = old
+    ds.save_as(sparse)
+    out = tmp_path / "out.dcm"
+    r = run("fill", sparse, "--ct", ct, "-o", out)
+    assert r.exit_code == 0, r.output
+    assert "not in the CT series" in caplog.text and "reference the CT slice they lie on" in caplog.text
+    o = pydicom.dcmread(out)
+    listed = o.ReferencedFrameOfReferenceSequence[0].RTReferencedStudySequence[0].RTReferencedSeriesSequence
+    uids = {str(s.ReferencedSOPInstanceUID) for s in pydicom.dcmread(full).ReferencedFrameOfReferenceSequence[0]
+            .RTReferencedStudySequence[0].RTReferencedSeriesSequence[0].ContourImageSequence}
+    assert len(listed) == 1 and {str(i.ReferencedSOPInstanceUID) for i in listed[0].ContourImageSequence} == uids
+    for roi in o.ROIContourSequence:  # every contour references the CT image of its plane
+        for c in roi.ContourSequence:
+            assert str(c.ContourImageSequence[0].ReferencedSOPInstanceUID) in uids
+    assert_valid_rtstruct(out)

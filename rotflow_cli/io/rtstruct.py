@@ -37,6 +37,7 @@ from rotflow_cli.io.atomic import (
     has_dicom_preamble,
     is_dicom,
 )
+from rotflow_cli.io.repair import reference_ct_series, repair, series_reference
 
 __all__ = [
     "Contour",
@@ -174,6 +175,8 @@ def _contour_floats(item: Dataset) -> np.ndarray:
             return np.zeros(0)
         return np.array(text.split(b"\\")).astype(float)
     data = item.ContourData
+    if data is None or data == "":  # present with no value: a contour of no points
+        return np.zeros(0)
     data = data if isinstance(data, (list, pydicom.multival.MultiValue)) else [data]
     return np.asarray([float(v) for v in data], dtype=float)
 
@@ -235,7 +238,7 @@ def _read_rtstruct(path: Path) -> RTStructure:
     for item in ds.get("ROIContourSequence", []):
         num = int(item.ReferencedROINumber)
         colors[num] = tuple(_ints(item.get("ROIDisplayColor", ""))) or None
-        cs = []
+        cs, empty = [], 0
         for k, c in enumerate(item.get("ContourSequence", [])):
             try:
                 pts = _contour_floats(c)
@@ -243,6 +246,9 @@ def _read_rtstruct(path: Path) -> RTStructure:
                 raise InputError(f"{path}: ROI {num} contour {k + 1}: Contour Data is not numeric") from exc
             if pts.size % 3:
                 raise InputError(f"{path}: ROI {num} contour {k + 1}: Contour Data is not a list of x\\y\\z triplets")
+            if not pts.size:
+                empty += 1
+                continue
             pts = pts.reshape(-1, 3)
             refs = tuple(str(r.get("ReferencedSOPInstanceUID", "")) for r in c.get("ContourImageSequence", []))
             number = c.get("ContourNumber", None)
@@ -255,6 +261,8 @@ def _read_rtstruct(path: Path) -> RTStructure:
                 )
             )
         contours_by_roi[num] = cs
+        if empty:
+            log.warning("%s: ROI %d: %d contour(s) with no points (empty Contour Data) skipped", path, num, empty)
     types = {}
     for obs in ds.get("RTROIObservationsSequence", []):
         types[int(obs.ReferencedROINumber)] = str(obs.get("RTROIInterpretedType", "") or "")
@@ -340,26 +348,14 @@ def _fix_contour_ds(ds: Dataset) -> None:
             c.NumberOfContourPoints = len(c.ContourData) // 3
 
 
-def _referenced_series_item(ct, uids: Sequence[int] | None = None) -> Dataset:
-    series = Dataset()
-    series.SeriesInstanceUID = ct.series_uid
-    images = []
-    for k, uid in enumerate(ct.sop_instance_uids):
-        img = Dataset()
-        img.ReferencedSOPClassUID = ct.sop_class_uids[k] or CT_IMAGE_SOP_CLASS
-        img.ReferencedSOPInstanceUID = uid
-        images.append(img)
-    series.ContourImageSequence = DicomSequence(images)
-    return series
-
-
 def _ensure(ds: Dataset, keyword: str, value) -> None:
     if keyword not in ds or ds[keyword].value is None:
         setattr(ds, keyword, value)
 
 
-def _finalize(ds: Dataset, *, for_uid: str, description: str) -> None:
-    """New SOP instance in a new series; Type 1 and 2 attributes present and valid."""
+def _finalize(ds: Dataset, *, for_uid: str, description: str, where: str) -> None:
+    """New SOP instance in a new series; Type 1 and 2 attributes present and valid; invalid
+    values copied from the input or the CT fixed (:func:`~rotflow_cli.io.repair.repair`)."""
     date, time = _now()
     ds.SOPClassUID = RTSTRUCT_SOP_CLASS
     ds.SOPInstanceUID = generate_uid()
@@ -396,6 +392,7 @@ def _finalize(ds: Dataset, *, for_uid: str, description: str) -> None:
     for o in ds.get("RTROIObservationsSequence", []):
         _ensure(o, "RTROIInterpretedType", "")
         _ensure(o, "ROIInterpreter", "")
+    repair(ds, where=where)
     _fix_contour_ds(ds)
     meta = FileMetaDataset()
     meta.MediaStorageSOPClassUID = ds.SOPClassUID
@@ -509,30 +506,7 @@ def write_filled_rtstruct(
             if int(o.ReferencedROINumber) == number:
                 o.ROIObservationDescription = text
     if ct is not None:
-        refs = ds.get("ReferencedFrameOfReferenceSequence", None)
-        if not refs:
-            fr = Dataset()
-            fr.FrameOfReferenceUID = ct.frame_of_reference_uid
-            ds.ReferencedFrameOfReferenceSequence = DicomSequence([fr])
-            refs = ds.ReferencedFrameOfReferenceSequence
-        fr = refs[0]
-        studies = fr.get("RTReferencedStudySequence", None)
-        if not studies:
-            st = Dataset()
-            st.ReferencedSOPClassUID = "1.2.840.10008.3.1.2.3.1"
-            st.ReferencedSOPInstanceUID = ct.study_uid
-            st.RTReferencedSeriesSequence = DicomSequence()
-            fr.RTReferencedStudySequence = DicomSequence([st])
-            studies = fr.RTReferencedStudySequence
-        series_seq = studies[0].get("RTReferencedSeriesSequence", DicomSequence())
-        match = [s for s in series_seq if str(s.get("SeriesInstanceUID", "")) == ct.series_uid]
-        if match:
-            have = {str(i.ReferencedSOPInstanceUID) for i in match[0].get("ContourImageSequence", [])}
-            extra = [i for i in _referenced_series_item(ct).ContourImageSequence if str(i.ReferencedSOPInstanceUID) not in have]
-            match[0].ContourImageSequence = DicomSequence(list(match[0].get("ContourImageSequence", [])) + extra)
-        else:
-            series_seq.append(_referenced_series_item(ct))
-        studies[0].RTReferencedSeriesSequence = series_seq
+        reference_ct_series(ds, ct, where=str(source.path))
     total = sum(len(v) for v in generated.values())
     _finalize(
         ds,
@@ -541,6 +515,7 @@ def write_filled_rtstruct(
             f"Copy of structure set {source.dataset.get('SOPInstanceUID', '')} with {total} "
             f"contours interpolated by rotflow {__version__} (Contour Number >= {GENERATED_CONTOUR_BASE})"
         ),
+        where=str(source.path),
     )
     if ct is not None:
         _warn_derived_uids(ct)
@@ -564,7 +539,7 @@ def write_new_rtstruct(path: Path | str, ct, rois: Sequence[NewROI], *, label: s
     st = Dataset()
     st.ReferencedSOPClassUID = "1.2.840.10008.3.1.2.3.1"  # Detached Study Management (retired), as TPSs write
     st.ReferencedSOPInstanceUID = ct.study_uid
-    st.RTReferencedSeriesSequence = DicomSequence([_referenced_series_item(ct)])
+    st.RTReferencedSeriesSequence = DicomSequence([series_reference(ct)])
     fr.RTReferencedStudySequence = DicomSequence([st])
     ds.ReferencedFrameOfReferenceSequence = DicomSequence([fr])
     ssroi, contours_seq, obs = [], [], []
@@ -598,7 +573,8 @@ def write_new_rtstruct(path: Path | str, ct, rois: Sequence[NewROI], *, label: s
     ds.StructureSetROISequence = DicomSequence(ssroi)
     ds.ROIContourSequence = DicomSequence(contours_seq)
     ds.RTROIObservationsSequence = DicomSequence(obs)
-    _finalize(ds, for_uid=ct.frame_of_reference_uid, description=f"created by rotflow {__version__} convert")
+    _finalize(ds, for_uid=ct.frame_of_reference_uid, description=f"created by rotflow {__version__} convert",
+              where=str(ct.source))
     _warn_derived_uids(ct)
     _save(ds, path)
     return path
