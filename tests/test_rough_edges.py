@@ -340,3 +340,44 @@ def test_stale_image_references_are_warned_and_not_listed(data_dir, tmp_path, ca
         for c in roi.ContourSequence:
             assert str(c.ContourImageSequence[0].ReferencedSOPInstanceUID) in uids
     assert_valid_rtstruct(out)
+
+
+# ------------------------------------------------------------------ 11. --json - / --csv -
+
+
+def test_json_and_csv_to_standard_output(sample_dir, tmp_path):
+    import csv
+    import io
+    import json
+
+    ref, test = sample_dir / "twist_tube_full.nii.gz", sample_dir / "twist_tube_sparse.nii.gz"
+    r = run("qa", "compare", ref, test, "--json", "-")
+    assert r.exit_code == 0, r.output
+    data = json.loads(r.stdout)  # stdout is the JSON alone; the table went to stderr
+    assert [s["name"] for s in data["structures"]] == ["moving_tube", "twisting_ellipse"]
+    assert "Dice" in r.stderr and not (tmp_path / "-").exists() and not Path("-").exists()
+    r = run("qa", "compare", ref, test, "--csv", "-")
+    rows = list(csv.DictReader(io.StringIO(r.stdout)))
+    assert r.exit_code == 0 and len(rows) == 2 and "Dice" in r.stderr
+    assert run("qa", "compare", ref, test, "--csv", "-", "--json", "-").exit_code == 2
+    r = run("qa", "check", test, "--json", "-")
+    assert r.exit_code in (0, 6) and json.loads(r.stdout)["structures"]
+    # /dev/stdout too (an existing character device: written as it is, no --force needed)
+    p = subprocess.run([sys.executable, "-m", "rotflow_cli", "qa", "compare", str(ref), str(test), "--json", "/dev/stdout"],
+                       capture_output=True, text=True)
+    assert p.returncode == 0 and json.loads(p.stdout)["structures"], p.stderr
+
+
+def test_report_says_where_the_other_structures_are(data_dir, tmp_path):
+    from rotflow_cli.pipeline.qa.compare import compare_files
+    from rotflow_cli.pipeline.report import render_comparison
+
+    vol = data_dir / "volumes" / "ts_ct_total_3mm.nii.gz"
+    comp = compare_files(vol, vol)
+
+    def title(**kw):
+        fig = render_comparison(comp, **kw)
+        return fig.axes[0].get_title()
+
+    assert "more in the JSON" in title(more_in=["JSON"])
+    assert "--json or --csv" in title() and "in the JSON/CSV" not in title()

@@ -16,15 +16,53 @@ from rotflow_cli.io.atomic import atomic_path, check_output
 _AXES = {"x": 2, "y": 1, "z": 0}
 
 
+#: ``--json -`` and ``--csv -`` write to standard output, as ``/dev/stdout`` does.
+_STDOUT_NAMES = ("-", "/dev/stdout", "/dev/fd/1")
+
+
+def _to_stdout(path: Path | None) -> bool:
+    return path is not None and str(path) in _STDOUT_NAMES
+
+
+def _stream(path: Path) -> bool:
+    """A character device or pipe (``/dev/null``, ``/dev/stderr``, a FIFO): written as it is,
+    not through a temporary file renamed into place."""
+    import stat
+
+    try:
+        return not stat.S_ISREG(path.stat().st_mode) and not path.is_dir()
+    except OSError:
+        return False
+
+
+def _check_inputs(paths: list[Path | None]) -> None:
+    """Inputs before outputs: a missing input is named before any output is judged."""
+    from rotflow_cli.errors import InputError
+
+    for p in paths:
+        if p is not None and not Path(p).exists():
+            raise InputError(f"{p}: no such file")
+
+
 def _prepare_outputs(outputs: list[Path | None], inputs: list[Path], force: bool) -> None:
-    """Refuse bad output paths before any work is done."""
+    """Refuse bad output paths before any work is done (standard output and streams are fine;
+    only one output may go to standard output)."""
+    if sum(_to_stdout(o) for o in outputs) > 1:
+        raise click.UsageError("only one of --json and --csv can be '-' (standard output)")
     for out in outputs:
-        if out is not None:
+        if out is not None and not _to_stdout(out) and not _stream(out):
             check_output(out, inputs, force=force)
 
 
 def _write_text(path: Path, text: str) -> None:
+    if _to_stdout(path):
+        click.echo(text, nl=False)
+        return
     try:
+        if _stream(path):
+            with open(path, "w", encoding="utf-8") as fh:
+                fh.write(text)
+            return
         with atomic_path(path) as tmp:
             tmp.write_text(text, encoding="utf-8")
     except OSError as exc:
@@ -51,8 +89,8 @@ def command() -> None:
 @command.command("compare")
 @click.argument("reference", type=click.Path(path_type=Path))
 @click.argument("test", type=click.Path(path_type=Path))
-@click.option("--json", "json_out", type=click.Path(path_type=Path), help="Write the metrics as JSON.")
-@click.option("--csv", "csv_out", type=click.Path(path_type=Path), help="Write one row per structure as CSV.")
+@click.option("--json", "json_out", type=click.Path(path_type=Path), help="Write the metrics as JSON ('-': to standard output, the table then goes to stderr).")
+@click.option("--csv", "csv_out", type=click.Path(path_type=Path), help="Write one row per structure as CSV ('-': to standard output, the table then goes to stderr).")
 @click.option("--report", "report_out", type=click.Path(path_type=Path), help="Write a visual report (.png or .html).")
 @click.option("--tolerance", default=2.0, show_default=True, type=float, help="Tolerance (mm) of surface Dice and added path length.")
 @click.option("--surface", "surface", default="surfels", show_default=True, type=click.Choice(["surfels", "voxels"]), help="Surface of HD, HD95, MSD, surface Dice and APL: surface elements weighted by their areas (DeepMind's surface-distance), or surface voxels counted once.")
@@ -74,18 +112,20 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     from rotflow_cli.pipeline.qa.compare import compare_files
     from rotflow_cli.pipeline.report import check_report_suffix, write_report
 
-    if report_out is not None:
-        check_report_suffix(report_out)
     if every and drawn is None:
         raise click.UsageError("--every applies with --drawn")
     inputs = [reference, test] + [p for p in (ct, drawn) if p]
+    _check_inputs(inputs)
+    if report_out is not None:
+        check_report_suffix(report_out)
     _prepare_outputs([json_out, csv_out, report_out], inputs, force)
     result = compare_files(
         reference, test, tolerance_mm=tolerance, surface=surface, ct=ct, resample=resample,
         labels=_labels_option(labels), axis=_AXES[axis.lower()], drawn=drawn, every=every,
     )
+    table_err = _to_stdout(json_out) or _to_stdout(csv_out)
     for line in result.summary_lines():
-        click.echo(line)
+        click.echo(line, err=table_err)
     if json_out is not None:
         _write_text(json_out, _json_text(result.to_dict()))
     if csv_out is not None:
@@ -97,13 +137,13 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
         writer.writerows(result.csv_rows())
         _write_text(csv_out, buf.getvalue())
     if report_out is not None:
-        write_report(result, report_out)
+        write_report(result, report_out, more_in=[n for o, n in ((json_out, "JSON"), (csv_out, "CSV")) if o])
 
 
 @command.command("check")
 @click.argument("input", type=click.Path(path_type=Path))
 @click.option("--ct", "ct_dir", type=click.Path(path_type=Path), help="RTSTRUCT input: its CT series folder.")
-@click.option("--json", "json_out", type=click.Path(path_type=Path), help="Write the findings as JSON.")
+@click.option("--json", "json_out", type=click.Path(path_type=Path), help="Write the findings as JSON ('-': to standard output, the findings' lines then go to stderr).")
 @click.option("--fail-on", default="error", show_default=True, type=click.Choice(["warning", "error"]), help="Exit with status 6 when a finding of this severity (or worse) is found.")
 @_labels
 @_axis_option
@@ -119,10 +159,11 @@ def check(input, ct_dir, json_out, fail_on, labels, axis, force):
     """
     from rotflow_cli.pipeline.qa.check import Severity, check_files
 
+    _check_inputs([input, ct_dir])
     _prepare_outputs([json_out], [input] + ([ct_dir] if ct_dir else []), force)
     result = check_files(input, ct=ct_dir, labels=_labels_option(labels), axis=_AXES[axis.lower()])
     for f in result.findings:
-        click.echo(f.line())
+        click.echo(f.line(), err=_to_stdout(json_out))
     n_err, n_warn = result.count(Severity.ERROR), result.count(Severity.WARNING)
     click.echo(
         f"rotflow: qa check: {len(result.structures)} structure(s), {n_err} error(s), "

@@ -11,6 +11,7 @@ import base64
 import html
 import io
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
@@ -109,7 +110,7 @@ def _overlay(ax, comp: Comparison, s: StructureComparison, index: int) -> None:
     ax.tick_params(labelsize=7)
 
 
-def render_comparison(comp: Comparison) -> Figure:
+def render_comparison(comp: Comparison, *, more_in: Sequence[str] = ()) -> Figure:
     """The report figure of a comparison (matplotlib, Agg)."""
     ordered = _by_dice(comp)
     table_structs = ordered[:MAX_TABLE_ROWS]
@@ -146,8 +147,9 @@ def render_comparison(comp: Comparison) -> Figure:
         if row == 0:
             cell.set_facecolor("#dddddd")
     more = len(ordered) - len(table_structs)
+    where = f"in the {'/'.join(more_in)}" if more_in else "in the table printed; --json or --csv writes them all"
     ax.set_title(
-        "Per structure, worst Dice first" + (f" ({more} more in the JSON/CSV)" if more else ""),
+        "Per structure, worst Dice first" + (f" ({more} more {where})" if more else ""),
         fontsize=10,
     )
 
@@ -219,11 +221,15 @@ Surface: {_SURFACE_TEXT[comp.surface.value]}.</p>
 """
 
 
-def write_report(comp: Comparison, path: Path | str) -> None:
-    """Write the report of ``comp`` to ``path`` (``.png`` or ``.html``), atomically."""
+def write_report(comp: Comparison, path: Path | str, *, more_in: Sequence[str] = ()) -> None:
+    """Write the report of ``comp`` to ``path`` (``.png`` or ``.html``), atomically.
+
+    ``more_in``: the other outputs written (``"JSON"``, ``"CSV"``), where the structures the
+    report's table leaves out can be read.
+    """
     path = Path(path)
     check_report_suffix(path)
-    fig = render_comparison(comp)
+    fig = render_comparison(comp, more_in=more_in)
     try:
         png = _png_bytes(fig)
     finally:
