@@ -35,13 +35,15 @@ def _stream(path: Path) -> bool:
         return False
 
 
-def _check_inputs(paths: list[Path | None]) -> None:
+def _check_inputs(files: list[Path | None], ct: Path | None = None) -> None:
     """Inputs before outputs: a missing input is named before any output is judged."""
     from rotflow_cli.errors import InputError
 
-    for p in paths:
+    for p in files:
         if p is not None and not Path(p).exists():
             raise InputError(f"{p}: no such file")
+    if ct is not None and not Path(ct).exists():
+        raise InputError(f"{ct}: --ct: the CT (series folder or image) does not exist")
 
 
 def _prepare_outputs(outputs: list[Path | None], inputs: list[Path], force: bool) -> None:
@@ -115,7 +117,7 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     if every and drawn is None:
         raise click.UsageError("--every applies with --drawn")
     inputs = [reference, test] + [p for p in (ct, drawn) if p]
-    _check_inputs(inputs)
+    _check_inputs([reference, test, drawn], ct)
     if report_out is not None:
         check_report_suffix(report_out)
     _prepare_outputs([json_out, csv_out, report_out], inputs, force)
@@ -159,7 +161,7 @@ def check(input, ct_dir, json_out, fail_on, labels, axis, force):
     """
     from rotflow_cli.pipeline.qa.check import Severity, check_files
 
-    _check_inputs([input, ct_dir])
+    _check_inputs([input], ct_dir)
     _prepare_outputs([json_out], [input] + ([ct_dir] if ct_dir else []), force)
     result = check_files(input, ct=ct_dir, labels=_labels_option(labels), axis=_AXES[axis.lower()])
     for f in result.findings:
