@@ -381,3 +381,158 @@ def test_report_says_where_the_other_structures_are(data_dir, tmp_path):
 
     assert "more in the JSON" in title(more_in=["JSON"])
     assert "--json or --csv" in title() and "in the JSON/CSV" not in title()
+
+
+# ------------------------------------------------------------------ 9, 14. qa check of RTSTRUCTs
+
+
+@pytest.fixture(scope="module")
+def ts_filled(data_dir, tmp_path_factory):
+    """The real TS CT RTSTRUCT, every 3rd plane kept, filled by rotflow with --ct."""
+    from test_dicom_helpers import sparsify
+
+    tmp = tmp_path_factory.mktemp("ts_filled")
+    ct = data_dir / "dicom" / "ts_ct_series"
+    full, sparse, filled = tmp / "full.dcm", tmp / "sparse.dcm", tmp / "filled.dcm"
+    assert run("convert", data_dir / "dicom" / "ts_ct_seg.nii.gz", "--ct", ct, "-o", full).exit_code == 0
+    sparsify(full, sparse)
+    assert run("fill", sparse, "--ct", ct, "-o", filled).exit_code == 0
+    return {"ct": ct, "sparse": sparse, "filled": filled}
+
+
+def test_qa_check_of_a_filled_rtstruct_checks_drawn_planes_only(ts_filled):
+    """rotflow's own fill must not make findings that the drawn contours did not have:
+    consistency is judged on drawn planes (not predicted from filled neighbours), and
+    pieces on filled planes alone are not fragments."""
+    from rotflow_cli.pipeline.qa.check import FindingKind, check_files
+
+    drawn = check_files(ts_filled["sparse"], ct=ts_filled["ct"], every=3)
+    filled = check_files(ts_filled["filled"], ct=ts_filled["ct"], every=3)
+
+    planes = {s.name: set(s.drawn_slices) for s in drawn.structures}
+
+    def flagged(res, kind):  # ROI -> the drawn planes its findings of this kind name
+        out: dict[str, set[int]] = {}
+        for f in res.findings:
+            if f.kind is kind:
+                out.setdefault(f.name, set()).update(set(f.slices) & planes[f.name])
+        return out
+
+    for kind in (FindingKind.INCONSISTENT_SLICE, FindingKind.TINY_FRAGMENT, FindingKind.AREA_JUMP):
+        before = flagged(drawn, kind)
+        for name, ks in flagged(filled, kind).items():
+            assert ks <= before.get(name, set()), (kind, name, ks, before.get(name))
+    by_name = {s.name: s for s in filled.structures}
+    for s in drawn.structures:  # the drawn planes are found again among the filled ones
+        assert by_name[s.name].drawn_slices == s.drawn_slices
+
+
+def test_rtstruct_findings_name_planes_in_mm_and_ct_images(data_dir, tmp_path):
+    """A contour that crosses itself: the finding gives the plane in mm, the CT's Instance
+    Number and the crossing in patient mm, not array indices."""
+    from rotflow_cli.io.dicom_ct import read_ct_series
+    from rotflow_cli.io.rtstruct import NewContour, NewROI, write_new_rtstruct
+
+    ct_dir = data_dir / "dicom" / "ts_ct_series"
+    ct = read_ct_series(ct_dir)
+    square = np.array([[200, 200], [200, 300], [300, 300], [300, 200]], float)
+    bowtie = np.array([[200, 200], [300, 300], [300, 200], [200, 300]], float)  # crosses at (250, 250)
+    contours = [NewContour(ct.index_to_patient(bowtie if k == 5 else square, k), k) for k in range(2, 9)]
+    rs = write_new_rtstruct(tmp_path / "rs.dcm", ct, [NewROI(1, "GTV", contours)])
+    r = run("qa", "check", rs, "--ct", ct_dir)
+    line = next(ln for ln in r.stdout.splitlines() if "invalid polygon" in ln)
+    x, y, z = ct.index_to_patient(np.array([[250.0, 250.0]]), 5)[0]
+    assert f"plane {ct.positions[5]:.2f} mm" in line and f"CT image {ct.instance_numbers[5]}" in line, line
+    assert f"({x:.1f}, {y:.1f}, {z:.1f}) mm" in line, line
+    assert "slice 5" not in line
+
+
+# ------------------------------------------------------------------ 12. qa check --every
+
+
+def test_qa_check_every_does_not_warn_about_intended_gaps(sample_dir, tmp_path):
+    sparse = sample_dir / "twist_tube_sparse.nii.gz"  # drawn on every 4th slice
+    plain = run("qa", "check", sparse, "--json", tmp_path / "a.json")
+    assert "empty slice(s) inside its extent" in plain.stdout
+    every = run("qa", "check", sparse, "--every", "4")
+    assert "skipped" not in every.stdout and "empty slice" not in every.stdout, every.stdout
+    # a slice of the series left empty is still found
+    a = _array(sparse)
+    drawn = np.flatnonzero(a.any(axis=(1, 2)))
+    a[drawn[2]] = 0
+    src = tmp_path / "gap.nii.gz"
+    img = sitk.GetImageFromArray(a)
+    img.CopyInformation(sitk.ReadImage(str(sparse)))
+    sitk.WriteImage(img, str(src))
+    r = run("qa", "check", src, "--every", "4")
+    assert "every-4 series" in r.stdout and f"slice(s) {drawn[2]}" in r.stdout, r.stdout
+
+
+# ------------------------------------------------------------------ 13. label image vs RTSTRUCT
+
+
+def test_qa_compare_label_image_with_rtstruct_either_order(data_dir, tmp_path):
+    import json
+
+    seg = data_dir / "dicom" / "ts_ct_seg.nii.gz"
+    ct = data_dir / "dicom" / "ts_ct_series"
+    rs = tmp_path / "rs.dcm"
+    assert run("convert", seg, "--ct", ct, "-o", rs).exit_code == 0
+    for a, b in ((seg, rs), (rs, seg)):
+        r = run("qa", "compare", a, b, "--ct", ct, "--json", tmp_path / "m.json", "--force")
+        assert r.exit_code == 0, r.output
+        data = json.loads((tmp_path / "m.json").read_text())
+        assert len(data["structures"]) == 31
+        assert min(s["dice"] for s in data["structures"]) == 1.0  # convert round trip is exact
+    r = run("qa", "compare", seg, rs)
+    assert r.exit_code == 3 and "--ct" in r.stderr
+
+
+# ------------------------------------------------------------------ 15. the small ones
+
+
+def test_qa_check_says_a_prediction_is_empty_not_inf(data_dir):
+    from rotflow_cli.pipeline.qa.check import CheckThresholds, SliceNames, _consistency
+
+    m = np.zeros((9, 20, 20), bool)
+    for k in range(9):
+        m[k, 5:15, 5:15] = True
+    m[4] = False
+    m[4, 1:3, 1:3] = True  # a speck far from both neighbours; its neighbours predict a square
+    m[3, :, :] = False
+    m[5, :, :] = False
+    m[3, 5:15, 5:15] = m[5, 5:15, 5:15] = True
+    lines = []
+    _consistency(m, list(range(9)), np.arange(9) * 2.0, np.array([1.0, 1.0]), CheckThresholds(),
+                 lambda kind, ks, msg, v=None: lines.append(msg), SliceNames())
+    assert lines and all("inf mm" not in ln for ln in lines)
+
+
+def test_resample_of_images_that_do_not_overlap_warns(sample_dir, tmp_path, caplog):
+    ref = sample_dir / "twist_tube_full.nii.gz"
+    img = sitk.ReadImage(str(ref))
+    img.SetOrigin(tuple(o + 1000.0 for o in img.GetOrigin()))  # 1 m away
+    far = tmp_path / "far.nii.gz"
+    sitk.WriteImage(img, str(far))
+    r = run("qa", "compare", ref, far, "--resample")
+    assert "do not overlap" in caplog.text, r.output
+
+
+def test_qa_compare_axis_defaults_as_fill(sample_dir):
+    from rotflow_cli.pipeline.qa.compare import compare_files
+
+    full, sparse = sample_dir / "twist_tube_full.nii.gz", sample_dir / "twist_tube_sparse.nii.gz"
+    assert compare_files(full, full, axis=None, drawn=sparse).axis == 0
+    r = run("qa", "compare", "--help")
+    assert "[default: auto]" in " ".join(r.output.split())
+
+
+def test_batch_lists_the_files_it_skipped(sample_dir, data_dir, tmp_path, caplog):
+    cases = tmp_path / "cases"
+    cases.mkdir()
+    shutil.copy(sample_dir / "twist_tube_sparse.nii.gz", cases / "a.nii.gz")
+    shutil.copy(data_dir / "dicom" / "rtstruct" / "slicerrt_prostate_phantom_RS.dcm", cases / "RS.dcm")
+    (cases / "notes.txt").write_text("x")
+    r = run("batch", cases, "-o", tmp_path / "out", "--jobs", "1")
+    assert r.exit_code == 0, r.output
+    assert "RS.dcm" in caplog.text and "notes.txt" in caplog.text and "manifest" in caplog.text

@@ -101,7 +101,10 @@ def command() -> None:
 @click.option("--drawn", type=click.Path(path_type=Path), help="The input TEST was filled from (same kind and grid as REFERENCE): score only the slices the fill made, per structure.")
 @click.option("--every", type=click.IntRange(min=2), default=None, help="With --drawn: the fill's --every; the empty slices of that series were drawn empty and are not scored.")
 @_labels
-@_axis_option
+@click.option(
+    "--axis", default="auto", show_default=True, type=click.Choice(["auto", "x", "y", "z"], case_sensitive=False),
+    help="Slice axis of the per-slice metrics (label images): auto as fill (the acquisition axis, or the drawn input's), or the image's first (x), second (y) or third (z) voxel axis.",
+)
 @_force
 @handle_errors
 def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, axis, force):
@@ -123,7 +126,7 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     _prepare_outputs([json_out, csv_out, report_out], inputs, force)
     result = compare_files(
         reference, test, tolerance_mm=tolerance, surface=surface, ct=ct, resample=resample,
-        labels=_labels_option(labels), axis=_AXES[axis.lower()], drawn=drawn, every=every,
+        labels=_labels_option(labels), axis=_AXES.get(axis.lower()), drawn=drawn, every=every,
     )
     table_err = _to_stdout(json_out) or _to_stdout(csv_out)
     for line in result.summary_lines():
@@ -147,11 +150,12 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
 @click.option("--ct", "ct_dir", type=click.Path(path_type=Path), help="RTSTRUCT input: its CT series folder.")
 @click.option("--json", "json_out", type=click.Path(path_type=Path), help="Write the findings as JSON ('-': to standard output, the findings' lines then go to stderr).")
 @click.option("--fail-on", default="error", show_default=True, type=click.Choice(["warning", "error"]), help="Exit with status 6 when a finding of this severity (or worse) is found.")
+@click.option("--every", type=click.IntRange(min=2), default=None, help="The structures were drawn on every K-th slice (CT slice for an RTSTRUCT) from each one's first: the slices between are not skipped ones; an empty slice of that series is.")
 @_labels
 @_axis_option
 @_force
 @handle_errors
-def check(input, ct_dir, json_out, fail_on, labels, axis, force):
+def check(input, ct_dir, json_out, fail_on, every, labels, axis, force):
     """Look for drawing errors in INPUT (a label image, or an RTSTRUCT with --ct).
 
     Per structure: empty slices inside its extent, invalid polygons, tiny fragments,
@@ -163,7 +167,7 @@ def check(input, ct_dir, json_out, fail_on, labels, axis, force):
 
     _check_inputs([input], ct_dir)
     _prepare_outputs([json_out], [input] + ([ct_dir] if ct_dir else []), force)
-    result = check_files(input, ct=ct_dir, labels=_labels_option(labels), axis=_AXES[axis.lower()])
+    result = check_files(input, ct=ct_dir, labels=_labels_option(labels), axis=_AXES[axis.lower()], every=every)
     for f in result.findings:
         click.echo(f.line(), err=_to_stdout(json_out))
     n_err, n_warn = result.count(Severity.ERROR), result.count(Severity.WARNING)

@@ -88,6 +88,8 @@ class SliceGeometry:
     source: Path | None = None
     #: Which of "Study", "Series" Instance UID the series lacked (derived UIDs stand in).
     derived_uids: tuple[str, ...] = ()
+    #: Instance Number of each slice (sorted order), None where a slice has none.
+    instance_numbers: list[int | None] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.origins = np.asarray(self.origins, dtype=float).reshape(-1, 3)
@@ -279,6 +281,7 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
         patient=patient,
         source=folder,
         derived_uids=tuple(missing),
+        instance_numbers=[int(n) if n not in (None, "") else None for n in numbers],
     )
 
 

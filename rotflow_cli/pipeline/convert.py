@@ -155,11 +155,13 @@ def masks_to_rois(
 
 
 def roi_plane_polygons(
-    rs: RTStructure, ct: SliceGeometry, *, rois=None, numbers: dict[str, int] | None = None
+    rs: RTStructure, ct: SliceGeometry, *, rois=None, numbers: dict[str, int] | None = None,
+    drawn: dict[str, set[int]] | None = None,
 ) -> dict[str, dict[int, list[np.ndarray]]]:
     """Closed contours of each ROI as ``(row, col)`` pixel polygons per CT slice index.
 
-    ``numbers`` (optional) is filled with the ROI Number of each returned name.
+    ``numbers`` (optional) is filled with the ROI Number of each returned name, ``drawn``
+    with the slice indices that carry a drawn contour (not one rotflow fill generated).
     """
     if rs.frame_of_reference_uid and rs.frame_of_reference_uid != ct.frame_of_reference_uid:
         raise InputError(
@@ -183,6 +185,7 @@ def roi_plane_polygons(
         if roi.frame_of_reference_uid and roi.frame_of_reference_uid != ct.frame_of_reference_uid:
             raise InputError(f"{rs.path}: ROI {roi.name!r} is on another Frame of Reference than the CT")
         planes: dict[int, list[np.ndarray]] = {}
+        drawn_here: set[int] = set()
         for n, c in enumerate(roi.contours):
             if c.geometric_type == "POINT":
                 continue
@@ -199,10 +202,14 @@ def roi_plane_polygons(
                     f"{rs.path}: ROI {roi.name!r} contour {n + 1} at {s.mean():.2f} mm lies between CT slices"
                 )
             planes.setdefault(k, []).append(ct.patient_to_index(c.points, k))
+            if roi.drawn(c):
+                drawn_here.add(k)
         name = roi.name
         while name in out:
             name = f"{name}_{roi.number}"
         out[name] = planes
+        if drawn is not None:
+            drawn[name] = drawn_here
         if numbers is not None:
             numbers[name] = int(roi.number)
     return out

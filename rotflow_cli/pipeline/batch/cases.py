@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import io
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +27,8 @@ __all__ = [
 
 #: input extension -> output extension for formats that are read but not written
 _OUTPUT_SUFFIX = {".mhd": ".mha", ".nhdr": ".nrrd"}
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -156,19 +159,32 @@ def find_cases(folder: Path | str, output_dir: Path | str, *, pattern: str | Non
         matches = sorted(folder.glob(pattern))
     except (ValueError, NotImplementedError) as exc:
         raise InputError(f"--pattern {pattern!r}: {exc}") from exc
-    cases = []
+    cases, skipped = [], []
     for path in matches:
         rel = path.relative_to(folder)
         if any(part.startswith(".") for part in rel.parts) or not path.is_file():
             continue
         if compound_suffix(path) not in READ_SUFFIXES:
+            if not (output_dir in path.parents or output_dir in path.resolve().parents):
+                skipped.append(rel)
             continue
         if output_dir in path.parents or output_dir in path.resolve().parents:
             continue
         cases.append(Case(input=path, output=output_dir / _output_name(rel), name=str(rel)))
+    if skipped:
+        from rotflow_cli.io.atomic import is_dicom
+
+        dicom = [r for r in skipped if is_dicom(folder / r)]
+        log.warning(
+            "%s: skipped %d file(s) that are not label images: %s%s", folder, len(skipped),
+            ", ".join(map(str, skipped[:8])) + (" ..." if len(skipped) > 8 else ""),
+            f" ({len(dicom)} DICOM: an RTSTRUCT needs a manifest row 'input,output,ct' with its CT folder)"
+            if dicom else "",
+        )
     if not cases:
         raise InputError(
             f"{folder}: no label images ({', '.join(READ_SUFFIXES)}) match --pattern {pattern!r}"
+            + (f"; {len(skipped)} other file(s) skipped" if skipped else "")
         )
     return cases
 

@@ -8,7 +8,8 @@ neighbours. File handling is in :func:`check_files`; everything else works on ar
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -29,7 +30,6 @@ from rotflow_cli.pipeline.qa.structures import (
     _dicom_masks,
     _image_structures,
     _numbered,
-    _rtstruct_polygons,
     json_number,
 )
 
@@ -41,6 +41,7 @@ __all__ = [
     "CheckThresholds",
     "SliceScore",
     "StructureCheck",
+    "SliceNames",
     "CheckResult",
     "check_structure",
     "check_files",
@@ -242,6 +243,56 @@ def _runs(idx: Sequence[int]) -> str:
     return ", ".join(out)
 
 
+@dataclass
+class SliceNames:
+    """How findings name slices: array indices (label images), or for an RTSTRUCT the plane
+    positions in mm along the slice normal, the CT's Instance Numbers and patient mm.
+
+    Attributes
+    ----------
+    positions : ndarray of shape (Z,), optional
+        Plane position (mm) of each slice; None: name slices by index.
+    instances : sequence, optional
+        The CT's Instance Number of each slice (None where it has none).
+    to_patient : callable, optional
+        ``to_patient(k, rc)``: pixel ``(row, col)`` on slice ``k`` -> patient ``(x, y, z)`` mm.
+    """
+
+    positions: np.ndarray | None = None
+    instances: Sequence | None = None
+    to_patient: Callable[[int, np.ndarray], np.ndarray] | None = None
+
+    def _ct(self, ks: Sequence[int]) -> str:
+        nums = [self.instances[k] for k in ks] if self.instances is not None else []
+        if not nums or any(n is None for n in nums):
+            return ""
+        return f" (CT image{'s' if len(nums) > 1 else ''} {_runs(sorted(nums))})"
+
+    def one(self, k: int) -> str:
+        if self.positions is None:
+            return f"slice {k}"
+        return f"plane {self.positions[k]:.2f} mm{self._ct([k])}"
+
+    def many(self, ks: Sequence[int]) -> str:
+        ks = list(ks)
+        if self.positions is None:
+            return f"slice(s) {_runs(ks)}"
+        shown = ", ".join(f"{self.positions[k]:.2f}" for k in ks[:8]) + (" ..." if len(ks) > 8 else "")
+        return f"plane(s) at {shown} mm{self._ct(ks)}"
+
+    def reason(self, k: int, why: str, sp2) -> str:
+        """Shapely's reason with its in-plane point ``[row_mm col_mm]`` in patient mm."""
+        if self.to_patient is None:
+            return why
+
+        def repl(m):
+            rc = np.array([[float(m.group(1)) / sp2[0], float(m.group(2)) / sp2[1]]])
+            x, y, z = self.to_patient(k, rc)[0]
+            return f" at ({x:.1f}, {y:.1f}, {z:.1f}) mm"
+
+        return re.sub(r"\[(\S+) (\S+)\]", repl, why)
+
+
 def check_structure(
     structure: Structure,
     mask: np.ndarray,
@@ -251,6 +302,9 @@ def check_structure(
     positions: Sequence[float] | None = None,
     polygons: dict[int, list[np.ndarray]] | None = None,
     thresholds: CheckThresholds = CheckThresholds(),
+    drawn_slices: Sequence[int] | None = None,
+    every: int | None = None,
+    names: SliceNames | None = None,
 ) -> StructureCheck:
     """Look for drawing errors in one structure's mask.
 
@@ -267,8 +321,20 @@ def check_structure(
         The contours as drawn (RTSTRUCT): slice index -> list of ``(K, 2)`` pixel
         ``(row, col)`` polygons; each is checked for self-intersection. Without them,
         the regions extracted from the mask are checked.
+    drawn_slices : sequence of int, optional
+        The slices that were drawn (an RTSTRUCT filled by rotflow: those with a drawn
+        contour); the others with voxels were filled. Only drawn slices are checked for
+        fragments, jumps and interpolation consistency (a filled slice is predicted from
+        them already), and a 3-D piece on filled slices alone is not a fragment.
+        Default: every slice with voxels.
+    every : int, optional
+        The structure was drawn on every ``every``-th slice from its first: the empty
+        slices between are intended, not skipped; an empty slice of that series is.
+    names : SliceNames, optional
+        How the findings name slices (default: by index).
     """
     th = thresholds
+    at = names or SliceNames()
     mask = np.moveaxis(np.asarray(mask, bool), axis, 0)
     sp = np.asarray(spacing, float)
     sp = np.concatenate([[sp[axis]], np.delete(sp, axis)])
@@ -283,21 +349,29 @@ def check_structure(
     box = (slice(0, mask.shape[0]),) + box[1:]
     m = mask[box]
     present = m.any(axis=(1, 2))
-    drawn = [int(k) for k in np.flatnonzero(present)]
+    with_voxels = [int(k) for k in np.flatnonzero(present)]
+    drawn = with_voxels
+    if drawn_slices is not None:
+        drawn = sorted(set(with_voxels) & {int(k) for k in drawn_slices}) or with_voxels
     result.drawn_slices = drawn
     find = result.findings
 
     def add(kind, slices, message, value=None):
         find.append(Finding(lab, name, kind, list(slices), message, value))
 
-    # 1. slices skipped inside the extent
-    skipped = [k for k in range(drawn[0], drawn[-1] + 1) if not present[k]]
+    # 1. slices skipped inside the extent (with --every, those of the drawing series only)
+    first, last = with_voxels[0], with_voxels[-1]
+    skipped = [k for k in range(first, last + 1) if not present[k]]
+    if every:
+        series = set(range(drawn[0], last + 1, int(every)))
+        skipped = [k for k in skipped if k in series]
     if skipped:
+        what = f"slice(s) of the every-{every} series" if every else "slice(s)"
         add(FindingKind.SKIPPED_SLICES, skipped,
-            f"{len(skipped)} empty slice(s) inside its extent {drawn[0]}-{drawn[-1]}: {_runs(skipped)}",
-            len(skipped))
+            f"{len(skipped)} empty {what} inside its extent ({at.one(first)} to {at.one(last)}): "
+            f"{at.many(skipped)}", len(skipped))
 
-    # 2. per-slice regions: validity and fragments
+    # 2. per-slice regions of the drawn slices: validity and fragments
     areas, centroids, nregions = {}, {}, {}
     scale = sp2[::-1]  # (x, y) = (col, row)
     frag_slices, invalid = [], []
@@ -316,23 +390,26 @@ def check_structure(
         nregions[k] = len(regions)
     if polygons is not None:
         invalid = [
-            (k, why) for k in sorted(polygons)
+            (k, at.reason(k, why, sp2)) for k in sorted(polygons)
             for why in polygon_problems([np.asarray(p, float) * sp2 for p in polygons[k]])
         ]
     for k, why in invalid:
-        add(FindingKind.INVALID_POLYGON, [k], f"slice {k}: invalid polygon ({why})")
+        add(FindingKind.INVALID_POLYGON, [k], f"{at.one(k)}: invalid polygon ({why})")
     if frag_slices:
         add(FindingKind.TINY_FRAGMENT, frag_slices,
-            f"region(s) under {th.fragment_mm2:g} mm² beside a larger one on slice(s) {_runs(frag_slices)}")
+            f"region(s) under {th.fragment_mm2:g} mm² beside a larger one on {at.many(frag_slices)}")
     lab3, n3 = ndimage.label(m, structure=np.ones((3, 3, 3), bool))
     if n3 > 1:
         vols = ndimage.sum_labels(np.ones(m.shape), lab3, index=np.arange(1, n3 + 1))
         vols_ml = vols * float(np.prod(sp)) / 1000.0
-        small = np.flatnonzero(vols_ml < th.fragment_ml)
-        if small.size and vols_ml.max() >= th.fragment_ml:
-            ks = sorted({int(k) for c in small for k in np.flatnonzero((lab3 == c + 1).any(axis=(1, 2)))})
+        on_slices = [np.flatnonzero((lab3 == c + 1).any(axis=(1, 2))) for c in range(n3)]
+        drawn_set = set(drawn)
+        small = [c for c in np.flatnonzero(vols_ml < th.fragment_ml)
+                 if drawn_set.intersection(int(k) for k in on_slices[c])]  # not on filled slices alone
+        if small and vols_ml.max() >= th.fragment_ml:
+            ks = sorted({int(k) for c in small for k in on_slices[c]})
             add(FindingKind.TINY_FRAGMENT, ks,
-                f"{small.size} separate piece(s) under {th.fragment_ml:g} ml on slice(s) {_runs(ks)}",
+                f"{len(small)} separate piece(s) under {th.fragment_ml:g} ml on {at.many(ks)}",
                 float(vols_ml[small].sum()))
 
     # 3. abrupt changes between consecutive drawn slices
@@ -345,7 +422,7 @@ def check_structure(
         lo, hi = sorted((areas[a], areas[b]))
         if hi > th.area_ratio * lo and lo >= th.area_min_fraction * max_area:
             add(FindingKind.AREA_JUMP, [a, b],
-                f"area changes {areas[a]:.0f} -> {areas[b]:.0f} mm² from slice {a} to {b}",
+                f"area changes {areas[a]:.0f} -> {areas[b]:.0f} mm² from {at.one(a)} to {at.one(b)}",
                 hi / lo)
         if nregions[a] == nregions[b]:
             r_eq = math.sqrt(lo / math.pi)
@@ -353,15 +430,15 @@ def check_structure(
                         th.centroid_median_factor * med_shift)
             if shifts[(a, b)] > limit:
                 add(FindingKind.CENTROID_JUMP, [a, b],
-                    f"centroid moves {shifts[(a, b)]:.1f} mm from slice {a} to {b} "
+                    f"centroid moves {shifts[(a, b)]:.1f} mm from {at.one(a)} to {at.one(b)} "
                     f"(limit {limit:.1f} mm)", shifts[(a, b)])
 
     # 4. interpolation consistency: predict each drawn slice from its drawn neighbours
-    result.scores = _consistency(m, drawn, pos, sp2, th, add)
+    result.scores = _consistency(m, drawn, pos, sp2, th, add, at)
     return result
 
 
-def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add) -> list[SliceScore]:
+def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames) -> list[SliceScore]:
     """Predict every inner drawn slice from the drawn slices before and after it."""
     if len(drawn) < th.min_predicted + 2:
         return []
@@ -372,10 +449,10 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add) -> list[SliceScor
         scores.append(
             SliceScore(
                 index=k,
-                msd_mm=metrics.mean_surface_distance(pred, m[k], sp2, surface=_VOXELS),
+                msd_mm=metrics.mean_surface_distance(pred, m[k], sp2),
                 dice=metrics.dice(pred, m[k]),
                 neighbours=(prev, nxt),
-                neighbour_msd_mm=metrics.mean_surface_distance(m[prev], m[nxt], sp2, surface=_VOXELS),
+                neighbour_msd_mm=metrics.mean_surface_distance(m[prev], m[nxt], sp2),
             )
         )
     vals = np.array([s.msd_mm for s in scores])
@@ -385,9 +462,11 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add) -> list[SliceScor
     for i, s in enumerate(scores):
         local_max = all(vals[i] >= vals[j] for j in (i - 1, i + 1) if 0 <= j < len(vals))
         if vals[i] > limit and local_max and s.msd_mm > th.inconsistency_ratio * s.neighbour_msd_mm:
+            far = (f"mean surface distance {s.msd_mm:.1f} mm" if math.isfinite(s.msd_mm)
+                   else "the prediction is empty")
             add(FindingKind.INCONSISTENT_SLICE, [s.index],
-                f"slice {s.index} disagrees with its rotational-flow prediction from slices "
-                f"{s.neighbours[0]} and {s.neighbours[1]}: mean surface distance {s.msd_mm:.1f} mm "
+                f"{at.one(s.index)} disagrees with its rotational-flow prediction from "
+                f"{at.one(s.neighbours[0])} and {at.one(s.neighbours[1])}: {far} "
                 f"(limit {limit:.1f} mm; the two neighbours differ by {s.neighbour_msd_mm:.1f} mm), "
                 f"Dice {s.dice:.2f}", s.msd_mm)
     return scores
@@ -400,19 +479,46 @@ def check_files(
     labels: Sequence[int] | None = None,
     axis: int = 0,
     thresholds: CheckThresholds = CheckThresholds(),
+    every: int | None = None,
 ) -> CheckResult:
-    """``qa check`` on a label image (every label, or ``labels``), an RTSTRUCT with its CT, or a SEG."""
+    """``qa check`` on a label image (every label, or ``labels``), an RTSTRUCT with its CT, or a SEG.
+
+    An RTSTRUCT's findings name planes by their position (mm) and the CT's Instance
+    Numbers, polygon problems by patient mm; contours rotflow fill generated are not
+    drawn slices (see :func:`check_structure`). A SEG is checked on the regions of its
+    masks, every non-empty frame a drawn slice. ``every``: drawn on every K-th slice
+    (plane of the CT), so the slices between are not skipped ones.
+    """
     path = Path(input)
     if is_dicom(path):
         from rotflow_cli.io.seg import is_seg
 
         numbers: dict[str, int] = {}
         masks, spacing, positions = _dicom_masks(path, ct, numbers=numbers)
-        drawn = {} if is_seg(path) else _rtstruct_polygons(path, ct)  # a SEG: regions of its masks
+        if is_seg(path):
+            structures = _numbered(list(masks), numbers)
+            checks = [
+                check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
+                                thresholds=thresholds, every=every,
+                                names=SliceNames(np.asarray(positions, float)))
+                for s in structures
+            ]
+            return CheckResult(str(path), 0, checks)
+        from rotflow_cli.io.dicom_ct import read_ct_series
+        from rotflow_cli.io.rtstruct import read_rtstruct
+        from rotflow_cli.pipeline.convert import roi_plane_polygons
+
+        geometry = read_ct_series(ct)
+        drawn_planes: dict[str, set[int]] = {}
+        drawn = roi_plane_polygons(read_rtstruct(path), geometry, drawn=drawn_planes)
+        names = SliceNames(np.asarray(positions, float), geometry.instance_numbers,
+                           lambda k, rc: geometry.index_to_patient(rc, k))
         structures = _numbered(list(masks), numbers)
         checks = [
             check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
-                            polygons=drawn.get(s.name), thresholds=thresholds)
+                            polygons={k: p for k, p in drawn.get(s.name, {}).items() if k in drawn_planes.get(s.name, ())},
+                            thresholds=thresholds, drawn_slices=sorted(drawn_planes.get(s.name, ())),
+                            every=every, names=names)
             for s in structures
         ]
         return CheckResult(str(path), 0, checks)
@@ -426,7 +532,7 @@ def check_files(
     if not structures:
         raise InputError(f"{path}: no structure (non-zero label) in the image")
     checks = [
-        check_structure(s, img.array == s.label, img.spacing, axis=axis, thresholds=thresholds)
+        check_structure(s, img.array == s.label, img.spacing, axis=axis, thresholds=thresholds, every=every)
         for s in structures
     ]
     return CheckResult(str(path), axis, checks)

@@ -443,12 +443,18 @@ def compare_files(
     ct: Path | str | None = None,
     resample: bool = False,
     labels: Sequence[int] | None = None,
-    axis: int = 0,
+    axis: int | None = 0,
     drawn: Path | str | None = None,
     every: int | None = None,
     surface: metrics.Surface | str = metrics.Surface.SURFELS,
 ) -> Comparison:
-    """Compare two label images on one grid, or two RTSTRUCTs or SEGs (on the CT series ``ct``).
+    """Compare two label images on one grid, two RTSTRUCTs or SEGs on the CT series ``ct``, or a
+    label image and an RTSTRUCT (either order) on ``ct``
+    (:func:`~rotflow_cli.pipeline.qa.mixed.compare_image_rtstruct`).
+
+    ``axis=None`` (``--axis auto``): label images' per-slice axis by the rule of ``fill``
+    (:func:`~rotflow_cli.pipeline.axis.choose_axis` on ``drawn`` when given, else the
+    acquisition axis of REFERENCE's spacing, else z); RTSTRUCTs always use the CT's slices.
 
     ``surface``: surface model of HD, HD95, MSD, surface Dice and APL (see
     :mod:`rotflow_cli.geometry.metrics`): surfels with their areas (the default) or
@@ -470,11 +476,12 @@ def compare_files(
     dicom = [is_dicom(reference), is_dicom(test)]
     if any(dicom):
         if not all(dicom):
-            which = test if dicom[0] else reference
-            raise InputError(
-                f"{which}: both inputs must be DICOM (RTSTRUCTs or SEGs), or both label images "
-                f"({reference.name} and {test.name} are not the same kind)"
-            )
+            if drawn is not None:
+                raise InputError(f"{drawn}: --drawn needs REFERENCE and TEST of one kind (both label images or RTSTRUCTs)")
+            from rotflow_cli.pipeline.qa.mixed import compare_image_rtstruct
+
+            return compare_image_rtstruct(reference, test, ct, image_is_reference=dicom[1],
+                                          tolerance_mm=tolerance_mm, labels=labels, surface=surface)
         if drawn is not None and not is_dicom(Path(drawn)):
             raise InputError(f"{drawn}: --drawn must be an RTSTRUCT or a SEG, like REFERENCE and TEST")
         return _compare_rtstructs(
@@ -491,15 +498,29 @@ def compare_files(
     if resample:
         if grid_difference(ref_img.image, test_img.image) is not None:
             log.info("resampling %s onto the grid of %s (nearest neighbour)", test, reference)
+            before = float(np.count_nonzero(test_img.array)) * float(np.prod(test_img.spacing))
             test_img = resample_like(test_img, ref_img)
+            after = float(np.count_nonzero(test_img.array)) * float(np.prod(test_img.spacing))
+            if before and after < 0.99 * before:
+                log.warning(
+                    "%s: %s of its labelled volume lies outside the grid of %s after resampling%s",
+                    test, "all" if not after else f"{100 * (1 - after / before):.0f} %", reference,
+                    ": the two images do not overlap in patient space" if not after else "",
+                )
     else:
         check_same_grid(
             ref_img, test_img,
             hint="pass --resample to resample TEST onto REFERENCE (nearest neighbour)",
         )
     drawn_array = None
+    drawn_img = read_label_image(drawn) if drawn is not None else None
+    if axis is None:  # --axis auto, as fill decides it
+        from rotflow_cli.pipeline.axis import acquisition_axis, choose_axis
+
+        axis = (choose_axis(drawn_img.array, drawn_img.spacing).axis if drawn_img is not None
+                else acquisition_axis(ref_img.spacing))
+        axis = 0 if axis is None else axis
     if drawn is not None:
-        drawn_img = read_label_image(drawn)
         check_same_grid(ref_img, drawn_img, hint="--drawn must be on the grid of REFERENCE")
         drawn_array = drawn_img.array
     result = _compare_label_arrays(

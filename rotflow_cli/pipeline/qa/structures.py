@@ -142,15 +142,6 @@ def _dicom_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers:
     return _rtstruct_masks(path, ct_dir, share, numbers)
 
 
-def _rtstruct_polygons(path: Path, ct_dir) -> dict[str, dict[int, list[np.ndarray]]]:
-    """The contours of each ROI as drawn, in CT pixel ``(row, col)`` per slice index."""
-    from rotflow_cli.io.dicom_ct import read_ct_series
-    from rotflow_cli.io.rtstruct import read_rtstruct
-    from rotflow_cli.pipeline.convert import roi_plane_polygons
-
-    return roi_plane_polygons(read_rtstruct(path), read_ct_series(ct_dir))
-
-
 def _numbered(names: list[str], numbers: dict[str, int]) -> list[Structure]:
     """Structures of ROI ``names`` labelled by their ROI Numbers (the reference's first), or
     by position 1..N when those are missing or collide (a name only in TEST, say)."""
