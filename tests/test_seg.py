@@ -308,8 +308,12 @@ def test_qa_compare_seg_as_the_label_images(ts, thinned):
             assert b[k]["scored_slices"] == a[k]["scored_slices"]
             assert b[k]["dice"] == pytest.approx(a[k]["dice"], abs=1e-9)
             assert b[k]["hd95_mm"] == pytest.approx(a[k]["hd95_mm"], abs=1e-6)
+    # A SEG against a label image: on the CT (issue 12's mixed compare), refused without it.
     res = run("qa", "compare", ts["seg"], tmp / "thin_f.nii.gz")
-    assert res.exit_code == 3 and "both inputs must be DICOM" in res.output
+    assert res.exit_code == 3 and "needs --ct" in res.output
+    mixed = _qa("compare", ts["seg"], tmp / "thin_f.nii.gz", "--ct", ts["ct_dir"], out=tmp / "qa_mixed.json")
+    assert len(mixed["structures"]) == 31
+    assert all(0.5 < s["dice"] <= 1.0 for s in mixed["structures"])
 
 
 def test_qa_check_seg_as_the_label_image(ts):

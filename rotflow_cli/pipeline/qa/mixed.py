@@ -36,7 +36,7 @@ def compare_image_rtstruct(
 
     image_path, rs_path = (reference, test) if image_is_reference else (test, reference)
     if not ct:
-        raise InputError(f"{rs_path}: comparing an RTSTRUCT with a label image needs --ct CT_DIR (its CT series)")
+        raise InputError(f"{rs_path}: comparing an RTSTRUCT or SEG with a label image needs --ct CT_DIR (its CT series)")
     numbers: dict[str, int] = {}
     masks, spacing, _ = _dicom_masks(rs_path, ct, 2, numbers)
     img = read_label_image(image_path)
