@@ -40,6 +40,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from rotflow_cli.geometry.voxels import bbox
+
 __all__ = [
     "SurfelDistances",
     "corner_codes",
@@ -179,17 +181,6 @@ class SurfelDistances:
     area_b: np.ndarray
 
 
-def _bbox(mask: np.ndarray) -> tuple[slice, ...] | None:
-    if not mask.any():
-        return None
-    box = []
-    for ax in range(mask.ndim):
-        other = tuple(i for i in range(mask.ndim) if i != ax)
-        idx = np.flatnonzero(mask.any(axis=other))
-        box.append(slice(int(idx[0]), int(idx[-1]) + 1))
-    return tuple(box)
-
-
 def _to(border_src: np.ndarray, border_dst: np.ndarray, sp: np.ndarray) -> np.ndarray:
     """Distance of each True corner of ``border_src`` to the nearest True corner of ``border_dst``."""
     if not border_dst.any():
@@ -220,7 +211,7 @@ def surfel_distances(
     a = np.asarray(a, dtype=bool)
     b = np.asarray(b, dtype=bool)
     sp = np.asarray(spacing, dtype=float)
-    box = _bbox(a | b)
+    box = bbox(a | b, pad=0)
     if box is None:
         z = np.zeros(0)
         return SurfelDistances(z, z, z, z)

@@ -34,6 +34,7 @@ __all__ = [
     "seg_to_mask_files",
     "seg_to_rtstruct",
     "rtstruct_to_seg",
+    "segment_masks",
     "segment_values",
 ]
 
@@ -48,6 +49,21 @@ def segment_values(image: SegImage) -> dict[int, int]:
         log.warning("%s: recorded label values repeat; the segment numbers are the label values", image.path)
         return {s.number: s.number for s in image.segments}
     return values
+
+
+def segment_masks(image: SegImage) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+    """A read SEG's segments as masks by segment label (a repeated label gets ``_NUMBER``),
+    and each name's label value (:func:`segment_values`)."""
+    values = segment_values(image)
+    masks: dict[str, np.ndarray] = {}
+    numbers: dict[str, int] = {}
+    for s in image.segments:
+        name = s.label
+        while name in masks:
+            name = f"{name}_{s.number}"
+        masks[name] = image.mask(s.number)
+        numbers[name] = values[s.number]
+    return masks, numbers
 
 
 def _write_segments(output, items, ct, *, description, force, inputs):
@@ -104,15 +120,7 @@ def seg_to_mask_files(
     seg_path, output = Path(seg_path), Path(output)
     image, ct = read_seg_grid(seg_path, ct_dir)
     grid = ct if ct is not None else grid_of(image)
-    values = segment_values(image)
-    masks = {}
-    numbers = {}
-    for s in image.segments:
-        name = s.label
-        while name in masks:
-            name = f"{name}_{s.number}"
-        masks[name] = image.mask(s.number)
-        numbers[name] = values[s.number]
+    masks, numbers = segment_masks(image)
     return masks_to_files(seg_path, masks, numbers, grid, output, force=force, overlap=overlap, what="segments")
 
 

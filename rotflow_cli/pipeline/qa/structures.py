@@ -98,7 +98,7 @@ def _seg_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: d
     ``numbers`` gets each label's value. Returns ``(masks, spacing, positions)``."""
     from rotflow_cli.errors import TooLargeError
     from rotflow_cli.io.images import max_memory
-    from rotflow_cli.pipeline.segconvert import segment_values
+    from rotflow_cli.pipeline.segconvert import segment_masks
     from rotflow_cli.pipeline.segfill import read_seg_grid
 
     image, ct = read_seg_grid(path, ct_dir)
@@ -109,15 +109,9 @@ def _seg_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: d
             f"{path}: {len(image.segments)} segments as masks need about {need / 1024**3:.2f} GiB, over the "
             f"memory limit of {limit / 1024**3:.2f} GiB (set ROTFLOW_MAX_MEMORY)"
         )
-    values = segment_values(image)
-    masks = {}
-    for seg in image.segments:
-        name = seg.label
-        while name in masks:
-            name = f"{name}_{seg.number}"
-        masks[name] = image.mask(seg.number)
-        if numbers is not None:
-            numbers[name] = values[seg.number]
+    masks, values = segment_masks(image)
+    if numbers is not None:
+        numbers.update(values)
     if ct is not None:
         positions = np.asarray(ct.positions, float)
         gaps = np.diff(positions)
