@@ -172,6 +172,36 @@ def test_labels_by_name_from_the_sidecar(sample_dir, tmp_path):
     assert np.array_equal(_array(both), _array(tmp_path / "v.nii.gz")) is False
 
 
+def test_rtstruct_refuses_labels_and_axis_instead_of_ignoring_them(slicer_sparse, tmp_path):
+    """--labels and --axis select values and axes of label images; an RTSTRUCT fill used to
+    ignore them and fill every ROI. It now says so (exit 3) and names --roi."""
+    rs = slicer_sparse
+    out = tmp_path / "o.dcm"
+    r = run("fill", rs, "-o", out, "--labels", "1")
+    assert r.exit_code == 3 and "--labels applies to a label image or a SEG" in r.stderr, r.output
+    assert "--roi" in r.stderr and not out.exists()
+    r = run("fill", rs, "-o", out, "--axis", "z", "--labels", "Rectum")
+    assert r.exit_code == 3 and "--labels and --axis apply" in r.stderr and not out.exists(), r.output
+    assert run("fill", rs, "-o", out, "--roi", "Rectum").exit_code == 0
+
+
+def test_batch_labels_by_name_as_fill(sample_dir, tmp_path):
+    """batch --labels takes sidecar names as fill does (its help said so; it refused them)."""
+    cases = tmp_path / "cases"
+    cases.mkdir()
+    for name in ("twist_tube_sparse.nii.gz", "twist_tube_sparse.labels.json"):
+        shutil.copy(sample_dir / name, cases / name)
+    r = run("batch", cases, "-o", tmp_path / "out", "--jobs", "1", "--labels", "Twisting_Ellipse")
+    assert r.exit_code == 0, r.output
+    single = tmp_path / "single.nii.gz"
+    assert run("fill", sample_dir / "twist_tube_sparse.nii.gz", "-o", single, "--labels", "2").exit_code == 0
+    batch_out = _array(tmp_path / "out" / "twist_tube_sparse.nii.gz")
+    assert np.array_equal(batch_out, _array(single))
+    assert not np.array_equal(batch_out, _array(sample_dir / "twist_tube_sparse.nii.gz"))
+    r = run("batch", cases, "-o", tmp_path / "out2", "--jobs", "1", "--labels", "Liver")
+    assert r.exit_code == 5 and "'Liver'" in r.stderr, r.output
+
+
 # ------------------------------------------------------------------ 6. DICOM without preamble
 
 

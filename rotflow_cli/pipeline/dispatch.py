@@ -50,6 +50,13 @@ def fill_any(
     if is_dicom(path):
         from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
 
+        given = ["--labels"] if labels else []
+        if str(axis).lower() != "auto":
+            given.append("--axis")
+        if given:
+            raise _applies(given, "a label image or a SEG, not an RTSTRUCT", path,
+                           " (an RTSTRUCT is filled between its planes; choose structures with --roi NAME)")
+
         return fill_rtstruct_file(
             path, output, ct_dir=ct_dir, rois=rois, force=force, correspondence=correspondence,
             method=method, holes=holes or "xor", every=every, spacing=spacing,

@@ -69,7 +69,8 @@ class FillOptions:
     axis: str = "auto"
     method: Method = Method.ROTATIONAL
     correspondence: Correspondence = Correspondence.SHIFT
-    labels: tuple[int, ...] | None = None
+    #: label values and sidecar names (each case resolves the names against its own sidecar)
+    labels: tuple[int | str, ...] | None = None
     every: int | None = None
     #: RTSTRUCT cases only: how generated contours write holes ("xor" or "keyhole").
     holes: str | None = None
@@ -94,7 +95,7 @@ class FillOptions:
                 f"{[c.value for c in Correspondence]}, not {self.correspondence!r}"
             ) from exc
         if self.labels is not None:
-            object.__setattr__(self, "labels", tuple(sorted({int(v) for v in self.labels})))
+            object.__setattr__(self, "labels", _label_tuple(self.labels))
         if self.holes not in (None, "xor", "keyhole"):
             raise ValueError(f"holes must be 'xor' or 'keyhole', not {self.holes!r}")
         object.__setattr__(self, "holes", self.holes or "xor")  # the default, said or not
@@ -109,6 +110,18 @@ class FillOptions:
             "every": self.every,
             "holes": self.holes,
         }
+
+
+def _label_tuple(labels) -> tuple[int | str, ...]:
+    """Values first, in order, then names, in order; each once (a number given as text is a value)."""
+    values, names = set(), set()
+    for v in labels:
+        text = str(v).strip()
+        if text.lstrip("+-").isdigit():
+            values.add(int(text))
+        else:
+            names.add(text)
+    return (*sorted(values), *sorted(names))
 
 
 def holes_apply(path: Path) -> bool:
