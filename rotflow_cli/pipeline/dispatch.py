@@ -6,8 +6,6 @@ from pathlib import Path
 
 from rotflow_cli.errors import InputError
 from rotflow_cli.io.atomic import check_input_file, is_dicom
-from rotflow_cli.io.images import check_label_header
-from rotflow_cli.pipeline.images import fill_image_file
 
 __all__ = ["fill_any", "is_dicom"]
 
@@ -61,6 +59,11 @@ def fill_any(
             path, output, ct_dir=ct_dir, rois=rois, force=force, correspondence=correspondence,
             method=method, holes=holes or "xor", every=every, spacing=spacing,
         )
+    # Imported here: SimpleITK (label images) costs ~0.1 s of start-up that a SEG or an
+    # RTSTRUCT fill does not need.
+    from rotflow_cli.io.images import check_label_header
+    from rotflow_cli.pipeline.images import fill_image_file
+
     check_label_header(path)
     given = [name for name, v in (("--ct", ct_dir), ("--roi", rois), ("--holes", holes), ("--spacing", spacing)) if v]
     if given:
