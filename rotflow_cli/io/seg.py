@@ -15,9 +15,12 @@ source references of a SEG that was read (fill without ``--ct``).
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import gc
 import logging
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -145,11 +148,43 @@ class SegImage:
         return self.stack[[s.number for s in self.segments].index(number)]
 
 
+#: Set once the long-lived objects of the first SEG read or write have been frozen.
+_FROZEN = False
+
+
+@contextlib.contextmanager
+def _collector_paused() -> Iterator[None]:
+    """Pause Python's cyclic garbage collector while highdicom reads or writes a SEG.
+
+    highdicom loads the standard's table of module attributes on first use (a 22 MB
+    JSON file: some 280 000 Python objects, cached for the life of the process), and a
+    SEG is thousands of small per-frame datasets. The collector's passes over these
+    heaps cost 0.3-0.5 s of CPU per SEG job (measured with ``gc.callbacks``, see
+    docs/dicom-seg.md); the datasets are freed by reference counting. At the end of
+    the first such block in a process, the objects alive then (modules, highdicom's
+    table) are moved to the collector's permanent generation (:func:`gc.freeze`), so
+    that later collections, the fill's among them, no longer walk them. Collection
+    resumes, as it was, when the block ends.
+    """
+    global _FROZEN
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if not _FROZEN:
+            gc.freeze()
+            _FROZEN = True
+        if was_enabled:
+            gc.enable()
+
+
 def _fail(path: Path, what: str, exc: Exception | None = None) -> InputError:
     detail = f": {' '.join(str(exc).split())[:200]}" if exc is not None else ""
     return InputError(f"{path}: {what}{detail}")
 
 
+@_collector_paused()
 def read_seg(path: Path | str) -> SegImage:
     """Read a DICOM SEG onto its voxel grid.
 
@@ -407,6 +442,7 @@ def filled_segment(segment: SegSegment, *, parameters: dict[str, str]) -> SegSeg
     return SegSegment(segment.number, segment.label, new, segment.tracking_id)
 
 
+@_collector_paused()
 def write_seg(
     path: Path | str,
     *,
