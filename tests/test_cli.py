@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -174,7 +175,8 @@ def test_installed_program(tmp_path, sample_dir):
 
 
 def test_error_lines_are_one_short_line():
-    from rotflow_cli.cli import MAX_ERROR_CHARS, _one_line
+    from rotflow_cli.commands.common import MAX_ERROR_CHARS
+    from rotflow_cli.commands.common import one_line as _one_line
 
     msg = _one_line(ValueError("bad value: " + "105.2\\93.8\\" * 5000 + "\nsecond line"))
     assert "\n" not in msg and len(msg) == MAX_ERROR_CHARS and msg.endswith("...")
@@ -212,3 +214,12 @@ def test_rtstruct_options_on_a_label_image_name_only_what_was_given(sample_dir, 
     src = sample_dir / "twist_tube_sparse.nii.gz"
     res = CliRunner().invoke(main, ["fill", str(src), "-o", str(tmp_path / "o.nii.gz"), "--ct", str(tmp_path)])
     assert res.exit_code == 3 and "--ct applies to an RTSTRUCT input" in res.output and "--roi" not in res.output
+
+
+@pytest.mark.parametrize("module", ["fill", "convert", "qa", "batch", "common"])
+def test_each_command_module_imports_on_its_own(module):
+    """Importing a command module first (as a plugin or a test would) used to be a circular
+    import: the modules took their error handling from rotflow_cli.cli, which imports them."""
+    code = f"import rotflow_cli.commands.{module} as m; print(m.__name__)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr

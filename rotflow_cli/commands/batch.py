@@ -7,7 +7,8 @@ import sys
 
 import click
 
-from rotflow_cli.cli import _label_selection, fill, handle_errors
+from rotflow_cli.commands.common import handle_errors, label_selection
+from rotflow_cli.commands.fill import command as fill
 from rotflow_cli.errors import ExitCode
 
 __all__ = ["command"]
@@ -99,7 +100,7 @@ def command(input, output_dir, jobs, pattern, scheduler, axis, method, correspon
     from rotflow_cli.pipeline.batch.run import run_batch
 
     options = FillOptions(axis=axis, method=method, correspondence=correspondence,
-                          labels=_label_selection(labels), every=every, holes=holes)
+                          labels=label_selection(labels), every=every, holes=holes)
     cases = discover_cases(input, output_dir, pattern=pattern)
     progress = _Progress()
     try:

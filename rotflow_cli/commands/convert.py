@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from rotflow_cli.cli import handle_errors
+from rotflow_cli.commands.common import handle_errors
 
 __all__ = ["command"]
 

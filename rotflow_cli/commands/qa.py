@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from rotflow_cli.cli import _labels_option, handle_errors
+from rotflow_cli.commands.common import handle_errors, label_numbers
 from rotflow_cli.errors import ExitCode, OutputError
 from rotflow_cli.io.atomic import atomic_path, check_output
 
@@ -126,7 +126,7 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     _prepare_outputs([json_out, csv_out, report_out], inputs, force)
     result = compare_files(
         reference, test, tolerance_mm=tolerance, surface=surface, ct=ct, resample=resample,
-        labels=_labels_option(labels), axis=_AXES.get(axis.lower()), drawn=drawn, every=every,
+        labels=label_numbers(labels), axis=_AXES.get(axis.lower()), drawn=drawn, every=every,
     )
     table_err = _to_stdout(json_out) or _to_stdout(csv_out)
     for line in result.summary_lines():
@@ -167,7 +167,7 @@ def check(input, ct_dir, json_out, fail_on, every, labels, axis, force):
 
     _check_inputs([input], ct_dir)
     _prepare_outputs([json_out], [input] + ([ct_dir] if ct_dir else []), force)
-    result = check_files(input, ct=ct_dir, labels=_labels_option(labels), axis=_AXES[axis.lower()], every=every)
+    result = check_files(input, ct=ct_dir, labels=label_numbers(labels), axis=_AXES[axis.lower()], every=every)
     for f in result.findings:
         click.echo(f.line(), err=_to_stdout(json_out))
     n_err, n_warn = result.count(Severity.ERROR), result.count(Severity.WARNING)
