@@ -207,7 +207,7 @@ def test_rtstruct_to_seg_with_overlapping_rois(ts, overlapping):
     assert seg.SegmentsOverlap == "YES"
     assert [seg.get_segment_description(n).tracking_id for n in (1, 2)] == ["label 4", "label 9"]
     res = run("convert", overlapping["seg"], "-o", tmp / "ov.nii.gz")
-    assert res.exit_code == 3 and "several ROIs" in res.output
+    assert res.exit_code == 3 and "several segments" in res.output and "one file per segment" in res.output
     res = run("convert", overlapping["seg"], "--ct", ts["ct_dir"], "-o", tmp / "ovdir")
     assert res.exit_code == 0, res.output
     got = sitk.GetArrayFromImage(sitk.ReadImage(str(tmp / "ovdir" / "B.nii.gz"))) > 0

@@ -309,44 +309,46 @@ def masks_to_files(
     """Write named masks on the grid ``ct`` as one label map (``output`` with an image
     extension; label values from ``numbers``) or as one binary image per mask in the
     folder ``output``. Overlaps in a label map: see :func:`rtstruct_to_mask_files`."""
+    one = what[:-1] if what.endswith("s") else what  # "ROI", "segment"
     is_file = compound_suffix(output) in WRITE_SUFFIXES
     if is_file:
         names = list(masks)
         if len(names) > 65535:
-            raise InputError(f"{rs_path}: too many ROIs for one label map")
-        count = np.zeros(ct.shape, dtype=np.uint16)  # ROIs per voxel, without a stacked copy
+            raise InputError(f"{rs_path}: too many {what} for one label map")
+        count = np.zeros(ct.shape, dtype=np.uint16)  # masks per voxel, without a stacked copy
         for n in names:
             count += masks[n]
         shared = count > 1
         contested = int(shared.sum())
         if contested and overlap == "error":
             raise InputError(
-                f"{rs_path}: {contested} voxels are in several ROIs ({_overlap_pairs(masks, names, shared)}); "
-                "a label map cannot hold them: give a folder as -o to get one file per ROI, or "
-                "--overlap smaller to give each shared voxel to the smaller ROI"
+                f"{rs_path}: {contested} voxels are in several {what} ({_overlap_pairs(masks, names, shared)}); "
+                f"a label map cannot hold them: give a folder as -o to get one file per {one}, or "
+                f"--overlap smaller to give each shared voxel to the smaller {one}"
             )
-        # Label values are the ROI Numbers (a convert round trip gives the labels back),
-        # unless they do not fit a label map: then 1..N in ROI order, with a warning.
+        # Label values are the given numbers (ROI Numbers, or the label values a SEG recorded:
+        # a convert round trip gives the labels back), unless they do not fit a label map:
+        # then 1..N in the masks' order, with a warning.
         values = [numbers[n] for n in names]
         if len(set(values)) != len(values) or min(values) < 1 or max(values) > 65535:
-            log.warning("%s: ROI Numbers %s cannot be label values; the label map numbers the ROIs 1..%d",
-                        rs_path, values[:8], len(names))
+            log.warning("%s: %s numbers %s cannot be label values; the label map numbers the %s 1..%d",
+                        rs_path, one, values[:8], what, len(names))
             values = list(range(1, len(names) + 1))
         dtype = np.uint8 if max(values) < 256 else np.uint16
         labels = np.zeros(ct.shape, dtype=dtype)
-        # Largest ROI first, so a shared voxel ends with the smaller one (equal: the earlier).
+        # Largest mask first, so a shared voxel ends with the smaller one (equal: the earlier).
         volumes = [int(masks[n].sum()) for n in names]
         for i in sorted(range(len(names)), key=lambda i: (-volumes[i], -i)):
             labels[masks[names[i]]] = values[i]
         if contested:
-            log.warning("%s: %d voxels are in several ROIs (%s); each went to the smaller ROI", rs_path,
-                        contested, _overlap_pairs(masks, names, shared))
+            log.warning("%s: %d voxels are in several %s (%s); each went to the smaller %s", rs_path,
+                        contested, what, _overlap_pairs(masks, names, shared), one)
             for i, n in enumerate(names):
                 kept = int((labels == values[i]).sum())
                 if volumes[i] and kept < 0.5 * volumes[i]:
                     log.warning(
-                        "%s: ROI %r keeps %d of its %d voxels in the label map (%s)", rs_path, n, kept,
-                        volumes[i], "none: it lies inside smaller ROIs" if not kept else "the rest went to smaller ROIs",
+                        "%s: %s %r keeps %d of its %d voxels in the label map (%s)", rs_path, one, n, kept, volumes[i],
+                        f"none: it lies inside smaller {what}" if not kept else f"the rest went to smaller {what}",
                     )
         check_output(sidecar_path(output), [rs_path], force=force)
         write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path])
