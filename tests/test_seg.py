@@ -156,6 +156,34 @@ def test_filled_seg_keeps_the_segments_and_marks_the_fill(ts, thinned):
         assert refs == set(ts["ct"].sop_instance_uids)  # as the input (which referenced the whole CT)
 
 
+def test_labelmap_seg_is_filled_into_a_binary_seg(ts, thinned):
+    """A Label Map Segmentation (one frame per plane, written here by highdicom) is read as
+    a label map and filled; the output is a BINARY Segmentation (dciodvfy and dcmqi know
+    that IOD) equal to the label-image fill voxel for voxel, with and without --ct."""
+    ct, tmp = ts["ct"], ts["tmp"]
+    values = [int(v) for v in np.unique(thinned["thin"]) if v]
+    labels = np.zeros(ct.shape, np.uint8)
+    descs = []
+    for n, v in enumerate(values, start=1):
+        labels[thinned["thin"] == v] = n
+        descs.append(hd.seg.SegmentDescription(
+            segment_number=n, segment_label=f"label {v}", segmented_property_category=codes.SCT.Tissue,
+            segmented_property_type=codes.SCT.Tissue, algorithm_type="MANUAL",
+        ))
+    lm = hd.seg.Segmentation(ct_datasets(ct), labels, "LABELMAP", descs, hd.UID(), 7, hd.UID(), 1, "x", "x", "1", "1")
+    assert lm.SOPClassUID == "1.2.840.10008.5.1.4.1.1.66.7" and lm.NumberOfFrames <= ct.shape[0]
+    lm.save_as(tmp / "lm.dcm")
+    label = read_label_image(tmp / "thin_f.nii.gz")
+    expected, _ = _expected(align_to_ct(label.array, label.affine, ct))
+    for name, extra in (("lm_f.dcm", ()), ("lm_fct.dcm", ("--ct", ts["ct_dir"]))):
+        res = run("fill", tmp / "lm.dcm", "-o", tmp / name, *extra)
+        assert res.exit_code == 0, res.output
+        out = assert_valid_seg(tmp / name, expected, ct, tmp)
+        assert (out.SOPClassUID, out.SegmentationType) == ("1.2.840.10008.5.1.4.1.1.66.4", "BINARY")
+        assert [out.get_segment_description(n).segment_label for n in out.segment_numbers] == [d.segment_label for d in descs]
+        assert out.get_segment_description(1).SegmentAlgorithmType == "SEMIAUTOMATIC"
+
+
 def test_fill_marks_manual_segments_semiautomatic(ts, tmp_path):
     ct = ts["ct"]
     mask = np.zeros(ct.shape, np.uint8)
