@@ -7,9 +7,14 @@ Jobs (the NIfTI job first, then the SEG job):
   as a SEG made from it), filled; the SEG also with ``--ct``;
 - convert to RTSTRUCT: the full label map / the full SEG -> RTSTRUCT through the CT;
 - convert to the other format: label map -> SEG (``--format seg``) against label map ->
-  RTSTRUCT, and SEG -> label map (no NIfTI counterpart: time only).
+  RTSTRUCT, and SEG -> label map (no NIfTI counterpart: time only);
+- the SEG floor (``seg_floor.py``): highdicom alone importing, reading the thinned SEG and
+  writing the fill's result on the CT, nothing of rotflow (the least a SEG fill can cost
+  beyond the fill itself), as it comes and with the garbage collector off.
 
-Prints the median wall time of each job and the SEG / NIfTI ratios. Usage:
+Prints the median wall and CPU (user + system) time of each job and the medians of the
+per-round SEG / NIfTI ratios, of both (on a shared machine CPU time is the steadier one).
+Usage:
 
     python benchmarks/bench_seg.py --repeats 5 --out benchmarks/out/seg
 """
@@ -17,23 +22,27 @@ Prints the median wall time of each job and the SEG / NIfTI ratios. Usage:
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from bench_speed import timed  # noqa: E402
 from cases import sparsify  # noqa: E402
 
 DATA = HERE.parent / "tests" / "data" / "dicom"
 
 
 def prepare(out: Path) -> dict[str, Path]:
+    import numpy as np
+
     from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series, write_volume_on_ct
     from rotflow_cli.io.images import read_label_image
+    from rotflow_cli.io.seg import place_on_ct, read_seg
 
     out.mkdir(parents=True, exist_ok=True)
     ct = read_ct_series(DATA / "ts_ct_series")
@@ -41,11 +50,15 @@ def prepare(out: Path) -> dict[str, Path]:
     vol = align_to_ct(img.array, img.affine, ct)
     thin, _ = sparsify(vol, 3)
     paths = {"full_nii": DATA / "ts_ct_seg.nii.gz", "thin_nii": out / "thin.nii.gz",
-             "full_seg": out / "full.dcm", "thin_seg": out / "thin.dcm"}
+             "full_seg": out / "full.dcm", "thin_seg": out / "thin.dcm", "filled": out / "filled.npy"}
     write_volume_on_ct(paths["thin_nii"], thin, ct, force=True)
     for src, dst in (("full_nii", "full_seg"), ("thin_nii", "thin_seg")):
         subprocess.run([rotflow(), "convert", str(paths[src]), "--ct", str(DATA / "ts_ct_series"),
                         "-o", str(paths[dst]), "--format", "seg", "--force"], check=True, capture_output=True)
+    # the fill's result on the CT grid (segment numbers), for the floor to write
+    subprocess.run([rotflow(), "fill", str(paths["thin_seg"]), "--ct", str(DATA / "ts_ct_series"),
+                    "-o", str(out / "filled.dcm"), "--force"], check=True, capture_output=True)
+    np.save(paths["filled"], place_on_ct(read_seg(out / "filled.dcm"), ct).labels)
     return paths
 
 
@@ -64,11 +77,27 @@ def jobs(p: dict[str, Path], out: Path) -> dict[str, list[str]]:
         "NIfTI -> SEG": [r, "convert", str(p["full_nii"]), "--ct", ct, "-o", str(out / "s.dcm"), "--force", "--format", "seg"],
         "SEG -> NIfTI": [r, "convert", str(p["full_seg"]), "-o", str(out / "back.nii.gz"), "--force"],
         "SEG -> NIfTI --ct": [r, "convert", str(p["full_seg"]), "--ct", ct, "-o", str(out / "back_ct.nii.gz"), "--force"],
+        "SEG floor (highdicom only)": [sys.executable, str(HERE / "seg_floor.py"), str(p["thin_seg"]), str(p["filled"]),
+                                       ct, str(out / "floor.dcm")],
+        "SEG floor, collector off": [sys.executable, str(HERE / "seg_floor.py"), str(p["thin_seg"]), str(p["filled"]),
+                                     ct, str(out / "floor.dcm"), "--no-gc"],
     }
 
 
+def timed(cmd) -> tuple[float, float]:
+    """Wall and CPU (user + system) seconds of one process."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(p.pid, 0)
+    secs = time.perf_counter() - t0
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise RuntimeError(f"{cmd} failed: {p.stderr.read().decode()[-500:]}")
+    return secs, usage.ru_utime + usage.ru_stime
+
+
 RATIOS = [("fill SEG", "fill NIfTI"), ("fill SEG --ct", "fill NIfTI"), ("SEG -> RTSTRUCT", "NIfTI -> RTSTRUCT"),
-          ("NIfTI -> SEG", "NIfTI -> RTSTRUCT")]
+          ("NIfTI -> SEG", "NIfTI -> RTSTRUCT"), ("SEG floor (highdicom only)", "fill NIfTI"),
+          ("SEG floor, collector off", "fill NIfTI")]
 
 
 def main(argv=None):
@@ -78,17 +107,23 @@ def main(argv=None):
     args = ap.parse_args(argv)
     paths = prepare(args.out)
     cmds = jobs(paths, args.out)
-    times = {k: [] for k in cmds}
+    wall, cpu = {k: [] for k in cmds}, {k: [] for k in cmds}
     for _ in range(args.repeats):
         for k, cmd in cmds.items():  # alternate
-            times[k].append(timed(cmd)[0])
-    print("| job | median s | runs |\n|---|---|---|")
-    for k, v in times.items():
-        print(f"| {k} | {statistics.median(v):.2f} | {' '.join(f'{x:.2f}' for x in v)} |")
-    print("\n| ratio | median of per-round ratios |\n|---|---|")
+            w, c = timed(cmd)
+            wall[k].append(w)
+            cpu[k].append(c)
+    print("| job | median wall s | median CPU s | wall runs |\n|---|---|---|---|")
+    for k in cmds:
+        print(f"| {k} | {statistics.median(wall[k]):.2f} | {statistics.median(cpu[k]):.2f} | "
+              f"{' '.join(f'{x:.2f}' for x in wall[k])} |")
+    print("\n| ratio | wall: median of per-round ratios (range) | CPU: the same |\n|---|---|---|")
     for a, b in RATIOS:
-        per = [x / y for x, y in zip(times[a], times[b])]
-        print(f"| {a} / {b} | {statistics.median(per):.2f} ({min(per):.2f}-{max(per):.2f}) |")
+        cells = []
+        for t in (wall, cpu):
+            per = [x / y for x, y in zip(t[a], t[b])]
+            cells.append(f"{statistics.median(per):.2f} ({min(per):.2f}-{max(per):.2f})")
+        print(f"| {a} / {b} | {cells[0]} | {cells[1]} |")
 
 
 if __name__ == "__main__":
