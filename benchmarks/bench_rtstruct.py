@@ -39,22 +39,24 @@ from rotflow_cli.pipeline.convert import labels_to_rtstruct  # noqa: E402
 from rotflow_cli.pipeline.rtfill import fill_rtstruct_file  # noqa: E402
 
 ROOT = HERE.parent
-CONTOUR_METHODS = {  # name -> (method, correspondence) of fill_rtstruct_file
-    "rotflow (contours, shift: the default)": ("rotational", "shift"),
-    "rotflow (contours, dp)": ("rotational", "dp"),
-    "rotflow-sdf (contours)": ("sdf", "dp"),
+CONTOUR_METHODS = {  # name -> (method, correspondence, order) of fill_rtstruct_file
+    "rotflow (contours, shift: the default)": ("rotational", "shift", 3),
+    "rotflow (contours, --order 1)": ("rotational", "shift", 1),
+    "rotflow (contours, dp)": ("rotational", "dp", 3),
+    "rotflow-sdf (contours, --order 1: shape-based)": ("sdf", "dp", 1),
+    "rotflow-sdf (contours, cubic)": ("sdf", "dp", 3),
 }
-LABEL_METHODS = ("rotflow", "rotflow-sdf", "itk-mci", "nearest")
+LABEL_METHODS = ("rotflow", "rotflow-o1", "rotflow-sdf", "rotflow-sdf3", "itk-mci", "nearest")
 
 
 def contour_rows(case, full, ct, k, tmp):
     sparse = tmp / f"{case}_k{k}_sparse.dcm"
     kept = sparsify(full, sparse, k)
     rows = []
-    for name, (method, corr) in CONTOUR_METHODS.items():
-        out = tmp / f"{case}_k{k}_{method}_{corr}.dcm"
+    for name, (method, corr, order) in CONTOUR_METHODS.items():
+        out = tmp / f"{case}_k{k}_{method}_{corr}_{order}.dcm"
         t0 = time.perf_counter()
-        fill_rtstruct_file(sparse, out, ct_dir=ct, method=method, correspondence=corr)
+        fill_rtstruct_file(sparse, out, ct_dir=ct, method=method, correspondence=corr, order=order)
         secs = time.perf_counter() - t0
         s = dropped_plane_dice(full, out, kept)
         rows.append(dict(

@@ -8,8 +8,13 @@ from rotflow_cli.geometry.interpolate import Method
 from rotflow_cli.pipeline.fill import fill_volume
 
 
-def rotflow_rotational(arr, spacing, correspondence="shift"):
-    return fill_volume(arr, spacing, axis=0, method=Method.ROTATIONAL, correspondence=correspondence)[0]
+def rotflow_rotational(arr, spacing, correspondence="shift", order=3):
+    return fill_volume(arr, spacing, axis=0, method=Method.ROTATIONAL, correspondence=correspondence, order=order)[0]
+
+
+def rotflow_order1(arr, spacing):
+    """rotflow with ``--order 1``: every gap from its two drawn slices alone."""
+    return rotflow_rotational(arr, spacing, order=1)
 
 
 def rotflow_rotational_dp(arr, spacing):
@@ -17,7 +22,14 @@ def rotflow_rotational_dp(arr, spacing):
 
 
 def rotflow_sdf(arr, spacing):
-    return fill_volume(arr, spacing, axis=0, method=Method.SDF)[0]
+    """Shape-based interpolation (the linear blend of signed distances, ``--method sdf
+    --order 1``): the classic peer."""
+    return fill_volume(arr, spacing, axis=0, method=Method.SDF, order=1)[0]
+
+
+def rotflow_sdf3(arr, spacing):
+    """Shape-based with the cubic Hermite blend through the drawn stack (``--method sdf``)."""
+    return fill_volume(arr, spacing, axis=0, method=Method.SDF, order=3)[0]
 
 
 def rotflow_every(arr, spacing, every):
@@ -27,7 +39,7 @@ def rotflow_every(arr, spacing, every):
 
 def rotflow_sdf_every(arr, spacing, every):
     """The shape-based baseline with the same knowledge, for a like-for-like comparison."""
-    return fill_volume(arr, spacing, axis=0, method=Method.SDF, every=every)[0]
+    return fill_volume(arr, spacing, axis=0, method=Method.SDF, every=every, order=1)[0]
 
 
 def itk_mci(arr, spacing):
@@ -74,7 +86,9 @@ def nearest_copy(arr, spacing):
 METHODS = {
     "rotflow": rotflow_rotational,
     "rotflow-dp": rotflow_rotational_dp,
+    "rotflow-o1": rotflow_order1,
     "rotflow-sdf": rotflow_sdf,
+    "rotflow-sdf3": rotflow_sdf3,
     "itk-mci": itk_mci,
     "nearest": nearest_copy,
     "rotflow-every": rotflow_every,

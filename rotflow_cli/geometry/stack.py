@@ -22,13 +22,8 @@ import numpy as np
 
 from rotflow_cli.geometry.contours import Region, extract_regions, region_polygons, signed_area
 from rotflow_cli.geometry.correspondence import Correspondence
-from rotflow_cli.geometry.interpolate import (
-    Method,
-    flow_region,
-    sdf_interpolate,
-    signed_distance,
-    vanish,
-)
+from rotflow_cli.geometry.flows import as_complex, from_complex
+from rotflow_cli.geometry.interpolate import Method, region_arcs, signed_distance, vanish
 from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.geometry.topology import match_regions
 
@@ -178,6 +173,7 @@ def interpolate_stack(
     correspondence: Correspondence = Correspondence.SHIFT,
     step: float = 0.5,
     grid: Grid | None = None,
+    order: int = 3,
     report: StackReport | None = None,
 ) -> list[list[PlaneFill]]:
     """Fill the planes between consecutive drawn planes of one structure.
@@ -197,6 +193,14 @@ def interpolate_stack(
     grid : Grid, optional
         The fixed grid of every plane (label images); shape-based work is done on it,
         over the planes' whole masks. Default: a local grid round each group.
+    order : {3, 1}
+        3: paths through the whole drawn stack. A point's flow in one gap is given the
+        velocity, at each end, of its chain through the neighbouring gap (a cubic Hermite
+        correction of the arc, C1 at drawn planes), and shape-based blends are cubic
+        Hermite in t with tangents from the neighbouring drawn planes. Where a chain ends
+        (a structure's first or last plane, a plane drawn empty, a branch or a fallback in
+        the next gap) that end keeps the two-slice velocity; with two drawn planes the
+        result is the two-slice one exactly. 1: every gap from its two planes alone.
 
     Returns
     -------
@@ -212,28 +216,309 @@ def interpolate_stack(
     >>> round(signed_area(fill.flowed[0][0]), 3)
     16.0
     """
-    method, correspondence = Method(method), Correspondence(correspondence)
     if len(targets) != max(len(planes) - 1, 0):
         raise ValueError(f"targets must have one entry per gap ({len(planes) - 1}), not {len(targets)}")
-    report = report if report is not None else StackReport()
-    out = []
-    for g, pos in enumerate(targets):
-        p, q = planes[g], planes[g + 1]
-        if not len(pos):
-            out.append([])
-            continue
-        ts = [(float(s) - p.position) / (q.position - p.position) for s in pos]
+    if order not in (1, 3):
+        raise ValueError(f"order must be 1 or 3, not {order!r}")
+    engine = _Stack(planes, targets, Method(method), Correspondence(correspondence), step, grid,
+                    order, report if report is not None else StackReport())
+    return [engine.fill_gap(g) for g in range(len(targets))]
+
+
+@dataclass
+class _GapFlows:
+    """One gap's region groups and, per one-to-one group that flows, its arcs."""
+
+    groups: list
+    arcs: dict  # (i0, i1) -> list of Arc, for the one-to-one groups
+    flowed: dict = field(default_factory=dict)  # (i0, i1) -> the arcs at the gap's t values
+    plausible: dict = field(default_factory=dict)  # (i0, i1) -> their areas are plausible
+
+
+class _Stack:
+    def __init__(self, planes, targets, method, correspondence, step, grid, order, report):
+        self.planes, self.method, self.corr = list(planes), method, correspondence
+        z = [pl.position for pl in self.planes]
+        self.ts = [[(float(s) - z[g]) / (z[g + 1] - z[g]) for s in pos] for g, pos in enumerate(targets)]
+        self.step, self.grid, self.order, self.report = step, grid, order, report
+        self._flows: dict[int, _GapFlows] = {}
+        self._sdf: dict[int, np.ndarray] = {}
+
+    # ----------------------------------------------------------------- gaps
+    def fill_gap(self, g: int) -> list[PlaneFill]:
+        ts = self.ts[g]
+        if not ts:
+            return []
+        p, q = self.planes[g], self.planes[g + 1]
         fills = [PlaneFill() for _ in ts]
-        if not (p.empty and q.empty):
-            report.gaps += 1
-            if q.empty:
-                _vanish(p, ts, fills, grid, step)
-            elif p.empty:
-                _vanish(q, [1.0 - t for t in ts], fills, grid, step)
+        if p.empty and q.empty:
+            return fills
+        self.report.gaps += 1
+        if q.empty:
+            _vanish(p, ts, fills, self.grid, self.step)
+        elif p.empty:
+            _vanish(q, [1.0 - t for t in ts], fills, self.grid, self.step)
+        elif self.method is Method.SDF and self.grid is not None:  # one blend of the whole planes
+            for fill, m in zip(fills, self._blend(g, ts, self.grid, None)):
+                fill.shaped.append((self.grid, m))
+        else:
+            self._between(g, ts, fills)
+        for k in [k for k in self._sdf if k < g]:  # planes behind the sweep are not needed again
+            del self._sdf[k]
+        return fills
+
+    def _between(self, g, ts, fills) -> None:
+        p, q = self.planes[g], self.planes[g + 1]
+        reg0, reg1 = p.regions, q.regions
+        gf = self.gap_flows(g)
+        fallback = []
+        for grp in gf.groups:
+            key = (grp.first[0], grp.second[0]) if grp.one_to_one else None
+            flowed = None
+            if key in gf.arcs and gf.plausible[key]:
+                a, b = reg0[grp.first[0]], reg1[grp.second[0]]
+                arcs, flowed = gf.arcs[key], gf.flowed[key]
+                if self.order > 1:
+                    curved = self._curved(g, grp, arcs, ts, flowed)
+                    if curved is not None and _areas_plausible(curved, a, b, ts):
+                        flowed = curved
+            if flowed is None:
+                fallback.append(grp)
+                self.report.fallback_groups += 1
+                continue
+            self.report.flow_groups += 1
+            for fill, polys in zip(fills, flowed):
+                fill.flowed.append(polys)
+        if not fallback:
+            return
+        grid = self.grid
+        if grid is not None:  # the whole planes' blend, inside boxes round the groups
+            zone = np.zeros(grid.shape, dtype=bool)
+            for grp in fallback:
+                zone |= grid.box([reg0[i] for i in grp.first]) | grid.box([reg1[j] for j in grp.second])
+            for fill, m in zip(fills, self._blend(g, ts, grid, None)):
+                fill.shaped.append((grid, m & zone))
+            return
+        for grp in fallback:
+            a, b = [reg0[i] for i in grp.first], [reg1[j] for j in grp.second]
+            local = Grid.around(a + b, self.step, margin=4 * self.step + 2.0)
+            m0, m1 = local.rasterize(a), local.rasterize(b)
+            if m0.any() and m1.any():
+                masks = self._blend(g, ts, local, (m0, m1), self._chained(g, grp, local))
             else:
-                _between(p, q, ts, fills, method, correspondence, step, grid, report)
-        out.append(fills)
-    return out
+                masks = _shape_based(m0, m1, ts, local)
+            for fill, m in zip(fills, masks):
+                fill.shaped.append((local, m))
+
+    def gap_flows(self, g: int) -> _GapFlows:
+        """Region groups of gap ``g`` and the arcs of its one-to-one groups; computed once."""
+        if g in self._flows:
+            return self._flows[g]
+        reg0, reg1 = self.planes[g].regions, self.planes[g + 1].regions
+        groups = match_regions(reg0, reg1)
+        gf = _GapFlows(groups, {})
+        if self.method is Method.ROTATIONAL:
+            ts = self.ts[g] or [0.5]  # a gap with nothing to fill is checked half-way
+            for grp in groups:
+                if grp.one_to_one:
+                    a, b = reg0[grp.first[0]], reg1[grp.second[0]]
+                    ra = region_arcs(a, b, correspondence=self.corr, step=self.step)
+                    if ra is not None:
+                        key = (grp.first[0], grp.second[0])
+                        gf.arcs[key] = ra
+                        gf.flowed[key] = [[arc.at(t) for arc in ra] for t in ts]
+                        gf.plausible[key] = _areas_plausible(gf.flowed[key], a, b, ts)
+        self._flows[g] = gf
+        for k in [k for k in self._flows if k < g - 1]:
+            del self._flows[k]
+        return gf
+
+    # ------------------------------------------------------- order 3: flows
+    def _neighbour_arcs(self, g: int, region: int, side: int):
+        """Arcs of gap ``g`` whose region on plane ``g + side`` is ``region`` (side 1: the
+        gap before, ending there; side 0: the gap after, starting there), when that region
+        pair is carried by a flow there; else None (the chain ends)."""
+        if g < 0 or g + 1 >= len(self.planes) or self.planes[g].empty or self.planes[g + 1].empty:
+            return None
+        gf = self.gap_flows(g)
+        for (i0, i1), arcs in gf.arcs.items():
+            if (i1 if side == 1 else i0) == region:
+                return arcs if gf.plausible[(i0, i1)] else None
+        return None
+
+    def _curved(self, g, grp, arcs, ts, flowed):
+        """The gap's flows (``flowed``: the arcs at ``ts``) with the Hermite correction of
+        each end that has a chain; None when neither has."""
+        h = self.planes[g + 1].position - self.planes[g].position
+        prev = self._neighbour_arcs(g - 1, grp.first[0], 1)
+        nxt = self._neighbour_arcs(g + 1, grp.second[0], 0)
+        if prev is None and nxt is None:
+            return None
+        hp = None if prev is None else self.planes[g].position - self.planes[g - 1].position
+        hn = None if nxt is None else self.planes[g + 2].position - self.planes[g + 1].position
+        out = [[] for _ in ts]
+        for c, arc in enumerate(arcs):
+            z0 = as_complex(arc.x0)
+            vplus, vminus = _velocities(arc, h)
+            dp = dq = None
+            if prev is not None:
+                pa = _partner(prev, arc.key, 1)
+                if pa is not None:
+                    vin = _affine_field(pa.x1, _velocities(pa, hp)[1], z0)
+                    dp = h * (vin - vplus) / (hp + h)
+                    dp = _similarity_part(dp, z0, _rates(pa.x0, arc.x0, arc.x1, hp, h))
+            if nxt is not None:
+                na = _partner(nxt, arc.key, 0)
+                if na is not None:
+                    vout = _affine_field(na.x0, _velocities(na, hn)[0], as_complex(arc.x1))
+                    dq = h * (vout - vminus) / (h + hn)
+                    dq = _similarity_part(dq, z0, _rates(arc.x0, arc.x1, na.x1, h, hn))
+            for k, t in enumerate(ts):
+                x = as_complex(flowed[k][c])
+                if dp is not None:
+                    x = x + h * (t**3 - 2 * t**2 + t) * dp
+                if dq is not None:
+                    x = x + h * (t**3 - t**2) * dq
+                out[k].append(from_complex(x))
+        return out
+
+    # -------------------------------------------------- order 3: shape-based
+    def _distance(self, k: int, grid: Grid) -> np.ndarray | None:
+        """Signed distance of plane ``k`` on ``grid`` (None when it is empty there)."""
+        fixed = grid is self.grid
+        if fixed and k in self._sdf:
+            return self._sdf[k]
+        m = self.planes[k].raster(grid, fixed)
+        d = signed_distance(m, grid.spacing) if m.any() else None
+        if fixed:
+            self._sdf[k] = d
+        return d
+
+    def _chained(self, g, grp, grid):
+        """A group's regions on the planes before and after its gap: those matched with it
+        in the neighbouring gaps (on a local grid the group stands alone), as masks."""
+        if self.order == 1:
+            return None, None
+        out = []
+        for gap, mine, side in ((g - 1, grp.first, 1), (g + 1, grp.second, 0)):
+            k = gap if side == 1 else gap + 1
+            if gap < 0 or gap + 1 >= len(self.planes) or self.planes[k].empty:
+                out.append(None)
+                continue
+            regs = self.planes[k].regions
+            idx = set()
+            for other in self.gap_flows(gap).groups:
+                near, far = (other.second, other.first) if side == 1 else (other.first, other.second)
+                if set(near) & set(mine):
+                    idx |= set(far)
+            m = grid.rasterize([regs[i] for i in sorted(idx)])
+            out.append(m if m.any() else None)
+        return tuple(out)
+
+    def _blend(self, g, ts, grid, masks, neighbours=None) -> list[np.ndarray]:
+        """Zero level of the signed-distance blend of planes ``g`` and ``g + 1`` on ``grid``:
+        linear in t, plus (order 3) the cubic Hermite terms of each end whose neighbouring
+        drawn plane is there (tangents from the two neighbours of that end). ``masks`` and
+        ``neighbours``: the two planes and their neighbours on ``grid`` when not the whole
+        planes (None: no neighbour there)."""
+        if masks is None:
+            d0, d1 = self._distance(g, grid), self._distance(g + 1, grid)
+        else:
+            d0, d1 = (signed_distance(m, grid.spacing) for m in masks)
+        if d0 is None or d1 is None:  # an empty plane (whole-plane blend): nothing in between
+            d0 = np.full(grid.shape, np.inf) if d0 is None else d0
+            d1 = np.full(grid.shape, np.inf) if d1 is None else d1
+        cp = cq = None
+        if self.order > 1 and np.isfinite(d0).all() and np.isfinite(d1).all():
+            z = [pl.position for pl in self.planes]
+            h = z[g + 1] - z[g]
+            if neighbours is not None:
+                da, db = (None if m is None else signed_distance(m, grid.spacing) for m in neighbours)
+            else:
+                da = self._distance(g - 1, grid) if g >= 1 and not self.planes[g - 1].empty else None
+                db = self._distance(g + 2, grid) if g + 2 < len(self.planes) and not self.planes[g + 2].empty else None
+            if da is not None:  # Bessel tangent at plane g, minus the secant (per t)
+                hp = z[g] - z[g - 1]
+                cp = h * ((d0 - da) / hp - (d1 - d0) / h) * h / (hp + h)
+            if db is not None:
+                hn = z[g + 2] - z[g + 1]
+                cq = h * ((db - d1) / hn - (d1 - d0) / h) * h / (h + hn)
+        out = []
+        with np.errstate(invalid="ignore"):
+            for t in ts:
+                d = (1.0 - t) * d0 + t * d1
+                if cp is not None:
+                    d = d + (t**3 - 2 * t**2 + t) * cp
+                if cq is not None:
+                    d = d + (t**3 - t**2) * cq
+                out.append(d < 0)
+        return out
+
+
+def _partner(arcs, key, side):
+    """The arc of a neighbouring gap continuing contour ``key``: the outer boundary goes
+    on as the outer boundary, a hole as the hole it was matched with."""
+    for arc in arcs:
+        if key[0] == "outer" and arc.key[0] == "outer":
+            return arc
+        if key[0] == "hole" and arc.key[0] == "hole":
+            mine = key[1] if side == 1 else key[2]
+            theirs = arc.key[2] if side == 1 else arc.key[1]
+            if mine == theirs:
+                return arc
+    return None
+
+
+def _velocities(arc, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Complex velocities (mm per mm of plane position) leaving ``x0`` and reaching ``x1``."""
+    dz = as_complex(arc.x1) - as_complex(arc.x0)
+    ratio = 1.0 / np.sinc(arc.theta / (2 * np.pi)) / h
+    return dz * np.exp(-0.5j * arc.theta) * ratio, dz * np.exp(0.5j * arc.theta) * ratio
+
+
+def _affine_field(points: np.ndarray, v: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """The velocities ``v`` given at ``points`` (``(M, 2)``) as a similarity motion field
+    ``a (z - mean) + b`` (least squares), evaluated at the complex points ``query``: the
+    neighbouring gap's velocity at this gap's points, whatever the two samplings."""
+    z = as_complex(points)
+    zbar = z.mean()
+    w = z - zbar
+    a = np.vdot(w, v) / max(np.vdot(w, w).real, 1e-300)
+    return a * (query - zbar) + v.mean()
+
+
+def _size(x):
+    return np.sqrt(abs(signed_area(x)))
+
+
+def _rates(xa, xb, xc, h0, h1):
+    """Log-size rates (per mm) of a contour over the gap before and after its middle plane,
+    and the Bessel and PCHIP (Fritsch-Butland) estimates of the rate at that plane."""
+    r0 = np.log(_size(xb) / _size(xa)) / h0
+    r1 = np.log(_size(xc) / _size(xb)) / h1
+    bessel = (h1 * r0 + h0 * r1) / (h0 + h1)
+    if r0 * r1 <= 0:
+        pchip = 0.0
+    else:
+        w0, w1 = 2 * h1 + h0, h1 + 2 * h0
+        pchip = (w0 + w1) / (w0 / r0 + w1 / r1)
+    return bessel, pchip
+
+
+def _similarity_part(d: np.ndarray, z0: np.ndarray, rates) -> np.ndarray:
+    """The correction ``d`` (complex, one per point ``z0``) projected on the similarity
+    motions, ``a (z0 - mean) + b`` (least squares), its expansion rate ``Re a`` limited.
+
+    The projection keeps Theorem 3 through the stack (a similarity of S[0] plus similarity
+    velocities is a similarity) and drops the point-to-point noise of velocities taken from
+    pixel contours. The expansion is the size's Hermite tangent at the plane: Bessel's
+    estimate is replaced by the monotone (Fritsch-Butland) one, so the size never overshoots
+    between two drawn planes (zero where the size stops growing or turns back).
+    """
+    w = z0 - z0.mean()
+    a = np.vdot(w, d) / max(np.vdot(w, w).real, 1e-300)
+    bessel, monotone = rates
+    return (a - (bessel - monotone)) * w + d.mean()
 
 
 def _vanish(plane: Plane, ts, fills, grid, step) -> None:
@@ -241,43 +526,6 @@ def _vanish(plane: Plane, ts, fills, grid, step) -> None:
     g = grid if grid is not None else Grid.around(plane.regions, step, margin=2 * step + 1.0)
     for fill, m in zip(fills, vanish(plane.raster(g, grid is not None), ts, spacing=g.spacing)):
         fill.shaped.append((g, m))
-
-
-def _between(p, q, ts, fills, method, correspondence, step, grid, report) -> None:
-    if method is Method.SDF and grid is not None:  # one blend of the whole planes
-        for fill, m in zip(fills, sdf_interpolate(p.mask, q.mask, ts, spacing=grid.spacing)):
-            fill.shaped.append((grid, m))
-        return
-    reg0, reg1 = p.regions, q.regions
-    fallback = []
-    for grp in match_regions(reg0, reg1):
-        flowed = None
-        if method is Method.ROTATIONAL and grp.one_to_one:
-            a, b = reg0[grp.first[0]], reg1[grp.second[0]]
-            flowed = flow_region(a, b, ts, correspondence=correspondence, step=step)
-            if flowed is not None and not _areas_plausible(flowed, a, b, ts):
-                flowed = None
-        if flowed is None:
-            fallback.append(grp)
-            report.fallback_groups += 1
-            continue
-        report.flow_groups += 1
-        for fill, polys in zip(fills, flowed):
-            fill.flowed.append(polys)
-    if not fallback:
-        return
-    if grid is not None:  # the whole planes' blend, inside boxes round the groups
-        zone = np.zeros(grid.shape, dtype=bool)
-        for grp in fallback:
-            zone |= grid.box([reg0[i] for i in grp.first]) | grid.box([reg1[j] for j in grp.second])
-        for fill, m in zip(fills, sdf_interpolate(p.raster(grid, True), q.raster(grid, True), ts, spacing=grid.spacing)):
-            fill.shaped.append((grid, m & zone))
-        return
-    for grp in fallback:
-        a, b = [reg0[i] for i in grp.first], [reg1[j] for j in grp.second]
-        g = Grid.around(a + b, step, margin=4 * step + 2.0)
-        for fill, m in zip(fills, _shape_based(g.rasterize(a), g.rasterize(b), ts, g)):
-            fill.shaped.append((g, m))
 
 
 def _shape_based(m0: np.ndarray, m1: np.ndarray, ts, g: Grid) -> list[np.ndarray]:

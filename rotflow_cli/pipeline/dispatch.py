@@ -23,7 +23,7 @@ def _is_seg(path: Path) -> bool:
 
 def fill_any(
     input, output, *, axis, method, correspondence, labels, ct_dir, rois, force, workers=None,
-    holes=None, every=None, spacing=None,
+    holes=None, every=None, spacing=None, order=3,
 ):
     """Fill ``input`` (label image, RTSTRUCT or SEG) into ``output``; returns a result with ``summary()``.
 
@@ -57,7 +57,7 @@ def fill_any(
 
         return fill_rtstruct_file(
             path, output, ct_dir=ct_dir, rois=rois, force=force, correspondence=correspondence,
-            method=method, holes=holes or "xor", every=every, spacing=spacing,
+            method=method, holes=holes or "xor", every=every, spacing=spacing, order=order,
         )
     # Imported here: SimpleITK (label images) costs ~0.1 s of start-up that a SEG or an
     # RTSTRUCT fill does not need.
@@ -71,5 +71,5 @@ def fill_any(
                        " (to make an RTSTRUCT from labels, use rotflow convert)")
     return fill_image_file(
         path, output, axis=axis, method=method, correspondence=correspondence,
-        labels=labels, force=force, workers=workers, every=every,
+        labels=labels, force=force, workers=workers, every=every, order=order,
     )

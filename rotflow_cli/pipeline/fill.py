@@ -140,6 +140,7 @@ def fill_volume(
     workers: int | None = None,
     inplace: bool = False,
     every: int | None = None,
+    order: int = 3,
 ) -> tuple[np.ndarray, FillReport]:
     """Fill every run of empty slices between two drawn slices of each label.
 
@@ -172,6 +173,10 @@ def fill_volume(
         drawn *empty* (the structure is absent there) and is not bridged. Next to such a
         slice the structure ends (or starts) by :func:`~rotflow_cli.geometry.interpolate.vanish`.
         Default: every slice with the label is a drawn slice and nothing else is.
+    order : {3, 1}
+        3 (default): flows and shape-based blends through the whole drawn stack
+        (:func:`~rotflow_cli.geometry.stack.interpolate_stack`); 1: each gap from its two
+        drawn slices alone.
 
     Returns
     -------
@@ -202,6 +207,8 @@ def fill_volume(
         raise AxisError(f"axis must be 0, 1 or 2, not {axis!r}")
     if every is not None and (int(every) != every or every < 2):
         raise InputError(f"every must be an integer >= 2, not {every!r}")
+    if order not in (1, 3):
+        raise InputError(f"order must be 1 or 3, not {order!r}")
     spacing = np.asarray(spacing, dtype=float)
     src = np.moveaxis(array, axis, 0)
     out_full = array if inplace else array.copy()
@@ -222,7 +229,7 @@ def fill_volume(
 
     def job(lab):
         return _label_fills(
-            src, lab, boxes[lab], positions, plane_spacing, method, correspondence, every
+            src, lab, boxes[lab], positions, plane_spacing, method, correspondence, every, order
         )
 
     # Labels may be interpolated in parallel threads; their fills are applied in label
@@ -250,7 +257,7 @@ def fill_volume(
     return out_full, report
 
 
-def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence, every=None):
+def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence, every=None, order=3):
     """Interpolated slices of one label: its report and ``[(region, mask), ...]``.
 
     The label's drawn slices become the stack engine's planes (regions in mm on the
@@ -274,7 +281,7 @@ def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence
     stats = StackReport()
     gaps = interpolate_stack(
         planes, targets, method=method, correspondence=correspondence,
-        step=0.5 * float(min(plane_spacing)), grid=grid, report=stats,
+        step=0.5 * float(min(plane_spacing)), grid=grid, order=order, report=stats,
     )
     rep.gaps = stats.gaps
     fills = []

@@ -202,6 +202,7 @@ def fill_image_file(
     force: bool = False,
     workers: int | None = None,
     every: int | None = None,
+    order: int = 3,
 ) -> FillResult:
     """Fill the label image ``input`` and write it to ``output`` (format from extension).
 
@@ -232,7 +233,7 @@ def fill_image_file(
         img.array, img.spacing, axis=ax, method=method, correspondence=correspondence,
         labels=labels, workers=workers,
         inplace=True,  # the array is ours: read for this fill alone
-        every=every,
+        every=every, order=order,
     )
     write_label_image(output, filled, img, force=force)
     if not same_sidecar:

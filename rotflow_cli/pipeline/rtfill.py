@@ -337,6 +337,7 @@ def fill_structure(
     holes: str = "xor",
     series: Callable[[float, float], list[float]] | None = None,
     check_planes: Callable[[str, Sequence[float]], None] | None = None,
+    order: int = 3,
 ) -> tuple[dict[int, list[NewContour]], list[RoiFillReport]]:
     """New contours for the planes between drawn planes of each ROI.
 
@@ -384,7 +385,7 @@ def fill_structure(
         stats = StackReport()
         gaps = interpolate_stack(
             stack, [[s for s, _ in t] for t in tgt], method=method, correspondence=correspondence,
-            step=step, report=stats,
+            step=step, order=order, report=stats,
         )
         rep.flow_groups, rep.fallback_groups = stats.flow_groups, stats.fallback_groups
         new: list[NewContour] = []
@@ -403,7 +404,7 @@ def fill_rtstruct_file(
     path: str | Path, output: str | Path, *, ct_dir: str | Path | None = None,
     rois: Sequence[str] | str = (), force: bool = False, correspondence: Correspondence | str = "shift",
     method: Method | str = "rotational", holes: str = "xor", every: int | None = None,
-    spacing: float | None = None,
+    spacing: float | None = None, order: int = 3,
 ) -> RTFillResult:
     """Fill the planes between the drawn planes of an RTSTRUCT's ROIs into a new RTSTRUCT.
 
@@ -520,7 +521,7 @@ def fill_rtstruct_file(
     generated, reports = fill_structure(
         rs, frame=frame, targets=targets, rois=rois or None, method=method,
         correspondence=correspondence, step=DEFAULT_STEP_MM, holes=holes, series=series if every else None,
-        check_planes=check_planes,
+        check_planes=check_planes, order=order,
     )
     if ct is None and given is None and not found.get("some") and any(r.drawn_planes > 1 for r in reports):
         gap = f"{spacing:g} mm" if spacing else "one plane"
