@@ -43,7 +43,7 @@ def fill_any(
                            " (a SEG is filled along its frames' normal)")
         return fill_seg_file(
             path, output, ct_dir=ct_dir, method=method, correspondence=correspondence, labels=labels,
-            force=force, every=every, workers=workers,
+            force=force, every=every, workers=workers, order=order,
         )
     if is_dicom(path):
         from rotflow_cli.pipeline.rtfill import fill_rtstruct_file

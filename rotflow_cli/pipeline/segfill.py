@@ -64,6 +64,7 @@ def fill_seg_file(
     force: bool = False,
     every: int | None = None,
     workers: int | None = None,
+    order: int = 3,
 ) -> SegFillResult:
     """``rotflow fill SEG.dcm -o OUT.dcm [--ct CT]``: read, fill each segment, write a new SEG.
 
@@ -83,7 +84,7 @@ def fill_seg_file(
     positions = ct.positions if ct is not None else None
     options = dict(
         axis=0, method=Method(method), correspondence=Correspondence(correspondence),
-        positions=positions, workers=workers, inplace=True, every=every,
+        positions=positions, workers=workers, inplace=True, every=every, order=order,
     )
     if image.labels is not None:
         filled, report = fill_volume(image.labels, spacing, labels=labels, **options)
