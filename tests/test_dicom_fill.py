@@ -141,7 +141,9 @@ def test_fill_every_keeps_drawn_empty_planes_empty(data_dir, tmp_path):
     areas = {}
     for every in (None, 3):
         out = tmp_path / f"f{every}.dcm"
-        args = ["fill", str(rs), "--ct", str(ct_dir), "-o", str(out)] + (["--every", str(every)] if every else [])
+        # --order 1: with the whole-stack fill a gap also sees its neighbours, and the plane
+        # drawn empty ends the chain, so only two-slice gaps compare equal with and without it
+        args = ["fill", str(rs), "--ct", str(ct_dir), "-o", str(out), "--order", "1"] + (["--every", str(every)] if every else [])
         res = CliRunner().invoke(main, args)
         assert res.exit_code == 0, res.output
         assert_valid_rtstruct(out)

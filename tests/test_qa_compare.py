@@ -483,8 +483,9 @@ def test_drawn_with_every_scores_what_the_benchmark_scores(data_dir, tmp_path):
     p = {k: tmp_path / f"{k}.nii.gz" for k in ("full", "sparse", "plain", "every")}
     _write_like(full, src, p["full"])
     _write_like(sparse, src, p["sparse"])
-    assert _run(["fill", str(p["sparse"]), "-o", str(p["plain"])]).exit_code == 0
-    assert _run(["fill", str(p["sparse"]), "-o", str(p["every"]), "--every", "3"]).exit_code == 0
+    # --order 1: the two-slice fills whose numbers the --every benchmark table gives
+    assert _run(["fill", str(p["sparse"]), "-o", str(p["plain"]), "--order", "1"]).exit_code == 0
+    assert _run(["fill", str(p["sparse"]), "-o", str(p["every"]), "--every", "3", "--order", "1"]).exit_code == 0
     got = {}
     for name in ("plain", "every"):
         out = tmp_path / f"{name}.json"
