@@ -202,7 +202,8 @@ def test_losses_to_shape_based_do_not_grow(data_dir, case, k):
     full = sitk.GetArrayFromImage(img)
     spacing = img.GetSpacing()[::-1]
     sparse, dropped = drop_slices(full, k)
-    out = {m: fill_volume(sparse, spacing, axis=0, method=m)[0] for m in ("rotational", "sdf")}
+    # shape-based as the peer it was measured as: the linear blend (--order 1)
+    out = {m: fill_volume(sparse, spacing, axis=0, method=m, order=1 if m == "sdf" else 3)[0] for m in ("rotational", "sdf")}
     for c, lab, kk, rot_then, sdf_then in LOSSES:
         if (c, kk) != (case, k):
             continue
