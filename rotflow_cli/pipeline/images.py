@@ -93,6 +93,7 @@ def fill_labels(
     every: int | None = None,
     workers: int | None = None,
     inplace: bool = False,
+    order: int = 3,
 ) -> tuple[np.ndarray, FillReport]:
     """Fill the empty slices between the drawn slices of a label volume held in memory.
 
@@ -131,6 +132,10 @@ def fill_labels(
         Threads filling labels in parallel (same result for any number; default 1).
     inplace : bool
         Fill ``volume`` itself rather than a copy.
+    order : {3, 1}
+        ``--order``: 3 fills through the whole drawn stack (each gap by the candidate
+        that best predicted its drawn slices from their neighbours), 1 each gap from its
+        two drawn slices alone.
 
     Returns
     -------
@@ -183,7 +188,7 @@ def fill_labels(
         axis = choose_axis(work, sp, labels).axis
     filled, report = fill_volume(
         work, sp, axis=axis, method=method, correspondence=correspondence, labels=labels,
-        positions=positions, workers=workers, inplace=inplace, every=every,
+        positions=positions, workers=workers, inplace=inplace, every=every, order=order,
     )
     absent = sorted(set(labels or ()) - {r.label for r in report.labels})
     if absent:  # (the command refuses them before the fill, in resolve_labels)
