@@ -74,6 +74,34 @@ def test_conflict_rule_is_deterministic_and_documented():
     assert (out1[1, 6:8, 6:8] == 2).all()
 
 
+def _discs(n, drawn):
+    """Label 1, a small disc drawn on slices ``drawn[1]`` at y = 12, crossing from x = 10 to 50;
+    label 2, a larger disc at x = 30 drawn on slices ``drawn[2]``."""
+    yy, xx = np.mgrid[0:40, 0:60]
+    a = np.zeros((n, 40, 60), np.uint8)
+    for z in drawn[2]:
+        a[z][(yy - 20) ** 2 + (xx - 30) ** 2 <= 8**2] = 2
+    for z in drawn[1]:
+        a[z][((yy - 12) ** 2 + (xx - 10 - 40 * z / (n - 1)) ** 2 <= 5**2) & (a[z] == 0)] = 1
+    return a
+
+
+def test_contested_voxels_go_to_the_shorter_gap_then_to_the_smaller_structure():
+    """Label 1 bridged across 16 mm (drawn on slices 0 and 8 only) and label 2 filled
+    across 8 mm claim the same voxels on slices 3 and 5: the shorter gap (label 2) wins.
+    Drawn on the same slices, the smaller structure (label 1) wins them, as before."""
+    sp = (2.0, 1.0, 1.0)
+    bridged = _discs(9, {1: [0, 8], 2: [0, 4, 8]})
+    same = _discs(9, {1: [0, 4, 8], 2: [0, 4, 8]})
+    for arr, winner in ((bridged, 2), (same, 1)):
+        out, rep = fill_volume(arr, sp, axis=0, order=1)
+        one = fill_volume(np.where(arr == 1, 1, 0).astype(np.uint8), sp, axis=0, order=1)[0] == 1
+        two = fill_volume(np.where(arr == 2, 2, 0).astype(np.uint8), sp, axis=0, order=1)[0] == 2
+        both = one & two & (arr == 0)
+        assert both[3].any() and both[5].any() and rep.conflicts > 0
+        assert np.all(out[both] == winner), winner
+
+
 def test_axis_ambiguity_is_an_error():
     a = np.zeros((5, 5, 5), np.uint8)
     a[0, 0, 0] = a[0, 0, 2] = 1  # one gap slice along x, label 1
@@ -150,19 +178,26 @@ def test_every_keeps_drawn_empty_slices_empty():
 def test_every_on_real_vertebrae(data_dir):
     """ts_ct_vertebrae_body_3mm at k=3: label 2 (the discs) ends and restarts between drawn
     slices, label 1 (the bodies) runs through. Told the drawing step, rotflow keeps the
-    discs' empty drawn slices empty, and no longer bridges them over the bodies (measured
-    by the benchmark: bodies 0.855 vs 0.710 without, discs 0.548 vs 0.454)."""
+    discs' empty drawn slices empty (bodies 0.853, discs 0.551 measured). Not told, the
+    discs are bridged across the slices where they are absent, but the bridged fills lose
+    the voxels they contest to the bodies' fills across shorter gaps (bodies 0.874, discs
+    0.613; 0.710 / 0.454 when the smaller structure won every contested voxel)."""
     from cases import sparsify
 
     img = sitk.ReadImage(str(data_dir / "volumes" / "ts_ct_vertebrae_body_3mm.nii.gz"))
     full = sitk.GetArrayFromImage(img)
     sparse, dropped = sparsify(full, 3)
-    dice = {}
+    dice, outs = {}, {}
     for every in (None, 3):
-        out, _ = fill_volume(sparse, img.GetSpacing()[::-1], axis=0, every=every)
-        dice[every] = {lab: _dice(full[d] == lab, out[d] == lab) for lab, d in dropped.items()}
-    assert dice[3][1] >= 0.845 and dice[3][1] >= dice[None][1] + 0.1, dice
-    assert dice[3][2] >= dice[None][2] + 0.05, dice
+        outs[every], _ = fill_volume(sparse, img.GetSpacing()[::-1], axis=0, every=every)
+        dice[every] = {lab: _dice(full[d] == lab, outs[every][d] == lab) for lab, d in dropped.items()}
+    assert dice[3][1] >= 0.845 and dice[3][2] >= 0.54, dice
+    assert dice[None][1] >= 0.865 and dice[None][2] >= 0.60, dice
+    zs = np.flatnonzero((sparse == 2).any(axis=(1, 2)))
+    series = np.arange(zs[0], zs[-1] + 1, 3)
+    empty = [z for z in series if not (sparse[z] == 2).any()]
+    assert empty and not (outs[3][empty] == 2).any()  # drawn empty, kept empty
+    assert (outs[None][empty] == 2).any()  # bridged when not told
 
 
 #: The structures that lose to shape-based by more than 0.02 Dice (benchmarks/RESULTS.md,

@@ -190,7 +190,10 @@ def fill_volume(
     Labels are filled independently. A background voxel that the fills of several
     labels claim goes to the label whose fill covers the smaller area on that slice,
     so a structure drawn inside another stays on top of it; ties go to the lower
-    label value. Drawn voxels are never overwritten.
+    label value. But when one label was filled there across a gap more than
+    ``GAP_RATIO`` (1.5) times as long as the other's, the shorter gap wins: a label
+    bridged across slices where it was not drawn is the less certain of the two. Drawn
+    voxels are never overwritten.
 
     Examples
     --------
@@ -240,18 +243,20 @@ def fill_volume(
             results = list(pool.map(job, todo))
     else:
         results = [job(lab) for lab in todo]
+    gaps: dict[tuple[int, int], float] = {}  # (slice, label) -> length of the gap filled there
     for lab, (rep, fills) in zip(todo, results):
         report.labels.append(rep)
-        for region, fill in fills:
+        for region, fill, gap in fills:
             # background in the input: still 0, or set by an earlier label's fill
             fill = fill & ((out[region] == 0) | claimed[region])
             if not fill.any():
                 continue
             rep.filled_slices += 1
+            gaps[(region[0], lab)] = gap
             taken = fill & claimed[region]
             if taken.any():
                 report.conflicts += int(taken.sum())
-                fill = _resolve(fill, taken, out[region], lab)
+                fill = _resolve(fill, taken, out[region], lab, {v: gaps.get((region[0], v)) for v in np.unique(out[region][taken])}, gap)
             out[region][fill] = lab
             claimed[region] |= fill
     return out_full, report
@@ -285,17 +290,30 @@ def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence
     )
     rep.gaps = stats.gaps
     fills = []
-    for i, gap in zip(drawn[:-1], gaps):
-        fills.extend(((k, rs, cs), f.to_mask(grid)) for k, f in enumerate(gap, start=zs.start + i + 1))
+    for i, j, gap in zip(drawn[:-1], drawn[1:], gaps):
+        h = float(positions[zs.start + j] - positions[zs.start + i])
+        fills.extend(((k, rs, cs), f.to_mask(grid), h) for k, f in enumerate(gap, start=zs.start + i + 1))
     return rep, fills
 
 
-def _resolve(fill, taken, current, lab):
-    """Keep the contested voxels of ``fill`` where ``lab`` is the smaller structure here."""
+#: Contested voxels go to the label filled across the shorter gap when the two gaps differ
+#: by more than this factor (None: never); otherwise to the smaller structure.
+GAP_RATIO: float | None = 1.5
+
+
+def _resolve(fill, taken, current, lab, their_gaps=None, gap=None):
+    """Keep the contested voxels of ``fill`` where ``lab`` wins them: filled across a gap
+    (mm) much shorter than the other label's there (``their_gaps``: label -> gap), else
+    the smaller structure on this slice."""
     mine = int(fill.sum())
     keep = fill & ~taken
     for other in np.unique(current[taken]):
         theirs = int((current == other).sum())
-        if mine < theirs or (mine == theirs and lab < other):
+        h = None if their_gaps is None else their_gaps.get(other)
+        if GAP_RATIO is not None and gap is not None and h is not None and max(h, gap) > GAP_RATIO * min(h, gap):
+            win = gap < h
+        else:
+            win = mine < theirs or (mine == theirs and lab < other)
+        if win:
             keep |= taken & (current == other)
     return keep
