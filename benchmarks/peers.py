@@ -12,6 +12,11 @@ def rotflow_rotational(arr, spacing, correspondence="shift", order=3):
     return fill_volume(arr, spacing, axis=0, method=Method.ROTATIONAL, correspondence=correspondence, order=order)[0]
 
 
+def rotflow_check(arr, spacing):
+    """rotflow with the engine's per-gap self-check (not the default: see RESULTS.md)."""
+    return fill_volume(arr, spacing, axis=0, method=Method.ROTATIONAL, check="gap")[0]
+
+
 def rotflow_order1(arr, spacing):
     """rotflow with ``--order 1``: every gap from its two drawn slices alone."""
     return rotflow_rotational(arr, spacing, order=1)
@@ -87,6 +92,7 @@ METHODS = {
     "rotflow": rotflow_rotational,
     "rotflow-dp": rotflow_rotational_dp,
     "rotflow-o1": rotflow_order1,
+    "rotflow-check": rotflow_check,
     "rotflow-sdf": rotflow_sdf,
     "rotflow-sdf3": rotflow_sdf3,
     "itk-mci": itk_mci,

@@ -183,3 +183,63 @@ def test_order3_follows_a_winding_course_and_cli_order1_keeps_two_slice_flows(tm
     assert d3 > d1 + 0.05  # chords cut the winding course; C1 paths follow it
     res = CliRunner().invoke(main, ["fill", str(src), "-o", str(tmp_path / "x.nii.gz"), "--order", "2"])
     assert res.exit_code == 2 and "--order" in res.output
+
+
+# ------------------------------------------------------------------ the self-check
+def _pooled_dice(a, b):
+    return 2 * (a & b).sum() / (a.sum() + b.sum())
+
+
+def _synthetic(name, k):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from cases import sparsify, synthetic_cases
+
+    (arr, sp), = [(a, s) for n, _, a, s in synthetic_cases() if n == name]
+    sparse, dropped = sparsify(arr, k)
+    return arr, sparse, sp, dropped
+
+
+def test_self_check_fills_each_gap_with_one_candidate():
+    """Every gap of the checked fill is exactly the fill of one candidate (order-3 flows,
+    order-1 flows, cubic shape-based) of that gap, and with one candidate only it is that
+    candidate's fill everywhere."""
+    grid = Grid(np.zeros(2), np.array([1.0, 1.0]), (90, 90))
+    regs = [[_shape(1.0 + 0.1 * k, 0.25 * k, complex(40 + 3 * k, 45 - 2 * k), size=3.0)] for k in range(6)]
+    regs[3] = [_disc(45, 40, 9), _disc(45, 55, 4)]  # a plane where flows and blends disagree
+    planes = [Plane(3.0 * k, r, grid.rasterize(r)) for k, r in enumerate(regs)]
+    targets = [[3.0 * k + 1.0, 3.0 * k + 2.0] for k in range(5)]
+    cands = [(Method.ROTATIONAL, 3), (Method.ROTATIONAL, 1), (Method.SDF, 3)]
+    each = {c: interpolate_stack(planes, targets, grid=grid, check="gap", candidates=[c]) for c in cands}
+    plain = {
+        (Method.ROTATIONAL, 3): interpolate_stack(planes, targets, grid=grid),
+        (Method.ROTATIONAL, 1): interpolate_stack(planes, targets, grid=grid, order=1),
+        (Method.SDF, 3): interpolate_stack(planes, targets, grid=grid, method=Method.SDF),
+    }
+    for c in cands:
+        for g in range(5):
+            assert [f.to_mask(grid).tolist() for f in each[c][g]] == [f.to_mask(grid).tolist() for f in plain[c][g]]
+    checked = interpolate_stack(planes, targets, grid=grid, check="gap")
+    used = set()
+    for g in range(5):
+        masks = [f.to_mask(grid) for f in checked[g]]
+        same = [c for c in cands if all(np.array_equal(m, f.to_mask(grid)) for m, f in zip(masks, plain[c][g]))]
+        assert same, g
+        used.add(same[0])
+    assert len(used) >= 2  # the check did choose, not only keep the first candidate
+
+
+def test_self_check_ignores_planes_no_candidate_predicts():
+    """syn_twist at k = 5: the ellipse turns 120 degrees across two gaps, so no candidate
+    predicts a left-out plane (Dice 0.39-0.53, the blend 'best'); such planes say nothing
+    about one gap (60 degrees), where flows are far ahead, and are ignored (floor 0.7).
+    Without the floor the check picked the blend: 0.818."""
+    full, sparse, sp, dropped = _synthetic("syn_twist", 5)
+    from rotflow_cli.pipeline.fill import fill_volume
+
+    out = fill_volume(sparse, sp, axis=0, check="gap")[0]
+    d = dropped[1]
+    assert _pooled_dice(full[d] == 1, out[d] == 1) >= 0.96
+

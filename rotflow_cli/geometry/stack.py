@@ -33,6 +33,9 @@ __all__ = ["Grid", "Plane", "PlaneFill", "StackReport", "interpolate_stack", "AR
 #: two drawn areas. Outside it the flow is taken to have failed (a bad correspondence)
 #: and the group falls back to shape-based interpolation.
 AREA_RANGE = (0.5, 1.6)
+#: A gap's stack terms use a neighbouring gap only when that gap is at most this many
+#: times as long or as short (None: any).
+CHAIN_RATIO: float | None = None
 #: Local grids (``grid=None``): the largest side in pixels.
 LOCAL_MAX_PX = 1500
 
@@ -174,6 +177,10 @@ def interpolate_stack(
     step: float = 0.5,
     grid: Grid | None = None,
     order: int = 3,
+    check: str | None = None,
+    candidates: Sequence[tuple[Method, int]] | None = None,
+    margin: float = 0.0,
+    floor: float = 0.7,
     report: StackReport | None = None,
 ) -> list[list[PlaneFill]]:
     """Fill the planes between consecutive drawn planes of one structure.
@@ -201,6 +208,16 @@ def interpolate_stack(
         (a structure's first or last plane, a plane drawn empty, a branch or a fallback in
         the next gap) that end keeps the two-slice velocity; with two drawn planes the
         result is the two-slice one exactly. 1: every gap from its two planes alone.
+    check : {None, "gap", "structure"}
+        The self-check (order 3; off by default, see docs/method.md for what it gained
+        and cost): each interior drawn plane is predicted from its two drawn neighbours by
+        each of ``candidates`` (default :data:`CANDIDATES`: order-3 flows, order-1 flows,
+        cubic shape-based) and scored (Dice) against what was drawn there; each gap
+        (``"gap"``, from its two planes) or the whole structure (``"structure"``) is
+        filled by the candidate that predicted best, the first unless another beats it by
+        more than ``margin``. Planes that no candidate predicts with Dice ``floor`` or
+        more are left out of the vote (a motion too large for two gaps says nothing about
+        one).
 
     Returns
     -------
@@ -220,8 +237,13 @@ def interpolate_stack(
         raise ValueError(f"targets must have one entry per gap ({len(planes) - 1}), not {len(targets)}")
     if order not in (1, 3):
         raise ValueError(f"order must be 1 or 3, not {order!r}")
-    engine = _Stack(planes, targets, Method(method), Correspondence(correspondence), step, grid,
-                    order, report if report is not None else StackReport())
+    planes = list(planes)
+    z = [pl.position for pl in planes]
+    ts = [[(float(s) - z[g]) / (z[g + 1] - z[g]) for s in pos] for g, pos in enumerate(targets)]
+    engine = _Stack(planes, list(range(len(planes))), ts, Method(method), Correspondence(correspondence),
+                    step, grid, order, report if report is not None else StackReport())
+    if check is not None and order > 1:
+        engine.checker = _SelfCheck(engine, check, candidates, margin, floor)
     return [engine.fill_gap(g) for g in range(len(targets))]
 
 
@@ -236,16 +258,24 @@ class _GapFlows:
 
 
 class _Stack:
-    def __init__(self, planes, targets, method, correspondence, step, grid, order, report):
-        self.planes, self.method, self.corr = list(planes), method, correspondence
-        z = [pl.position for pl in self.planes]
-        self.ts = [[(float(s) - z[g]) / (z[g + 1] - z[g]) for s in pos] for g, pos in enumerate(targets)]
+    """The engine over ``planes``; ``ix`` numbers them in the caller's whole stack (a
+    self-check's sub-stack leaves a plane out), the caches are keyed by those numbers so a
+    sub-stack shares them with its whole stack."""
+
+    def __init__(self, planes, ix, ts, method, correspondence, step, grid, order, report,
+                 flows=None, sdf=None, sweep=True):
+        self.planes, self.ix, self.ts, self.method, self.corr = planes, ix, ts, method, correspondence
         self.step, self.grid, self.order, self.report = step, grid, order, report
-        self._flows: dict[int, _GapFlows] = {}
-        self._sdf: dict[int, np.ndarray] = {}
+        self._flows: dict[tuple[int, int], _GapFlows] = {} if flows is None else flows
+        self._sdf: dict[int, np.ndarray] = {} if sdf is None else sdf
+        self.sweep = sweep  # drop cache entries behind the sweep
+        self.checker = None
+        self.parent = None  # a self-check's sub-stack: its whole stack
 
     # ----------------------------------------------------------------- gaps
-    def fill_gap(self, g: int) -> list[PlaneFill]:
+    def fill_gap(self, g: int, method: Method | None = None, order: int | None = None) -> list[PlaneFill]:
+        """The fills of gap ``g`` (by ``method`` and ``order``: default the engine's, or
+        the self-check's choice for this gap)."""
         ts = self.ts[g]
         if not ts:
             return []
@@ -253,21 +283,27 @@ class _Stack:
         fills = [PlaneFill() for _ in ts]
         if p.empty and q.empty:
             return fills
+        if method is None and self.checker is not None and not (p.empty or q.empty):
+            method, order = self.checker.choice(g)
+        method = self.method if method is None else method
+        order = self.order if order is None else order
         self.report.gaps += 1
         if q.empty:
             _vanish(p, ts, fills, self.grid, self.step)
         elif p.empty:
             _vanish(q, [1.0 - t for t in ts], fills, self.grid, self.step)
-        elif self.method is Method.SDF and self.grid is not None:  # one blend of the whole planes
-            for fill, m in zip(fills, self._blend(g, ts, self.grid, None)):
+        elif method is Method.SDF and self.grid is not None:  # one blend of the whole planes
+            for fill, m in zip(fills, self._blend(g, ts, self.grid, None, order=order)):
                 fill.shaped.append((self.grid, m))
         else:
-            self._between(g, ts, fills)
-        for k in [k for k in self._sdf if k < g]:  # planes behind the sweep are not needed again
-            del self._sdf[k]
+            self._between(g, ts, fills, method, order)
+        if self.sweep:
+            lo = self.ix[g] - (2 if self.checker is not None else 0)
+            for k in [k for k in self._sdf if k < lo]:  # planes behind the sweep are not needed again
+                del self._sdf[k]
         return fills
 
-    def _between(self, g, ts, fills) -> None:
+    def _between(self, g, ts, fills, method, order) -> None:
         p, q = self.planes[g], self.planes[g + 1]
         reg0, reg1 = p.regions, q.regions
         gf = self.gap_flows(g)
@@ -275,10 +311,10 @@ class _Stack:
         for grp in gf.groups:
             key = (grp.first[0], grp.second[0]) if grp.one_to_one else None
             flowed = None
-            if key in gf.arcs and gf.plausible[key]:
+            if method is Method.ROTATIONAL and key in gf.arcs and gf.plausible[key]:
                 a, b = reg0[grp.first[0]], reg1[grp.second[0]]
                 arcs, flowed = gf.arcs[key], gf.flowed[key]
-                if self.order > 1:
+                if order > 1:
                     curved = self._curved(g, grp, arcs, ts, flowed)
                     if curved is not None and _areas_plausible(curved, a, b, ts):
                         flowed = curved
@@ -296,7 +332,7 @@ class _Stack:
             zone = np.zeros(grid.shape, dtype=bool)
             for grp in fallback:
                 zone |= grid.box([reg0[i] for i in grp.first]) | grid.box([reg1[j] for j in grp.second])
-            for fill, m in zip(fills, self._blend(g, ts, grid, None)):
+            for fill, m in zip(fills, self._blend(g, ts, grid, None, order=order)):
                 fill.shaped.append((grid, m & zone))
             return
         for grp in fallback:
@@ -304,7 +340,7 @@ class _Stack:
             local = Grid.around(a + b, self.step, margin=4 * self.step + 2.0)
             m0, m1 = local.rasterize(a), local.rasterize(b)
             if m0.any() and m1.any():
-                masks = self._blend(g, ts, local, (m0, m1), self._chained(g, grp, local))
+                masks = self._blend(g, ts, local, (m0, m1), self._chained(g, grp, local, order), order=order)
             else:
                 masks = _shape_based(m0, m1, ts, local)
             for fill, m in zip(fills, masks):
@@ -312,8 +348,11 @@ class _Stack:
 
     def gap_flows(self, g: int) -> _GapFlows:
         """Region groups of gap ``g`` and the arcs of its one-to-one groups; computed once."""
-        if g in self._flows:
-            return self._flows[g]
+        gap = (self.ix[g], self.ix[g + 1])
+        if self.parent is not None and gap[1] == gap[0] + 1:  # a gap of the whole stack
+            return self.parent.gap_flows(gap[0])
+        if gap in self._flows:
+            return self._flows[gap]
         reg0, reg1 = self.planes[g].regions, self.planes[g + 1].regions
         groups = match_regions(reg0, reg1)
         gf = _GapFlows(groups, {})
@@ -328,9 +367,11 @@ class _Stack:
                         gf.arcs[key] = ra
                         gf.flowed[key] = [[arc.at(t) for arc in ra] for t in ts]
                         gf.plausible[key] = _areas_plausible(gf.flowed[key], a, b, ts)
-        self._flows[g] = gf
-        for k in [k for k in self._flows if k < g - 1]:
-            del self._flows[k]
+        self._flows[gap] = gf
+        if self.sweep:
+            lo = self.ix[g] - (3 if self.checker is not None else 1)
+            for k in [k for k in self._flows if k[0] < lo]:
+                del self._flows[k]
         return gf
 
     # ------------------------------------------------------- order 3: flows
@@ -350,8 +391,8 @@ class _Stack:
         """The gap's flows (``flowed``: the arcs at ``ts``) with the Hermite correction of
         each end that has a chain; None when neither has."""
         h = self.planes[g + 1].position - self.planes[g].position
-        prev = self._neighbour_arcs(g - 1, grp.first[0], 1)
-        nxt = self._neighbour_arcs(g + 1, grp.second[0], 0)
+        prev = self._neighbour_arcs(g - 1, grp.first[0], 1) if self._comparable(g, g - 1) else None
+        nxt = self._neighbour_arcs(g + 1, grp.second[0], 0) if self._comparable(g, g + 1) else None
         if prev is None and nxt is None:
             return None
         hp = None if prev is None else self.planes[g].position - self.planes[g - 1].position
@@ -382,27 +423,37 @@ class _Stack:
                 out[k].append(from_complex(x))
         return out
 
+    def _comparable(self, g: int, other: int) -> bool:
+        """Gap ``other`` exists and is comparable in length with gap ``g`` (``CHAIN_RATIO``)."""
+        if other < 0 or other + 1 >= len(self.planes):
+            return False
+        if CHAIN_RATIO is None:
+            return True
+        z = [self.planes[i].position for i in (g, g + 1, other, other + 1)]
+        r = (z[3] - z[2]) / (z[1] - z[0])
+        return 1.0 / CHAIN_RATIO <= r <= CHAIN_RATIO
+
     # -------------------------------------------------- order 3: shape-based
     def _distance(self, k: int, grid: Grid) -> np.ndarray | None:
         """Signed distance of plane ``k`` on ``grid`` (None when it is empty there)."""
         fixed = grid is self.grid
-        if fixed and k in self._sdf:
-            return self._sdf[k]
+        if fixed and self.ix[k] in self._sdf:
+            return self._sdf[self.ix[k]]
         m = self.planes[k].raster(grid, fixed)
         d = signed_distance(m, grid.spacing) if m.any() else None
         if fixed:
-            self._sdf[k] = d
+            self._sdf[self.ix[k]] = d
         return d
 
-    def _chained(self, g, grp, grid):
+    def _chained(self, g, grp, grid, order):
         """A group's regions on the planes before and after its gap: those matched with it
         in the neighbouring gaps (on a local grid the group stands alone), as masks."""
-        if self.order == 1:
+        if order == 1:
             return None, None
         out = []
         for gap, mine, side in ((g - 1, grp.first, 1), (g + 1, grp.second, 0)):
             k = gap if side == 1 else gap + 1
-            if gap < 0 or gap + 1 >= len(self.planes) or self.planes[k].empty:
+            if not self._comparable(g, gap) or self.planes[k].empty:
                 out.append(None)
                 continue
             regs = self.planes[k].regions
@@ -415,7 +466,7 @@ class _Stack:
             out.append(m if m.any() else None)
         return tuple(out)
 
-    def _blend(self, g, ts, grid, masks, neighbours=None) -> list[np.ndarray]:
+    def _blend(self, g, ts, grid, masks, neighbours=None, *, order) -> list[np.ndarray]:
         """Zero level of the signed-distance blend of planes ``g`` and ``g + 1`` on ``grid``:
         linear in t, plus (order 3) the cubic Hermite terms of each end whose neighbouring
         drawn plane is there (tangents from the two neighbours of that end). ``masks`` and
@@ -429,14 +480,14 @@ class _Stack:
             d0 = np.full(grid.shape, np.inf) if d0 is None else d0
             d1 = np.full(grid.shape, np.inf) if d1 is None else d1
         cp = cq = None
-        if self.order > 1 and np.isfinite(d0).all() and np.isfinite(d1).all():
+        if order > 1 and np.isfinite(d0).all() and np.isfinite(d1).all():
             z = [pl.position for pl in self.planes]
             h = z[g + 1] - z[g]
             if neighbours is not None:
                 da, db = (None if m is None else signed_distance(m, grid.spacing) for m in neighbours)
             else:
-                da = self._distance(g - 1, grid) if g >= 1 and not self.planes[g - 1].empty else None
-                db = self._distance(g + 2, grid) if g + 2 < len(self.planes) and not self.planes[g + 2].empty else None
+                da = self._distance(g - 1, grid) if self._comparable(g, g - 1) and not self.planes[g - 1].empty else None
+                db = self._distance(g + 2, grid) if self._comparable(g, g + 1) and not self.planes[g + 2].empty else None
             if da is not None:  # Bessel tangent at plane g, minus the secant (per t)
                 hp = z[g] - z[g - 1]
                 cp = h * ((d0 - da) / hp - (d1 - d0) / h) * h / (hp + h)
@@ -453,6 +504,118 @@ class _Stack:
                     d = d + (t**3 - t**2) * cq
                 out.append(d < 0)
         return out
+
+
+#: The self-check predicts a left-out plane with contour points this many times as far
+#: apart as the fill's (half the correspondence work; a score, not a fill).
+CHECK_STEP_FACTOR = 2.0
+#: The candidates of the self-check, the first is kept on a tie.
+CANDIDATES = ((Method.ROTATIONAL, 3), (Method.ROTATIONAL, 1), (Method.SDF, 3))
+
+
+class _SelfCheck:
+    """Which candidate fills a gap: each interior drawn plane is predicted from its two
+    drawn neighbours (the plane left out of the stack) by each candidate and scored
+    against what was drawn there (Dice); a gap takes the candidate that predicted its two
+    planes best (``per="gap"``), or a structure the one that predicted all its planes best
+    (``per="structure"``). A candidate must beat the first by more than ``margin``."""
+
+    def __init__(self, engine: _Stack, per: str, candidates, margin: float, floor: float):
+        if per not in ("gap", "structure"):
+            raise ValueError(f"check must be 'gap' or 'structure', not {per!r}")
+        self.e, self.per, self.margin, self.floor = engine, per, float(margin), float(floor)
+        self.cands = [(Method(m), int(o)) for m, o in (candidates or CANDIDATES)]
+        if engine.method is Method.SDF:
+            self.cands = [c for c in self.cands if c[0] is Method.SDF] or [(Method.SDF, engine.order)]
+        self._scores: dict[int, dict | None] = {}
+        self._whole = None
+
+    def choice(self, g: int) -> tuple[Method, int]:
+        if self.per == "gap":
+            return self._pick(self._rows((g, g + 1)))
+        if self._whole is None:
+            for j in range(1, len(self.e.planes) - 1):
+                self.score(j)
+                for k in [k for k in self.e._sdf if k < j - 2]:
+                    del self.e._sdf[k]
+            rows = self._rows(range(1, len(self.e.planes) - 1))
+            self._whole = {c: float(np.mean([r[c] for r in rows])) for c in self.cands} if rows else None
+        return self._pick([self._whole] if self._whole else [])
+
+    def _rows(self, planes) -> list[dict]:
+        return [s for s in (self.score(j) for j in planes) if s is not None and max(s.values()) >= self.floor]
+
+    def _pick(self, rows) -> tuple[Method, int]:
+        if not rows:
+            return self.cands[0]
+        mean = {c: float(np.mean([r[c] for r in rows])) for c in self.cands}
+        best = max(self.cands, key=lambda c: mean[c])
+        return best if mean[best] > mean[self.cands[0]] + self.margin else self.cands[0]
+
+    def score(self, j: int) -> dict | None:
+        """Dice of each candidate's prediction of plane ``j`` from planes ``j - 1`` and
+        ``j + 1`` (with ``j - 2`` and ``j + 2`` for the stack terms); None at the ends and
+        next to planes drawn empty."""
+        if j in self._scores:
+            return self._scores[j]
+        e, n = self.e, len(self.e.planes)
+        out = None
+        if 1 <= j < n - 1 and not any(e.planes[i].empty for i in (j - 1, j, j + 1)):
+            keep = [i for i in (j - 2, j - 1, j + 1, j + 2) if 0 <= i < n]
+            mid = keep.index(j - 1)
+            z = [pl.position for pl in e.planes]
+            ts = []
+            for a, b in zip(keep[:-1], keep[1:]):
+                ts.append([(z[j] - z[a]) / (z[b] - z[a])] if b - a == 2 else e.ts[a])
+            sub = _Stack([e.planes[i] for i in keep], keep, ts, e.method, e.corr, e.step * CHECK_STEP_FACTOR,
+                         e.grid, e.order, StackReport(), flows=e._flows, sdf=e._sdf, sweep=False)
+            sub.parent = e
+            truth, raster = self._raster(j)
+            out = {}
+            for m, o in self.cands:
+                (fill,) = sub.fill_gap(mid, m, o)
+                pred = raster(fill)
+                tot = int(truth.sum()) + int(pred.sum())
+                out[(m, o)] = 2.0 * int((truth & pred).sum()) / tot if tot else 1.0
+        self._scores[j] = out
+        return out
+
+    def _raster(self, j):
+        """Plane ``j`` as drawn, and a function rasterising a fill, on one grid: the fixed
+        grid, or a local grid round plane ``j`` and its neighbours."""
+        e = self.e
+        if e.grid is not None:  # a crop of it round the three planes: less to rasterise
+            masks = [e.planes[i].raster(e.grid, True) for i in (j - 1, j, j + 1)]
+            crop, grid = _crop(np.logical_or.reduce(masks), e.grid, CHECK_MARGIN_PX)
+            truth = masks[1][crop]
+        else:
+            regs = [r for i in (j - 1, j, j + 1) for r in e.planes[i].regions]
+            grid = Grid.around(regs, e.step, margin=4 * e.step + 2.0)
+            truth = grid.rasterize(e.planes[j].regions)
+
+        def raster(fill):
+            out = np.zeros(grid.shape, dtype=bool)
+            for polys in fill.flowed:
+                out |= rasterize([grid.to_pixels(p) for p in polys], grid.shape, rule="positive")
+            for g, m in fill.shaped:
+                out |= m[crop] if g is e.grid else grid.rasterize(g.regions(m))
+            return out
+
+        return truth, raster
+
+
+#: Margin (pixels) of the self-check's crop of a fixed grid, room for flows that bulge.
+CHECK_MARGIN_PX = 8
+
+
+def _crop(box: np.ndarray, grid: Grid, margin: int):
+    """The slices of ``grid`` round the true pixels of ``box`` (with ``margin``), and that
+    crop as a grid of its own."""
+    rows, cols = np.flatnonzero(box.any(axis=1)), np.flatnonzero(box.any(axis=0))
+    r0, r1 = max(rows[0] - margin, 0), min(rows[-1] + margin + 1, grid.shape[0])
+    c0, c1 = max(cols[0] - margin, 0), min(cols[-1] + margin + 1, grid.shape[1])
+    origin = grid.origin + np.array([c0, r0]) * grid.spacing[::-1]
+    return (slice(r0, r1), slice(c0, c1)), Grid(origin, grid.spacing, (r1 - r0, c1 - c0))
 
 
 def _partner(arcs, key, side):

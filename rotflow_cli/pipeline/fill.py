@@ -141,6 +141,7 @@ def fill_volume(
     inplace: bool = False,
     every: int | None = None,
     order: int = 3,
+    check: str | None = None,
 ) -> tuple[np.ndarray, FillReport]:
     """Fill every run of empty slices between two drawn slices of each label.
 
@@ -177,6 +178,9 @@ def fill_volume(
         3 (default): flows and shape-based blends through the whole drawn stack
         (:func:`~rotflow_cli.geometry.stack.interpolate_stack`); 1: each gap from its two
         drawn slices alone.
+    check : {None, "gap", "structure"}
+        The engine's self-check (:func:`~rotflow_cli.geometry.stack.interpolate_stack`);
+        off by default (measured in benchmarks/RESULTS.md: a small gain for +35 % time).
 
     Returns
     -------
@@ -232,7 +236,7 @@ def fill_volume(
 
     def job(lab):
         return _label_fills(
-            src, lab, boxes[lab], positions, plane_spacing, method, correspondence, every, order
+            src, lab, boxes[lab], positions, plane_spacing, method, correspondence, every, order, check
         )
 
     # Labels may be interpolated in parallel threads; their fills are applied in label
@@ -262,7 +266,7 @@ def fill_volume(
     return out_full, report
 
 
-def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence, every=None, order=3):
+def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence, every=None, order=3, check=None):
     """Interpolated slices of one label: its report and ``[(region, mask), ...]``.
 
     The label's drawn slices become the stack engine's planes (regions in mm on the
@@ -286,7 +290,7 @@ def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence
     stats = StackReport()
     gaps = interpolate_stack(
         planes, targets, method=method, correspondence=correspondence,
-        step=0.5 * float(min(plane_spacing)), grid=grid, order=order, report=stats,
+        step=0.5 * float(min(plane_spacing)), grid=grid, order=order, check=check, report=stats,
     )
     rep.gaps = stats.gaps
     fills = []
