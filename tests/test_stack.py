@@ -243,3 +243,18 @@ def test_self_check_ignores_planes_no_candidate_predicts():
     d = dropped[1]
     assert _pooled_dice(full[d] == 1, out[d] == 1) >= 0.96
 
+
+def test_a_much_shorter_or_longer_neighbouring_gap_ends_the_chain():
+    """Drawn at 0, 6, 12 and 14 mm (a structure's short last gap): the middle gap's far
+    end has a neighbour 3 times shorter, so that end keeps the two-slice velocity; its
+    near end (a 6 mm neighbour) is chained. With the last plane at 18 mm both are."""
+    grid = Grid(np.zeros(2), np.array([1.0, 1.0]), (90, 90))
+    regs = [[_shape(1.0 + 0.15 * k, 0.2 * k * k, complex(40 + 4 * k, 45 - k * k), size=3.0)] for k in range(4)]
+    targets = [[2.0, 4.0], [8.0, 10.0], [13.0]]
+    short = [Plane(z, r, grid.rasterize(r)) for z, r in zip((0.0, 6.0, 12.0, 14.0), regs)]
+    cut = [Plane(z, r, grid.rasterize(r)) for z, r in zip((0.0, 6.0, 12.0), regs[:3])]
+    _fills_equal(interpolate_stack(short, targets)[1], interpolate_stack(cut, targets[:2])[1])
+    even = [Plane(z, r, grid.rasterize(r)) for z, r in zip((0.0, 6.0, 12.0, 18.0), regs)]
+    a = interpolate_stack(even, [[2.0, 4.0], [8.0, 10.0], [14.0]])[1]
+    b = interpolate_stack(cut, targets[:2])[1]
+    assert not all(np.array_equal(x, y) for fa, fb in zip(a, b) for x, y in zip(fa.flowed[0], fb.flowed[0]))

@@ -35,7 +35,7 @@ __all__ = ["Grid", "Plane", "PlaneFill", "StackReport", "interpolate_stack", "AR
 AREA_RANGE = (0.5, 1.6)
 #: A gap's stack terms use a neighbouring gap only when that gap is at most this many
 #: times as long or as short (None: any).
-CHAIN_RATIO: float | None = None
+CHAIN_RATIO: float | None = 2.0
 #: Local grids (``grid=None``): the largest side in pixels.
 LOCAL_MAX_PX = 1500
 
@@ -207,7 +207,10 @@ def interpolate_stack(
         Hermite in t with tangents from the neighbouring drawn planes. Where a chain ends
         (a structure's first or last plane, a plane drawn empty, a branch or a fallback in
         the next gap) that end keeps the two-slice velocity; with two drawn planes the
-        result is the two-slice one exactly. 1: every gap from its two planes alone.
+        result is the two-slice one exactly. A neighbouring gap more than ``CHAIN_RATIO``
+        times as long or as short as this one ends the chain too (a structure's short
+        last gap, a gap bridged across planes where it was not drawn): its velocity says
+        little about this gap. 1: every gap from its two planes alone.
     check : {None, "gap", "structure"}
         The self-check (order 3; off by default, see docs/method.md for what it gained
         and cost): each interior drawn plane is predicted from its two drawn neighbours by
