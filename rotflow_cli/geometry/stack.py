@@ -410,13 +410,14 @@ class _Stack:
                 if pa is not None:
                     vin = _affine_field(pa.x1, _velocities(pa, hp)[1], z0)
                     dp = h * (vin - vplus) / (hp + h)
-                    dp = _similarity_part(dp, z0, _rates(pa.x0, arc.x0, arc.x1, hp, h))
+                    dp = _similarity_part(dp, z0, _rates(_expansion(vin, z0), _expansion(vplus, z0), hp, h))
             if nxt is not None:
                 na = _partner(nxt, arc.key, 0)
                 if na is not None:
-                    vout = _affine_field(na.x0, _velocities(na, hn)[0], as_complex(arc.x1))
+                    z1 = as_complex(arc.x1)
+                    vout = _affine_field(na.x0, _velocities(na, hn)[0], z1)
                     dq = h * (vout - vminus) / (h + hn)
-                    dq = _similarity_part(dq, z0, _rates(arc.x0, arc.x1, na.x1, h, hn))
+                    dq = _similarity_part(dq, z1, _rates(_expansion(vminus, z1), _expansion(vout, z1), h, hn))
             for k, t in enumerate(ts):
                 x = as_complex(flowed[k][c])
                 if dp is not None:
@@ -653,27 +654,31 @@ def _affine_field(points: np.ndarray, v: np.ndarray, query: np.ndarray) -> np.nd
     return a * (query - zbar) + v.mean()
 
 
-def _size(x):
-    return np.sqrt(abs(signed_area(x)))
+def _expansion(v: np.ndarray, z: np.ndarray) -> float:
+    """The expansion rate ``Re a`` of the similarity field ``a (z - mean) + b`` fitted to
+    the velocities ``v`` at the points ``z`` (per mm of plane position)."""
+    w = z - z.mean()
+    return float((np.vdot(w, v) / max(np.vdot(w, w).real, 1e-300)).real)
 
 
-def _rates(xa, xb, xc, h0, h1):
-    """Log-size rates (per mm) of a contour over the gap before and after its middle plane,
-    and the Bessel and PCHIP (Fritsch-Butland) estimates of the rate at that plane."""
-    r0 = np.log(_size(xb) / _size(xa)) / h0
-    r1 = np.log(_size(xc) / _size(xb)) / h1
-    bessel = (h1 * r0 + h0 * r1) / (h0 + h1)
-    if r0 * r1 <= 0:
+def _rates(e0: float, e1: float, h0: float, h1: float) -> tuple[float, float]:
+    """The Bessel and PCHIP (Fritsch-Butland) estimates of a contour's expansion rate at a
+    drawn plane, from the rates ``e0`` of the gap before it (length ``h0``) and ``e1`` of
+    the gap after (``h1``): the velocities' own expansion, so that Bessel's estimate is
+    exactly the expansion of the Bessel mean velocity."""
+    bessel = (h1 * e0 + h0 * e1) / (h0 + h1)
+    if e0 * e1 <= 0:
         pchip = 0.0
     else:
         w0, w1 = 2 * h1 + h0, h1 + 2 * h0
-        pchip = (w0 + w1) / (w0 / r0 + w1 / r1)
+        pchip = (w0 + w1) / (w0 / e0 + w1 / e1)
     return bessel, pchip
 
 
 def _similarity_part(d: np.ndarray, z0: np.ndarray, rates) -> np.ndarray:
     """The correction ``d`` (complex, one per point ``z0``) projected on the similarity
-    motions, ``a (z0 - mean) + b`` (least squares), its expansion rate ``Re a`` limited.
+    motions, ``a (z0 - mean) + b`` (least squares), its expansion rate ``Re a`` limited
+    (``rates``: the Bessel and monotone estimates from :func:`_rates`).
 
     The projection keeps Theorem 3 through the stack (a similarity of S[0] plus similarity
     velocities is a similarity) and drops the point-to-point noise of velocities taken from
