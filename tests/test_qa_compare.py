@@ -494,9 +494,9 @@ def test_drawn_with_every_scores_what_the_benchmark_scores(data_dir, tmp_path):
         got[name] = {s["label"]: s for s in json.loads(out.read_text())["structures"]}
     for lab, dz in dropped.items():
         assert got["every"][lab]["scored_slices"] == dz.size  # the dropped slices, nothing else
-    assert got["plain"][1]["dice"] == pytest.approx(0.710, abs=0.002)
+    assert got["plain"][1]["dice"] == pytest.approx(0.876, abs=0.002)
     assert got["every"][1]["dice"] == pytest.approx(0.855, abs=0.002)
-    assert got["plain"][2]["dice"] == pytest.approx(0.454, abs=0.002)
+    assert got["plain"][2]["dice"] == pytest.approx(0.609, abs=0.002)
     assert got["every"][2]["dice"] == pytest.approx(0.548, abs=0.002)
     res = CliRunner().invoke(main, ["qa", "compare", str(p["full"]), str(p["every"]), "--every", "3"])
     assert res.exit_code == 2 and "--drawn" in res.output
