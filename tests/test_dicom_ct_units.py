@@ -201,3 +201,19 @@ def test_slice_geometry_holds_float_arrays_whatever_it_is_given():
     assert g.origins.shape == (2, 3)
     for a in (g.origins, g.row_dir, g.col_dir, g.spacing):
         assert a.dtype == np.float64
+
+
+@pytest.mark.parametrize(
+    "name, compressed",
+    [("v.nii.gz", b"\x1f\x8b"), ("v.nii", b"\x5c\x01\x00\x00"), ("v.nrrd", b"encoding: gzip"), ("v.mha", b"CompressedData = True")],
+)
+def test_write_volume_on_ct_compresses_all_but_plain_nii(tmp_path, name, compressed):
+    # The compression flag given to SimpleITK: NRRD and MHA are compressed only when asked
+    # (NIfTI goes by the .gz in the name). A plain .nii starts with its header size, 348.
+    vol = (np.arange(np.prod(SHAPE)) % 3).reshape(SHAPE).astype(np.uint8)
+    out = tmp_path / name
+    write_volume_on_ct(out, vol, _ct(), force=False)
+    assert [p.name for p in tmp_path.iterdir()] == [name]  # the path asked, nothing beside it
+    head = out.read_bytes()[:600]
+    assert head.startswith(compressed) if name.startswith("v.nii") else compressed in head
+    np.testing.assert_array_equal(sitk.GetArrayFromImage(sitk.ReadImage(str(out))), vol)
