@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from pathlib import Path
 
 import pytest
 
@@ -142,6 +143,14 @@ def test_state_log_appends_then_compacts(tmp_path, compact):
     assert [q.name for q in tmp_path.iterdir()] == [state.STATE_FILE]
 
 
+def test_state_log_on_a_file_that_cannot_be_synced():
+    # os.fsync fails on some files (here /dev/null: EINVAL); the record is still written
+    log = state._StateLog(Path(os.devnull))
+    log.add({"output": "/o/a"})
+    assert log.records == {"/o/a": {"output": "/o/a"}}
+    log.close(compact=False)
+
+
 def test_temp_files_are_exactly_those_of_atomic_path(inputs, tmp_path):
     from rotflow_cli.io.atomic import atomic_path
 
@@ -167,8 +176,9 @@ def test_temp_files_are_exactly_those_of_atomic_path(inputs, tmp_path):
         (out.parent / name).write_text("x")
     assert state._temp_files(out) == [tmp]
     (out.parent / ".case.nii.gz.00ff00ff.tmp.nii.gz").write_text("y")
+    (out.parent / ".case.nii.gz.0000abcd.tmp.nii.gz").mkdir()  # cannot be unlinked: left, not counted
     assert state._remove_temp_files(out) == 2
-    assert sorted(p.name for p in out.parent.iterdir()) == sorted(others)
+    assert sorted(p.name for p in out.parent.iterdir()) == sorted([*others, ".case.nii.gz.0000abcd.tmp.nii.gz"])
     assert state._remove_temp_files(out) == 0
 
 
@@ -188,8 +198,7 @@ def test_plan_runs_skips_or_redoes_and_says_why(inputs, tmp_path):
     assert state._plan(case, opts, {}, False) == ("run", "", None)
     assert state._plan(case, opts, {}, True) == ("run-force", "", None)
     case.output.write_text("from elsewhere")
-    action, note, rec = state._plan(case, opts, {}, False)
-    assert (action, rec) == ("skip", None) and "without a batch record" in note
+    assert state._plan(case, opts, {}, False) == ("skip", "output exists without a batch record; kept (--force to redo)", None)
     assert state._plan(case, opts, {}, True) == ("run-force", "", None)
     good = {"output": str(case.output), "fingerprint": state._fingerprint(case, opts)}
     assert state._plan(case, opts, {str(case.output): good}, False) == ("skip", "", good)
@@ -203,5 +212,11 @@ def test_plan_runs_skips_or_redoes_and_says_why(inputs, tmp_path):
     (ct / "extra.dcm").write_text("a new slice")
     assert state._plan(case, FillOptions(every=2), {str(case.output): good}, False) == (
         "run-force", "redone: input_stat, ct_stat, options changed", None)
+    # an output written into the CT folder is not part of the CT's fingerprint
+    inside = Case(d / RS, ct / "filled.dcm", ct=ct)
+    written = frozenset({os.path.realpath(inside.output)})
+    rec = {"output": str(inside.output), "fingerprint": state._fingerprint(inside, opts, written)}
+    inside.output.write_text("the filled RTSTRUCT")
+    assert state._plan(inside, opts, {str(inside.output): rec}, False, written) == ("skip", "", rec)
     nofp = {"output": str(case.output)}
     assert state._plan(case, opts, {str(case.output): nofp}, False)[1] == "redone: input, input_stat, ct, ct_stat, options, rotflow changed"
