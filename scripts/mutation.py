@@ -41,6 +41,7 @@ MODULES: dict[str, list[str]] = {
         "tests/test_doctests.py::test_doctests[rotflow_cli.geometry.flows]",
     ],
     "geometry/correspondence.py": [
+        "tests/test_correspondence_units.py",
         GEO + "test_resample_closed_equal_steps",
         GEO + "test_dp_path_is_a_least_cost_monotone_path",
         GEO + "test_correspondence_recovers_rotation",
@@ -54,7 +55,14 @@ MODULES: dict[str, list[str]] = {
         "tests/test_doctests.py::test_doctests[rotflow_cli.io.dicom_ct]",
     ],
     "io/rtstruct.py": ["tests/test_dicom_io.py", "tests/test_dicom_convert.py"],
-    "pipeline/batch/state.py": ["tests/test_batch.py"],
+    # test_batch.py as a whole takes minutes (real subprocesses, signals, Dask): its fast
+    # resume tests only, with the unit tests of the state functions.
+    "pipeline/batch/state.py": [
+        "tests/test_batch_state.py",
+        "tests/test_batch.py::test_existing_output_without_record_is_kept",
+        "tests/test_batch.py::test_leftover_temp_files_are_removed_not_taken_for_outputs",
+        "tests/test_batch.py::test_holes_does_not_redo_label_image_cases",
+    ],
 }
 
 #: Functions left out of a module's run (regular expressions on their ``def`` line): in
