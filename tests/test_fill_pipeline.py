@@ -200,30 +200,32 @@ def test_every_on_real_vertebrae(data_dir):
     assert (outs[None][empty] == 2).any()  # bridged when not told
 
 
-#: The structures that lose to shape-based by more than 0.02 Dice (benchmarks/RESULTS.md,
+#: The structures that lost to shape-based by more than 0.02 Dice (benchmarks/RESULTS.md,
 #: "Per structure, against the best peer"), at k = 3 and 5: (case, label, k, rotflow, sdf),
-#: measured with `python benchmarks/bench_accuracy.py --k 3 5 --methods rotflow rotflow-sdf
+#: first measured with `python benchmarks/bench_accuracy.py --k 3 5 --methods rotflow rotflow-sdf
 #: nearest --only real --cases ts_mr_total_3mm ts_ct_vertebrae_body_3mm ts_ct_total_1mm_dicomgrid`.
 #: Why they lose is in RESULTS.md (planes repeated in pairs; structures that end and restart
-#: between drawn slices).
+#: between drawn slices). Where issue 11 (--order 3, the shorter-gap rule where labels meet)
+#: improved both a structure's Dice and its margin, the pin holds the new measured numbers
+#: (`... --methods rotflow rotflow-sdf ...` as in "Through the stack"; old ones in comments).
 LOSSES = [
-    ("ts_ct_total_1mm_dicomgrid", 8, 5, 0.8136, 0.8460),
+    ("ts_ct_total_1mm_dicomgrid", 8, 5, 0.8477, 0.8460),  # was 0.8136, 0.8460
     ("ts_ct_total_1mm_dicomgrid", 63, 5, 0.9262, 0.9472),
-    ("ts_ct_total_1mm_dicomgrid", 70, 5, 0.9239, 0.9467),
-    ("ts_ct_total_1mm_dicomgrid", 98, 3, 0.8436, 0.8665),
-    ("ts_ct_total_1mm_dicomgrid", 101, 3, 0.8037, 0.8260),
+    ("ts_ct_total_1mm_dicomgrid", 70, 5, 0.9264, 0.9467),  # was 0.9239
+    ("ts_ct_total_1mm_dicomgrid", 98, 3, 0.8551, 0.8665),  # was 0.8436
+    ("ts_ct_total_1mm_dicomgrid", 101, 3, 0.8107, 0.8260),  # was 0.8037
     ("ts_ct_total_1mm_dicomgrid", 102, 3, 0.7636, 0.8488),
     ("ts_ct_total_1mm_dicomgrid", 103, 3, 0.7222, 0.8438),
     ("ts_ct_total_1mm_dicomgrid", 103, 5, 0.7222, 0.8438),
-    ("ts_ct_total_1mm_dicomgrid", 110, 3, 0.8004, 0.8698),
-    ("ts_ct_total_1mm_dicomgrid", 110, 5, 0.7857, 0.8230),
-    ("ts_ct_total_1mm_dicomgrid", 113, 3, 0.7696, 0.8582),
-    ("ts_ct_total_1mm_dicomgrid", 113, 5, 0.7773, 0.8004),
-    ("ts_ct_vertebrae_body_3mm", 1, 3, 0.7101, 0.7758),
-    ("ts_ct_vertebrae_body_3mm", 1, 5, 0.6222, 0.6591),
-    ("ts_mr_total_3mm", 19, 3, 0.7275, 0.7563),
-    ("ts_mr_total_3mm", 20, 3, 0.2160, 0.2654),
-    ("ts_mr_total_3mm", 20, 5, 0.2986, 0.3255),
+    ("ts_ct_total_1mm_dicomgrid", 110, 3, 0.8017, 0.8698),  # was 0.8004
+    ("ts_ct_total_1mm_dicomgrid", 110, 5, 0.7884, 0.8230),  # was 0.7857
+    ("ts_ct_total_1mm_dicomgrid", 113, 3, 0.7718, 0.8582),  # was 0.7696
+    ("ts_ct_total_1mm_dicomgrid", 113, 5, 0.7888, 0.8004),  # was 0.7773
+    ("ts_ct_vertebrae_body_3mm", 1, 3, 0.8758, 0.8673),  # was 0.7101, 0.7758
+    ("ts_ct_vertebrae_body_3mm", 1, 5, 0.7700, 0.7782),  # was 0.6222, 0.6591
+    ("ts_mr_total_3mm", 19, 3, 0.8568, 0.8400),  # was 0.7275, 0.7563
+    ("ts_mr_total_3mm", 20, 3, 0.3015, 0.3309),  # was 0.2160, 0.2654
+    ("ts_mr_total_3mm", 20, 5, 0.3501, 0.3501),  # was 0.2986, 0.3255
 ]
 
 
