@@ -203,8 +203,9 @@ def read_rtstruct(path: Path | str) -> RTStructure:
         return _read_rtstruct(path)
     except InputError:
         raise
-    except (AttributeError, KeyError, IndexError, TypeError, ValueError, OSError, EOFError) as exc:
-        # pydicom parses sequences lazily: a damaged or cut file fails on first access
+    except (AttributeError, KeyError, IndexError, TypeError, ValueError, OSError, EOFError, NotImplementedError) as exc:
+        # pydicom parses sequences lazily: a damaged or cut file fails on first access (a
+        # damaged VR: NotImplementedError "Unknown Value Representation")
         raise InputError(f"{path}: not a valid RTSTRUCT (damaged or truncated?): {exc}") from exc
 
 
