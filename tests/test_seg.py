@@ -184,6 +184,24 @@ def test_labelmap_seg_is_filled_into_a_binary_seg(ts, thinned):
         assert out.get_segment_description(1).SegmentAlgorithmType == "SEMIAUTOMATIC"
 
 
+def test_fill_labels_by_segment_number_or_label(ts, thinned, tmp_path):
+    """--labels takes Segment Labels as a label image's --labels takes sidecar names (a name
+    was refused as 'no segment numbered ...'); both fill the same segment, the others stay."""
+    src = ts["tmp"] / "thin.dcm"
+    seg = hd.seg.segread(src)
+    name = seg.get_segment_description(2).segment_label
+    by_number, by_name = tmp_path / "n.dcm", tmp_path / "l.dcm"
+    assert run("fill", src, "-o", by_number, "--labels", "2").exit_code == 0
+    res = run("fill", src, "-o", by_name, "--labels", name.upper())
+    assert res.exit_code == 0, res.output
+    a, b = (hd.seg.segread(p).get_volume(combine_segments=True).array for p in (by_number, by_name))
+    thin = seg.get_volume(combine_segments=True).array
+    assert np.array_equal(a, b) and (a == 2).sum() > (thin == 2).sum()
+    assert a.shape == thin.shape and np.array_equal(np.where(a == 2, 0, a), np.where(thin == 2, 0, thin))
+    res = run("fill", src, "-o", tmp_path / "x.dcm", "--labels", "No Such Organ")
+    assert res.exit_code == 3 and "no segment is named so" in res.stderr and name in res.stderr, res.output
+
+
 def test_fill_marks_manual_segments_semiautomatic(ts, tmp_path):
     ct = ts["ct"]
     mask = np.zeros(ct.shape, np.uint8)

@@ -92,6 +92,32 @@ def choose_axis(array: np.ndarray, spacing: Sequence[float], labels: Sequence[in
     return AxisChoice(acq, True, gaps)
 
 
+def label_values(
+    selection: Sequence[int | str], names: dict[int, str], *, where: str, kind: str = "label"
+) -> list[int]:
+    """``--labels`` items -> values: a number is itself, a name the one value of that name
+    (exact, else case-insensitive when only one name matches). ``kind`` names what the
+    values are in the error ("label", "segment").
+
+    >>> label_values([3, "liver"], {1: "Liver", 2: "Spleen"}, where="x")
+    [3, 1]
+    """
+    out: list[int] = []
+    for item in selection:
+        if isinstance(item, str):
+            hits = [v for v, n in names.items() if n == item] or [
+                v for v, n in names.items() if n.lower() == item.lower()]
+            if len(hits) != 1:
+                known = ", ".join(f"{v}={n}" for v, n in sorted(names.items())[:12]) or "none (no sidecar)"
+                raise InputError(
+                    f"{where}: --labels {item!r}: {'several ' + kind + 's are' if hits else 'no ' + kind + ' is'} "
+                    f"named so; {kind} names: {known}"
+                )
+            item = hits[0]
+        out.append(int(item))
+    return out
+
+
 def resolve_labels(
     selection: Sequence[int | str] | None, array: np.ndarray, names: dict[int, str], *, where: str
 ) -> list[int] | None:
@@ -106,19 +132,7 @@ def resolve_labels(
     """
     if selection is None:
         return None
-    out: list[int] = []
-    for item in selection:
-        if isinstance(item, str):
-            hits = [v for v, n in names.items() if n == item] or [
-                v for v, n in names.items() if n.lower() == item.lower()]
-            if len(hits) != 1:
-                known = ", ".join(f"{v}={n}" for v, n in sorted(names.items())[:12]) or "none (no sidecar)"
-                raise InputError(
-                    f"{where}: --labels {item!r}: {'several labels are' if hits else 'no label is'} named "
-                    f"so; label names: {known}"
-                )
-            item = hits[0]
-        out.append(int(item))
+    out = label_values(selection, names, where=where)
     absent = [v for v in out if not np.any(array == v)]
     if absent:
         present = [int(v) for v in np.flatnonzero(np.bincount(array.ravel())[1:]) + 1] if array.dtype.itemsize <= 2 else []

@@ -22,6 +22,7 @@ from rotflow_cli.geometry.interpolate import Method
 from rotflow_cli.io.atomic import check_output
 from rotflow_cli.io.dicom_ct import read_ct_series
 from rotflow_cli.io.seg import filled_segment, place_on_ct, read_seg, write_seg
+from rotflow_cli.pipeline.axis import label_values
 from rotflow_cli.pipeline.fill import FillReport, LabelReport, fill_volume
 
 __all__ = ["SegFillResult", "fill_seg_file", "read_seg_grid"]
@@ -60,7 +61,7 @@ def fill_seg_file(
     ct_dir: Path | str | None = None,
     method: Method | str = Method.ROTATIONAL,
     correspondence: Correspondence | str = Correspondence.SHIFT,
-    labels: list[int] | None = None,
+    labels: list[int | str] | None = None,
     force: bool = False,
     every: int | None = None,
     workers: int | None = None,
@@ -68,7 +69,8 @@ def fill_seg_file(
 ) -> SegFillResult:
     """``rotflow fill SEG.dcm -o OUT.dcm [--ct CT]``: read, fill each segment, write a new SEG.
 
-    ``labels`` selects segment numbers to fill (the others are copied unchanged).
+    ``labels`` selects segments to fill by number or Segment Label (the others are copied
+    unchanged).
     """
     input, output = Path(input), Path(output)
     check_output(output, [input], force=force)
@@ -77,6 +79,8 @@ def fill_seg_file(
     image, ct = read_seg_grid(input, ct_dir)
     numbers = [s.number for s in image.segments]
     if labels:
+        labels = label_values(labels, {s.number: s.label for s in image.segments}, where=str(input),
+                              kind="segment")
         missing = sorted(set(labels) - set(numbers))
         if missing:
             raise InputError(f"{input}: no segment numbered {', '.join(map(str, missing))}; it has 1..{len(numbers)}")
