@@ -413,14 +413,16 @@ class _Stack:
                 if pa is not None:
                     vin = _affine_field(pa.x1, _velocities(pa, hp)[1], z0)
                     dp = h * (vin - vplus) / (hp + h)
-                    dp = _similarity_part(dp, z0, _rates(_expansion(vin, z0), _expansion(vplus, z0), hp, h))
+                    dp = _similarity_part(dp, z0, _rates(_expansion(vin, z0), _expansion(vplus, z0), hp, h),
+                                          _shift_rates(vin.mean(), vplus.mean(), hp, h))
             if nxt is not None:
                 na = _partner(nxt, arc.key, 0)
                 if na is not None:
                     z1 = as_complex(arc.x1)
                     vout = _affine_field(na.x0, _velocities(na, hn)[0], z1)
                     dq = h * (vout - vminus) / (h + hn)
-                    dq = _similarity_part(dq, z1, _rates(_expansion(vminus, z1), _expansion(vout, z1), h, hn))
+                    dq = _similarity_part(dq, z1, _rates(_expansion(vminus, z1), _expansion(vout, z1), h, hn),
+                                          _shift_rates(vminus.mean(), vout.mean(), h, hn))
             for k, t in enumerate(ts):
                 x = as_complex(flowed[k][c])
                 if dp is not None:
@@ -502,6 +504,10 @@ class _Stack:
                 hn = z[g + 2] - z[g + 1]
                 cq = h * ((db - d1) / hn - (d1 - d0) / h) * h / (h + hn)
         out = []
+        # The cubic terms are limited to the two drawn planes' range (as PCHIP limits its
+        # tangents): a pixel inside (outside) both stays inside (outside), as with the linear
+        # blend; unlimited, the negative weights of the neighbours could empty a gap.
+        lo, hi = (np.minimum(d0, d1), np.maximum(d0, d1)) if cp is not None or cq is not None else (None, None)
         with np.errstate(invalid="ignore"):
             for t in ts:
                 d = (1.0 - t) * d0 + t * d1
@@ -509,6 +515,8 @@ class _Stack:
                     d = d + (t**3 - 2 * t**2 + t) * cp
                 if cq is not None:
                     d = d + (t**3 - t**2) * cq
+                if lo is not None:
+                    d = np.clip(d, lo, hi)
                 out.append(d < 0)
         return out
 
@@ -566,7 +574,17 @@ def _rates(e0: float, e1: float, h0: float, h1: float) -> tuple[float, float]:
     return bessel, pchip
 
 
-def _similarity_part(d: np.ndarray, z0: np.ndarray, rates) -> np.ndarray:
+def _shift_rates(v0: complex, v1: complex, h0: float, h1: float) -> tuple[complex, complex]:
+    """:func:`_rates` for the centroid's velocity, x and y each: where the centroid stops or
+    turns back at the drawn plane its tangent there is zero, so a region that moved and
+    then stays put is not carried past its drawn place (a one-voxel region left its pixel
+    and the gap got nothing)."""
+    bx, px = _rates(v0.real, v1.real, h0, h1)
+    by, py = _rates(v0.imag, v1.imag, h0, h1)
+    return complex(bx, by), complex(px, py)
+
+
+def _similarity_part(d: np.ndarray, z0: np.ndarray, rates, shift_rates=None) -> np.ndarray:
     """The correction ``d`` (complex, one per point ``z0``) projected on the similarity
     motions, ``a (z0 - mean) + b`` (least squares), its expansion rate ``Re a`` limited
     (``rates``: the Bessel and monotone estimates from :func:`_rates`).
@@ -575,12 +593,16 @@ def _similarity_part(d: np.ndarray, z0: np.ndarray, rates) -> np.ndarray:
     velocities is a similarity) and drops the point-to-point noise of velocities taken from
     pixel contours. The expansion is the size's Hermite tangent at the plane: Bessel's
     estimate is replaced by the monotone (Fritsch-Butland) one, so the size never overshoots
-    between two drawn planes (zero where the size stops growing or turns back).
+    between two drawn planes (zero where the size stops growing or turns back); the
+    translation likewise with ``shift_rates`` (from :func:`_shift_rates`).
     """
     w = z0 - z0.mean()
     a = np.vdot(w, d) / max(np.vdot(w, w).real, 1e-300)
     bessel, monotone = rates
-    return (a - (bessel - monotone)) * w + d.mean()
+    b = d.mean()
+    if shift_rates is not None:  # the centroid's tangent limited as the size's
+        b = b - (shift_rates[0] - shift_rates[1])
+    return (a - (bessel - monotone)) * w + b
 
 
 def _vanish(plane: Plane, ts, fills, grid, step) -> None:
