@@ -14,7 +14,7 @@ run. A run that was stopped resumes where it was (mutmut keeps each mutant's res
 mutant, only the tests that reach the mutated function. Results go to
 ``benchmarks/out/mutation/<module>.txt`` (one line per mutant, with the diff of every
 survivor) and a summary line per module is printed; equivalent survivors are listed with
-their reasons in ``docs/testing.md``.
+their reasons in ``benchmarks/RESULTS.md`` (Mutation testing).
 """
 
 from __future__ import annotations
@@ -65,12 +65,9 @@ MODULES: dict[str, list[str]] = {
     ],
 }
 
-#: Functions left out of a module's run (regular expressions on their ``def`` line): in
-#: dicom_ct.py the CT geometry (SliceGeometry, align_to_ct, write_volume_on_ct) is mutated,
-#: not the series reader's validation and UID bookkeeping.
-SKIP: dict[str, list[str]] = {
-    "io/dicom_ct.py": [r"^def read_ct_series\(", r"^def derived_uid\(", r"^def _first\("],
-}
+#: Lines left out of a module's run (mutmut's do_not_mutate_patterns; a pattern on a ``def``
+#: line does not leave out the function's body).
+SKIP: dict[str, list[str]] = {}
 
 
 def _config(module: str, tests: list[str]) -> str:
