@@ -54,7 +54,7 @@ MODULES: dict[str, list[str]] = {
         "tests/test_dicom_io.py",
         "tests/test_doctests.py::test_doctests[rotflow_cli.io.dicom_ct]",
     ],
-    "io/rtstruct.py": ["tests/test_dicom_io.py", "tests/test_dicom_convert.py"],
+    "io/rtstruct.py": ["tests/test_rtstruct_units.py", "tests/test_dicom_io.py", "tests/test_dicom_convert.py"],
     # test_batch.py as a whole takes minutes (real subprocesses, signals, Dask): its fast
     # resume tests only, with the unit tests of the state functions.
     "pipeline/batch/state.py": [
