@@ -4,6 +4,7 @@ positions (not their order), overlapping and FRACTIONAL segments, refusals."""
 
 from __future__ import annotations
 
+import gc
 import json
 
 import highdicom as hd
@@ -22,7 +23,7 @@ from rotflow_cli.errors import InputError
 from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series, write_volume_on_ct
 from rotflow_cli.io.images import read_label_image
 from rotflow_cli.io.rtstruct import NewContour, NewROI, read_rtstruct, write_new_rtstruct
-from rotflow_cli.io.seg import ct_datasets, place_on_ct, read_seg
+from rotflow_cli.io.seg import ct_datasets, place_on_ct, read_seg, write_seg
 
 
 def run(*args):
@@ -329,6 +330,39 @@ def test_refusals(ts, tmp_path):
     other.frame_of_reference_uid = "1.2.3"
     with pytest.raises(InputError, match="Frame of Reference"):
         place_on_ct(read_seg(ts["seg"]), other)
+
+
+def test_collector_paused_while_highdicom_works_and_resumed_as_it_was(ts, tmp_path):
+    """No cyclic collection runs while a SEG is read or written (highdicom's objects are
+    frozen out after the first); afterwards the collector runs as it did, after an error
+    too, and stays off where it was off."""
+    collections = []
+
+    def count(phase, info):
+        if phase == "start":
+            collections.append(info["generation"])
+
+    gc.enable()
+    gc.callbacks.append(count)
+    try:
+        hd.seg.segread(ts["seg"]).get_volume()  # highdicom unpaused: many collections
+        assert len(collections) > 20
+        collections.clear()
+        image = read_seg(ts["seg"])
+        assert len(collections) <= 1  # at most the one that the first allocation after it starts
+        write_seg(tmp_path / "again.dcm", segments=image.segments, labels=image.labels, like=image,
+                  affine=image.affine)
+        assert len(collections) <= 2
+        assert gc.isenabled() and gc.get_freeze_count() > 0
+        with pytest.raises(InputError, match="not a DICOM Segmentation"):
+            read_seg(sorted(ts["ct_dir"].iterdir())[0])
+        assert gc.isenabled()
+        gc.disable()
+        read_seg(tmp_path / "again.dcm")
+        assert not gc.isenabled()
+    finally:
+        gc.callbacks.remove(count)
+        gc.enable()
 
 
 def _qa(*args, out):
