@@ -267,3 +267,18 @@ def test_a_much_shorter_or_longer_neighbouring_gap_ends_the_chain():
     a = interpolate_stack(even, [[2.0, 4.0], [8.0, 10.0], [14.0]])[1]
     b = interpolate_stack(cut, targets[:2])[1]
     assert not all(np.array_equal(x, y) for fa, fb in zip(a, b) for x, y in zip(fa.flowed[0], fb.flowed[0]))
+
+
+@pytest.mark.parametrize("order", [1, 3])
+def test_a_region_that_moved_and_stays_put_fills_its_gap(order):
+    """One voxel drawn on rows 0, 1, 2 and 4 (axis 1), at the same place on rows 2 and 4:
+    row 3 gets it. Order 3 carried it on with the velocity it had arriving at row 2 (the
+    Bessel tangent), off its pixel, and row 3 got nothing (found by test_fuzz's gap property);
+    the centroid's tangent is now zero where it stops."""
+    from rotflow_cli.geometry.interpolate import Method
+    from rotflow_cli.pipeline.fill import fill_volume
+
+    a = np.zeros((3, 5, 4), np.uint8)
+    a[0, 0, 0] = a[0, 1, 3] = a[0, 2, 0] = a[0, 4, 0] = 255
+    out, _ = fill_volume(a.copy(), (0.5, 0.5, 0.5), axis=1, method=Method.ROTATIONAL, order=order)
+    assert out[0, 3, 0] == 255 and np.array_equal(out[:, [0, 1, 2, 4]], a[:, [0, 1, 2, 4]])

@@ -575,13 +575,17 @@ def _rates(e0: float, e1: float, h0: float, h1: float) -> tuple[float, float]:
 
 
 def _shift_rates(v0: complex, v1: complex, h0: float, h1: float) -> tuple[complex, complex]:
-    """:func:`_rates` for the centroid's velocity, x and y each: where the centroid stops or
-    turns back at the drawn plane its tangent there is zero, so a region that moved and
-    then stays put is not carried past its drawn place (a one-voxel region left its pixel
-    and the gap got nothing)."""
-    bx, px = _rates(v0.real, v1.real, h0, h1)
-    by, py = _rates(v0.imag, v1.imag, h0, h1)
-    return complex(bx, by), complex(px, py)
+    """The Bessel and the limited estimate of the centroid's velocity at a drawn plane, from
+    its velocities ``v0`` in the gap before (length ``h0``) and ``v1`` after (``h1``). The
+    limited one is zero where the centroid stops or turns back (the two at 90 degrees or
+    more), else Bessel's at most 3x the smaller speed (Fritsch-Carlson's bound), so a region
+    that moved and then stays put is not carried past its drawn place (a one-voxel region
+    left its pixel and the gap got nothing)."""
+    bessel = (h1 * v0 + h0 * v1) / (h0 + h1)
+    if (v0.conjugate() * v1).real <= 0:
+        return bessel, 0j
+    bound = 3.0 * min(abs(v0), abs(v1))
+    return bessel, bessel if abs(bessel) <= bound else bessel * (bound / abs(bessel))
 
 
 def _similarity_part(d: np.ndarray, z0: np.ndarray, rates, shift_rates=None) -> np.ndarray:
