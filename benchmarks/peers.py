@@ -66,10 +66,14 @@ def itk_mci(arr, spacing):
         img = sitk.GetImageFromArray(np.ascontiguousarray(arr))
         img.SetSpacing([float(s) for s in spacing[::-1]])
         sitk.WriteImage(img, str(src))
-        subprocess.run(
+        done = subprocess.run(
             [sys.executable, str(Path(__file__).with_name("itk_fill.py")), str(src), str(dst)],
-            check=True, capture_output=True,
+            capture_output=True, text=True,
         )
+        if done.returncode != 0:
+            last = (done.stderr.strip().splitlines() or ["no output"])[-1]
+            hint = " (install the bench extra: pip install -e '.[bench]')" if "No module named 'itk'" in last else ""
+            raise SystemExit(f"itk-mci peer failed: {last}{hint}")
         out = sitk.GetArrayFromImage(sitk.ReadImage(str(dst)))
     return np.where(arr != 0, arr, out).astype(arr.dtype)
 
