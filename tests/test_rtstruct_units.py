@@ -249,3 +249,43 @@ def test_write_filled_rtstruct_references_the_slices_own_sop_class(source, ct, t
         out = write_filled_rtstruct(source, tmp_path / f"c{len(want)}.dcm", {1: [NewContour(_square(ct, 4, 100.0, 160.0), 4)]}, ct=other)
         c = pydicom.dcmread(out).ROIContourSequence[0].ContourSequence[-1]
         assert c.ContourImageSequence[0].ReferencedSOPClassUID == want
+
+
+def test_finalize_makes_a_new_instance_with_every_type_1_and_2_attribute(ct, tmp_path):
+    out = write_new_rtstruct(tmp_path / "n.dcm", ct, [NewROI(1, "A", [NewContour(_square(ct, 4, 100.0, 140.0), 4)])])
+    ds = pydicom.dcmread(out)
+    assert ds.preamble == b"\0" * 128
+    assert ds.SOPClassUID == rt.RTSTRUCT_SOP_CLASS and ds.Modality == "RTSTRUCT"
+    assert ds.SOPInstanceUID != ds.SeriesInstanceUID
+    assert ds.SeriesDate == ds.StructureSetDate == ds.InstanceCreationDate
+    assert ds.SeriesTime == ds.StructureSetTime == ds.InstanceCreationTime
+    assert (ds.SeriesNumber, ds.InstanceNumber) == (999, 1)
+    assert (ds.SeriesDescription, ds.Manufacturer, ds.SoftwareVersions) == ("rotflow", "rotflow", f"rotflow {__version__}")
+    assert ds.StructureSetDescription == f"created by rotflow {__version__} convert"
+    assert ds.StructureSetLabel == "rotflow"
+    assert ds.FrameOfReferenceUID == ct.frame_of_reference_uid
+    m = ds.file_meta
+    assert (m.MediaStorageSOPClassUID, m.MediaStorageSOPInstanceUID) == (ds.SOPClassUID, ds.SOPInstanceUID)
+    assert m.TransferSyntaxUID == pydicom.uid.ExplicitVRLittleEndian
+    assert m.ImplementationClassUID == pydicom.uid.PYDICOM_IMPLEMENTATION_UID
+    assert m.ImplementationVersionName == f"ROTFLOW_{__version__}"[:16]
+
+
+def test_finalize_fills_what_a_bare_set_lacks(caplog):
+    ds = Dataset()
+    s, o = Dataset(), Dataset()
+    ds.StructureSetROISequence = DicomSequence([s])
+    ds.RTROIObservationsSequence = DicomSequence([o])
+    with caplog.at_level("WARNING"):
+        rt._finalize(ds, for_uid="1.2.3", description="x" * 1100, where="here")
+    assert "no Study Instance UID" in caplog.text and ds.StudyInstanceUID
+    assert ds.StructureSetDescription == "x" * 1024 and ds.StructureSetLabel == "rotflow"
+    for kw in ("PatientName", "PatientID", "PatientBirthDate", "PatientSex", "StudyDate", "StudyTime", "ReferringPhysicianName",
+               "StudyID", "AccessionNumber", "OperatorsName", "PositionReferenceIndicator"):
+        assert kw in ds and ds[kw].value is not None and str(ds[kw].value) == "", kw
+    assert (s.ROIGenerationAlgorithm, s.ROIName, s.ReferencedFrameOfReferenceUID) == ("", "", "1.2.3")
+    assert (o.RTROIInterpretedType, o.ROIInterpreter) == ("", "")
+    kept = Dataset()
+    kept.StructureSetLabel, kept.StudyInstanceUID, kept.PatientID = "Mine", "1.9", "P7"
+    rt._finalize(kept, for_uid="", description="", where="here")
+    assert (kept.StructureSetLabel, kept.StudyInstanceUID, kept.PatientID) == ("Mine", "1.9", "P7") and "FrameOfReferenceUID" not in kept
