@@ -89,7 +89,7 @@ def _config(module: str, tests: list[str]) -> str:
     )
 
 
-def run_module(module: str, out_dir: Path, *, fresh: bool = False) -> dict[str, int]:
+def run_module(module: str, out_dir: Path, *, fresh: bool = False, children: int = 1) -> dict[str, int]:
     tests = MODULES[module]
     work = Path(tempfile.gettempdir()) / "rotflow-mutation" / re.sub(r"[/.]", "_", module)
     if fresh and work.exists():
@@ -103,7 +103,7 @@ def run_module(module: str, out_dir: Path, *, fresh: bool = False) -> dict[str, 
     mutmut = [sys.executable, "-m", "mutmut"]
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
     t0 = time.perf_counter()
-    run = subprocess.run([*mutmut, "run", "--max-children", "1"], cwd=work, env=env, capture_output=True, text=True)
+    run = subprocess.run([*mutmut, "run", "--max-children", str(children)], cwd=work, env=env, capture_output=True, text=True)
     secs = time.perf_counter() - t0
     res = subprocess.run([*mutmut, "results", "--all", "true"], cwd=work, env=env, capture_output=True, text=True)
     lines = [ln.strip() for ln in res.stdout.splitlines() if ": " in ln]
@@ -111,7 +111,7 @@ def run_module(module: str, out_dir: Path, *, fresh: bool = False) -> dict[str, 
     report = [f"# {module}: mutmut run over {', '.join(tests)} ({secs:.0f} s)", ""] + lines + [""]
     for ln in lines:
         name, status = ln.rsplit(": ", 1)
-        if status not in ("killed", "timeout"):
+        if status not in ("killed", "timeout", "not checked"):  # a stopped run: only the mutants run
             show = subprocess.run([*mutmut, "show", name], cwd=work, env=env, capture_output=True, text=True)
             report.append(show.stdout)
     if run.returncode != 0 or not lines:
@@ -128,9 +128,10 @@ def main(argv=None) -> int:
     ap.add_argument("modules", nargs="*", default=list(MODULES), choices=list(MODULES), metavar="MODULE")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "mutation")
     ap.add_argument("--fresh", action="store_true", help="start over instead of resuming a stopped run")
+    ap.add_argument("--children", type=int, default=1, help="mutants run at once (mutmut --max-children)")
     a = ap.parse_args(argv)
     for module in a.modules:
-        counts = run_module(module, a.out, fresh=a.fresh)
+        counts = run_module(module, a.out, fresh=a.fresh, children=a.children)
         total = sum(v for k, v in counts.items() if k != "seconds")
         killed = counts.get("killed", 0) + counts.get("timeout", 0)
         score = 100.0 * killed / total if total else float("nan")
