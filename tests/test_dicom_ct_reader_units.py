@@ -1,0 +1,236 @@
+"""read_ct_series on modified copies of the real CT series (tests/data/dicom/ts_ct_series,
+anonymised: empty Study/Series Instance UID and SOP Class UID in the datasets): every field
+it returns, checked against pydicom, and the series it refuses."""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pydicom
+import pytest
+
+from rotflow_cli.errors import InputError
+from rotflow_cli.io.dicom_ct import derived_uid, read_ct_series
+
+SRC = Path(__file__).parent / "data" / "dicom" / "ts_ct_series"
+FILES = sorted(SRC.iterdir())
+
+
+def _copy(tmp_path, edit=None, keep=None):
+    out = tmp_path / "ct"
+    out.mkdir()
+    for i, f in enumerate(FILES):
+        if keep is not None and i not in keep:
+            continue
+        if edit is None:
+            shutil.copy(f, out / f.name)
+            continue
+        ds = pydicom.dcmread(f)
+        if edit(i, ds) is not False:
+            ds.save_as(out / f.name)
+    return out
+
+
+def test_every_field_of_the_real_series():
+    ct = read_ct_series(SRC)
+    dss = [pydicom.dcmread(f, stop_before_pixels=True) for f in FILES]
+    dss.sort(key=lambda d: float(d.ImagePositionPatient[2]))
+    sops = [str(d.file_meta.MediaStorageSOPInstanceUID) for d in dss]
+    assert ct.sop_instance_uids == sops
+    assert ct.sop_class_uids == [str(d.file_meta.MediaStorageSOPClassUID) for d in dss] == ["1.2.840.10008.5.1.4.1.1.2"] * 20
+    assert ct.instance_numbers == [int(d.InstanceNumber) for d in dss]
+    assert ct.source == SRC
+    assert ct.derived_uids == ("Study", "Series")
+    fo = str(dss[0].FrameOfReferenceUID)
+    assert ct.frame_of_reference_uid == fo
+    for what, uid in (("study", ct.study_uid), ("series", ct.series_uid)):
+        digest = hashlib.sha256("\\".join([what, fo, *sops]).encode()).hexdigest()
+        assert uid == pydicom.uid.PYDICOM_ROOT_UID + str(int(digest[:30], 16))[:30] == derived_uid(what, fo, *sops)
+    assert ct.patient == {k: dss[0][k].value for k in ("PatientName", "PatientID", "StudyDate", "PatientSex", "PatientAge") if k in dss[0]} | {
+        k: dss[0][k].value for k in ct.patient}
+    assert ct.patient["PatientID"] == dss[0].PatientID
+    assert ct.shape == (20, 512, 512)
+    np.testing.assert_allclose(ct.origins, [[float(v) for v in d.ImagePositionPatient] for d in dss])
+
+
+def test_uids_given_and_dataset_values_before_file_meta(tmp_path):
+    def edit(i, ds):
+        ds.StudyInstanceUID, ds.SeriesInstanceUID = "1.2.3.4", "1.2.3.5"
+        ds.SOPClassUID = "1.2.840.10008.5.1.4.1.1.2.1"
+        if i == 3:
+            ds.SOPInstanceUID = "1.2.3.99"
+    ct = read_ct_series(_copy(tmp_path, edit))
+    assert (ct.study_uid, ct.series_uid, ct.derived_uids) == ("1.2.3.4", "1.2.3.5", ())
+    assert ct.sop_class_uids == ["1.2.840.10008.5.1.4.1.1.2.1"] * 20
+    assert "1.2.3.99" in ct.sop_instance_uids
+
+
+def test_no_sop_uids_anywhere(tmp_path):
+    def edit(i, ds):
+        if i == 2:
+            del ds.SOPInstanceUID
+            del ds.file_meta.MediaStorageSOPInstanceUID
+    with pytest.raises(InputError, match="no SOP Instance UID"):
+        read_ct_series(_copy(tmp_path, edit))
+
+
+def test_no_sop_class_anywhere_is_empty(tmp_path):
+    def edit(i, ds):
+        del ds.file_meta.MediaStorageSOPClassUID
+    ct = read_ct_series(_copy(tmp_path, edit))
+    assert ct.sop_class_uids == [""] * 20
+
+
+def test_other_files_are_skipped_wherever_they_sort(tmp_path):
+    out = _copy(tmp_path)
+    (out / "0_notes.txt").write_text("not DICOM")
+    ds = pydicom.dcmread(FILES[0])
+    del ds.ImageOrientationPatient
+    ds.SOPInstanceUID = "1.2.3.7"
+    ds.save_as(out / "0_no_orientation.dcm")
+    ds = pydicom.dcmread(FILES[0])
+    del ds.ImagePositionPatient, ds.ImageOrientationPatient
+    ds.save_as(out / "00_no_plane.dcm")
+    ds = pydicom.dcmread(FILES[1])
+    (out / FILES[1].name).unlink()
+    ds.preamble = None
+    ds.save_as(out / "000_raw", enforce_file_format=False)
+    ct = read_ct_series(out)
+    assert ct.shape[0] == 20
+
+
+def test_slice_without_rows(tmp_path):
+    def edit(i, ds):
+        if i == 5:
+            del ds.Rows
+    with pytest.raises(InputError, match="without Rows"):
+        read_ct_series(_copy(tmp_path, edit))
+
+
+@pytest.mark.parametrize("for_too", [False, True])
+def test_two_series(tmp_path, for_too):
+    def edit(i, ds):
+        if i < 7:
+            if for_too:
+                ds.FrameOfReferenceUID = "1.2.3.8"
+            else:
+                ds.SeriesInstanceUID = "1.2.3.9"
+    with pytest.raises(InputError) as e:
+        read_ct_series(_copy(tmp_path, edit))
+    want = "series (no UID) (7 files); series (no UID) (13 files)" if for_too else "series (no UID) (13 files); series 1.2.3.9 (7 files)"
+    assert f"holds several image series ({want}); give one" in str(e.value)
+
+
+@pytest.mark.parametrize("frames,ok", [(2, False), (1, True), (None, True)])
+def test_multi_frame(tmp_path, frames, ok):
+    def edit(i, ds):
+        if i == 4:
+            ds.NumberOfFrames = frames
+    folder = _copy(tmp_path, edit)
+    if ok:
+        assert read_ct_series(folder).shape[0] == 20
+    else:
+        with pytest.raises(InputError, match="multi-frame"):
+            read_ct_series(folder)
+
+
+def test_orientation_within_tolerance_and_taken_from_the_first_file(tmp_path):
+    def edit(i, ds):
+        if i == 1:
+            ds.ImageOrientationPatient = [1, 0.0001, 0, 0.0001, 1, 0]
+        if i == 2:
+            ds.ImageOrientationPatient = [1, -0.00006, 0, 0, 1, 0]
+    ct = read_ct_series(_copy(tmp_path, edit))
+    np.testing.assert_array_equal(ct.row_dir, [1, 0, 0])
+    np.testing.assert_array_equal(ct.col_dir, [0, 1, 0])
+
+
+@pytest.mark.parametrize("iop", [[1.01, 0, 0, 0, 1, 0], [1, 0, 0, 0, 1.01, 0], [1, 0, 0, 0.01, 1, 0], [1, 0, 0, 0.001, 1, 0]])
+def test_orientation_not_orthonormal(tmp_path, iop):
+    def edit(i, ds):
+        ds.ImageOrientationPatient = iop
+    folder = _copy(tmp_path, edit)
+    if iop[3] == 0.001:  # exactly at the tolerance: accepted
+        assert read_ct_series(folder).shape[0] == 20
+    else:
+        with pytest.raises(InputError, match="orthogonal unit"):
+            read_ct_series(folder)
+
+
+def test_orientation_normalised(tmp_path):
+    def edit(i, ds):
+        ds.ImageOrientationPatient = [1.0005, 0, 0, 0, 1.0005, 0]
+    ct = read_ct_series(_copy(tmp_path, edit))
+    np.testing.assert_allclose(ct.row_dir, [1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(ct.col_dir, [0, 1, 0], atol=1e-12)
+
+
+@pytest.mark.parametrize("spacing,ok", [(["0.98", "0.98"], False), (["0.9765624", "0.9765624"], True)])
+def test_pixel_spacing(tmp_path, spacing, ok):
+    def edit(i, ds):
+        ds.PixelSpacing = spacing if i == 6 else ["0.976562", "0.976562"]
+    folder = _copy(tmp_path, edit)
+    if ok:
+        assert read_ct_series(folder).shape[0] == 20
+    else:
+        with pytest.raises(InputError, match="different sizes or pixel spacings"):
+            read_ct_series(folder)
+
+
+def test_duplicate_uid_named(tmp_path):
+    def edit(i, ds):
+        if i == 9:
+            ds.SOPInstanceUID = pydicom.dcmread(FILES[8]).file_meta.MediaStorageSOPInstanceUID
+    uid = str(pydicom.dcmread(FILES[8]).file_meta.MediaStorageSOPInstanceUID)
+    with pytest.raises(InputError, match=f"SOP Instance UID {uid} appears twice"):
+        read_ct_series(_copy(tmp_path, edit))
+
+
+def test_duplicate_position_named(tmp_path):
+    def edit(i, ds):
+        if i == 9:
+            ds.ImagePositionPatient = pydicom.dcmread(FILES[8]).ImagePositionPatient
+    with pytest.raises(InputError, match=f"{FILES[8].name} and {FILES[9].name}|{FILES[9].name} and {FILES[8].name}"):
+        read_ct_series(_copy(tmp_path, edit))
+
+
+def test_one_slice_and_two_tilted(tmp_path):
+    ct = read_ct_series(_copy(tmp_path / "a" if (tmp_path / "a").mkdir() is None else None, keep={3}))
+    assert ct.shape[0] == 1 and ct.instance_numbers == [int(pydicom.dcmread(FILES[3]).InstanceNumber)]
+
+    def edit(i, ds):
+        if i == 4:
+            ds.ImagePositionPatient = [float(ds.ImagePositionPatient[0]) + 1, *ds.ImagePositionPatient[1:]]
+        if i == 5:
+            ds.InstanceNumber = 900
+    (tmp_path / "b").mkdir()
+    with pytest.raises(InputError, match="gantry tilt"):
+        read_ct_series(_copy(tmp_path / "b", edit, keep={3, 4}))
+    (tmp_path / "c").mkdir()
+    assert read_ct_series(_copy(tmp_path / "c", edit, keep={3, 5})).shape[0] == 2  # numbers jump: 2 slices not checked
+
+
+def test_small_in_plane_steps_below_the_tilt_tolerance(tmp_path):
+    def edit(i, ds):
+        ds.ImagePositionPatient = [float(ds.ImagePositionPatient[0]) + 0.03 * i, *ds.ImagePositionPatient[1:]]
+    assert read_ct_series(_copy(tmp_path, edit)).shape[0] == 20
+
+
+def test_missing_slice_by_instance_numbers(tmp_path):
+    nums = [int(pydicom.dcmread(f).InstanceNumber) for f in FILES]
+    with pytest.raises(InputError, match=f"jump from ({nums[9]} to {nums[11]}|{nums[11]} to {nums[9]}) "):
+        read_ct_series(_copy(tmp_path, keep=set(range(20)) - {10}))
+    (tmp_path / "three").mkdir()
+    with pytest.raises(InputError, match="missing slice"):
+        read_ct_series(_copy(tmp_path / "three", keep={0, 1, 3}))
+
+
+def test_empty_instance_number_skips_the_check(tmp_path):
+    def edit(i, ds):
+        if i == 0:
+            ds.InstanceNumber = ""
+    ct = read_ct_series(_copy(tmp_path, edit, keep=set(range(20)) - {10}))
+    assert ct.instance_numbers.count(None) == 1 and len(ct.instance_numbers) == 19
