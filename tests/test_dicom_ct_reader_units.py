@@ -34,6 +34,15 @@ def _copy(tmp_path, edit=None, keep=None):
     return out
 
 
+def _read_or_refused(folder, refusal):
+    """The whole series is read (``refusal`` None), or refused with a message matching it."""
+    if refusal is None:
+        assert read_ct_series(folder).shape[0] == len(FILES)
+    else:
+        with pytest.raises(InputError, match=refusal):
+            read_ct_series(folder)
+
+
 def test_every_field_of_the_real_series():
     ct = read_ct_series(SRC)
     dss = [pydicom.dcmread(f, stop_before_pixels=True) for f in FILES]
@@ -129,12 +138,7 @@ def test_multi_frame(tmp_path, frames, ok):
     def edit(i, ds):
         if i == 4:
             ds.NumberOfFrames = frames
-    folder = _copy(tmp_path, edit)
-    if ok:
-        assert read_ct_series(folder).shape[0] == 20
-    else:
-        with pytest.raises(InputError, match="multi-frame"):
-            read_ct_series(folder)
+    _read_or_refused(_copy(tmp_path, edit), None if ok else "multi-frame")
 
 
 def test_orientation_within_tolerance_and_taken_from_the_first_file(tmp_path):
@@ -152,12 +156,8 @@ def test_orientation_within_tolerance_and_taken_from_the_first_file(tmp_path):
 def test_orientation_not_orthonormal(tmp_path, iop):
     def edit(i, ds):
         ds.ImageOrientationPatient = iop
-    folder = _copy(tmp_path, edit)
-    if iop[3] == 0.001:  # exactly at the tolerance: accepted
-        assert read_ct_series(folder).shape[0] == 20
-    else:
-        with pytest.raises(InputError, match="orthogonal unit"):
-            read_ct_series(folder)
+    at_tolerance = iop[3] == 0.001  # exactly at the tolerance: accepted
+    _read_or_refused(_copy(tmp_path, edit), None if at_tolerance else "orthogonal unit")
 
 
 def test_orientation_normalised(tmp_path):
@@ -172,12 +172,7 @@ def test_orientation_normalised(tmp_path):
 def test_pixel_spacing(tmp_path, spacing, ok):
     def edit(i, ds):
         ds.PixelSpacing = spacing if i == 6 else ["0.976562", "0.976562"]
-    folder = _copy(tmp_path, edit)
-    if ok:
-        assert read_ct_series(folder).shape[0] == 20
-    else:
-        with pytest.raises(InputError, match="different sizes or pixel spacings"):
-            read_ct_series(folder)
+    _read_or_refused(_copy(tmp_path, edit), None if ok else "different sizes or pixel spacings")
 
 
 def test_duplicate_uid_named(tmp_path):
