@@ -10,9 +10,17 @@ from rotflow_cli.io.atomic import check_input_file, is_dicom
 __all__ = ["fill_any", "is_dicom"]
 
 
-def _applies(given: list[str], kind: str, path: Path, hint: str) -> InputError:
-    verb = "applies" if len(given) == 1 else "apply"
-    return InputError(f"{path}: {' and '.join(given)} {verb} to {kind}{hint}")
+def _refuse(path: Path, kind: str, hint: str, **options) -> None:
+    """Stop (exit 3) naming the ``options`` given (truthy) that do not apply to ``kind``."""
+    given = [f"--{name}" for name, value in options.items() if value]
+    if given:
+        verb = "applies" if len(given) == 1 else "apply"
+        raise InputError(f"{path}: {' and '.join(given)} {verb} to {kind}{hint}")
+
+
+def _explicit(axis) -> str | None:
+    """``--axis`` as given, None for the default ``auto``."""
+    return None if str(axis).lower() == "auto" else str(axis)
 
 
 def _is_seg(path: Path) -> bool:
@@ -35,12 +43,8 @@ def fill_any(
     if is_dicom(path) and _is_seg(path):
         from rotflow_cli.pipeline.segfill import fill_seg_file
 
-        given = [name for name, v in (("--roi", rois), ("--holes", holes), ("--spacing", spacing)) if v]
-        if str(axis).lower() != "auto":
-            given.append("--axis")
-        if given:
-            raise _applies(given, "an RTSTRUCT or a label image, not a SEG", path,
-                           " (a SEG is filled along its frames' normal)")
+        _refuse(path, "an RTSTRUCT or a label image, not a SEG", " (a SEG is filled along its frames' normal)",
+                roi=rois, holes=holes, spacing=spacing, axis=_explicit(axis))
         return fill_seg_file(
             path, output, ct_dir=ct_dir, method=method, correspondence=correspondence, labels=labels,
             force=force, every=every, workers=workers, order=order,
@@ -48,13 +52,9 @@ def fill_any(
     if is_dicom(path):
         from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
 
-        given = ["--labels"] if labels else []
-        if str(axis).lower() != "auto":
-            given.append("--axis")
-        if given:
-            raise _applies(given, "a label image or a SEG, not an RTSTRUCT", path,
-                           " (an RTSTRUCT is filled between its planes; choose structures with --roi NAME)")
-
+        _refuse(path, "a label image or a SEG, not an RTSTRUCT",
+                " (an RTSTRUCT is filled between its planes; choose structures with --roi NAME)",
+                labels=labels, axis=_explicit(axis))
         return fill_rtstruct_file(
             path, output, ct_dir=ct_dir, rois=rois, force=force, correspondence=correspondence,
             method=method, holes=holes or "xor", every=every, spacing=spacing, order=order,
@@ -65,10 +65,8 @@ def fill_any(
     from rotflow_cli.pipeline.images import fill_image_file
 
     check_label_header(path)
-    given = [name for name, v in (("--ct", ct_dir), ("--roi", rois), ("--holes", holes), ("--spacing", spacing)) if v]
-    if given:
-        raise _applies(given, "an RTSTRUCT input, not a label image", path,
-                       " (to make an RTSTRUCT from labels, use rotflow convert)")
+    _refuse(path, "an RTSTRUCT input, not a label image", " (to make an RTSTRUCT from labels, use rotflow convert)",
+            ct=ct_dir, roi=rois, holes=holes, spacing=spacing)
     return fill_image_file(
         path, output, axis=axis, method=method, correspondence=correspondence,
         labels=labels, force=force, workers=workers, every=every, order=order,
