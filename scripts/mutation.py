@@ -51,6 +51,7 @@ MODULES: dict[str, list[str]] = {
     ],
     "io/dicom_ct.py": [
         "tests/test_dicom_ct_units.py",
+        "tests/test_dicom_ct_reader_units.py",
         "tests/test_dicom_io.py",
         "tests/test_doctests.py::test_doctests[rotflow_cli.io.dicom_ct]",
     ],
