@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -229,3 +230,115 @@ def test_empty_instance_number_skips_the_check(tmp_path):
             ds.InstanceNumber = ""
     ct = read_ct_series(_copy(tmp_path, edit, keep=set(range(20)) - {10}))
     assert ct.instance_numbers.count(None) == 1 and len(ct.instance_numbers) == 19
+
+
+def test_empty_text_values_read_as_none_still_count_as_missing(monkeypatch):
+    # pydicom's option to read empty text values (the series' empty Study/Series Instance UID
+    # and SOP Class UID) as None instead of "": the reader takes them as missing all the same.
+    monkeypatch.setattr(pydicom.config, "use_none_as_empty_text_VR_value", True)
+    assert pydicom.dcmread(FILES[0], stop_before_pixels=True).SeriesInstanceUID is None
+    ct = read_ct_series(SRC)
+    assert ct.derived_uids == ("Study", "Series")
+    sops = ct.sop_instance_uids
+    assert ct.study_uid == derived_uid("study", ct.frame_of_reference_uid, *sops)
+    assert ct.series_uid == derived_uid("series", ct.frame_of_reference_uid, *sops)
+    assert ct.sop_class_uids == ["1.2.840.10008.5.1.4.1.1.2"] * 20
+
+
+def test_a_headerless_data_set_not_opening_like_dicom_is_not_forced(tmp_path):
+    # A data set with no preamble, no file meta and nothing below the Patient group 0010 (no
+    # group 0008) is not recognised as DICOM by its first element: skipped, not force-read.
+    out = _copy(tmp_path)
+    ds = pydicom.dcmread(FILES[0])
+    del ds.file_meta
+    for elem in list(ds):
+        if elem.tag.group < 0x0010:
+            del ds[elem.tag]
+    ds.ImagePositionPatient = [0, 0, 500]
+    ds.preamble = None
+    ds.save_as(out / "000_headerless", enforce_file_format=False)
+    assert (out / "000_headerless").read_bytes()[:2] == b"\x10\x00"
+    assert read_ct_series(out).shape[0] == 20
+
+
+def test_only_headers_are_held_not_the_pixel_data(tmp_path):
+    # 20 slices of uncompressed 512 x 512 x 16-bit pixel data (10 MB in all): the reader reads
+    # each file up to its pixel data only, so it never holds more than a fraction of that.
+    def edit(i, ds):
+        ds.file_meta.TransferSyntaxUID = pydicom.uid.ExplicitVRLittleEndian
+        ds.PixelData = bytes(int(ds.Rows) * int(ds.Columns) * 2)
+    folder = _copy(tmp_path, edit)
+    pixel_bytes = 20 * 512 * 512 * 2
+    tracemalloc.start()
+    try:
+        ct = read_ct_series(folder)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert ct.shape == (20, 512, 512)
+    assert peak < pixel_bytes / 4, peak
+
+
+def test_zero_frames_counts_as_one(tmp_path):
+    def edit(i, ds):
+        ds.NumberOfFrames = 0
+    assert read_ct_series(_copy(tmp_path, edit)).shape[0] == 20
+
+
+@pytest.mark.parametrize("z,refusal", [("0.01", None), ("0.0099", "duplicate slice")])
+def test_duplicate_tolerance_at_its_boundary(tmp_path, z, refusal):
+    # Two slices exactly DUPLICATE_TOL_MM (0.01 mm) apart are distinct slices; closer, duplicates.
+    def edit(i, ds):
+        ds.ImagePositionPatient = [*ds.ImagePositionPatient[:2], "0" if i == 8 else z]
+    folder = _copy(tmp_path, edit, keep={8, 9})
+    if refusal is None:
+        assert read_ct_series(folder).positions.tolist() == [0.0, 0.01]
+    else:
+        with pytest.raises(InputError, match=refusal):
+            read_ct_series(folder)
+
+
+@pytest.mark.parametrize("x,refusal", [("0.05", None), ("0.0501", "gantry tilt")])
+def test_tilt_tolerance_at_its_boundary(tmp_path, x, refusal):
+    # Consecutive origins exactly TILT_TOL_MM (0.05 mm) apart in the plane are one stack.
+    def edit(i, ds):
+        ds.ImagePositionPatient = ["0" if i == 3 else x, *ds.ImagePositionPatient[1:]]
+    folder = _copy(tmp_path, edit, keep={3, 4})
+    if refusal is None:
+        assert read_ct_series(folder).shape[0] == 2
+    else:
+        with pytest.raises(InputError, match=refusal):
+            read_ct_series(folder)
+
+
+def test_duplicate_position_names_the_files_in_folder_order(tmp_path):
+    # Slice 17 moved onto slice 19: the two tie along the normal, and the message names them in
+    # the folder's (file name) order whatever the sort does with ties (a stable sort).
+    z19 = pydicom.dcmread(FILES[19], stop_before_pixels=True).ImagePositionPatient
+
+    def edit(i, ds):
+        if i == 17:
+            ds.ImagePositionPatient = z19
+    with pytest.raises(InputError, match=f"{FILES[17].name} and {FILES[19].name} are both at"):
+        read_ct_series(_copy(tmp_path, edit))
+
+
+@pytest.mark.parametrize("increasing", [False, True])
+def test_missing_slice_whichever_way_the_numbers_run(tmp_path, increasing):
+    # In the real series Instance Numbers fall as the position along the normal rises;
+    # renumbered, they rise with it. A missing slice is found either way.
+    def edit(i, ds):
+        if increasing:
+            ds.InstanceNumber = 100 - i
+    with pytest.raises(InputError, match=f"jump from {89 if increasing else 278} to {91 if increasing else 276} "):
+        read_ct_series(_copy(tmp_path, edit, keep=set(range(20)) - {10}))
+
+
+def test_empty_instance_number_with_a_text_vr(tmp_path):
+    # Written with a wrong, text VR (LO), an empty Instance Number reads as "" (not None): it
+    # counts as missing as well (no check for missing slices, None in instance_numbers).
+    def edit(i, ds):
+        if i == 0:
+            ds[0x00200013] = pydicom.DataElement(0x00200013, "LO", "")
+    ct = read_ct_series(_copy(tmp_path, edit, keep=set(range(20)) - {10}))
+    assert ct.instance_numbers[-1] is None and ct.instance_numbers.count(None) == 1
