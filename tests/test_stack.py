@@ -282,3 +282,38 @@ def test_a_region_that_moved_and_stays_put_fills_its_gap(order):
     a[0, 0, 0] = a[0, 1, 3] = a[0, 2, 0] = a[0, 4, 0] = 255
     out, _ = fill_volume(a.copy(), (0.5, 0.5, 0.5), axis=1, method=Method.ROTATIONAL, order=order)
     assert out[0, 3, 0] == 255 and np.array_equal(out[:, [0, 1, 2, 4]], a[:, [0, 1, 2, 4]])
+
+
+@pytest.mark.parametrize("order", [1, 3])
+def test_what_both_drawn_planes_have_stays_inside_between_them(data_dir, order):
+    """A real rib (TotalSegmentator label 110 of the CT series' segmentation) drawn on slices
+    6 and 9 only: a staircase band that grows at one end and shrinks at the other, its middle
+    in place. The flow slides its boundary along itself and moved that middle by a voxel
+    (Dice 0.79 on slice 7, which equals slice 6, against shape-based 0.95). Every pixel inside
+    both drawn planes is now inside the planes between, on a label image and in contour
+    space (RTSTRUCT), and the fill is otherwise the flow's."""
+    import shapely
+    import SimpleITK as sitk
+
+    from rotflow_cli import fill_labels
+    from rotflow_cli.geometry.interpolate import regions_mm
+    from rotflow_cli.pipeline.rtfill import fill_geometry, regions_geometry
+
+    img = sitk.ReadImage(str(data_dir / "dicom" / "ts_ct_seg.nii.gz"))
+    rib = sitk.GetArrayFromImage(img)[:, 240:320, 90:160] == 110
+    spacing = img.GetSpacing()[::-1]
+    sparse = np.zeros(rib.shape, np.uint8)
+    sparse[[6, 9]] = rib[[6, 9]]
+    both = rib[6] & rib[9]
+    assert both.sum() > 60 and (rib[6] ^ rib[9]).sum() > 40  # the case: a large common part, ends that move
+    filled, _ = fill_labels(sparse, spacing, axis=0, order=order)
+    for z in (7, 8):
+        assert filled[z][both].all()
+    # the flow's own pixels are still there: the fill is not the common part alone
+    assert filled[7].sum() > both.sum() + 20
+
+    regs = [regions_mm(rib[z], spacing[1:]) for z in (6, 9)]
+    (fills,) = interpolate_stack([Plane(12.0, regs[0]), Plane(18.0, regs[1])], [[14.0, 16.0]], order=order)
+    common = shapely.intersection(regions_geometry(regs[0]), regions_geometry(regs[1]))
+    for fill in fills:
+        assert fill.flowed and shapely.difference(common, fill_geometry(fill)).area < 1e-6 * common.area

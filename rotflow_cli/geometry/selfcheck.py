@@ -103,6 +103,7 @@ class SelfCheck:
         else:
             regs = [r for i in (j - 1, j, j + 1) for r in e.planes[i].regions]
             grid = Grid.around(regs, e.step, margin=4 * e.step + 2.0)
+            crop = None
             truth = grid.rasterize(e.planes[j].regions)
 
         def raster(fill):
@@ -111,6 +112,8 @@ class SelfCheck:
                 out |= rasterize([grid.to_pixels(p) for p in polys], grid.shape, rule="positive")
             for g, m in fill.shaped:
                 out |= m[crop] if g is e.grid else grid.rasterize(g.regions(m))
+            if fill.common is not None:
+                out |= fill.common_mask(e.grid)[crop] if crop is not None else fill.common_mask(grid)
             return out
 
         return truth, raster

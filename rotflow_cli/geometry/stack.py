@@ -143,20 +143,37 @@ class PlaneFill:
         first (counter-clockwise), then holes; a boundary may self-intersect.
     shaped : list of (Grid, ndarray of bool)
         Masks from the shape-based fallback and from vanishing, each on its grid.
+    common : (Plane, Plane) or None
+        Where regions were carried by flows, the gap's two drawn planes: what lies inside
+        both stays inside (the fill's floor; a flow that slides a boundary along itself,
+        or a shape that grows at one end and shrinks at the other, would otherwise move
+        pixels that both drawn planes have). Shape-based blends keep it by themselves.
     """
 
     flowed: list[list[np.ndarray]] = field(default_factory=list)
     shaped: list[tuple[Grid, np.ndarray]] = field(default_factory=list)
+    common: tuple[Plane, Plane] | None = None
 
     def to_mask(self, grid: Grid) -> np.ndarray:
         """The fill on the fixed grid ``grid``: flowed boundaries by the positive winding
-        rule (a self-overlapping outer boundary stays filled), shape-based masks added."""
+        rule (a self-overlapping outer boundary stays filled), shape-based masks and the
+        common part of each flowed pair added."""
         out = np.zeros(grid.shape, dtype=bool)
         for polys in self.flowed:
             out |= rasterize([grid.to_pixels(p) for p in polys], grid.shape, rule="positive")
         for _, m in self.shaped:
             out |= m
+        if self.common is not None:
+            out |= self.common_mask(grid)
         return out
+
+    def common_mask(self, grid: Grid) -> np.ndarray:
+        """What both drawn planes of ``common`` have, on ``grid`` (their own masks when it
+        is their fixed grid)."""
+        p, q = self.common
+        if p.mask is not None and q.mask is not None and p.mask.shape == grid.shape:
+            return p.mask & q.mask
+        return grid.rasterize(p.regions) & grid.rasterize(q.regions)
 
 
 @dataclass
@@ -331,6 +348,7 @@ class _Stack:
             self.report.flow_groups += 1
             for fill, polys in zip(fills, flowed):
                 fill.flowed.append(polys)
+                fill.common = (p, q)
         if not fallback:
             return
         grid = self.grid

@@ -306,6 +306,9 @@ def _recontour(mask: np.ndarray, grid: Grid) -> shapely.Geometry:
 def fill_geometry(fill: PlaneFill) -> shapely.Geometry:
     """The engine's fill of one plane as one polygonal geometry in in-plane mm."""
     pieces = [_flowed_geometry(f) for f in fill.flowed] + [_recontour(m, g) for g, m in fill.shaped]
+    if fill.common is not None:  # what both drawn planes have stays inside
+        p, q = fill.common
+        pieces.append(shapely.intersection(regions_geometry(p.regions), regions_geometry(q.regions)))
     return _polygonal(shapely.union_all(pieces)) if pieces else shapely.Polygon()
 
 
