@@ -342,3 +342,53 @@ def test_empty_instance_number_with_a_text_vr(tmp_path):
             ds[0x00200013] = pydicom.DataElement(0x00200013, "LO", "")
     ct = read_ct_series(_copy(tmp_path, edit, keep=set(range(20)) - {10}))
     assert ct.instance_numbers[-1] is None and ct.instance_numbers.count(None) == 1
+
+
+
+def _with_raw_value(path, tag, vr, raw):
+    """The file at ``path`` with the value of its element ``tag`` (explicit VR, 2-byte length)
+    replaced by the bytes ``raw`` as they are, unchecked: a damaged header value."""
+    data = path.read_bytes()
+    head = (tag >> 16).to_bytes(2, "little") + (tag & 0xFFFF).to_bytes(2, "little") + vr.encode()
+    assert data.count(head) == 1
+    at = data.index(head)
+    length = int.from_bytes(data[at + 6 : at + 8], "little")
+    path.write_bytes(data[: at + 6] + len(raw).to_bytes(2, "little") + raw + data[at + 8 + length :])
+
+
+@pytest.mark.parametrize(
+    "tag,vr,raw,why",
+    [
+        (0x00200013, "IS", b"ab c", "invalid literal"),  # Instance Number
+        (0x00280008, "IS", b"x1", "x1"),  # Number of Frames
+        (0x00200032, "DS", b"1\\2\\xy", "xy"),  # Image Position (Patient)
+        (0x00200032, "DS", b"1\\2 ", "ImagePositionPatient has 2 values, not 3"),
+        (0x00200037, "DS", b"1\\0\\0\\0\\1 ", "ImageOrientationPatient has 5 values, not 6"),
+        (0x00280030, "DS", b"0.5 ", "PixelSpacing has 1 values, not 2"),
+        (0x00280030, "DS", b"", "NoneType"),  # empty Pixel Spacing
+        (0x00280010, "US", b"", "NoneType"),  # empty Rows
+        (0x00280011, "US", b"", "NoneType"),  # empty Columns
+    ],
+)
+def test_a_damaged_number_is_refused_naming_its_file(tmp_path, tag, vr, raw, why):
+    # Before, these ended in a ValueError or TypeError: "internal error", exit 1, no file named.
+    def edit(i, ds):
+        if i == 4 and tag == 0x00280008:
+            ds.NumberOfFrames = 1
+
+    folder = _copy(tmp_path, edit)
+    _with_raw_value(folder / FILES[4].name, tag, vr, raw)
+    with pytest.raises(InputError, match=f"{FILES[4].name}: CT slice with a damaged header value: .*{why}"):
+        read_ct_series(folder)
+
+
+def test_a_damaged_ct_is_a_bad_input_for_the_cli(tmp_path):
+    from click.testing import CliRunner
+
+    from rotflow_cli.cli import main
+
+    folder = _copy(tmp_path)
+    _with_raw_value(folder / FILES[4].name, 0x00200013, "IS", b"ab c")
+    seg = Path(__file__).parent / "data" / "dicom" / "ts_ct_seg.nii.gz"
+    res = CliRunner().invoke(main, ["convert", str(seg), "--ct", str(folder), "-o", str(tmp_path / "rs.dcm")])
+    assert res.exit_code == 3 and f"{FILES[4].name}: CT slice with a damaged header value" in res.output

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pydicom
+from pydicom.multival import MultiValue
 
 from rotflow_cli.errors import InputError
 from rotflow_cli.io.atomic import has_dicom_preamble, is_dicom
@@ -151,6 +152,28 @@ def _first(ds, keyword: str, default=""):
     return default if value is None else value
 
 
+#: The multi-valued numbers of a slice's image plane and pixel grid, and how many values each has.
+_PLANE_VALUES = (("ImagePositionPatient", 3), ("ImageOrientationPatient", 6), ("PixelSpacing", 2))
+
+
+def _check_numbers(path: Path, ds) -> None:
+    """Convert once every number :func:`read_ct_series` takes from a slice, so that a damaged
+    one (text where a number belongs, an empty value, a wrong count of values) is refused as
+    a bad input naming its file, not met later as a crash."""
+    try:
+        for keyword, count in _PLANE_VALUES:
+            value = ds[keyword].value
+            values = [float(v) for v in (value if isinstance(value, (list, MultiValue)) else [value])]
+            if len(values) != count:
+                raise ValueError(f"{keyword} has {len(values)} values, not {count}")
+        int(ds.Rows), int(ds.Columns), int(_first(ds, "NumberOfFrames", 1) or 1)
+        number = _first(ds, "InstanceNumber", None)
+        if number not in (None, ""):
+            int(number)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{path}: CT slice with a damaged header value: {exc}") from exc
+
+
 def read_ct_series(folder: Path | str) -> SliceGeometry:
     """Read the geometry of the one image series in ``folder``.
 
@@ -165,7 +188,9 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
     InputError
         The folder is missing or holds no image slices; it holds several series, or
         slices with different orientation or pixel grid; slices are duplicated,
-        missing (a gap in the Instance Numbers) or tilted (gantry tilt).
+        missing (a gap in the Instance Numbers) or tilted (gantry tilt); a slice has a
+        damaged number (text, empty, or a wrong count of values) in its plane, grid, frame
+        count or Instance Number.
     """
     folder = Path(folder)
     if not folder.exists():
@@ -185,6 +210,7 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
         missing = [k for k in ("Rows", "Columns", "PixelSpacing") if k not in ds]
         if missing:  # an image slice cut short, or damaged
             raise InputError(f"{path}: CT slice without {', '.join(missing)} (truncated or damaged?)")
+        _check_numbers(path, ds)
         slices.append((path, ds))
     if not slices:
         raise InputError(f"{folder}: no CT image slices found")
