@@ -289,3 +289,213 @@ def test_finalize_fills_what_a_bare_set_lacks(caplog):
     kept.StructureSetLabel, kept.StudyInstanceUID, kept.PatientID = "Mine", "1.9", "P7"
     rt._finalize(kept, for_uid="", description="", where="here")
     assert (kept.StructureSetLabel, kept.StudyInstanceUID, kept.PatientID) == ("Mine", "1.9", "P7") and "FrameOfReferenceUID" not in kept
+
+
+# --------------------------------------------------------------------------- fourth pass
+# (the survivors of the complete mutmut run of io/rtstruct.py, benchmarks/RESULTS.md)
+
+
+def test_format_ds_signs_and_the_16_character_limit():
+    assert [rt.format_ds(v) for v in (-0.0000001, -0.0, 0.0, -2.5, 10.0, 0.125)] == ["0", "0", "0", "-2.5", "10", "0.125"]
+    # 16 characters is a valid DS: kept exact (pydicom's formatting would round it to
+    # 1.2345678901e+15, 23456 off)
+    assert rt.format_ds(1234567890123456.0) == "1234567890123456"
+    assert rt.format_ds(-123456789012345.0) == "-123456789012345"
+    # 17 and more: pydicom's formatting, at most 16
+    for v, want in ((1234567890.123456, "1234567890.12346"), (-1.5e20, "-1.5e+20"), (-123456789012345.67, "-1.234567890e+14"), (1e16, "1e+16")):
+        assert rt.format_ds(v) == want == pydicom.valuerep.format_number_as_ds(v) and len(want) <= 16
+
+
+def test_ints_of_one_value_and_of_several():
+    assert rt._ints("255") == (255,)  # one value stored with a text VR: one number, not its digits
+    assert rt._ints(pydicom.valuerep.IS("7")) == (7,)
+    assert rt._ints(["1", "2.0", "3"]) == (1, 2, 3)
+    assert rt._ints("") == () and rt._ints(None) == () and rt._ints(["1", "x"]) == ()
+
+
+def _raw_contour(value: bytes) -> Dataset:
+    """A contour item as pydicom reads it from a file: Contour Data not yet parsed."""
+    from pydicom.dataelem import RawDataElement
+    from pydicom.tag import Tag
+
+    c = Dataset()
+    c[0x30060050] = RawDataElement(Tag(0x30060050), "DS", len(value), value, 0, False, True)
+    return c
+
+
+def test_contour_floats_of_raw_missing_and_empty_contour_data():
+    assert rt._contour_floats(Dataset()).shape == (0,)  # no Contour Data
+    for raw, want in ((b"1\\-2.5\\3 ", [1, -2.5, 3]), (b"1\\2\\3\0", [1, 2, 3]), (b" 4\\5\\6", [4, 5, 6])):
+        np.testing.assert_array_equal(rt._contour_floats(_raw_contour(raw)), want)
+    for empty in (b"", b"  ", b"\0\0", b" \0"):  # no points (null padding too)
+        assert rt._contour_floats(_raw_contour(empty)).shape == (0,), empty
+    for bad in (b"X", b"1\\2\\abc", b"1\\\\3"):
+        with pytest.raises(ValueError):
+            rt._contour_floats(_raw_contour(bad))
+
+
+def test_contour_items_without_points_are_skipped_when_read(source, tmp_path, caplog):
+    ds = source.dataset
+    missing, empty = Dataset(), Dataset()
+    missing.ContourGeometricType = empty.ContourGeometricType = "CLOSED_PLANAR"
+    empty.ContourData = []
+    ds.ROIContourSequence[1].ContourSequence.extend([missing, empty])
+    ds.save_as(tmp_path / "holes.dcm")
+    with caplog.at_level("WARNING"):
+        back = read_rtstruct(tmp_path / "holes.dcm")
+    assert len(back.roi("Spleen").contours) == 1
+    assert "ROI 2: 2 contour(s) with no points (empty Contour Data) skipped" in caplog.text
+
+
+def test_fix_contour_ds_at_16_characters_and_the_number_of_points():
+    import warnings
+
+    def fixed(values, n=None):
+        c = Dataset()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # pydicom warns about invalid values it is given
+            c.add_new("ContourData", "DS", values)
+        if n is not None:
+            c.NumberOfContourPoints = n
+        ds = Dataset()
+        ds.ROIContourSequence = DicomSequence([Dataset()])
+        ds.ROIContourSequence[0].ContourSequence = DicomSequence([c])
+        rt._fix_contour_ds(ds)
+        values = c.ContourData if isinstance(c.ContourData, pydicom.multival.MultiValue) else [c.ContourData]
+        return [str(v) for v in values], c.NumberOfContourPoints
+
+    assert fixed(["1.23456789012345", "2", "3"]) == (["1.23456789012345", "2", "3"], 1)  # 16: valid, kept
+    assert fixed(["1.000000000000001", "2", "3"]) == (["1", "2", "3"], 1)  # 17: re-formatted
+    nine = [str(v) for v in range(9)]
+    for n in (3, "3"):
+        assert fixed(nine, n) == (nine, 3)
+    for wrong in (27, 5, 1):  # 3 x 9, and neither 9 / 3 nor 9 / 4
+        assert fixed(nine, wrong) == (nine, 3), wrong
+    assert fixed([str(v) for v in range(12)], 3)[1] == 4  # 12 values: 4 points, not 12 / 4
+    assert fixed(nine, "") == (nine, 3)  # empty (invalid; int("") raised before)
+
+
+def test_write_filled_rtstruct_keeps_or_sets_the_number_of_contour_points(source, ct, tmp_path):
+    # Drawn contours are copied unchanged: a valid "+4" stays as written; an empty Number of
+    # Contour Points (invalid; it crashed the copy) and a wrong one are set to the count.
+    liver = source.dataset.ROIContourSequence[0].ContourSequence
+    spleen = source.dataset.ROIContourSequence[1].ContourSequence
+    liver[0].NumberOfContourPoints, liver[1].NumberOfContourPoints, spleen[0].NumberOfContourPoints = "+4", None, 7
+    source.dataset.save_as(tmp_path / "src2.dcm")
+    src = read_rtstruct(tmp_path / "src2.dcm")
+    out = write_filled_rtstruct(src, tmp_path / "f.dcm", {1: [NewContour(_square(ct, 4, 100.0, 160.0), 4)]}, ct=ct)
+    back = pydicom.dcmread(out)
+    written = [c["NumberOfContourPoints"].value for rc in back.ROIContourSequence for c in rc.get("ContourSequence", [])]
+    assert written == [4, 4, 4, 4]
+    assert b"+4" in out.read_bytes()
+
+
+def test_finalize_keeps_an_roi_own_frame_of_reference():
+    ds = Dataset()
+    own, bare = Dataset(), Dataset()
+    own.ReferencedFrameOfReferenceUID = "1.2.9"
+    ds.StructureSetROISequence = DicomSequence([own, bare])
+    rt._finalize(ds, for_uid="1.2.3", description="", where="here")
+    assert (own.ReferencedFrameOfReferenceUID, bare.ReferencedFrameOfReferenceUID) == ("1.2.9", "1.2.3")
+    ds = Dataset()
+    bare = Dataset()
+    ds.StructureSetROISequence = DicomSequence([bare])
+    rt._finalize(ds, for_uid="", description="", where="here")  # no frame to give
+    assert "ReferencedFrameOfReferenceUID" not in bare
+
+
+def test_finalize_cuts_the_implementation_version_name_to_16(monkeypatch):
+    monkeypatch.setattr(rt, "__version__", "10.20.30.dev20261215")
+    ds = Dataset()
+    rt._finalize(ds, for_uid="", description="", where="here")
+    assert ds.file_meta.ImplementationVersionName == "ROTFLOW_10.20.30"
+
+
+def test_check_rtstruct_output_message(tmp_path):
+    from rotflow_cli.errors import OutputError
+
+    rt.check_rtstruct_output(tmp_path / "a.dcm")
+    rt.check_rtstruct_output(tmp_path / "a.DCM")
+    for name, suffix, hint in (("m.nii.gz", "'.nii.gz'", " (for masks of an RTSTRUCT, use rotflow convert)"), ("m", "'(none)'", "")):
+        with pytest.raises(OutputError) as err:
+            if hint:
+                rt.check_rtstruct_output(tmp_path / name)
+            else:
+                rt.check_rtstruct_output(tmp_path / name, hint="")
+        assert str(err.value) == f"{tmp_path / name}: unknown extension {suffix} for an RTSTRUCT output; use .dcm{hint}"
+
+
+def _one_roi(ct):
+    return [NewROI(1, "A", [NewContour(_square(ct, 4, 100.0, 140.0), 4)])]
+
+
+def test_derived_uids_are_warned_once_per_ct_folder(ct, tmp_path, caplog):
+    import dataclasses
+
+    a = dataclasses.replace(ct, source=tmp_path / "a", derived_uids=("Study", "Series"))
+    b = dataclasses.replace(ct, source=tmp_path / "b", derived_uids=("Series",))
+    given = dataclasses.replace(ct, source=tmp_path / "c", derived_uids=())
+    with caplog.at_level("WARNING"):
+        for k, one in enumerate((a, a, b, given, b)):
+            write_new_rtstruct(tmp_path / f"{k}.dcm", one, _one_roi(ct))
+    warned = [r.getMessage() for r in caplog.records if "Instance UID" in r.getMessage()]
+    tail = "Instance UID; the RTSTRUCT references UIDs derived from its slices"
+    assert warned == [f"{tmp_path / 'a'}: CT has no Study or Series {tail}", f"{tmp_path / 'b'}: CT has no Series {tail}"]
+
+
+def test_write_new_rtstruct_specific_character_set(ct, tmp_path):
+    import dataclasses
+
+    assert ct.patient["SpecificCharacterSet"] == "ISO_IR 100"
+    without = {k: v for k, v in ct.patient.items() if k != "SpecificCharacterSet"}
+    for patient, want in ((ct.patient, "ISO_IR 100"), (without, "ISO_IR 192"), ({**ct.patient, "SpecificCharacterSet": ""}, "ISO_IR 192")):
+        other = dataclasses.replace(ct, patient=patient)
+        out = write_new_rtstruct(tmp_path / "cs.dcm", other, _one_roi(ct))
+        assert pydicom.dcmread(out).SpecificCharacterSet == want
+
+
+def test_write_new_rtstruct_copies_the_ct_and_writes_each_roi(ct, tmp_path, caplog):
+    import dataclasses
+
+    mr = "1.2.840.10008.5.1.4.1.1.4"
+    n = len(ct.sop_instance_uids)
+    other = dataclasses.replace(ct, source=tmp_path / "ct", sop_class_uids=[mr] * n,
+                                patient={**ct.patient, "StudyID": "S" * 17})  # one value too long: repaired
+    label = "StructureSetLabel" * 5  # 85 characters
+    rois = [
+        NewROI(4, "N" * 70, [NewContour(_square(ct, 4, 100.0, 140.0), 4), NewContour(_square(ct, 6, 100.0, 140.0), None)],
+               color=(1, 2, 3), interpreted_type="ORGAN", generation_algorithm="MANUAL", generation_description="d" * 70),
+        NewROI(9, "B", [NewContour(_square(ct, 5, 300.0, 340.0), 5)]),
+    ]
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        out = write_new_rtstruct(tmp_path / "new.dcm", other, rois, label=label)
+    ds = pydicom.dcmread(out)
+    for k, v in ct.patient.items():
+        if k not in ("SpecificCharacterSet", "StudyID"):
+            assert ds[k].value == v, k
+    assert ds.StudyID == "S" * 16 and ds.StudyInstanceUID == ct.study_uid
+    # the repair's warning names the CT; nothing else was cut (rotflow cuts to the VR itself)
+    warned = [r.getMessage() for r in caplog.records if "allows" in r.getMessage()]
+    assert len(warned) == 1 and warned[0].startswith(f"{tmp_path / 'ct'}: Study ID"), warned
+    assert (ds.StructureSetLabel, ds.StructureSetName) == (label[:16], label[:64])
+    (fr,) = ds.ReferencedFrameOfReferenceSequence
+    (st,) = fr.RTReferencedStudySequence
+    assert fr.FrameOfReferenceUID == ct.frame_of_reference_uid
+    assert (st.ReferencedSOPClassUID, st.ReferencedSOPInstanceUID) == ("1.2.840.10008.3.1.2.3.1", ct.study_uid)
+    (series,) = st.RTReferencedSeriesSequence
+    assert series.SeriesInstanceUID == ct.series_uid
+    assert [(i.ReferencedSOPClassUID, i.ReferencedSOPInstanceUID) for i in series.ContourImageSequence] == [(mr, u) for u in ct.sop_instance_uids]
+    ss = [(int(s.ROINumber), s.ReferencedFrameOfReferenceUID, s.ROIName, s.ROIGenerationAlgorithm, s.get("ROIGenerationDescription"))
+          for s in ds.StructureSetROISequence]
+    assert ss == [(4, ct.frame_of_reference_uid, "N" * 64, "MANUAL", "d" * 64), (9, ct.frame_of_reference_uid, "B", "AUTOMATIC", None)]
+    rc = ds.ROIContourSequence
+    assert [(int(r.ReferencedROINumber), list(r.ROIDisplayColor)) for r in rc] == [(4, [1, 2, 3]), (9, list(rt._DEFAULT_COLORS[1]))]
+    first, second = rc[0].ContourSequence
+    assert (int(first.ContourNumber), int(second.ContourNumber)) == (1, 2)
+    (img,) = first.ContourImageSequence
+    assert (img.ReferencedSOPClassUID, img.ReferencedSOPInstanceUID) == (mr, ct.sop_instance_uids[4])
+    assert "ContourImageSequence" not in second  # no slice given
+    obs = [(int(o.ObservationNumber), int(o.ReferencedROINumber), o.RTROIInterpretedType, str(o.ROIInterpreter))
+           for o in ds.RTROIObservationsSequence]
+    assert obs == [(4, 4, "ORGAN", ""), (9, 9, "", "")]

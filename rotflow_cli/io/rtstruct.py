@@ -345,7 +345,8 @@ def _has_long_contour(ds: Dataset) -> bool:
 
 
 def _fix_contour_ds(ds: Dataset) -> None:
-    """DS values longer than 16 characters (an invalid input) are re-formatted."""
+    """DS values longer than 16 characters (an invalid input) are re-formatted; a Number of
+    Contour Points missing, empty or not the number of points is set to it."""
     for c in _contour_items(ds):
         values = c.ContourData
         if isinstance(values, bytes):
@@ -357,7 +358,9 @@ def _fix_contour_ds(ds: Dataset) -> None:
             values = values if isinstance(values, (list, pydicom.multival.MultiValue)) else [values]
             if any(len(str(v)) > 16 for v in values):
                 c.ContourData = [format_ds(float(v)) for v in values]
-        if "NumberOfContourPoints" not in c or int(c.NumberOfContourPoints) * 3 != len(c.ContourData):
+        # missing, empty (an invalid input) or not the number of x\y\z triplets: set
+        n = c.get("NumberOfContourPoints", None)
+        if n in (None, "") or int(n) * 3 != len(c.ContourData):
             c.NumberOfContourPoints = len(c.ContourData) // 3
 
 
