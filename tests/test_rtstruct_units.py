@@ -438,7 +438,7 @@ def test_derived_uids_are_warned_once_per_ct_folder(ct, tmp_path, caplog):
     with caplog.at_level("WARNING"):
         for k, one in enumerate((a, a, b, given, b)):
             write_new_rtstruct(tmp_path / f"{k}.dcm", one, _one_roi(ct))
-    warned = [r.getMessage() for r in caplog.records if "Instance UID" in r.getMessage()]
+    warned = [r.getMessage() for r in caplog.records if "CT has no" in r.getMessage()]
     tail = "Instance UID; the RTSTRUCT references UIDs derived from its slices"
     assert warned == [f"{tmp_path / 'a'}: CT has no Study or Series {tail}", f"{tmp_path / 'b'}: CT has no Series {tail}"]
 
@@ -499,3 +499,32 @@ def test_write_new_rtstruct_copies_the_ct_and_writes_each_roi(ct, tmp_path, capl
     obs = [(int(o.ObservationNumber), int(o.ReferencedROINumber), o.RTROIInterpretedType, str(o.ROIInterpreter))
            for o in ds.RTROIObservationsSequence]
     assert obs == [(4, 4, "ORGAN", ""), (9, 9, "", "")]
+
+
+def test_contour_floats_of_parsed_contour_data():
+    # Contour Data already parsed (accessed, or set in memory; pydicom refuses a non-numeric DS
+    # then): the same floats as from the raw bytes
+    c = Dataset()
+    for value, want in ((["1", "-2.5", "3"], [1, -2.5, 3]), ("5", [5]), ([], []), ("", []), (None, [])):
+        c.ContourData = value
+        got = rt._contour_floats(c)
+        assert got.dtype == float and got.shape == (len(want),) and list(got) == want, value
+
+
+def test_read_rtstruct_of_a_folder_and_of_a_file_cut_in_its_last_value(source, tmp_path):
+    from rotflow_cli.errors import InputError
+
+    with pytest.raises(InputError) as err:
+        read_rtstruct(tmp_path)
+    assert str(err.value) == f"{tmp_path}: is a folder; an RTSTRUCT file is expected"
+    # pydicom reads a file cut inside its last (top-level) value without complaint
+    ds = source.dataset
+    ds.ReviewerName = "R" * 40  # (300E,0008), after every RT sequence
+    whole = tmp_path / "whole.dcm"
+    ds.save_as(whole)
+    assert read_rtstruct(whole).dataset.ReviewerName == "R" * 40
+    cut = tmp_path / "cut.dcm"
+    cut.write_bytes(whole.read_bytes()[:-10])
+    with pytest.raises(InputError) as err:
+        read_rtstruct(cut)
+    assert str(err.value) == f"{cut}: cannot be read as DICOM: file is truncated (element (300E,0008) has 30 of 40 bytes)"
