@@ -528,3 +528,107 @@ def test_read_rtstruct_of_a_folder_and_of_a_file_cut_in_its_last_value(source, t
     with pytest.raises(InputError) as err:
         read_rtstruct(cut)
     assert str(err.value) == f"{cut}: cannot be read as DICOM: file is truncated (element (300E,0008) has 30 of 40 bytes)"
+
+
+def _saved(ds, path, *, bare=False):
+    if bare:  # no preamble, no file meta: as older systems write
+        ds = copy.deepcopy(ds)
+        ds.file_meta = pydicom.dataset.FileMetaDataset()
+        pydicom.dcmwrite(path, ds, enforce_file_format=False, implicit_vr=True, little_endian=True)
+        data = path.read_bytes()
+        path.write_bytes(data[132:] if data[128:132] == b"DICM" else data)
+    else:
+        ds.save_as(path)
+    return path
+
+
+def test_read_rtstruct_what_it_takes_for_an_rtstruct(source, ct, tmp_path):
+    from rotflow_cli.errors import InputError
+
+    ds = source.dataset
+    names = [r.name for r in source.rois]
+    bare = _saved(ds, tmp_path / "bare.dcm", bare=True)
+    assert bare.read_bytes()[128:132] != b"DICM"
+    assert [r.name for r in read_rtstruct(bare).rois] == names
+    text = tmp_path / "text.dcm"
+    text.write_bytes(b"not a DICOM file, only some text\n" * 8)
+    with pytest.raises(InputError) as err:
+        read_rtstruct(text)
+    assert str(err.value).startswith(f"{text}: cannot be read as DICOM: ")
+    slice0 = sorted(ct.source.iterdir())[0]
+    with pytest.raises(InputError) as err:
+        read_rtstruct(slice0)
+    assert str(err.value) == f"{slice0}: is a CT object (CT Image Storage), not an RTSTRUCT"
+    # the SOP class (of the data set or its file meta) or the modality says RTSTRUCT: enough
+    for drop in (["Modality"], ["SOPClassUID"], ["SOPClassUID", "Modality"]):
+        one = copy.deepcopy(ds)
+        for kw in drop:
+            delattr(one, kw)
+        assert [r.name for r in read_rtstruct(_saved(one, tmp_path / "one.dcm")).rois] == names, drop
+    one = copy.deepcopy(ds)
+    one.Modality, one.SOPClassUID = "CT", rt.CT_IMAGE_SOP_CLASS
+    one.file_meta.MediaStorageSOPClassUID = rt.RTSTRUCT_SOP_CLASS
+    with pytest.raises(InputError, match=r"is a CT object \(CT Image Storage\), not an RTSTRUCT"):
+        read_rtstruct(_saved(one, tmp_path / "ct.dcm"))
+    one = copy.deepcopy(ds)
+    del one.StructureSetROISequence
+    with pytest.raises(InputError) as err:
+        read_rtstruct(_saved(one, tmp_path / "noroi.dcm"))
+    assert str(err.value) == f"{tmp_path / 'noroi.dcm'}: RTSTRUCT has no Structure Set ROI Sequence"
+
+
+def test_read_rtstruct_fields_and_their_fallbacks(source, tmp_path):
+    ds = source.dataset
+    for_uid = source.frame_of_reference_uid
+    assert for_uid == ds.ReferencedFrameOfReferenceSequence[0].FrameOfReferenceUID and source.study_uid == ds.StudyInstanceUID
+    ss, rc, obs = ds.StructureSetROISequence, ds.ROIContourSequence, ds.RTROIObservationsSequence
+    del ss[1].ROIName
+    ss[2].ROIName = ""
+    ss[0].ReferencedFrameOfReferenceUID = "1.2.77"
+    del ss[1].ReferencedFrameOfReferenceUID
+    rc[0].ROIDisplayColor = [10, 20, 30]
+    rc[1].ROIDisplayColor = [10, 20]  # not a colour
+    del rc[2].ROIDisplayColor
+    obs[0].RTROIInterpretedType = "ORGAN"
+    obs[0].ROIObservationDescription = "rotflow 0.0.9: 3 contours interpolated ...; they have Contour Number >= 100007"
+    obs[1].ROIObservationDescription = "drawn by hand; Contour Number >= 5"  # not rotflow's
+    first, second = rc[0].ContourSequence
+    first.ContourGeometricType, first.ContourNumber = "closed_planar", ""
+    del second.ContourNumber
+    del second.ContourImageSequence
+    back = read_rtstruct(_saved(ds, tmp_path / "f.dcm"))
+    assert back.study_uid == ds.StudyInstanceUID and back.frame_of_reference_uid == for_uid
+    got = [(r.number, r.name, r.frame_of_reference_uid, r.color, r.interpreted_type, r.generated_from) for r in back.rois]
+    assert got == [(1, "Liver", "1.2.77", (10, 20, 30), "ORGAN", 100007), (2, "ROI 2", for_uid, None, "", None),
+                   (3, "ROI 3", for_uid, None, "", None)]
+    a, b = back.rois[0].contours
+    assert (a.geometric_type, a.number, b.number) == ("CLOSED_PLANAR", None, None)
+    assert a.referenced_sop_uids == (str(first.ContourImageSequence[0].ReferencedSOPInstanceUID),) and b.referenced_sop_uids == ()
+    np.testing.assert_allclose(a.points, np.array(first.ContourData, float).reshape(-1, 3))
+    assert back.rois[1].contours[0].number == 1 and back.rois[2].contours == []
+    # the Frame of Reference: the first referenced frame that has one, else the data set's own
+    del ds.ReferencedFrameOfReferenceSequence[0].FrameOfReferenceUID
+    extra = Dataset()
+    extra.FrameOfReferenceUID = "1.2.88"
+    ds.ReferencedFrameOfReferenceSequence.append(extra)
+    assert read_rtstruct(_saved(ds, tmp_path / "g.dcm")).frame_of_reference_uid == "1.2.88"
+    del ds.ReferencedFrameOfReferenceSequence
+    ds.FrameOfReferenceUID = "1.2.99"
+    back = read_rtstruct(_saved(ds, tmp_path / "h.dcm"))
+    assert back.frame_of_reference_uid == "1.2.99" and back.rois[1].frame_of_reference_uid == "1.2.99"
+
+
+def test_read_rtstruct_refuses_contour_data_that_is_not_triplets_of_numbers(source, tmp_path):
+    from rotflow_cli.errors import InputError
+
+    ds = source.dataset
+    c = ds.ROIContourSequence[0].ContourSequence[1]
+    c.ContourData = ["1", "2", "3", "4"]
+    with pytest.raises(InputError) as err:
+        read_rtstruct(_saved(ds, tmp_path / "four.dcm"))
+    assert str(err.value) == f"{tmp_path / 'four.dcm'}: ROI 1 contour 2: Contour Data is not a list of x\\y\\z triplets"
+    del c.ContourData
+    c.add_new(0x30060050, "LO", ["1", "2", "abc"])  # written with a text VR: read as text
+    with pytest.raises(InputError) as err:
+        read_rtstruct(_saved(ds, tmp_path / "text.dcm"))
+    assert str(err.value) == f"{tmp_path / 'text.dcm'}: ROI 1 contour 2: Contour Data is not numeric"
