@@ -555,6 +555,14 @@ def test_read_rtstruct_what_it_takes_for_an_rtstruct(source, ct, tmp_path):
     with pytest.raises(InputError) as err:
         read_rtstruct(text)
     assert str(err.value).startswith(f"{text}: cannot be read as DICOM: ")
+    # a data set without preamble is read only when it starts like DICOM (group 0002 or 0008)
+    odd = copy.deepcopy(ds)
+    for tag in [t for t in odd.keys() if t.group == 0x0008]:
+        del odd[tag]
+    odd = _saved(odd, tmp_path / "odd.dcm", bare=True)
+    with pytest.raises(InputError) as err:
+        read_rtstruct(odd)
+    assert str(err.value).startswith(f"{odd}: cannot be read as DICOM: "), str(err.value)
     slice0 = sorted(ct.source.iterdir())[0]
     with pytest.raises(InputError) as err:
         read_rtstruct(slice0)
