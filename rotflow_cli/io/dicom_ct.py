@@ -166,10 +166,11 @@ def _check_numbers(path: Path, ds) -> None:
             values = [float(v) for v in (value if isinstance(value, (list, MultiValue)) else [value])]
             if len(values) != count:
                 raise ValueError(f"{keyword} has {len(values)} values, not {count}")
-        int(ds.Rows), int(ds.Columns), int(_first(ds, "NumberOfFrames", 1) or 1)
-        number = _first(ds, "InstanceNumber", None)
-        if number not in (None, ""):
-            int(number)
+        int(ds.Rows), int(ds.Columns)
+        for keyword in ("NumberOfFrames", "InstanceNumber"):  # optional: absent or empty is fine
+            value = ds.get(keyword)
+            if value not in (None, ""):
+                int(value)
     except (TypeError, ValueError) as exc:
         raise InputError(f"{path}: CT slice with a damaged header value: {exc}") from exc
 
