@@ -63,7 +63,8 @@ def contour_rows(case, full, ct, k, tmp):
             case=case, k=k, method=name, structures=len(s["per_roi"]), planes=len(s["per_plane"]),
             mean_per_structure=float(np.mean(list(s["per_roi"].values()))),
             mean_per_plane=float(np.mean(s["per_plane"])), pooled=float(s["pooled"]), seconds=secs,
-            per_roi=s["per_roi"],
+            genuine_mean_per_structure=float(np.mean(list(s["per_roi_genuine"].values()))),
+            per_roi=s["per_roi"], per_roi_genuine=s["per_roi_genuine"],
         ))
     return rows
 
@@ -118,7 +119,8 @@ def label_rows(arr, sp, k):
             case="ts_ct (label images)", k=k, method=m, structures=len(acc[m]), planes=n_planes,
             mean_per_structure=float(np.mean(list(acc[m].values()))),
             genuine_mean_per_structure=float(np.mean(list(genuine[m].values()))) if m in genuine else None,
-            copies=n_copies,
+            copies=n_copies, per_label={str(k): v for k, v in acc[m].items()},
+            per_label_genuine={str(k): v for k, v in genuine.get(m, {}).items()},
         ))
     return rows
 
@@ -132,15 +134,18 @@ def markdown(rows, ks):
         "Every k-th plane of each ROI kept (and its last); Dice on the dropped planes, exact (shapely",
         "areas of the XOR-combined contours). \"per structure\" is the mean over ROIs of each ROI's Dice",
         "over its dropped planes; \"per plane\" the mean over (ROI, plane); \"pooled\" one Dice over all.",
+        "\"genuine planes\": mean per structure over the dropped planes whose full contours are not a",
+        "copy of the nearest kept plane's (below the table: why the TotalSegmentator case has copies).",
         "",
-        "| case | k | method | ROIs | planes | mean per structure | mean per plane | pooled | seconds |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| case | k | method | ROIs | planes | mean per structure | on genuine planes | mean per plane | pooled | seconds |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if "pooled" in r:
             out.append(
                 f"| {r['case']} | {r['k']} | {r['method']} | {r['structures']} | {r['planes']} | "
-                f"{r['mean_per_structure']:.3f} | {r['mean_per_plane']:.3f} | {r['pooled']:.3f} | {r['seconds']:.1f} |"
+                f"{r['mean_per_structure']:.3f} | {r['genuine_mean_per_structure']:.3f} | "
+                f"{r['mean_per_plane']:.3f} | {r['pooled']:.3f} | {r['seconds']:.1f} |"
             )
     out += [
         "",
@@ -161,6 +166,17 @@ def markdown(rows, ks):
                 f"| {r['k']} | {r['method']} | {r['structures']} | {r['planes']} | {r['copies']} | "
                 f"{r['mean_per_structure']:.3f} | {g} |"
             )
+    out += ["", "Structures more than 0.02 below the best peer (ITK MCI, shape-based, a nearest-slice copy),",
+            "label images, rotflow:", ""]
+    for k in ks:
+        by = {r["method"]: r for r in rows if "copies" in r and r["k"] == k}
+        if "rotflow" not in by:
+            continue
+        for key, what in (("per_label", "all dropped planes"), ("per_label_genuine", "genuine planes")):
+            mine = by["rotflow"][key]
+            peers = [by[m][key] for m in ("itk-mci", "rotflow-sdf", "nearest") if m in by]
+            worse = sorted(lab for lab, d in mine.items() if d < max(p.get(lab, 0.0) for p in peers) - 0.02)
+            out.append(f"- k = {k}, {what}: {len(worse)} of {len(mine)}" + (f" (labels {', '.join(worse)})" if worse else ""))
     return "\n".join(out) + "\n"
 
 
