@@ -640,3 +640,37 @@ def test_read_rtstruct_refuses_contour_data_that_is_not_triplets_of_numbers(sour
     with pytest.raises(InputError) as err:
         read_rtstruct(_saved(ds, tmp_path / "text.dcm"))
     assert str(err.value) == f"{tmp_path / 'text.dcm'}: ROI 1 contour 2: Contour Data is not numeric"
+
+
+def test_read_rtstruct_of_a_sparse_set(source, tmp_path):
+    from rotflow_cli.errors import InputError
+
+    ds = source.dataset
+    rc, obs = ds.ROIContourSequence, ds.RTROIObservationsSequence
+    del obs[0].RTROIInterpretedType
+    del obs[2]  # ROI 3: no observation
+    del rc[1]  # ROI 2: no ROI Contour item
+    first = rc[0].ContourSequence[0]
+    del first.ContourGeometricType
+    del first.ContourImageSequence[0].ReferencedSOPInstanceUID
+    path = _saved(ds, tmp_path / "s.dcm")
+    back = read_rtstruct(path)
+    assert back.path == path
+    assert [(r.number, r.interpreted_type, len(r.contours)) for r in back.rois] == [(1, "", 2), (2, "", 0), (3, "", 0)]
+    a = back.rois[0].contours[0]
+    assert (a.geometric_type, a.referenced_sop_uids) == ("", ("",))
+    # no frame of reference, study, ROI contours or observations at all
+    for kw in ("ReferencedFrameOfReferenceSequence", "FrameOfReferenceUID", "StudyInstanceUID", "ROIContourSequence", "RTROIObservationsSequence"):
+        if kw in ds:
+            delattr(ds, kw)
+    for s in ds.StructureSetROISequence:
+        del s.ReferencedFrameOfReferenceUID
+    back = read_rtstruct(_saved(ds, tmp_path / "t.dcm"))
+    assert (back.frame_of_reference_uid, back.study_uid) == ("", "")
+    assert [(r.frame_of_reference_uid, r.interpreted_type, r.contours, r.color) for r in back.rois] == [("", "", [], None)] * 3
+    # no SOP class, modality or file meta: not known as an RTSTRUCT
+    del ds.SOPClassUID, ds.Modality
+    bare = _saved(ds, tmp_path / "u.dcm", bare=True)
+    with pytest.raises(InputError) as err:
+        read_rtstruct(bare)
+    assert str(err.value) == f"{bare}: is a ? object (unknown SOP class), not an RTSTRUCT"
