@@ -668,8 +668,10 @@ def test_read_rtstruct_of_a_sparse_set(source, tmp_path):
     back = read_rtstruct(_saved(ds, tmp_path / "t.dcm"))
     assert (back.frame_of_reference_uid, back.study_uid) == ("", "")
     assert [(r.frame_of_reference_uid, r.interpreted_type, r.contours, r.color) for r in back.rois] == [("", "", [], None)] * 3
-    # no SOP class, modality or file meta: not known as an RTSTRUCT
-    del ds.SOPClassUID, ds.Modality
+    # no SOP class and no file meta: the Modality alone says RTSTRUCT; without it, not known as one
+    del ds.SOPClassUID
+    assert len(read_rtstruct(_saved(ds, tmp_path / "m.dcm", bare=True)).rois) == 3
+    del ds.Modality
     bare = _saved(ds, tmp_path / "u.dcm", bare=True)
     with pytest.raises(InputError) as err:
         read_rtstruct(bare)
