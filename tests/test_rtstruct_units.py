@@ -603,6 +603,7 @@ def test_read_rtstruct_fields_and_their_fallbacks(source, tmp_path):
     first, second = rc[0].ContourSequence
     first.ContourGeometricType, first.ContourNumber = "closed_planar", ""
     del second.ContourNumber
+    second.add_new(0x30060048, "LO", "")  # empty, written with a text VR: read as "", not None
     del second.ContourImageSequence
     back = read_rtstruct(_saved(ds, tmp_path / "f.dcm"))
     assert back.study_uid == ds.StudyInstanceUID and back.frame_of_reference_uid == for_uid
