@@ -254,3 +254,23 @@ def test_fuzz_readers_leave_no_files(tmp_path):
     with pytest.raises(InputError):
         read_label_image(bad)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.nii.gz"]
+
+
+def test_a_voxel_drawn_on_both_sides_of_a_gap_stays_with_its_label_where_labels_meet():
+    """Found by test_fill_volume_properties: label 2 drawn at pixel (4, 1) on slices 1 and 3,
+    label 1 flowing through that pixel across the same gap. The smaller-structure rule gave it
+    to label 1 and slice 2 got no label 2. A voxel one label has on both drawn slices of its
+    gap, and the other does not, is now that label's."""
+    from rotflow_cli.geometry.interpolate import Method
+
+    a = np.zeros((6, 5, 3), np.uint8)
+    a[0, 0, 0] = 255
+    a[1, 4] = [2, 2, 1]
+    a[3, 3] = [1, 1, 1]
+    a[3, 4] = [0, 2, 2]
+    a[4, 0, 0] = 2
+    a[5, 0, 0] = 1
+    for method in (Method.ROTATIONAL, Method.SDF):
+        out, _ = fill_volume(a.copy(), (0.5, 0.5, 0.5), axis=0, method=method, workers=1)
+        _check_gaps_filled(a, out, 0)
+        assert out[2, 4, 1] == 2

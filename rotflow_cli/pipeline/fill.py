@@ -227,6 +227,7 @@ def fill_volume(
     if positions.shape != (src.shape[0],) or np.any(np.diff(positions) <= 0):
         raise InputError("slice positions must increase strictly, one per slice")
     claimed = np.zeros(src.shape, dtype=bool)  # voxels set by a fill
+    held = np.zeros(src.shape, dtype=bool)  # ... that their label has on both drawn slices of its gap
     report = FillReport(axis=axis)
     boxes = _bboxes(src)
     wanted = set(boxes) if labels is None else {int(v) for v in labels}
@@ -250,7 +251,7 @@ def fill_volume(
     gaps: dict[tuple[int, int], float] = {}  # (slice, label) -> length of the gap filled there
     for lab, (rep, fills) in zip(todo, results):
         report.labels.append(rep)
-        for region, fill, gap in fills:
+        for region, fill, gap, both in fills:
             # background in the input: still 0, or set by an earlier label's fill
             fill = fill & ((out[region] == 0) | claimed[region])
             if not fill.any():
@@ -258,11 +259,15 @@ def fill_volume(
             rep.filled_slices += 1
             gaps[(region[0], lab)] = gap
             taken = fill & claimed[region]
+            mine = both & fill
             if taken.any():
                 report.conflicts += int(taken.sum())
                 fill = _resolve(fill, taken, out[region], lab, {v: gaps.get((region[0], v)) for v in np.unique(out[region][taken])}, gap)
+                if not fill.any():  # lost every voxel: it keeps those it has on both drawn slices
+                    fill = mine & ~held[region]
             out[region][fill] = lab
             claimed[region] |= fill
+            held[region] = (held[region] & ~fill) | (mine & fill)
     return out_full, report
 
 
@@ -296,7 +301,8 @@ def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence
     fills = []
     for i, j, gap in zip(drawn[:-1], drawn[1:], gaps):
         h = float(positions[zs.start + j] - positions[zs.start + i])
-        fills.extend(((k, rs, cs), f.to_mask(grid), h) for k, f in enumerate(gap, start=zs.start + i + 1))
+        both = mask[i] & mask[j]  # drawn on both sides of the gap
+        fills.extend(((k, rs, cs), f.to_mask(grid), h, both) for k, f in enumerate(gap, start=zs.start + i + 1))
     return rep, fills
 
 
