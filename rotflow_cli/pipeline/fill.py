@@ -227,7 +227,6 @@ def fill_volume(
     if positions.shape != (src.shape[0],) or np.any(np.diff(positions) <= 0):
         raise InputError("slice positions must increase strictly, one per slice")
     claimed = np.zeros(src.shape, dtype=bool)  # voxels set by a fill
-    held = np.zeros(src.shape, dtype=bool)  # ... that their label has on both drawn slices of its gap
     report = FillReport(axis=axis)
     boxes = _bboxes(src)
     wanted = set(boxes) if labels is None else {int(v) for v in labels}
@@ -249,6 +248,7 @@ def fill_volume(
     else:
         results = [job(lab) for lab in todo]
     gaps: dict[tuple[int, int], float] = {}  # (slice, label) -> length of the gap filled there
+    floors: dict[tuple[int, int], tuple] = {}  # (slice, label) -> (region, drawn on both sides of its gap)
     for lab, (rep, fills) in zip(todo, results):
         report.labels.append(rep)
         for region, fill, gap, both in fills:
@@ -258,16 +258,16 @@ def fill_volume(
                 continue
             rep.filled_slices += 1
             gaps[(region[0], lab)] = gap
+            floors[(region[0], lab)] = (region, both)
             taken = fill & claimed[region]
             mine = both & fill
             if taken.any():
                 report.conflicts += int(taken.sum())
                 fill = _resolve(fill, taken, out[region], lab, {v: gaps.get((region[0], v)) for v in np.unique(out[region][taken])}, gap)
                 if not fill.any():  # lost every voxel: it keeps those it has on both drawn slices
-                    fill = mine & ~held[region]
+                    fill = mine & ~_held(mine, out[region], region, floors)
             out[region][fill] = lab
             claimed[region] |= fill
-            held[region] = (held[region] & ~fill) | (mine & fill)
     return out_full, report
 
 
@@ -309,6 +309,25 @@ def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence
 #: Contested voxels go to the label filled across the shorter gap when the two gaps differ
 #: by more than this factor (None: never); otherwise to the smaller structure.
 GAP_RATIO: float | None = 1.5
+
+
+def _held(where, current, region, floors):
+    """The voxels of ``where`` (in ``region``) whose label there (``current``) has them on
+    both drawn slices of the gap it filled them across (``floors``: (slice, label) ->
+    (that fill's region, its drawn-on-both mask))."""
+    held = np.zeros_like(where)
+    k, rs, cs = region
+    for v in np.unique(current[where]):
+        entry = floors.get((k, int(v)))
+        if entry is None:
+            continue
+        (_, vr, vc), both = entry
+        r0, r1, c0, c1 = max(rs.start, vr.start), min(rs.stop, vr.stop), max(cs.start, vc.start), min(cs.stop, vc.stop)
+        if r0 < r1 and c0 < c1:
+            mine = both[r0 - vr.start : r1 - vr.start, c0 - vc.start : c1 - vc.start]
+            part = held[r0 - rs.start : r1 - rs.start, c0 - cs.start : c1 - cs.start]
+            part |= mine & (current[r0 - rs.start : r1 - rs.start, c0 - cs.start : c1 - cs.start] == v)
+    return held & where
 
 
 def _resolve(fill, taken, current, lab, their_gaps=None, gap=None):
