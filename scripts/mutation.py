@@ -49,6 +49,32 @@ MODULES: dict[str, list[str]] = {
         GEO + "test_similar_ellipses_interpolate_to_a_rotated_scaled_ellipse",
         "tests/test_doctests.py::test_doctests[rotflow_cli.geometry.correspondence]",
     ],
+    # The rest of geometry/ (issue 15, sixth session): each with the fast test files that
+    # import it or the engines built on it (a few seconds each).
+    "geometry/topology.py": ["tests/test_geometry_units.py", "tests/test_stack.py", "tests/test_fuzz.py"],
+    "geometry/raster.py": ["tests/test_geometry_units.py", "tests/test_stack.py", "tests/test_fill_pipeline.py"],
+    "geometry/voxels.py": ["tests/test_metrics.py", "tests/test_surfels.py", "tests/test_voxels_units.py"],
+    "geometry/selfcheck.py": ["tests/test_stack.py", "tests/test_fill_pipeline.py"],
+    "geometry/contours.py": [
+        "tests/test_geometry_units.py",
+        "tests/test_stack.py",
+        "tests/test_correspondence_units.py",
+        "tests/test_qa_check.py",
+    ],
+    "geometry/interpolate.py": [
+        "tests/test_geometry_units.py",
+        "tests/test_stack.py",
+        "tests/test_fuzz.py",
+        "tests/test_fill_pipeline.py",
+    ],
+    "geometry/stack.py": [
+        "tests/test_stack.py",
+        "tests/test_geometry_units.py",
+        "tests/test_fuzz.py",
+        "tests/test_fill_pipeline.py",
+    ],
+    "geometry/metrics.py": ["tests/test_metrics.py", "tests/test_surfels.py", "tests/test_qa_compare.py"],
+    "geometry/surfels.py": ["tests/test_surfels.py", "tests/test_metrics.py"],
     "io/dicom_ct.py": [
         "tests/test_dicom_ct_units.py",
         "tests/test_dicom_ct_reader_units.py",
