@@ -22,8 +22,8 @@ ROTATION_PENALTY = 0.3
 DP_TANGENT_WEIGHT = 0.1
 
 #: Component matching between two drawn slices: two components that do not overlap
-#: are matched when their centroids are closer than this many times the sum of their
-#: equivalent radii.
+#: are matched when their centroids are at most this many times the sum of their
+#: equivalent radii apart.
 MATCH_DISTANCE_FACTOR = 4.0
 
 #: Contours enclosing less than this area (pixels) are dropped as marching-squares noise.

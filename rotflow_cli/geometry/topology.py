@@ -42,7 +42,7 @@ def match_regions(regions0: list[Region], regions1: list[Region]) -> list[Group]
 
     Regions whose projections overlap are in one group (several on one side is a
     branch or a merge). Regions that overlap nothing are paired across the slices by
-    an optimal assignment on centroid distance, accepted when the distance is below
+    an optimal assignment on centroid distance, accepted when the distance is at most
     ``MATCH_DISTANCE_FACTOR`` times the sum of their equivalent radii: a thin tube
     that moves more than its width is still one structure. What is left over is a
     group with an empty side: a region that ends (or starts) between the slices.
