@@ -51,8 +51,18 @@ MODULES: dict[str, list[str]] = {
     ],
     # The rest of geometry/ (issue 15, sixth session): each with the fast test files that
     # import it or the engines built on it (a few seconds each).
-    "geometry/topology.py": ["tests/test_geometry_units.py", "tests/test_stack.py", "tests/test_fuzz.py"],
-    "geometry/raster.py": ["tests/test_geometry_units.py", "tests/test_stack.py", "tests/test_fill_pipeline.py"],
+    "geometry/topology.py": [
+        "tests/test_geometry_units.py",
+        "tests/test_stack.py",
+        "tests/test_fuzz.py",
+        "tests/test_topology_units.py",
+    ],
+    "geometry/raster.py": [
+        "tests/test_geometry_units.py",
+        "tests/test_stack.py",
+        "tests/test_fill_pipeline.py",
+        "tests/test_raster_units.py",
+    ],
     "geometry/voxels.py": ["tests/test_metrics.py", "tests/test_surfels.py", "tests/test_voxels_units.py"],
     "geometry/selfcheck.py": ["tests/test_stack.py", "tests/test_fill_pipeline.py"],
     "geometry/contours.py": [
