@@ -64,7 +64,7 @@ MODULES: dict[str, list[str]] = {
         "tests/test_raster_units.py",
     ],
     "geometry/voxels.py": ["tests/test_metrics.py", "tests/test_surfels.py", "tests/test_voxels_units.py"],
-    "geometry/selfcheck.py": ["tests/test_stack.py", "tests/test_fill_pipeline.py"],
+    "geometry/selfcheck.py": ["tests/test_stack.py", "tests/test_fill_pipeline.py", "tests/test_selfcheck_units.py"],
     "geometry/contours.py": [
         "tests/test_geometry_units.py",
         "tests/test_stack.py",
