@@ -435,3 +435,84 @@ def test_a_shape_based_engine_checks_shape_based_candidates_only():
     for cands, want in ((None, plain3), ([ROT3, ROT1], plain3), ([ROT3, SDF1], plain1)):
         got = masks(interpolate_stack(planes, targets, grid=grid, method=Method.SDF, check="gap", candidates=cands))
         assert all(np.array_equal(a, b) for a, b in zip(got, want)), cands
+
+
+# ----------------------------------------------------- the check shares the engine's work
+def _counted(monkeypatch):
+    import rotflow_cli.geometry.stack as stack
+
+    calls = []
+    real = stack.signed_distance
+    monkeypatch.setattr(stack, "signed_distance", lambda m, sp: calls.append(1) or real(m, sp))
+    return calls
+
+
+class _Held(dict):
+    """A cache that records the most entries it held at once."""
+
+    most = 0
+
+    def __setitem__(self, k, v):
+        super().__setitem__(k, v)
+        self.most = max(self.most, len(self))
+
+
+@pytest.mark.parametrize("method", [Method.ROTATIONAL, Method.SDF])
+def test_a_gap_check_computes_each_planes_signed_distance_once(monkeypatch, method):
+    """The left-out stacks take the whole stack's signed distances (and leave its cache as
+    it is): a fill checked per gap computes each drawn plane's signed distance once, as the
+    plain fill does."""
+    grid = Grid(np.array([-5.0, 3.0]), np.array([0.9, 1.1]), (80, 95))
+    n = 10
+    planes = [Plane(2.0 * k, r, grid.rasterize(r))
+              for k, r in enumerate([_shape(1.0 + 0.05 * k, 0.15 * k, complex(35 + 2 * k, 45 - k))] for k in range(n))]
+    calls = _counted(monkeypatch)
+    interpolate_stack(planes, [[2.0 * k + 1.0] for k in range(n - 1)], grid=grid, method=method, check="gap")
+    assert len(calls) == n
+
+
+def test_a_structure_check_computes_each_signed_distance_once_and_holds_a_few(monkeypatch):
+    """Per structure the check scores every interior plane before the first gap is filled:
+    each drawn plane's signed distance is computed once and dropped once the sweep has
+    passed it, so the cache never holds more than one left-out stack's planes (four), the
+    plane left out and the next one: six, on a stack of 12."""
+    grid = Grid(np.array([-5.0, 3.0]), np.array([0.9, 1.1]), (80, 95))
+    n = 12
+    planes = [Plane(2.0 * k, r, grid.rasterize(r))
+              for k, r in enumerate([_shape(1.0 + 0.05 * k, 0.15 * k, complex(35 + 2 * k, 45 - k))] for k in range(n))]
+    e = _engine(planes, grid, per="structure")
+    e._sdf = held = _Held()
+    calls = _counted(monkeypatch)
+    fills = [e.fill_gap(g) for g in range(n - 1)]
+    assert len(calls) == n
+    assert held.most <= 6
+    want = interpolate_stack(planes, [[0.5 * (a.position + b.position)] for a, b in zip(planes[:-1], planes[1:])],
+                             grid=grid, check="structure")
+    for g in range(n - 1):
+        assert np.array_equal(fills[g][0].to_mask(grid), want[g][0].to_mask(grid))
+
+
+def test_a_shape_based_structure_check_leaves_the_fill_its_last_four_planes(monkeypatch):
+    """A shape-based engine checked per structure: the check's sweep computes every plane's
+    signed distance once and keeps the last four it used; the fill's own sweep then
+    recomputes only the planes the check dropped: n + (n - 4) in all."""
+    grid = Grid(np.array([-5.0, 3.0]), np.array([0.9, 1.1]), (80, 95))
+    n = 10
+    planes = [Plane(2.0 * k, r, grid.rasterize(r))
+              for k, r in enumerate([_shape(1.0 + 0.05 * k, 0.15 * k, complex(35 + 2 * k, 45 - k))] for k in range(n))]
+    calls = _counted(monkeypatch)
+    interpolate_stack(planes, [[2.0 * k + 1.0] for k in range(n - 1)], grid=grid, method=Method.SDF,
+                      check="structure", candidates=[SDF3, SDF1])
+    assert len(calls) <= 2 * n - 4
+
+
+def test_a_contour_plane_is_scored_whole_at_a_fine_step():
+    """The local grid has room round the three planes at any contour step (here 0.25 mm):
+    the drawn disc (radius 10, the largest of the three) is counted whole against the fill
+    of its two neighbours (radius 6, the same centre): Dice 2 * 36 / (100 + 36) by area."""
+    planes = [Plane(3.0 * k, [_disc(4, -3, r)]) for k, r in enumerate((6, 10, 6))]
+    row = _engine(planes, step=0.25).checker.score(1)
+    want = _area_dice(shapely.Point(4, -3).buffer(10, 256), shapely.Point(4, -3).buffer(6, 256))
+    assert want == pytest.approx(72 / 136, abs=1e-3)
+    assert row[ROT1] == pytest.approx(want, abs=0.01)
+    assert row[SDF3] == pytest.approx(want, abs=0.02)
