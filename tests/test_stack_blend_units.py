@@ -331,3 +331,13 @@ def test_order1_never_makes_the_neighbouring_planes_regions():
     made.clear()
     interpolate_stack(planes, targets, method=Method.SDF, order=3)
     assert {0, 3} <= set(made)
+
+
+def test_candidate_orders_are_1_or_3():
+    """As ``order``: a self-check candidate of order 2 was taken as cubic in some places
+    (``order > 1``) and not in others; it is refused."""
+    planes = [Plane(3.0 * k, _regions(k)) for k in range(3)]
+    with pytest.raises(ValueError, match="candidate orders"):
+        interpolate_stack(planes, [[1.0], [4.0]], check="gap", candidates=[(Method.SDF, 2)])
+    ok = interpolate_stack(planes, [[1.0], [4.0]], check="gap", candidates=[(Method.SDF, 1), (Method.SDF, 3)])
+    assert all(f.shaped for gap in ok for f in gap)

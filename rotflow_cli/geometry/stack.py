@@ -258,6 +258,8 @@ def interpolate_stack(
         raise ValueError(f"targets must have one entry per gap ({len(planes) - 1}), not {len(targets)}")
     if order not in (1, 3):
         raise ValueError(f"order must be 1 or 3, not {order!r}")
+    if candidates is not None and any(int(o) not in (1, 3) for _, o in candidates):
+        raise ValueError(f"candidate orders must be 1 or 3, not {[o for _, o in candidates]!r}")
     planes = list(planes)
     z = [pl.position for pl in planes]
     ts = [[(float(s) - z[g]) / (z[g + 1] - z[g]) for s in pos] for g, pos in enumerate(targets)]
