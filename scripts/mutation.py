@@ -76,6 +76,7 @@ MODULES: dict[str, list[str]] = {
         "tests/test_stack.py",
         "tests/test_fuzz.py",
         "tests/test_fill_pipeline.py",
+        "tests/test_interpolate_units.py",
     ],
     "geometry/stack.py": [
         "tests/test_stack.py",
