@@ -110,26 +110,23 @@ def test_scaled_multiplies_outer_and_holes_per_column():
 
 
 def test_every_3x3_mask_comes_back_from_its_contours():
-    """Exhaustive: closed rings (no repeated end point) of at least four vertices, outer
-    boundaries positive and holes negative in (col, row), whose even-odd fill is the
-    mask; as many outer boundaries as 8-connected pieces... of marching squares (not
-    checked) but the areas add up to the pixel count of the mask."""
+    """Exhaustive: closed rings without the repeated end point, of at least four vertices
+    and 0.5 px, outer boundaries positive and holes negative in (col, row) with areas
+    adding up to the area of the outers less the holes (shapely), and the even-odd fill
+    of the contours is the mask."""
     for bits in range(1 << 9):
         m = np.array([(bits >> k) & 1 for k in range(9)], bool).reshape(3, 3)
         cs = extract_contours(m)
         assert (rasterize(cs, m.shape) == m).all(), m
-        for c in cs:
+        xy = [c[:, ::-1] for c in cs]
+        for c in xy:
             assert len(c) >= 4 and not np.allclose(c[0], c[-1])
-            assert abs(signed_area(c[:, ::-1])) >= 0.5
-        # each pixel centre is 0.5 from the level-0.5 line: area = pixels - half the
-        # boundary corners... simpler, and exact: the polygons' signed areas sum to the
-        # area shapely finds for the even-odd union of the outers minus the holes
-        area = sum(signed_area(c[:, ::-1]) for c in cs)
-        ref = shapely.union_all([shapely.Polygon(c[:, ::-1]) for c in cs if signed_area(c[:, ::-1]) > 0])
-        for c in cs:
-            if signed_area(c[:, ::-1]) < 0:
-                ref = ref.difference(shapely.Polygon(c[:, ::-1]))
-        assert area == pytest.approx(ref.area)
+            assert abs(signed_area(c)) >= 0.5
+        ref = shapely.union_all([shapely.Polygon(c) for c in xy if signed_area(c) > 0])
+        for c in xy:
+            if signed_area(c) < 0:
+                ref = ref.difference(shapely.Polygon(c))
+        assert sum(signed_area(c) for c in xy) == pytest.approx(ref.area)
 
 
 def test_contours_of_one_pixel_and_of_a_mask_filling_the_image():
@@ -141,7 +138,7 @@ def test_contours_of_one_pixel_and_of_a_mask_filling_the_image():
     assert signed_area(c[:, ::-1]) == 0.5
     full = np.ones((4, 5), bool)
     (c,) = extract_contours(full)
-    assert c[:, 0].min() == -0.5 and c[:, 0].max() == 3.5 and c[:, 1].min() == -0.5 and c[:, 1].max() == 4.5
+    assert (c.min(axis=0) == [-0.5, -0.5]).all() and (c.max(axis=0) == [3.5, 4.5]).all()
     assert (rasterize([c], full.shape) == full).all()
 
 
@@ -187,7 +184,9 @@ def test_holes_go_to_the_smallest_outer_around_them(at):
 
 
 def test_regions_of_touching_diagonals_holes_and_the_border():
-    m = mask_of((9, 10), (0, 9, 0, 10, True), (0, 3, 0, 3, False), (4, 7, 4, 7, False), (5, 6, 5, 6, True))
+    m = mask_of(
+        (9, 10), (0, 9, 0, 10, True), (0, 3, 0, 3, False), (4, 7, 4, 7, False), (5, 6, 5, 6, True)
+    )
     m[0, 0] = True  # a pixel touching the rest diagonally only
     m[8, 9] = False  # a notch in the corner
     regions = extract_regions(m)
@@ -196,6 +195,26 @@ def test_regions_of_touching_diagonals_holes_and_the_border():
     assert extract_regions(np.zeros((3, 3), bool)) == []
     (one,) = extract_regions(mask_of((3, 3), (1, 2, 1, 2, True)))
     assert one.holes == [] and one.area == 0.5
+
+
+def test_random_masks_regions_and_keyhole_rings_give_the_mask_back():
+    """Random 14x14 masks (blobs with holes and islands, touching the border and each other
+    diagonally): the regions partition the mask, and under both hole modes the rings'
+    even-odd fill is the mask (keyhole rings each drawn alone, too, as a reader that ORs
+    the contours of a plane would)."""
+    rng = np.random.default_rng(15)
+    for _ in range(40):
+        m = rng.random((14, 14)) < rng.uniform(0.3, 0.8)
+        regions = extract_regions(m)
+        _check_regions(m, regions)
+        for mode in ("xor", "keyhole"):
+            rings = region_rings(regions, holes=mode)
+            assert (rasterize([r[:, ::-1] for r in rings], m.shape) == m).all()
+        union = np.zeros(m.shape, bool)
+        for r in region_rings(regions, holes="keyhole"):
+            union |= rasterize([r[:, ::-1]], m.shape)
+            assert polygon_problems([r]) == []
+        assert (union == m).all()
 
 
 # --- keyhole --------------------------------------------------------------------------
@@ -320,12 +339,57 @@ def test_keyhole_new_vertex_of_an_integer_outer_boundary_is_not_rounded():
     """The U ten times larger with integer coordinates (its dense wall a vertex every 1):
     the channel's foot (100, 500.5) on the notch's left wall keeps its half."""
     wall = [[200, y] for y in range(1000, 99, -1)]
-    outer = np.array([[0, 0], [300, 0], [300, 1000], *wall, [100, 100], [100, 1000], [0, 1000]], np.int64)
+    outer = np.array(
+        [[0, 0], [300, 0], [300, 1000], *wall, [100, 100], [100, 1000], [0, 1000]], np.int64
+    )
     hole = np.array([[40, 500.5], [40, 552.5], [70, 552.5], [70, 500.5]])
     ring, left = keyhole(outer, [hole])
     assert left == []
     check_keyhole(outer.astype(float), [hole], ring)
     assert channel_length(ring, outer.astype(float), [hole]) == pytest.approx(30.0)
+
+
+def _plateau(angle=0.0, roll=0, hole=((84, 10.2), (100, 10.5), (117, 10.2))):
+    """A box whose bottom edge rises to a dense plateau (a vertex every 0.02 from (90, 10)
+    to (110, 10)), rotated by ``angle`` and its vertices rolled by ``roll``; the hole a flat
+    triangle just over the plateau. Every one of the 400 nearest vertex pairs joins the
+    plateau to the triangle's apex through the triangle; the apex's own foot is behind the
+    triangle's base too; the left end of the base is 6 from the plateau's reflex corner
+    (90, 10), which is the nearest point of the ring to it (the bottom edge is 10.2 away)."""
+    plateau = np.c_[np.linspace(90, 110, 1001), np.full(1001, 10.0)]
+    outer = np.vstack([[[0, 0], [90, 0]], plateau, [[110, 0], [200, 0], [200, 100], [0, 100]]])
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    return np.roll(outer @ rot.T, roll, axis=0), np.array(hole, float) @ rot.T
+
+
+# Rotations and rolls for which the foot found by shapely is the corner itself or (by
+# rounding) an arc length just short of it, or (the last ones) the very end of the ring's
+# closing edge, arc length = the ring's length: each takes another branch of the step
+# that maps the foot to a vertex (measured with shapely 2 / GEOS 3.1x).
+PLATEAU_CASES = [(0.0, 0), (0.1, 724), (3.416, 735), (5.214, 418), (0.395, 391), (4.451, 303)]
+CLOSING_END_CASES = [1.115, 1.663, 1.789, 4.501, 0.0]
+
+
+@pytest.mark.parametrize("angle, roll", PLATEAU_CASES)
+def test_keyhole_channel_from_the_ring_vertex_nearest_to_a_hole_vertex(angle, roll):
+    outer, hole = _plateau(angle, roll)
+    ring, left = keyhole(outer, [hole])
+    assert left == []
+    check_keyhole(outer, [hole], ring)
+    assert len(ring) == len(outer) + len(hole) + 2  # from the corner: no vertex inserted
+    assert channel_length(ring, outer, [hole]) == pytest.approx(np.hypot(6, 0.2), rel=1e-9)
+
+
+@pytest.mark.parametrize("angle", CLOSING_END_CASES)
+def test_keyhole_foot_at_the_end_of_the_closing_edge(angle):
+    """The ring starts at the corner (90, 10), so the wall below it is the closing edge;
+    the hole's vertex is 1e-13 below the corner's level: its foot is the end of that edge."""
+    outer, hole = _plateau(angle, -2, hole=((84, 10 - 1e-13), (100, 10.5), (117, 10.2)))
+    ring, left = keyhole(outer, [hole])
+    assert left == []
+    check_keyhole(outer, [hole], ring)
+    assert len(ring) == len(outer) + len(hole) + 2
+    assert channel_length(ring, outer, [hole]) == pytest.approx(6.0, rel=1e-9)
 
 
 # --- region_rings ---------------------------------------------------------------------
@@ -338,9 +402,24 @@ def test_region_rings_default_is_xor():
     assert len(rings) == 2 and all(a is b for a, b in zip(rings, region_polygons(regs)))
 
 
+def test_region_rings_keyhole_leaves_regions_without_holes_as_they_are():
+    """Without holes both modes write the very same rings, whatever the outer's dtype,
+    even a degenerate one (two points) that no polygon can be made of."""
+    regs = [
+        Region(sq(0, 0, 4, 4)),
+        Region(sq(0, 0, 4, 4).astype(np.int64)),
+        Region(np.array([[0.0, 0.0], [1.0, 1.0]])),
+    ]
+    key, xor = region_rings(regs, holes="keyhole"), region_rings(regs, holes="xor")
+    assert len(key) == len(xor) == 3 and all(a is b for a, b in zip(key, xor))
+
+
 def test_region_rings_counts_the_holes_left_unjoined(caplog):
-    regs = [Region(sq(0, 0, 10, 10), [hole_sq(20, 20, 22, 22)]), Region(sq(30, 0, 40, 10), [hole_sq(50, 20, 52, 22)]),
-            Region(sq(60, 0, 70, 10))]
+    regs = [  # two regions each with a hole outside it (no channel can reach it), one without
+        Region(sq(0, 0, 10, 10), [hole_sq(20, 20, 22, 22)]),
+        Region(sq(30, 0, 40, 10), [hole_sq(50, 20, 52, 22)]),
+        Region(sq(60, 0, 70, 10)),
+    ]
     with caplog.at_level(logging.WARNING, logger="rotflow_cli.geometry.contours"):
         rings = region_rings(regs, holes="keyhole")
     assert len(rings) == 5
