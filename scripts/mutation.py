@@ -70,6 +70,7 @@ MODULES: dict[str, list[str]] = {
         "tests/test_stack.py",
         "tests/test_correspondence_units.py",
         "tests/test_qa_check.py",
+        "tests/test_contours_units.py",
     ],
     "geometry/interpolate.py": [
         "tests/test_geometry_units.py",
