@@ -481,3 +481,21 @@ def test_a_curved_fill_outside_the_area_range_keeps_the_two_slice_flow(monkeypat
     kept = interpolate_stack(planes, targets, order=3)[0]
     for f, e in zip(kept, one):
         assert np.array_equal(f.flowed[0][0], e.flowed[0][0])
+
+
+def test_a_plane_whose_mask_is_empty_ends_the_chain_as_its_gap_vanishes():
+    """On a fixed grid a plane is drawn empty when its mask is: its gap vanishes (no flow
+    there), so the next gap's chain ends at it too, whatever regions the plane was given."""
+    grid = st.Grid(np.zeros(2), np.array([1.0, 1.0]), (90, 90))
+    z = [0.0, 2.0, 4.0, 6.0]
+    regs = [Region(from_complex(_EGG + c)) for c in (36 + 40j, 40 + 40j, 45 + 42j, 48 + 46j)]
+    planes = [Plane(q, [r], grid.rasterize([r])) for q, r in zip(z, regs)]
+    blank = [Plane(z[0], [regs[0]], np.zeros(grid.shape, bool))] + planes[1:]
+    targets = [[1.0], [2.5, 3.0, 3.5], [5.0]]
+    got = interpolate_stack(blank, targets, grid=grid, order=3)
+    assert got[0][0].shaped and not got[0][0].flowed  # the empty plane's gap vanishes
+    cut = interpolate_stack(planes[1:], targets[1:], grid=grid, order=3)[0]
+    for f, e in zip(got[1], cut):
+        assert np.array_equal(f.flowed[0][0], e.flowed[0][0])
+    chained = interpolate_stack(planes, targets, grid=grid, order=3)[1]
+    assert not all(np.array_equal(f.flowed[0][0], e.flowed[0][0]) for f, e in zip(chained, cut))
