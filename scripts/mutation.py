@@ -85,6 +85,7 @@ MODULES: dict[str, list[str]] = {
         "tests/test_geometry_units.py",
         "tests/test_fuzz.py",
         "tests/test_fill_pipeline.py",
+        "tests/test_stack_curved_units.py",
     ],
     "geometry/metrics.py": ["tests/test_metrics.py", "tests/test_surfels.py", "tests/test_qa_compare.py"],
     "geometry/surfels.py": ["tests/test_surfels.py", "tests/test_metrics.py"],
