@@ -413,7 +413,7 @@ def test_regions_are_chained_with_their_own_continuations_whatever_their_order()
     z = np.array([0.0, 2.0, 5.0, 7.0, 9.0])
     left = [Region(from_complex(_EGG + 20 + 40j + (0.8 + 0.3j) * q + 0.1j * q * q)) for q in z]
     right = [Region(from_complex(_EGG + 80 + 40j + (-0.6 + 0.4j) * q - 0.07 * q * q)) for q in z]
-    both = [Plane(q, [l, r] if k % 2 else [r, l]) for k, (q, l, r) in enumerate(zip(z, left, right))]
+    both = [Plane(q, [a, b] if k % 2 else [b, a]) for k, (q, a, b) in enumerate(zip(z, left, right))]
     targets = _targets(z)
     fills = interpolate_stack(both, targets, order=3)
     alone = [interpolate_stack([Plane(q, [r]) for q, r in zip(z, regs)], targets, order=3) for regs in (left, right)]
