@@ -372,23 +372,24 @@ def test_a_uniform_twist_through_uneven_planes_is_exact():
 
 
 def test_holes_chain_with_the_holes_they_were_matched_with():
-    """A region with two holes, listed in a different order on every plane; the outer
-    boundary and each hole move on their own parabolas (uneven gaps): each contour follows
-    its own Hermite reference, so each hole took its tangents from its own continuation."""
-    z = np.array([0.0, 2.0, 5.0, 7.0])
+    """A region with two holes, listed in orders that differ between neighbouring planes
+    and between planes two apart; the outer boundary and each hole move on their own
+    parabolas (uneven gaps): each contour follows its own Hermite reference, so each hole
+    took its tangents from its own continuation, before and after."""
+    z = np.array([0.0, 2.0, 5.0, 7.0, 9.0])
     hole = 2.0 * _DISC[::-1]  # clockwise
     outer_b = 40 + 40j + np.array([(0.5 + 0.2j) * q + 0.05 * q * q for q in z])
     h1_b = 30 + 40j + np.array([(0.3 - 0.2j) * q - 0.08j * q * q for q in z])
     h2_b = 50 + 40j + np.array([(-0.4 + 0.1j) * q + 0.06 * q * q for q in z])
     outer = 3.0 * _EGG
     planes = []
-    for k in range(4):
+    for k, swap in enumerate((False, True, True, False, True)):
         holes = [from_complex(hole + h1_b[k]), from_complex(hole + h2_b[k])]
-        planes.append(Plane(z[k], [Region(from_complex(outer + outer_b[k]), holes[::-1] if k % 2 else holes)]))
+        planes.append(Plane(z[k], [Region(from_complex(outer + outer_b[k]), holes[::-1] if swap else holes)]))
     targets = _targets(z)
     fills = interpolate_stack(planes, targets, order=3)
     chained = _ratio_chain(z)
-    ones = np.ones(4)
+    ones = np.ones(5)
     wants = [_expected(z, outer, ones, outer_b, targets, chained),
              _expected(z, hole, ones, h1_b, targets, chained),
              _expected(z, hole, ones, h2_b, targets, chained)]
