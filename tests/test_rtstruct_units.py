@@ -643,6 +643,24 @@ def test_read_rtstruct_refuses_contour_data_that_is_not_triplets_of_numbers(sour
     assert str(err.value) == f"{tmp_path / 'text.dcm'}: ROI 1 contour 2: Contour Data is not numeric"
 
 
+@pytest.mark.parametrize("bad", ["nan", "inf", "-inf"])
+def test_read_rtstruct_refuses_contour_data_that_is_not_finite(source, tmp_path, bad):
+    # A NaN vertex went through to the rasteriser, which dropped its two edges and filled a
+    # stray stretch of a row (found by the raster mutants' review, sixth session).
+    from rotflow_cli.errors import InputError
+
+    ds = source.dataset
+    c = ds.ROIContourSequence[0].ContourSequence[1]
+    values = [str(v) for v in c.ContourData]
+    values[4] = bad
+    del c.ContourData
+    c.add_new(0x30060050, "DS", values)
+    path = _saved(ds, tmp_path / "nan.dcm")
+    with pytest.raises(InputError) as err:
+        read_rtstruct(path)
+    assert str(err.value) == f"{path}: ROI 1 contour 2: Contour Data holds a value that is not a finite number"
+
+
 def test_read_rtstruct_of_a_sparse_set(source, tmp_path):
     from rotflow_cli.errors import InputError
 

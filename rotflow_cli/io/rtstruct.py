@@ -255,6 +255,8 @@ def _read_rtstruct(path: Path) -> RTStructure:
                 raise InputError(f"{path}: ROI {num} contour {k + 1}: Contour Data is not numeric") from exc
             if pts.size % 3:
                 raise InputError(f"{path}: ROI {num} contour {k + 1}: Contour Data is not a list of x\\y\\z triplets")
+            if not np.isfinite(pts).all():  # "nan" and "inf" parse as floats
+                raise InputError(f"{path}: ROI {num} contour {k + 1}: Contour Data holds a value that is not a finite number")
             if not pts.size:
                 empty += 1
                 continue
