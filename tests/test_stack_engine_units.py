@@ -457,3 +457,94 @@ def test_caches_are_swept_behind_the_sweep_and_each_distance_is_computed_once(mo
         assert set(e._flows) == {(k, k + 1) for k in ((g, g + 1) if g + 1 < 5 else (g - 1, g))}
         assert all(v is not None for v in e._flows.values())
     assert len(flows) == 5
+
+
+# ------------------------------------------------------------------ self-check
+def _ellipse(cx, cy, a, b, phi, n=96):
+    s = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    x, y = a * np.cos(s), b * np.sin(s)
+    c, d = np.cos(phi), np.sin(phi)
+    return Region(np.c_[cx + c * x - d * y, cy + d * x + c * y])
+
+
+def _checked_stack(fixed):
+    g = Grid(np.zeros(2), np.array([1.0, 1.0]), (90, 90))
+    regs = [[_ellipse(40 + 3 * k, 45 - 2 * k, 9 + k, 4 + 0.3 * k, 0.25 * k)] for k in range(6)]
+    regs[3] = [_disc(45, 40, 9), _disc(45, 55, 4)]  # a plane where flows and blends disagree
+    planes = [Plane(3.0 * k, r, g.rasterize(r) if fixed else None) for k, r in enumerate(regs)]
+    return g, planes, [[3.0 * k + 1.0, 3.0 * k + 2.0] for k in range(5)]
+
+
+def _masks(fills, g):
+    return [[f.to_mask(g) if all(h is g for h, _ in f.shaped) else _fill_mask(f, g) for f in fs] for fs in fills]
+
+
+def _fill_mask(f, g):
+    yy, xx = np.mgrid[: g.shape[0], : g.shape[1]]
+    geom = _fill_geometry(f)
+    return shapely.contains_xy(geom, g.origin[0] + xx * g.spacing[1], g.origin[1] + yy * g.spacing[0])
+
+
+def test_self_check_chooses_with_the_documented_margin_and_floor_and_only_at_order_3():
+    g, planes, targets = _checked_stack(True)
+    plain = _masks(interpolate_stack(planes, targets, grid=g), g)
+    dflt = _masks(interpolate_stack(planes, targets, grid=g, check="gap"), g)
+    expl = _masks(interpolate_stack(planes, targets, grid=g, check="gap", margin=0.0, floor=0.7,
+                                    candidates=[(Method.ROTATIONAL, 3), (Method.ROTATIONAL, 1), (Method.SDF, 3)]), g)
+    eq = lambda a, b: all(np.array_equal(x, y) for xs, ys in zip(a, b) for x, y in zip(xs, ys))  # noqa: E731
+    assert eq(dflt, expl) and not eq(dflt, plain)  # it chose another candidate somewhere
+    # a margin no candidate can beat, or a floor no plane reaches: the first candidate
+    assert eq(_masks(interpolate_stack(planes, targets, grid=g, check="gap", margin=1.0), g), plain)
+    assert eq(_masks(interpolate_stack(planes, targets, grid=g, check="gap", floor=1.01), g), plain)
+    # order 1: no self-check
+    o1 = _masks(interpolate_stack(planes, targets, grid=g, order=1), g)
+    assert eq(_masks(interpolate_stack(planes, targets, grid=g, order=1, check="gap"), g), o1)
+    with pytest.raises(ValueError, match="check must be"):
+        interpolate_stack(planes, targets, grid=g, check="plane")
+
+
+@pytest.mark.parametrize("per", ["gap", "structure"])
+@pytest.mark.parametrize("fixed", [True, False])
+def test_self_check_with_one_candidate_is_that_candidates_plain_fill(per, fixed):
+    """One candidate: the checked fill is the candidate's own fill, exactly (the
+    sub-stacks of the check share the caches of the whole stack and must not leave
+    anything in them that the fill would use otherwise: their coarser contour step)."""
+    g, planes, targets = _checked_stack(fixed)
+    grid = g if fixed else None
+    for (m, o) in [(Method.ROTATIONAL, 3), (Method.SDF, 3)]:
+        plain = interpolate_stack(planes, targets, grid=grid, method=m, order=o)
+        rep = StackReport()
+        checked = interpolate_stack(planes, targets, grid=grid, method=m, order=o, check=per, candidates=[(m, o)],
+                                    report=rep)
+        for a, b in zip(sum(plain, []), sum(checked, [])):
+            _same(a, b)
+        assert rep.gaps == 5  # the sub-stacks report elsewhere
+
+
+def test_self_check_computes_each_distance_and_each_flow_once(monkeypatch):
+    """Fixed grid, check per gap: the six planes' signed distances once each, the flows of
+    the 5 gaps and of the 4 gaps bridging a left-out plane once each (the caches are
+    shared with the sub-stacks and swept only behind what the check still needs)."""
+    calls, arcs = [], []
+    real_sd, real_ra = stack_mod.signed_distance, stack_mod.region_arcs
+    monkeypatch.setattr(stack_mod, "signed_distance", lambda m, s: calls.append(1) or real_sd(m, s))
+    monkeypatch.setattr(stack_mod, "region_arcs", lambda a, b, **kw: arcs.append(1) or real_ra(a, b, **kw))
+    g, planes, targets = _checked_stack(True)
+    interpolate_stack(planes, targets, grid=g, check="gap")
+    assert (len(calls), len(arcs)) == (6, 9)
+    # the sweep: after gap g the check needs planes from g - 1 on (the next gap scores plane
+    # g + 1 from g - 1 .. g + 3), the caches keep from g - 2 (distances) and from the gaps
+    # starting at g - 3 (flows) on, nothing behind
+    from rotflow_cli.geometry.selfcheck import SelfCheck
+
+    for fixed in (True, False):
+        calls.clear()
+        arcs.clear()
+        g, planes, targets = _checked_stack(fixed)
+        e = _engine(planes, targets, g if fixed else None)
+        e.checker = SelfCheck(e, "gap", None, 0.0, 0.7)
+        for k in range(5):
+            e.fill_gap(k)
+            assert all(j >= k - 2 for j in e._sdf) and all(j[0] >= k - 3 for j in e._flows)
+            assert all(v is not None for v in e._flows.values())
+        assert len(arcs) == 9 and (len(calls) == 6 or not fixed)  # local grids: no cache
