@@ -548,3 +548,56 @@ def test_self_check_computes_each_distance_and_each_flow_once(monkeypatch):
             assert all(j >= k - 2 for j in e._sdf) and all(j[0] >= k - 3 for j in e._flows)
             assert all(v is not None for v in e._flows.values())
         assert len(arcs) == 9 and (len(calls) == 6 or not fixed)  # local grids: no cache
+
+
+# ------------------------------------------------------------------ one-sided groups
+@pytest.mark.parametrize("order", [1, 3])
+def test_a_region_that_starts_or_ends_between_the_planes_grows_from_its_medial_axis(order):
+    """A disc B drawn on one plane only, far from the structure's other region (a group
+    with an empty side, on its own local grid): it shrinks towards its centre and vanishes
+    at the other plane: at t its pixels are those deeper than (1 - t) (or t) times its
+    depth (scipy's distance transform as the oracle), growing with t, inside B."""
+    a, b = _disc(0, 0, 5), _disc(40, 0, 6)
+    for regs0, regs1, grows in (([a], [a, b], True), ([a, b], [a], False)):
+        rep = StackReport()
+        ts = [0.2, 0.5, 0.8]
+        (fills,) = interpolate_stack([Plane(0.0, regs0), Plane(5.0, regs1)], [[5 * t for t in ts]], order=order,
+                                     report=rep)
+        assert (rep.flow_groups, rep.fallback_groups) == (1, 1)
+        sizes = []
+        for f, t in zip(fills, ts):
+            assert len(f.flowed) == 1 and len(f.shaped) == 1
+            g, m = f.shaped[0]
+            mb = g.rasterize([b])
+            depth = ndimage.distance_transform_edt(mb, sampling=g.spacing)
+            share = t if grows else 1 - t
+            # d1 - (1 - t) max depth < 0, with d1 = outside - inside distance
+            d1 = ndimage.distance_transform_edt(~mb, sampling=g.spacing) - depth
+            ref = d1 + (1 - share) * depth.max() < 0
+            assert np.array_equal(m, ref) and m.any() and not (m & ~mb).any()
+            sizes.append(m.sum())
+        assert sizes == sorted(sizes, reverse=not grows) and sizes[0] != sizes[-1]
+
+
+@pytest.mark.parametrize("order", [1, 3])
+def test_a_shape_based_group_takes_nothing_from_a_region_beside_it(order):
+    """A group that splits (shape-based on its local grid) 3 mm from a disc that flows: the
+    group's blend lies within its own regions on the two planes (a linear signed-distance
+    blend, and the cubic one limited to the two planes' range, stays in their union), not
+    the neighbour's."""
+    split0 = _disc(0, 0, 4)
+    split1 = [_disc(-2.5, 0, 2.2), _disc(2.5, 0, 2.2)]
+    near = _disc(10, 0, 3)
+    stacks = [[split0, near], split1 + [_disc(10, 0.5, 3)], [split0, _disc(10, 1, 3)]]
+    planes = [Plane(2.0 * k, r) for k, r in enumerate(stacks)]
+    rep = StackReport()
+    fills = interpolate_stack(planes, [[0.5, 1.0, 1.5], [2.5, 3.0, 3.5]], order=order, report=rep)
+    assert (rep.flow_groups, rep.fallback_groups) == (2, 2)
+    for gap, fs in enumerate(fills):
+        own = [split0] if gap == 0 else split1
+        other = split1 if gap == 0 else [split0]
+        for f in fs:
+            (g, m), = f.shaped
+            allowed = g.rasterize(own) | g.rasterize(other)
+            assert m.any() and not (m & ~allowed).any()
+            assert not (m & g.rasterize([_disc(10, 0.5, 3.6)])).any()
