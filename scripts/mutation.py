@@ -83,6 +83,7 @@ MODULES: dict[str, list[str]] = {
         "tests/test_stack.py",
         "tests/test_stack_blend_units.py",
         "tests/test_stack_grid_units.py",
+        "tests/test_stack_engine_units.py",
         "tests/test_geometry_units.py",
         "tests/test_fuzz.py",
         "tests/test_fill_pipeline.py",

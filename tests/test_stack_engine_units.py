@@ -15,9 +15,16 @@ from scipy import ndimage
 from rotflow_cli.geometry import stack as stack_mod
 from rotflow_cli.geometry.contours import Region
 from rotflow_cli.geometry.correspondence import Correspondence
-from rotflow_cli.geometry.interpolate import Method, signed_distance
+from rotflow_cli.geometry.interpolate import Method
 from rotflow_cli.geometry.raster import rasterize
-from rotflow_cli.geometry.stack import Grid, Plane, PlaneFill, StackReport, _Stack, interpolate_stack
+from rotflow_cli.geometry.stack import (
+    Grid,
+    Plane,
+    PlaneFill,
+    StackReport,
+    _Stack,
+    interpolate_stack,
+)
 
 
 def _disc(cx, cy, r, n=96):
@@ -581,23 +588,80 @@ def test_a_region_that_starts_or_ends_between_the_planes_grows_from_its_medial_a
 
 @pytest.mark.parametrize("order", [1, 3])
 def test_a_shape_based_group_takes_nothing_from_a_region_beside_it(order):
-    """A group that splits (shape-based on its local grid) 3 mm from a disc that flows: the
-    group's blend lies within its own regions on the two planes (a linear signed-distance
-    blend, and the cubic one limited to the two planes' range, stays in their union), not
-    the neighbour's."""
-    split0 = _disc(0, 0, 4)
-    split1 = [_disc(-2.5, 0, 2.2), _disc(2.5, 0, 2.2)]
-    near = _disc(10, 0, 3)
-    stacks = [[split0, near], split1 + [_disc(10, 0.5, 3)], [split0, _disc(10, 1, 3)]]
-    planes = [Plane(2.0 * k, r) for k, r in enumerate(stacks)]
+    """A structure that splits and merges again (shape-based on its local grid) 3 mm from
+    a disc that flows: the group's blend lies within its own regions on the two planes (a
+    linear signed-distance blend, and the cubic one limited to the two planes' range,
+    stays in their union), not the neighbour's; and on its local grid the group stands
+    alone: without the disc (also on the neighbouring drawn planes, whose regions chained
+    with the group give the cubic terms) its fill is the same, pixel for pixel."""
+    regs = [[_disc(0, 0, 1.5)], [_disc(-2.5, 0, 2.2), _disc(2.5, 0, 2.2)], [_disc(0, 0, 4)]]
+    near = [_disc(8, 0, 2.5), _disc(8, 0.5, 2.5), _disc(8, 1, 2.5)]
+    targets = [[0.5, 1.0, 1.5], [2.5, 3.0, 3.5]]
     rep = StackReport()
-    fills = interpolate_stack(planes, [[0.5, 1.0, 1.5], [2.5, 3.0, 3.5]], order=order, report=rep)
+    fills = interpolate_stack([Plane(2.0 * k, r + [n]) for k, (r, n) in enumerate(zip(regs, near))], targets,
+                              order=order, report=rep)
     assert (rep.flow_groups, rep.fallback_groups) == (2, 2)
-    for gap, fs in enumerate(fills):
-        own = [split0] if gap == 0 else split1
-        other = split1 if gap == 0 else [split0]
-        for f in fs:
+    alone = interpolate_stack([Plane(2.0 * k, r) for k, r in enumerate(regs)], targets, order=order)
+    for gap, (fs, fa) in enumerate(zip(fills, alone)):
+        for f, f_alone in zip(fs, fa):
             (g, m), = f.shaped
-            allowed = g.rasterize(own) | g.rasterize(other)
+            allowed = g.rasterize(regs[gap]) | g.rasterize(regs[gap + 1])
             assert m.any() and not (m & ~allowed).any()
-            assert not (m & g.rasterize([_disc(10, 0.5, 3.6)])).any()
+            assert not (m & g.rasterize([_disc(8, 0.5, 3.1)])).any()
+            (ga, ma), = f_alone.shaped
+            assert np.array_equal(ga.origin, g.origin) and np.array_equal(ma, m)
+
+
+def _rect(x0, y0, x1, y1):
+    return Region(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float))
+
+
+@pytest.mark.parametrize("shapes", ["rects", "discs"])
+def test_local_grid_fallback_is_the_fixed_grids_on_the_same_lattice(shapes):
+    """A split (shape-based) structure whose region corners lie on the fixed grid's
+    lattice: the polygon path's local grid (pixel ``step``, a margin round the group) has
+    the same pixel centres, and its blend is the label path's, pixel for pixel (the
+    local grid leaves room round the regions: their distances are those of the whole
+    plane). Edges through pixel centres included."""
+    if shapes == "rects":
+        p0, p1 = [_rect(0, 0, 10, 6)], [_rect(-2, 1, 3.5, 5), _rect(6, 0.5, 12, 7)]
+    else:
+        p0, p1 = [_disc(4, 3, 5)], [_disc(0, 3, 2.5), _disc(8, 3, 3)]
+    ts = [0.25, 0.5, 0.75]
+    for order in (1, 3):
+        (pf,) = interpolate_stack([Plane(0.0, p0), Plane(4.0, p1)], [[4 * t for t in ts]], order=order)
+        (ff,) = interpolate_stack([_on_grid(0.0, p0), _on_grid(4.0, p1)], [[4 * t for t in ts]], grid=GRID,
+                                  order=order)
+        for a, b in zip(pf, ff):
+            (g, m), = a.shaped
+            (h, n), = b.shaped
+            off = (g.origin - h.origin)[::-1] / 0.5
+            assert np.array_equal(off, np.round(off)) and np.array_equal(g.spacing, h.spacing)
+            r0, c0 = off.astype(int)
+            sub = n[r0 : r0 + m.shape[0], c0 : c0 + m.shape[1]]
+            assert sub.shape == m.shape and n.sum() == sub.sum() and m.any()
+            assert np.array_equal(sub, m)
+
+
+def test_flows_use_the_given_correspondence_and_step():
+    """Two planes, order 1: each fill's flowed boundaries are the arcs of
+    ``region_arcs(a, b, correspondence, step)`` at the fill's t, whichever correspondence
+    and contour step are given (the settings give different flows)."""
+    from rotflow_cli.geometry.interpolate import region_arcs
+
+    a = _ellipse(0, 0, 9, 4, 0.0)
+    b = Region(np.array([[-6, -5], [7, -4], [9, 3], [0, 6], [-5, 4]], float))
+    ts = [0.25, 0.5]
+    seen = []
+    for corr in (Correspondence.SHIFT, Correspondence.DP):
+        for step in (0.5, 1.25):
+            (fills,) = interpolate_stack([Plane(0.0, [a]), Plane(4.0, [b])], [[4 * t for t in ts]], order=1,
+                                         correspondence=corr, step=step)
+            arcs = region_arcs(a, b, correspondence=corr, step=step)
+            for f, t in zip(fills, ts):
+                (polys,) = f.flowed
+                assert len(polys) == len(arcs) and all(np.array_equal(p, arc.at(t)) for p, arc in zip(polys, arcs))
+            seen.append(fills[0].flowed[0][0])
+    # (SHIFT, 0.5), (SHIFT, 1.25) and (DP, 0.5) give three different flows
+    same = [[x.shape == y.shape and np.allclose(x, y) for y in seen[:3]] for x in seen[:3]]
+    assert same == [[True, False, False], [False, True, False], [False, False, True]]
