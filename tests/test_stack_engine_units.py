@@ -506,6 +506,10 @@ def test_self_check_chooses_with_the_documented_margin_and_floor_and_only_at_ord
     # order 1: no self-check
     o1 = _masks(interpolate_stack(planes, targets, grid=g, order=1), g)
     assert eq(_masks(interpolate_stack(planes, targets, grid=g, order=1, check="gap"), g), o1)
+    assert eq(_masks(interpolate_stack(planes, targets, grid=g, order=1, check="gap", candidates=[(Method.SDF, 3)]),
+                     g), o1)
+    assert not eq(_masks(interpolate_stack(planes, targets, grid=g, check="gap", candidates=[(Method.SDF, 3)]), g),
+                  plain)
     with pytest.raises(ValueError, match="check must be"):
         interpolate_stack(planes, targets, grid=g, check="plane")
 
@@ -665,3 +669,23 @@ def test_flows_use_the_given_correspondence_and_step():
     # (SHIFT, 0.5), (SHIFT, 1.25) and (DP, 0.5) give three different flows
     same = [[x.shape == y.shape and np.allclose(x, y) for y in seen[:3]] for x in seen[:3]]
     assert same == [[True, False, False], [False, True, False], [False, False, True]]
+
+
+def test_the_cubic_terms_of_a_group_come_from_the_regions_chained_with_it():
+    """Order 3, local grids: a disc that splits (gap 1) after a plane where a small disc R
+    ends, beside the disc's predecessor (gap 0), R's projection under the split's right
+    part. The split's cubic term at plane 1 comes from the region matched with it on
+    plane 0, not from R: its fill is the same with R and without it."""
+    a = _disc(0, 0, 3)
+    split = [_disc(-3, 0, 2.5), _disc(4, 0, 2.5)]
+    r = _disc(6.5, 0, 1.5)
+    targets = [[0.5, 1.0, 1.5], [2.5, 3.0, 3.5]]
+    with_r = interpolate_stack([Plane(0.0, [a, r]), Plane(2.0, [a]), Plane(4.0, split)], targets, order=3)
+    without = interpolate_stack([Plane(0.0, [a]), Plane(2.0, [a]), Plane(4.0, split)], targets, order=3)
+    for f, h in zip(with_r[1], without[1]):
+        (gf, mf), = f.shaped
+        (gh, mh), = h.shaped
+        assert np.array_equal(gf.origin, gh.origin) and mf.any() and np.array_equal(mf, mh)
+    # and the cubic term is there: order 1 differs
+    o1 = interpolate_stack([Plane(0.0, [a]), Plane(2.0, [a]), Plane(4.0, split)], targets, order=1)
+    assert any(not np.array_equal(f.shaped[0][1], h.shaped[0][1]) for f, h in zip(o1[1], without[1]))
