@@ -516,3 +516,19 @@ def test_a_contour_plane_is_scored_whole_at_a_fine_step():
     assert want == pytest.approx(72 / 136, abs=1e-3)
     assert row[ROT1] == pytest.approx(want, abs=0.01)
     assert row[SDF3] == pytest.approx(want, abs=0.02)
+
+
+def test_a_flowed_boundary_that_winds_twice_is_scored_filled_as_the_fill_draws_it():
+    """The self-check rasterises a flowed boundary by the rule the fill itself uses
+    (PlaneFill.to_mask: positive winding, so a self-overlapping outline stays filled).
+    The left-out plane's own outline traced twice round winds twice over its inside: the
+    even-odd rule would leave it empty, and the check would score as a miss a fill that
+    comes out right."""
+    from rotflow_cli.geometry.stack import PlaneFill
+
+    planes = [Plane(3.0 * k, [_shape(1.0, 0.1 * k, complex(2 * k, 1))]) for k in range(3)]
+    truth, raster = _engine(planes).checker._raster(1)
+    outer = planes[1].regions[0].outer
+    twice = PlaneFill(flowed=[[np.vstack([outer, outer])]])
+    assert truth.sum() > 100
+    np.testing.assert_array_equal(raster(twice), truth)
