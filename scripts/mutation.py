@@ -89,7 +89,7 @@ MODULES: dict[str, list[str]] = {
         "tests/test_fill_pipeline.py",
         "tests/test_stack_curved_units.py",
     ],
-    "geometry/metrics.py": ["tests/test_metrics.py", "tests/test_surfels.py", "tests/test_qa_compare.py"],
+    "geometry/metrics.py": ["tests/test_metrics.py", "tests/test_surfels.py", "tests/test_qa_compare.py", "tests/test_metrics_units.py"],
     "geometry/surfels.py": ["tests/test_surfels.py", "tests/test_metrics.py"],
     "io/dicom_ct.py": [
         "tests/test_dicom_ct_units.py",

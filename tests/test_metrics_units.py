@@ -1,0 +1,178 @@
+"""Unit checks of rotflow_cli.geometry.metrics that the mutation run of metrics.py asked for.
+
+Oracles: hand-computed Dice, contour lengths and volumes, and surfel corners found by
+brute force (every corner of the pixel grid whose 2x2 neighbourhood holds pixels both in
+and out of the mask) with distances by ``scipy.spatial.distance.cdist``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.distance import cdist
+
+from rotflow_cli.geometry import metrics as M
+
+
+# --------------------------------------------------------------------------- dice
+def test_dice_of_label_masks_counts_voxels_not_label_values():
+    # Any nonzero label is "in": |A| = 2, |B| = 2, |A n B| = 1 -> 0.5, whatever the values.
+    a = np.array([2, 2, 0, 0])
+    b = np.array([0, 3, 3, 0])
+    assert M.dice(a, b) == 0.5
+    assert M.dice(a, np.array([0, 1, 1, 0], bool)) == 0.5
+    assert M.dice(np.array([1, 1, 0, 0], bool), b) == 0.5
+    assert M.dice(np.array([5, 0, 7]), np.array([1, 0, 1])) == 1.0
+
+
+# --------------------------------------------------------------------------- surface_distances
+def bf_corners(mask: np.ndarray, sp) -> np.ndarray:
+    """Surfel corners of a 2-D mask (mm): corners whose four pixels are neither all in nor all out."""
+    h, w = mask.shape
+    pts = []
+    for i in range(h + 1):
+        for j in range(w + 1):
+            vals = [
+                bool(mask[r, c]) if 0 <= r < h and 0 <= c < w else False
+                for r in (i - 1, i)
+                for c in (j - 1, j)
+            ]
+            if any(vals) and not all(vals):
+                pts.append((i * sp[0], j * sp[1]))
+    return np.array(pts, float)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_surface_distances_default_model_is_surfels_corner_to_corner(seed):
+    rng = np.random.default_rng(seed)
+    a = rng.random((6, 7)) < 0.4
+    b = rng.random((6, 7)) < 0.4
+    a[2, 3] = b[4, 1] = True
+    sp = (1.3, 0.6)
+    expected = np.sort(cdist(bf_corners(a, sp), bf_corners(b, sp)).min(axis=1))
+    got = M.surface_distances(a, b, sp)  # no surface given: the default, surfels
+    np.testing.assert_allclose(np.sort(got), expected, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        np.sort(M.surface_distances(a, b, sp, surface="surfels")), expected, atol=1e-9
+    )
+
+
+def test_surface_distances_docstring_pair_default_surfels():
+    a = np.zeros((1, 6), bool)
+    a[0, 0] = True
+    b = np.zeros((1, 6), bool)
+    b[0, 3:5] = True
+    assert sorted(M.surface_distances(a, b, (1.0, 2.0)).tolist()) == [4.0, 4.0, 6.0, 6.0]
+
+
+# --------------------------------------------------------------------------- added path length
+#: One 2x2 square per slice, in-plane spacing (1, 2) (rows 1 mm, columns 2 mm).
+SP = (3.0, 1.0, 2.0)
+#: Crack length of the square: 2 x 2 edges of 2 mm along the rows + 2 x 2 edges of 1 mm.
+L_VOX = 12.0
+#: Marching-squares contour: 4 corner cuts sqrt(0.5^2 + 1^2) + 2 sides of 2 mm + 2 of 1 mm.
+L_SURF = 4 * math.sqrt(0.25 + 1.0) + 2 * 2.0 + 2 * 1.0
+
+
+def squares(slices, n=5) -> np.ndarray:
+    m = np.zeros((n, 4, 4), bool)
+    for k in slices:
+        m[k, 1:3, 1:3] = True
+    return m
+
+
+@pytest.mark.parametrize("surface,per_slice", [("surfels", L_SURF), ("voxels", L_VOX)])
+def test_apl_against_empty_test_is_the_full_contour_length(surface, per_slice):
+    ref = squares([1, 2, 3])
+    got = M.added_path_length(ref, np.zeros_like(ref), SP, 0.0, surface=surface)
+    assert got == pytest.approx(3 * per_slice, abs=1e-9)
+
+
+@pytest.mark.parametrize("surface,per_slice", [("surfels", L_SURF), ("voxels", L_VOX)])
+def test_apl_on_sums_only_the_selected_slices(surface, per_slice):
+    ref = squares([1, 2, 3])
+    test = np.zeros_like(ref)
+    on = np.array([True, True, False, True, False])  # of the ref slices 1, 2, 3: 1 and 3
+    got = M.added_path_length(ref, test, SP, 0.0, on=on, surface=surface)
+    assert got == pytest.approx(2 * per_slice, abs=1e-9)
+    on2 = np.array([False, False, True, False, True])  # only slice 2
+    got2 = M.added_path_length(ref, test, SP, 0.0, on=on2, surface=surface)
+    assert got2 == pytest.approx(per_slice, abs=1e-9)
+    # The test drawn on slice 2 only: 1 and 3 are to be added, 2 not.
+    test[2] = ref[2]
+    assert M.added_path_length(ref, test, SP, 0.0, surface=surface) == pytest.approx(
+        2 * per_slice, abs=1e-9
+    )
+
+
+@pytest.mark.parametrize("surface", ["surfels", "voxels"])
+def test_apl_empty_reference_adds_nothing(surface):
+    ref = np.zeros((3, 4, 4), bool)
+    test = squares([0, 1], n=3)
+    assert M.added_path_length(ref, test, SP, 0.0, surface=surface) == 0.0
+    assert M.added_path_length(ref, ref, SP, 0.0, surface=surface) == 0.0
+
+
+@pytest.mark.parametrize("surface", ["surfels", "voxels"])
+def test_apl_negative_axis_is_the_same_axis(surface):
+    rng = np.random.default_rng(5)
+    ref = rng.random((4, 5, 6)) < 0.5
+    test = rng.random((4, 5, 6)) < 0.5
+    sp = (0.8, 1.1, 2.3)
+    for neg, pos in ((-1, 2), (-2, 1), (-3, 0)):
+        a = M.added_path_length(ref, test, sp, 0.5, axis=neg, surface=surface)
+        b = M.added_path_length(ref, test, sp, 0.5, axis=pos, surface=surface)
+        assert a == b
+    # axis 2 is axis 0 of the arrays with that axis moved first (spacing moved along).
+    c = M.added_path_length(
+        np.moveaxis(ref, 2, 0),
+        np.moveaxis(test, 2, 0),
+        (2.3, 0.8, 1.1),
+        0.5,
+        axis=0,
+        surface=surface,
+    )
+    assert M.added_path_length(ref, test, sp, 0.5, axis=-1, surface=surface) == pytest.approx(
+        c, abs=1e-9
+    )
+
+
+def one_pixel_pair():
+    ref = np.zeros((1, 5, 6), bool)
+    ref[0, 2, 2] = True
+    test = np.zeros((1, 5, 6), bool)
+    test[0, 2, 3] = True  # one column (1 mm) over
+    return ref, test
+
+
+def test_apl_surfels_distance_equal_to_tolerance_counts_as_within():
+    # Ref corners at 1 mm from the test's nearest corner: the two left ones, each a corner
+    # cut of length sqrt(0.5^2 + 0.5^2); the two right ones are shared (0 mm).
+    ref, test = one_pixel_pair()
+    sp = (1.0, 1.0, 1.0)
+    cut = math.sqrt(0.5)
+    assert M.added_path_length(ref, test, sp, 0.5) == pytest.approx(2 * cut)
+    assert M.added_path_length(ref, test, sp, 1.0 - 1e-6) == pytest.approx(2 * cut)
+    # 1 mm is within 1e-9 of the tolerance 1 - 1e-9: within it (DISTANCE_EPS_MM).
+    assert M.added_path_length(ref, test, sp, 1.0 - 1e-9) == 0.0
+    assert M.added_path_length(ref, test, sp, 1.0) == 0.0
+
+
+def test_apl_voxels_distance_equal_to_tolerance_counts_as_within():
+    ref, test = one_pixel_pair()
+    sp = (1.0, 1.0, 1.0)
+    # The ref pixel is 1 mm from the test pixel; its crack length is 4 edges of 1 mm.
+    assert M.added_path_length(ref, test, sp, 1.0 - 1e-6, surface="voxels") == 4.0
+    assert M.added_path_length(ref, test, sp, 1.0 - 1e-9, surface="voxels") == 0.0
+    assert M.added_path_length(ref, test, sp, 1.0, surface="voxels") == 0.0
+
+
+# --------------------------------------------------------------------------- volume
+def test_volume_ml_converts_spacing_as_the_other_metrics_do():
+    # _check_pair takes whatever np.asarray(spacing, float) takes (e.g. header strings).
+    m = np.ones((2, 2, 2), bool)
+    assert M.volume_ml(m, ("0.5", "0.5", "2.0")) == pytest.approx(8 * 0.5 / 1000.0)
+    assert M.hausdorff(m, m, ("0.5", "0.5", "2.0")) == 0.0
+    assert M.volume_ml(m, (1, 1, 2)) == pytest.approx(0.016)
