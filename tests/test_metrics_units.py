@@ -14,6 +14,7 @@ import pytest
 from scipy.spatial.distance import cdist
 
 from rotflow_cli.geometry import metrics as M
+from rotflow_cli.geometry import surfels as S
 
 
 # --------------------------------------------------------------------------- dice
@@ -176,3 +177,154 @@ def test_volume_ml_converts_spacing_as_the_other_metrics_do():
     assert M.volume_ml(m, ("0.5", "0.5", "2.0")) == pytest.approx(8 * 0.5 / 1000.0)
     assert M.hausdorff(m, m, ("0.5", "0.5", "2.0")) == 0.0
     assert M.volume_ml(m, (1, 1, 2)) == pytest.approx(0.016)
+
+
+# --------------------------------------------------------------------------- surface_metrics
+def bf_corner_codes(mask: np.ndarray) -> dict[tuple[int, int], int]:
+    """Code of every border corner: bit 2*k0 + k1 set when pixel (i - 1 + k0, j - 1 + k1) is in."""
+    h, w = mask.shape
+    out = {}
+    for i in range(h + 1):
+        for j in range(w + 1):
+            code = 0
+            for k0 in (0, 1):
+                for k1 in (0, 1):
+                    r, c = i - 1 + k0, j - 1 + k1
+                    if 0 <= r < h and 0 <= c < w and mask[r, c]:
+                        code |= 1 << (2 * k0 + k1)
+            if code not in (0, 15):
+                out[(i, j)] = code
+    return out
+
+
+def bf_metrics_surfels_2d(a, b, sp, tol):
+    table = S.element_table(sp)  # lengths of the 16 marching-squares codes (tested in test_surfels)
+    ca, cb = bf_corner_codes(a), bf_corner_codes(b)
+    pa = np.array([(i * sp[0], j * sp[1]) for i, j in ca], float)
+    pb = np.array([(i * sp[0], j * sp[1]) for i, j in cb], float)
+    wa = np.array([table[c] for c in ca.values()])
+    wb = np.array([table[c] for c in cb.values()])
+    dab = cdist(pa, pb).min(axis=1)
+    dba = cdist(pb, pa).min(axis=1)
+
+    def p95(d, w):
+        order = sorted(range(d.size), key=lambda i: (d[i], w[i]))
+        cum = 0.0
+        for i in order:
+            cum += w[i]
+            if cum / w.sum() >= 0.95 - 1e-12:
+                return d[i]
+        return d[order[-1]]
+
+    d = np.concatenate([dab, dba])
+    w = np.concatenate([wa, wb])
+    return {
+        "hd_mm": d.max(),
+        "hd95_mm": max(p95(dab, wa), p95(dba, wb)),
+        "msd_mm": float((w * d).sum() / w.sum()),
+        "surface_dice": float(w[d <= tol + 1e-9].sum() / w.sum()),
+    }
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5, 6])
+def test_surface_metrics_surfels_2d_against_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    a = np.zeros((9, 10), bool)
+    b = np.zeros((9, 10), bool)
+    a[1:6, 2:7] = rng.random((5, 5)) < 0.7
+    b[3:8, 1:5] = rng.random((5, 4)) < 0.7  # different sizes: the two directions differ
+    a[2, 3] = b[5, 2] = True
+    sp = (0.9, 1.7)
+    tol = 1.5
+    got = M.surface_metrics(a, b, sp, tol)
+    exp = bf_metrics_surfels_2d(a, b, sp, tol)
+    assert set(got) == set(exp)
+    for k in exp:
+        assert got[k] == pytest.approx(exp[k], abs=1e-9), k
+    assert M.hausdorff(a, b, sp) == pytest.approx(exp["hd_mm"], abs=1e-9)
+    assert M.hd95(a, b, sp) == pytest.approx(exp["hd95_mm"], abs=1e-9)
+    assert M.mean_surface_distance(a, b, sp) == pytest.approx(exp["msd_mm"], abs=1e-9)
+    assert M.surface_dice(a, b, sp, tol) == pytest.approx(exp["surface_dice"], abs=1e-9)
+
+
+@pytest.mark.parametrize("surface", ["surfels", "voxels"])
+def test_surface_metrics_on_slices_without_surface_is_perfect(surface):
+    a = np.zeros((7, 6, 6), bool)
+    b = np.zeros((7, 6, 6), bool)
+    a[3, 1:4, 1:4] = True
+    b[3, 2:5, 2:4] = True
+    on = np.array([True, False, False, False, False, False, True])
+    got = M.surface_metrics(a, b, (2.0, 1.0, 0.5), 0.5, on=on, surface=surface)
+    assert got == {"hd_mm": 0.0, "hd95_mm": 0.0, "msd_mm": 0.0, "surface_dice": 1.0}
+    # The same masks scored on slice 3 are not perfect.
+    on3 = np.zeros(7, bool)
+    on3[3] = True
+    assert M.surface_metrics(a, b, (2.0, 1.0, 0.5), 0.5, on=on3, surface=surface)["hd_mm"] > 0
+
+
+def test_surface_metrics_voxels_on_one_side_only_against_brute_force():
+    # a on slices 1-2, b on slices 1-4; scored on slice 4 only: b's surface voxels there
+    # against a's whole surface (a has no surface on slice 4).
+    a = np.zeros((6, 5, 5), bool)
+    b = np.zeros((6, 5, 5), bool)
+    a[1:3, 1:4, 1:4] = True
+    b[1:5, 1:3, 1:4] = True
+    sp = np.array([1.5, 0.7, 1.2])
+    on = np.zeros(6, bool)
+    on[4] = True
+    sa = [p for p in np.argwhere(a) if any(not _in(a, p + o) for o in _FACES)]
+    sb4 = [p for p in np.argwhere(b) if p[0] == 4 and any(not _in(b, p + o) for o in _FACES)]
+    d = cdist(np.array(sb4) * sp, np.array(sa) * sp).min(axis=1)
+    got = M.surface_metrics(a, b, sp, 1.6, on=on, surface="voxels")
+    assert got["hd_mm"] == pytest.approx(d.max())
+    assert got["msd_mm"] == pytest.approx(d.mean())
+    assert got["hd95_mm"] == pytest.approx(np.percentile(d, 95))
+    assert got["surface_dice"] == pytest.approx(np.mean(d <= 1.6))
+
+
+_FACES = [
+    np.array(o) for o in [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]
+]
+
+
+def _in(m, p):
+    return all(0 <= p[i] < m.shape[i] for i in range(m.ndim)) and bool(m[tuple(p)])
+
+
+@pytest.mark.parametrize("surface", ["surfels", "voxels"])
+def test_surface_metrics_empty_masks(surface):
+    e = np.zeros((3, 4, 4), bool)
+    m = e.copy()
+    m[1, 1:3, 1:3] = True
+    sp = (1.0, 1.0, 1.0)
+    both = {"hd_mm": 0.0, "hd95_mm": 0.0, "msd_mm": 0.0, "surface_dice": 1.0}
+    one = {"hd_mm": math.inf, "hd95_mm": math.inf, "msd_mm": math.inf, "surface_dice": 0.0}
+    assert M.surface_metrics(e, e, sp, 1.0, surface=surface) == both
+    assert M.surface_metrics(m, e, sp, 1.0, surface=surface) == one
+    assert M.surface_metrics(e, m, sp, 1.0, surface=surface) == one
+    assert M.hausdorff(e, e, sp, surface=surface) == 0.0
+    assert M.hausdorff(e, m, sp, surface=surface) == math.inf
+    assert M.hd95(m, e, sp, surface=surface) == math.inf
+
+
+def test_argument_checks():
+    a = np.zeros((3, 4), bool)
+    with pytest.raises(ValueError, match="same shape"):
+        M.hausdorff(a, np.zeros((3, 5), bool), (1.0, 1.0))
+    with pytest.raises(ValueError, match="one value per axis"):
+        M.hausdorff(a, a, (1.0, 1.0, 1.0))
+    for bad in [(0.0, 1.0), (-1.0, 1.0), (math.inf, 1.0), (math.nan, 1.0)]:
+        with pytest.raises(ValueError, match="positive and finite"):
+            M.hausdorff(a, a, bad)
+    for bad in [-0.1, math.nan, math.inf]:
+        with pytest.raises(ValueError, match="tolerance_mm must be >= 0"):
+            M.surface_dice(a, a, (1.0, 1.0), bad)
+    assert M.surface_dice(a, a, (1.0, 1.0), 0.0) == 1.0
+    with pytest.raises(ValueError, match="surface must be one of surfels, voxels, got 'mesh'"):
+        M.surface_metrics(a, a, (1.0, 1.0), 0.0, surface="mesh")
+    m = a.copy()
+    m[1, 1] = True
+    with pytest.raises(ValueError, match="surface must be one of"):
+        M.hausdorff(m, m, (1.0, 1.0), surface="mesh")
+    assert M.Surface.coerce(M.Surface.VOXELS) is M.Surface.VOXELS
+    assert M.Surface.coerce("surfels") is M.Surface.SURFELS
