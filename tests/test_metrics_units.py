@@ -328,3 +328,78 @@ def test_argument_checks():
         M.hausdorff(m, m, (1.0, 1.0), surface="mesh")
     assert M.Surface.coerce(M.Surface.VOXELS) is M.Surface.VOXELS
     assert M.Surface.coerce("surfels") is M.Surface.SURFELS
+
+
+@pytest.mark.parametrize("surface", ["surfels", "voxels"])
+def test_float_and_label_masks_score_as_their_bool_masks(surface):
+    # Masks read as float 0/1 (or labels 1 and 2 side by side) are masks of their nonzero voxels.
+    rng = np.random.default_rng(9)
+    ref = rng.random((3, 6, 6)) < 0.5
+    test = rng.random((3, 6, 6)) < 0.5
+    sp = (2.0, 0.8, 1.1)
+    want = M.added_path_length(ref, test, sp, 0.9, surface=surface)
+    assert want > 0
+    assert M.added_path_length(ref.astype(float), test, sp, 0.9, surface=surface) == want
+    assert M.added_path_length(ref, test.astype(float), sp, 0.9, surface=surface) == want
+    labels = ref.astype(np.int64) * rng.integers(1, 3, ref.shape)
+    assert set(np.unique(labels)) == {0, 1, 2}
+    assert M.added_path_length(labels, test, sp, 0.9, surface=surface) == want
+    fa = M.surface_metrics(ref.astype(float), test.astype(float), sp, 0.9, surface=surface)
+    assert fa == M.surface_metrics(ref, test, sp, 0.9, surface=surface)
+
+
+@pytest.mark.parametrize("surface", ["surfels", "voxels"])
+def test_spacing_as_a_column_array(surface):
+    rng = np.random.default_rng(11)
+    ref = rng.random((3, 5, 6)) < 0.5
+    test = rng.random((3, 5, 6)) < 0.5
+    col = np.array([[2.0], [0.8], [1.1]])
+    for axis in (0, 1, 2):
+        want = M.added_path_length(ref, test, (2.0, 0.8, 1.1), 0.9, axis=axis, surface=surface)
+        assert M.added_path_length(ref, test, col, 0.9, axis=axis, surface=surface) == want
+    assert M.surface_metrics(ref, test, col, 0.9, surface=surface) == M.surface_metrics(
+        ref, test, (2.0, 0.8, 1.1), 0.9, surface=surface
+    )
+
+
+def one_pixel_pair_2d():
+    a = np.zeros((5, 6), bool)
+    a[2, 2] = True
+    b = np.zeros((5, 6), bool)
+    b[2, 3] = True  # one column (1 mm) over
+    return a, b
+
+
+def test_surface_dice_distance_equal_to_tolerance_counts_as_within():
+    a, b = one_pixel_pair_2d()
+    sp = (1.0, 1.0)
+    # voxels: d(a->b) = d(b->a) = [1]; surfels: each pixel's two far corners at 1, near ones at 0.
+    for surface, below in (("voxels", 0.0), ("surfels", 0.5)):
+        assert M.surface_dice(a, b, sp, 1.0, surface=surface) == 1.0
+        assert M.surface_dice(a, b, sp, 1.0 - 1e-9, surface=surface) == 1.0  # within eps
+        assert M.surface_dice(a, b, sp, 1.0 - 1e-6, surface=surface) == pytest.approx(below)
+
+
+@pytest.mark.parametrize("seed", [24, 22])
+def test_surface_metrics_voxels_hd95_against_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    a = np.zeros((4, 9, 9), bool)
+    b = np.zeros((4, 9, 9), bool)
+    a[0:3, 1:7, 1:6] = rng.random((3, 6, 5)) < 0.8
+    b[1:4, 2:9, 3:9] = rng.random((3, 7, 6)) < 0.8
+    sp = np.array([2.2, 0.7, 1.3])
+
+    def surf(m):
+        return [p for p in np.argwhere(m) if any(not _in(m, p + o) for o in _FACES)]
+
+    pa, pb = np.array(surf(a)) * sp, np.array(surf(b)) * sp
+    dab, dba = cdist(pa, pb).min(axis=1), cdist(pb, pa).min(axis=1)
+    exp = max(np.percentile(dab, 95), np.percentile(dba, 95))
+    assert exp != max(np.percentile(dab, 96), np.percentile(dba, 96))
+    got = M.surface_metrics(a, b, sp, 1.0, surface="voxels")
+    assert got["hd95_mm"] == pytest.approx(exp, abs=1e-9)
+    assert M.hd95(a, b, sp, surface="voxels") == pytest.approx(exp, abs=1e-9)
+    assert got["hd_mm"] == pytest.approx(max(dab.max(), dba.max()), abs=1e-9)
+    d = np.concatenate([dab, dba])
+    assert got["msd_mm"] == pytest.approx(d.mean(), abs=1e-9)
+    assert got["surface_dice"] == pytest.approx(np.mean(d <= 1.0 + 1e-9), abs=1e-12)
