@@ -90,7 +90,7 @@ MODULES: dict[str, list[str]] = {
         "tests/test_stack_curved_units.py",
     ],
     "geometry/metrics.py": ["tests/test_metrics.py", "tests/test_surfels.py", "tests/test_qa_compare.py", "tests/test_metrics_units.py"],
-    "geometry/surfels.py": ["tests/test_surfels.py", "tests/test_metrics.py"],
+    "geometry/surfels.py": ["tests/test_surfels.py", "tests/test_metrics.py", "tests/test_surfels_units.py"],
     "io/dicom_ct.py": [
         "tests/test_dicom_ct_units.py",
         "tests/test_dicom_ct_reader_units.py",
