@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from rotflow_cli.geometry.surfels import (
+    corner_codes,
     element_table,
     surfel_distances,
     surfels,
@@ -56,6 +57,7 @@ def test_one_side_empty_distances_are_inf_one_per_surfel(ndim):
     assert sd.d_ba.shape == (0,) and sd.area_b.shape == (0,)
     sd2 = surfel_distances(z, a, (1.0, 2.0, 3.0)[:ndim])
     assert sd2.d_ba.dtype == float and sd2.d_ba.shape == (n,) and np.isposinf(sd2.d_ba).all()
+    assert sd2.d_ab.shape == (0,) and sd2.area_a.shape == (0,)
 
 
 def test_float_and_label_masks_are_read_as_bool():
@@ -161,3 +163,13 @@ def test_surfels_border_matches_brute_force(ndim):
         border, area = surfels(m, (1.0, 2.0, 0.5)[:ndim])
         np.testing.assert_array_equal(border, _brute_border(m))
         assert (area[border] > 0).all() and (area[~border] == 0).all()
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+def test_corner_codes_of_float_and_label_masks_equal_bool(ndim):
+    rng = np.random.default_rng(10 + ndim)
+    m = rng.random((3, 4, 5)[:ndim]) < 0.5
+    ref = corner_codes(m)
+    assert ref.shape == tuple(n + 1 for n in m.shape) and ref.dtype == np.uint8
+    for mm in (m.astype(float), m.astype(np.int64) * 3, m.astype(np.uint8) * 255):
+        np.testing.assert_array_equal(corner_codes(mm), ref)
