@@ -7,9 +7,9 @@ by looking at the face neighbours of every voxel one by one, distances by
 
 from __future__ import annotations
 
-import itertools
 import math
 
+import brute
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -26,33 +26,12 @@ SPACINGS = [(2.5, 0.7, 1.3), (0.5, 3.0, 1.1), (1.7, 1.0, 0.4)]
 
 
 # --------------------------------------------------------------------------- brute force
-def bf_surface_points(mask: np.ndarray) -> list[tuple[int, ...]]:
-    pts = []
-    shape = mask.shape
-    for idx in itertools.product(*[range(n) for n in shape]):
-        if not mask[idx]:
-            continue
-        for ax in range(mask.ndim):
-            for step in (-1, 1):
-                nb = list(idx)
-                nb[ax] += step
-                if nb[ax] < 0 or nb[ax] >= shape[ax] or not mask[tuple(nb)]:
-                    pts.append(idx)
-                    break
-            else:
-                continue
-            break
-    return pts
+def bf_surface_points(mask: np.ndarray) -> np.ndarray:
+    return np.argwhere(brute.surface(mask))
 
 
 def bf_directed(a, b, spacing):
-    pa = np.array(bf_surface_points(a), float).reshape(-1, a.ndim) * spacing
-    pb = np.array(bf_surface_points(b), float).reshape(-1, a.ndim) * spacing
-    if len(pa) == 0:
-        return np.zeros(0)
-    if len(pb) == 0:
-        return np.full(len(pa), np.inf)
-    return cdist(pa, pb).min(axis=1)
+    return brute.directed(brute.surface(a), brute.surface(b), spacing)
 
 
 def bf_all(a, b, spacing, tol):
