@@ -33,7 +33,7 @@ import importlib
 
 from rotflow_cli.errors import InputError, OutputError, RotflowError
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 #: public name -> module that defines it (imported on first use)
 _LAZY = {
