@@ -20,6 +20,7 @@ import copy
 import gc
 import logging
 import re
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +32,7 @@ from rotflow_cli import __version__
 from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.io.atomic import atomic_path, check_input_file, check_output
 from rotflow_cli.io.dicom_ct import SliceGeometry
+from rotflow_cli.io.repair import repair
 
 __all__ = [
     "SEG_SOP_CLASSES",
@@ -442,6 +444,28 @@ def filled_segment(segment: SegSegment, *, parameters: dict[str, str]) -> SegSeg
     return SegSegment(segment.number, segment.label, new, segment.tracking_id)
 
 
+#: highdicom's warning about a one-component person name (a Patient Name that is an ID, as
+#: de-identified data often has): its value, said once in rotflow's words.
+_PERSON_NAME = re.compile(r'The string "(.*?)" is unlikely to represent the intended person name')
+
+
+def _say_once(said: list, *, where: str) -> None:
+    """highdicom's warnings (with a source line each, several words long), as one rotflow
+    warning line each, the same one once."""
+    seen = set()
+    for w in said:
+        text = " ".join(str(w.message).split())
+        m = _PERSON_NAME.search(text)
+        if m:
+            line = (f"{where}: Patient Name {m.group(1)!r} is copied from the source images as it "
+                    "is (one component, not the Family^Given form of a person name)")
+        else:
+            line = f"{where}: highdicom: {text.split('. ')[0][:200]}"
+        if line not in seen:
+            seen.add(line)
+            log.warning("%s", line)
+
+
 @_collector_paused()
 def write_seg(
     path: Path | str,
@@ -503,18 +527,23 @@ def write_seg(
     else:
         raise ValueError("give ct or like")
     try:
-        seg = hd.seg.Segmentation(
-            source_images=source, pixel_array=pixels, segmentation_type="BINARY",
-            segment_descriptions=[s.description for s in segments],
-            series_instance_uid=hd.UID(), series_number=1, sop_instance_uid=hd.UID(),
-            instance_number=1, manufacturer="rotflow", manufacturer_model_name="rotflow",
-            software_versions=__version__, device_serial_number="0",
-            content_label="ROTFLOW", content_description=description[:64],
-            further_source_images=further or None,
-            series_description=description[:64],
-        )
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            seg = hd.seg.Segmentation(
+                source_images=source, pixel_array=pixels, segmentation_type="BINARY",
+                segment_descriptions=[s.description for s in segments],
+                series_instance_uid=hd.UID(), series_number=1, sop_instance_uid=hd.UID(),
+                instance_number=1, manufacturer="rotflow", manufacturer_model_name="rotflow",
+                software_versions=__version__, device_serial_number="0",
+                content_label="ROTFLOW", content_description=description[:64],
+                further_source_images=further or None,
+                series_description=description[:64],
+            )
     except ValueError as exc:
         raise InputError(f"{path}: the SEG cannot be made: {' '.join(str(exc).split())[:200]}") from exc
+    _say_once(said, where=str(path))
+    # what highdicom copied from the source images, repaired as the RTSTRUCT writer does
+    repair(seg, where=str(path))
     try:
         with atomic_path(path) as tmp:
             seg.save_as(tmp, enforce_file_format=True)
