@@ -176,7 +176,7 @@ def test_fill_with_ct_refuses_planes_between_ct_slices(data_dir, tmp_path):
     rs = write_new_rtstruct(tmp_path / "rs.dcm", ct, [NewROI(1, "GTV", contours)])
     for extra in ([], ["--every", "3"]):
         res = CliRunner().invoke(main, ["fill", str(rs), "--ct", str(ct_dir), "-o", str(tmp_path / "o.dcm"), *extra])
-        assert res.exit_code == 3 and "between CT slices" in res.output and "0.100 mm away" in res.output, res.output
+        assert res.exit_code == 3 and "between CT slices" in res.output and "0.10 mm from slice" in res.output, res.output
         assert not (tmp_path / "o.dcm").exists()
     # without --ct no plane between 5.9 and 6.1 mm gaps can be inferred: asked for (issue 12)
     res = CliRunner().invoke(main, ["fill", str(rs), "-o", str(tmp_path / "o.dcm")])

@@ -139,12 +139,75 @@ class SliceGeometry:
         k = int(np.argmin(d))
         return k if d[k] <= tol else None
 
+    def off_slices(self, position: float) -> str:
+        """Why a plane at ``position`` (mm along the normal) is on no slice of the series, in
+        words a user can act on (:func:`off_slices`)."""
+        return off_slices(self.positions, position, tol=self.slice_tolerance)
+
     @property
     def slice_tolerance(self) -> float:
         """Half-width (mm) within which a plane is taken to lie on a slice."""
         pos = self.positions
         gaps = np.diff(pos)
         return float(min(0.1 * gaps.min(), 0.05)) if gaps.size else 0.05
+
+
+def off_slices(positions, position: float, *, tol: float = 0.0) -> str:
+    """Why a plane at ``position`` (mm) is on none of the slices at ``positions`` (mm): outside
+    the series (and its range), or between two slices (which, and how far from the nearer).
+
+    Examples
+    --------
+    >>> off_slices([60.0, 62.5, 65.0], 70.0)
+    'lies outside the CT series (its 3 slices span 60.00 to 65.00 mm)'
+    >>> off_slices([60.0, 62.5, 65.0], 61.0)
+    'lies between CT slices 1 and 2 (at 60.00 and 62.50 mm), 1.00 mm from slice 1'
+    >>> off_slices([-120.0], -122.44)
+    'lies outside the CT series (its one slice is at -120.00 mm)'
+    """
+    pos = np.sort(np.asarray(positions, float))
+    n = len(pos)
+    if n == 1:
+        return f"lies outside the CT series (its one slice is at {pos[0]:.2f} mm)"
+    if position < pos[0] - tol or position > pos[-1] + tol:
+        return f"lies outside the CT series (its {n} slices span {pos[0]:.2f} to {pos[-1]:.2f} mm)"
+    k = int(np.clip(np.searchsorted(pos, position), 1, n - 1))
+    near = k if abs(pos[k - 1] - position) <= abs(pos[k] - position) else k + 1
+    off = abs(pos[near - 1] - position)
+    return (f"lies between CT slices {k} and {k + 1} (at {pos[k - 1]:.2f} and {pos[k]:.2f} mm), "
+            f"{off:.2f} mm from slice {near}")
+
+
+def _holds_image_slices(folder: Path, *, tries: int = 8) -> bool:
+    """Whether one of the first files of ``folder`` is a DICOM image slice (has a plane)."""
+    for path in sorted(p for p in folder.iterdir() if p.is_file())[:tries]:
+        try:
+            ds = pydicom.dcmread(path, stop_before_pixels=True, specific_tags=["ImagePositionPatient"],
+                                 force=not has_dicom_preamble(path) and is_dicom(path))
+        except Exception:
+            continue
+        if "ImagePositionPatient" in ds:
+            return True
+    return False
+
+
+def _series_folders_below(folder: Path, *, depth: int = 2) -> list[Path]:
+    """Subfolders of ``folder`` (down to ``depth`` levels) that hold DICOM image slices: where
+    the series is when ``--ct`` names the patient's or the study's folder."""
+    found, level = [], [folder]
+    for _ in range(depth):
+        nxt = []
+        for d in level:
+            try:
+                subs = sorted(p for p in d.iterdir() if p.is_dir() and not p.name.startswith("."))
+            except OSError:
+                continue
+            for sub in subs:
+                (found if _holds_image_slices(sub) else nxt).append(sub)
+        if found:
+            return found
+        level = nxt
+    return found
 
 
 def _first(ds, keyword: str, default=""):
@@ -214,7 +277,15 @@ def read_ct_series(folder: Path | str) -> SliceGeometry:
         _check_numbers(path, ds)
         slices.append((path, ds))
     if not slices:
-        raise InputError(f"{folder}: no CT image slices found")
+        below = _series_folders_below(folder)
+        if below:
+            shown = ", ".join(str(p) for p in below[:3]) + (" ..." if len(below) > 3 else "")
+            raise InputError(
+                f"{folder}: no CT image slices in the folder itself; "
+                f"{'a subfolder holds' if len(below) == 1 else 'subfolders hold'} image slices: {shown} "
+                f"(give --ct {below[0]})"
+            )
+        raise InputError(f"{folder}: no CT image slices found (nor in its subfolders)")
 
     def series_key(ds) -> tuple:
         return (str(_first(ds, "SeriesInstanceUID")), str(_first(ds, "FrameOfReferenceUID")))

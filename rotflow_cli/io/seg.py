@@ -285,7 +285,7 @@ def place_on_ct(image: SegImage, ct: SliceGeometry) -> SegImage:
         origin = a[:3, :3] @ np.array([k, 0, 0]) + a[:3, 3]
         j = ct.slice_index(float(origin @ ct.normal), tol=ct.slice_tolerance)
         if j is None:
-            raise InputError(f"{name}: SEG slice at {origin @ ct.normal:.2f} mm lies between CT slices")
+            raise InputError(f"{name}: SEG slice at {origin @ ct.normal:.2f} mm {ct.off_slices(float(origin @ ct.normal))}")
         if np.abs(ct.patient_to_index(origin[None], j)[0]).max() > PLANE_TOL_PX * 10:
             raise InputError(f"{name}: the SEG's frames are offset from the CT's pixel grid")
         if out_labels is not None:

@@ -199,7 +199,7 @@ def roi_plane_polygons(
             k = ct.slice_index(float(s.mean()), tol=tol)
             if k is None:
                 raise InputError(
-                    f"{rs.path}: ROI {roi.name!r} contour {n + 1} at {s.mean():.2f} mm lies between CT slices"
+                    f"{rs.path}: ROI {roi.name!r} contour {n + 1} at {s.mean():.2f} mm {ct.off_slices(float(s.mean()))}"
                 )
             planes.setdefault(k, []).append(ct.patient_to_index(c.points, k))
             if roi.drawn(c):

@@ -137,7 +137,7 @@ class RTFillResult:
 
     def summary(self) -> str:
         if not self.filled_planes:
-            return (f"rotflow: nothing to fill on {self.planes_from} ({self.why_nothing()}); the output "
+            return (f"rotflow: nothing to fill ({self.why_nothing()}) on {self.planes_from}; the output "
                     f"is a copy with no new contour -> {self.output}")
         n = sum(1 for r in self.rois if r.filled_planes)
         flows = sum(r.flow_groups for r in self.rois)
@@ -488,9 +488,8 @@ def fill_rtstruct_file(
                 k = int(np.argmin(np.abs(ct_pos - s)))
                 if abs(ct_pos[k] - s) > tol:
                     raise InputError(
-                        f"{where}: contours at {s:.3f} mm lie between CT slices (nearest "
-                        f"{ct_pos[k]:.3f} mm, {abs(ct_pos[k] - s):.3f} mm away); fill without --ct "
-                        "to fill on the drawn planes' own spacing"
+                        f"{where}: contours at {s:.2f} mm: the plane {ct.off_slices(float(s))}; "
+                        "fill without --ct to fill on the drawn planes' own spacing"
                     )
 
         def series(first, last):  # every k-th CT slice from the ROI's first drawn one
@@ -520,7 +519,8 @@ def fill_rtstruct_file(
 
         check_planes = series = None
         how = "given" if given is not None else "inferred"
-        planes_from = f"planes every {spacing:g} mm ({how})" if spacing else "no inferred planes"
+        planes_from = (f"planes every {spacing:g} mm ({how})" if spacing
+                       else "the drawn planes alone (they tell no plane spacing)")
     generated, reports = fill_structure(
         rs, frame=frame, targets=targets, rois=rois or None, method=method,
         correspondence=correspondence, step=DEFAULT_STEP_MM, holes=holes, series=series if every else None,
@@ -530,8 +530,9 @@ def fill_rtstruct_file(
         gap = f"{spacing:g} mm" if spacing else "one plane"
         raise InputError(
             f"{path}: no plane between drawn planes can be inferred: every ROI's drawn planes are "
-            f"{gap} apart, the plane spacing itself as far as the contours tell; give the CT "
-            "series with --ct, or the plane spacing with --spacing MM (drawn on every plane, it has nothing to fill)"
+            f"{gap} apart, which the contours alone cannot tell from the plane spacing; if they were "
+            "drawn on every k-th plane, give the CT series with --ct or the plane spacing with "
+            "--spacing MM (if they were drawn on every plane, there is nothing to fill)"
         )
     write_filled_rtstruct(rs, output, generated, ct=ct)
     return RTFillResult(path, output, planes_from, reports, with_ct=ct is not None)

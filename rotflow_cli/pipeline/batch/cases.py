@@ -178,6 +178,9 @@ def find_cases(folder: Path | str, output_dir: Path | str, *, pattern: str | Non
         if any(part.startswith(".") for part in rel.parts) or not path.is_file():
             continue
         if compound_suffix(path) not in READ_SUFFIXES:
+            # a label image's names sidecar goes with its image: not a file skipped
+            if path.name.endswith(".labels.json"):
+                continue
             if not (output_dir in path.parents or output_dir in path.resolve().parents):
                 skipped.append(rel)
             continue
