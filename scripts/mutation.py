@@ -89,6 +89,13 @@ MODULES: dict[str, list[str]] = {
         "tests/test_fill_pipeline.py",
         "tests/test_stack_curved_units.py",
     ],
+    "geometry/planes.py": [
+        "tests/test_stack_grid_units.py",
+        "tests/test_stack_engine_units.py",
+        "tests/test_stack.py",
+        "tests/test_fill_pipeline.py",
+    ],
+    "geometry/tangents.py": ["tests/test_stack_curved_units.py", "tests/test_stack.py", "tests/test_stack_grid_units.py"],
     "geometry/metrics.py": ["tests/test_metrics.py", "tests/test_surfels.py", "tests/test_qa_compare.py", "tests/test_metrics_units.py"],
     "geometry/surfels.py": ["tests/test_surfels.py", "tests/test_metrics.py", "tests/test_surfels_units.py"],
     "io/dicom_ct.py": [

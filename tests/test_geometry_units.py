@@ -20,8 +20,9 @@ from rotflow_cli.geometry.contours import (
     signed_area,
 )
 from rotflow_cli.geometry.correspondence import Correspondence, correspond, resample_closed
-from rotflow_cli.geometry.interpolate import Method, interpolate_pair, signed_distance
+from rotflow_cli.geometry.interpolate import Method, signed_distance
 from rotflow_cli.geometry.raster import rasterize
+from rotflow_cli.geometry.stack import interpolate_pair
 from rotflow_cli.geometry.topology import match_regions
 from rotflow_cli.pipeline.fill import fill_volume
 

@@ -25,7 +25,6 @@ from rotflow_cli.geometry.interpolate import (
     contour_arc,
     flow_contour,
     flow_region,
-    interpolate_pair,
     region_arcs,
     regions_mm,
     regularise_angles,
@@ -33,6 +32,7 @@ from rotflow_cli.geometry.interpolate import (
     signed_distance,
     vanish,
 )
+from rotflow_cli.geometry.stack import interpolate_pair
 from rotflow_cli.pipeline.fill import fill_volume
 
 # Spacings exactly representable in binary: brute-force distances then equal scipy's bit for bit

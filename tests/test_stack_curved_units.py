@@ -21,15 +21,17 @@ from rotflow_cli.geometry.stack import (
     CHAIN_RATIO,
     Plane,
     StackReport,
-    _affine_field,
     _areas_plausible,
-    _expansion,
-    _rates,
-    _shift_rates,
-    _similarity_part,
     _Stack,
-    _velocities,
     interpolate_stack,
+)
+from rotflow_cli.geometry.tangents import (
+    affine_field,
+    expansion,
+    rates,
+    shift_rates,
+    similarity_part,
+    velocities,
 )
 
 _PHI = np.linspace(0, 2 * np.pi, 200, endpoint=False)
@@ -46,7 +48,7 @@ def _lstsq_similarity(z, v):
     return a, b
 
 
-# ------------------------------------------------------------------ _velocities
+# ------------------------------------------------------------------ velocities
 @pytest.mark.parametrize("theta", [0.0, 1e-9, 0.3, -1.1, 2.5, np.pi])
 def test_velocities_are_the_arcs_derivatives_per_mm(theta):
     rng = np.random.default_rng(1)
@@ -54,7 +56,7 @@ def test_velocities_are_the_arcs_derivatives_per_mm(theta):
     th = theta + 0.05 * rng.normal(size=7) * (theta != 0)
     arc = Arc(("outer",), x0, x1, th)
     h, eps = 2.5, 1e-5
-    vplus, vminus = _velocities(arc, h)
+    vplus, vminus = velocities(arc, h)
     d0 = as_complex(arc.at(eps) - arc.at(-eps)) / (2 * eps) / h
     d1 = as_complex(arc.at(1 + eps) - arc.at(1 - eps)) / (2 * eps) / h
     scale = np.abs(d0).max()
@@ -64,12 +66,12 @@ def test_velocities_are_the_arcs_derivatives_per_mm(theta):
 
 def test_velocities_of_a_straight_arc_are_the_chord_per_mm():
     arc = Arc(("outer",), np.array([[0.0, 0.0], [1.0, 2.0]]), np.array([[3.0, 4.0], [1.0, -2.0]]), np.zeros(2))
-    vplus, vminus = _velocities(arc, 4.0)
+    vplus, vminus = velocities(arc, 4.0)
     np.testing.assert_allclose(vplus, [0.75 + 1j, -1j], atol=1e-15)
     np.testing.assert_allclose(vminus, vplus, atol=1e-15)
 
 
-# ------------------------------------------------------------ _affine_field, _expansion
+# ------------------------------------------------------------ affine_field, expansion
 @pytest.mark.parametrize("size", [1e-3, 1.0, 40.0])
 def test_affine_field_is_the_least_squares_similarity_field(size):
     rng = np.random.default_rng(2)
@@ -78,7 +80,7 @@ def test_affine_field_is_the_least_squares_similarity_field(size):
     v = rng.normal(size=30) + 1j * rng.normal(size=30)
     query = as_complex(rng.normal(0, size, (9, 2)))
     a, b = _lstsq_similarity(z, v)
-    np.testing.assert_allclose(_affine_field(pts, v, query), a * query + b, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(affine_field(pts, v, query), a * query + b, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("size", [1e-3, 1.0, 40.0])
@@ -88,13 +90,13 @@ def test_affine_field_reproduces_an_exact_similarity_field(size):
     z = as_complex(pts)
     a, b = 0.3 - 0.7j, 1.5 + 0.25j
     query = as_complex(rng.normal(0, 3 * size, (11, 2)))
-    np.testing.assert_allclose(_affine_field(pts, a * z + b, query), a * query + b, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(affine_field(pts, a * z + b, query), a * query + b, rtol=1e-12, atol=1e-12)
 
 
 def test_affine_field_of_coincident_points_is_their_mean_velocity():
     pts = np.full((4, 2), 2.0)
     v = np.array([1 + 1j, 3 + 0j, 0j, 1 - 1j])
-    np.testing.assert_allclose(_affine_field(pts, v, np.array([0j, 5 + 5j])), [1.25 + 0j, 1.25 + 0j])
+    np.testing.assert_allclose(affine_field(pts, v, np.array([0j, 5 + 5j])), [1.25 + 0j, 1.25 + 0j])
 
 
 @pytest.mark.parametrize("size", [1e-3, 1.0, 40.0])
@@ -102,12 +104,12 @@ def test_expansion_is_the_real_part_of_the_fitted_rate(size):
     rng = np.random.default_rng(4)
     z = size * (rng.normal(size=20) + 1j * rng.normal(size=20)) + 7 * size
     exact = (0.125 + 0.5j) * (z - 3 * size) + (2 - 1j)
-    assert _expansion(exact, z) == pytest.approx(0.125, rel=1e-12)
+    assert expansion(exact, z) == pytest.approx(0.125, rel=1e-12)
     v = rng.normal(size=20) + 1j * rng.normal(size=20)
-    assert _expansion(v, z) == pytest.approx(_lstsq_similarity(z, v)[0].real, rel=1e-9)
+    assert expansion(v, z) == pytest.approx(_lstsq_similarity(z, v)[0].real, rel=1e-9)
 
 
-# --------------------------------------------------------------------------- _rates
+# --------------------------------------------------------------------------- rates
 def _pchip_slope(e0, e1, h0, h1):
     """scipy's PCHIP (Fritsch-Butland) slope at the middle node of secants e0, e1."""
     p = PchipInterpolator([0.0, h0, h0 + h1], [0.0, e0 * h0, e0 * h0 + e1 * h1])
@@ -126,17 +128,17 @@ def _parabola_slope(e0, e1, h0, h1):
      (2.0, 5.0, 1.0, 4.0), (0.1, -0.2, 2.0, 2.0), (0.0, 0.3, 2.0, 1.0), (0.3, 0.0, 1.0, 1.0)],
 )
 def test_rates_are_bessel_and_pchip(e0, e1, h0, h1):
-    bessel, pchip = _rates(e0, e1, h0, h1)
+    bessel, pchip = rates(e0, e1, h0, h1)
     assert bessel == pytest.approx(_parabola_slope(e0, e1, h0, h1), rel=1e-9, abs=1e-12)
     assert pchip == pytest.approx(_pchip_slope(e0, e1, h0, h1), rel=1e-12, abs=1e-15)
 
 
 def test_pchip_rate_of_a_steady_expansion_is_that_rate():
     for h0, h1 in ((1.0, 1.0), (2.0, 3.0), (4.0, 1.0)):
-        assert _rates(0.05, 0.05, h0, h1)[1] == pytest.approx(0.05, rel=1e-12)
+        assert rates(0.05, 0.05, h0, h1)[1] == pytest.approx(0.05, rel=1e-12)
 
 
-# --------------------------------------------------------------------- _shift_rates
+# --------------------------------------------------------------------- shift_rates
 def _limited(v0, v1, h0, h1):
     b = (h1 * v0 + h0 * v1) / (h0 + h1)
     if v0.real * v1.real + v0.imag * v1.imag <= 0:  # stops or turns back (90 degrees or more)
@@ -152,21 +154,21 @@ def _limited(v0, v1, h0, h1):
      (1 + 1j, 1.2 + 0.8j, 2.0, 2.5), (-3 + 1j, -2 + 2j, 1.5, 1.0)],
 )
 def test_shift_rates_are_bessel_and_the_limited_bessel(v0, v1, h0, h1):
-    bessel, limited = _shift_rates(v0, v1, h0, h1)
+    bessel, limited = shift_rates(v0, v1, h0, h1)
     assert bessel == pytest.approx((h1 * v0 + h0 * v1) / (h0 + h1), rel=1e-12, abs=1e-15)
     assert limited == pytest.approx(_limited(v0, v1, h0, h1), rel=1e-12, abs=1e-15)
 
 
 def test_limited_centroid_rate_is_three_times_the_smaller_speed_at_most():
-    _, lim = _shift_rates(2 + 0j, 20 + 0j, 1.0, 1.0)  # Bessel 11, bound 6
+    _, lim = shift_rates(2 + 0j, 20 + 0j, 1.0, 1.0)  # Bessel 11, bound 6
     assert lim == pytest.approx(6 + 0j)
-    _, lim = _shift_rates(1 + 0j, 10 + 0j, 1.0, 1.0)  # Bessel 5.5, bound 3
+    _, lim = shift_rates(1 + 0j, 10 + 0j, 1.0, 1.0)  # Bessel 5.5, bound 3
     assert lim == pytest.approx(3 + 0j)
-    _, lim = _shift_rates(1 + 0j, 5 + 0j, 1.0, 1.0)  # Bessel 3 = the bound: kept
+    _, lim = shift_rates(1 + 0j, 5 + 0j, 1.0, 1.0)  # Bessel 3 = the bound: kept
     assert lim == 3 + 0j
 
 
-# ----------------------------------------------------------------- _similarity_part
+# ----------------------------------------------------------------- similarity_part
 def _projection(d, z0):
     """Least-squares projection of d on a (z0 - mean) + b."""
     w = z0 - z0.mean()
@@ -180,18 +182,18 @@ def test_similarity_part_is_the_projection_with_limited_rates(size):
     z0 = size * (rng.normal(size=40) + 1j * rng.normal(size=40)) + 10 * size
     d = rng.normal(size=40) + 1j * rng.normal(size=40)
     a, b, w = _projection(d, z0)
-    np.testing.assert_allclose(_similarity_part(d, z0, (0.0, 0.0)), a * w + b, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(similarity_part(d, z0, (0.0, 0.0)), a * w + b, rtol=1e-9, atol=1e-12)
     rates, shifts = (0.3, 0.1), (2 + 1j, 0.5 - 0.5j)
     want = (a - 0.2) * w + b - (1.5 + 1.5j)
-    np.testing.assert_allclose(_similarity_part(d, z0, rates), want + (1.5 + 1.5j), rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(_similarity_part(d, z0, rates, shifts), want, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(similarity_part(d, z0, rates), want + (1.5 + 1.5j), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(similarity_part(d, z0, rates, shifts), want, rtol=1e-9, atol=1e-12)
 
 
 def test_similarity_part_keeps_a_similarity_field_and_drops_the_rest():
     z0 = 3 * _DISC + 2 + 1j
     sim = (0.2 + 0.1j) * (z0 - z0.mean()) + (1 - 2j)
     noise = 0.3 * np.conj(z0 - z0.mean()) + 0.1 * (z0 - z0.mean()) ** 2  # orthogonal to it on a disc
-    np.testing.assert_allclose(_similarity_part(sim + noise, z0, (0.0, 0.0), (0j, 0j)), sim, atol=1e-12)
+    np.testing.assert_allclose(similarity_part(sim + noise, z0, (0.0, 0.0), (0j, 0j)), sim, atol=1e-12)
 
 
 # ----------------------------------------------------------------- _areas_plausible

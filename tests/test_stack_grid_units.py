@@ -15,16 +15,10 @@ from scipy.spatial.distance import cdist
 from rotflow_cli.geometry.contours import Region
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method, region_arcs
+from rotflow_cli.geometry.planes import LOCAL_MAX_PX, Grid, PlaneFill
 from rotflow_cli.geometry.raster import rasterize
-from rotflow_cli.geometry.stack import (
-    LOCAL_MAX_PX,
-    Grid,
-    Plane,
-    PlaneFill,
-    _partner,
-    _shape_based,
-    interpolate_stack,
-)
+from rotflow_cli.geometry.stack import Plane, _shape_based, interpolate_stack
+from rotflow_cli.geometry.tangents import partner
 
 
 def _ring(cx, cy, r, n=48, cw=False):
@@ -555,17 +549,17 @@ def test_partner_continues_the_outer_boundary_and_each_hole():
         return np.allclose(p.mean(axis=0), q.mean(axis=0), atol=0.3)
 
     for arc in after:  # the gap before: its arc ending where this one starts
-        pa = _partner(before, arc.key, 1)
+        pa = partner(before, arc.key, 1)
         assert pa is not None and pa.key[0] == arc.key[0]
         assert same_contour(pa.x1, arc.x0)
     for arc in before:  # the gap after: its arc starting where this one ends
-        na = _partner(after, arc.key, 0)
+        na = partner(after, arc.key, 0)
         assert na is not None and na.key[0] == arc.key[0]
         assert same_contour(na.x0, arc.x1)
     # a neighbouring gap without the hole (it closed there): no partner
     outer_only = [before[0]]
     for arc in after[1:]:
-        assert _partner(outer_only, arc.key, 1) is None
-        assert _partner(outer_only, arc.key, 0) is None
-    assert _partner(before[1:], ("outer",), 1) is None
-    assert _partner([], ("outer",), 0) is None
+        assert partner(outer_only, arc.key, 1) is None
+        assert partner(outer_only, arc.key, 0) is None
+    assert partner(before[1:], ("outer",), 1) is None
+    assert partner([], ("outer",), 0) is None

@@ -29,7 +29,6 @@ __all__ = [
     "region_arcs",
     "flow_contour",
     "flow_region",
-    "interpolate_pair",
     "regions_mm",
     "vanish",
 ]
@@ -203,49 +202,3 @@ def regions_mm(mask: np.ndarray, spacing: Sequence[float]) -> list[Region]:
     """:func:`extract_regions` of a slice, in mm ``(x, y)`` for pixel size ``(row_mm, col_mm)``."""
     scale_xy = np.asarray(spacing, dtype=float)[::-1]  # (x, y) = (col, row)
     return [r.scaled(scale_xy) for r in extract_regions(mask)]
-
-
-def interpolate_pair(
-    mask0: np.ndarray,
-    mask1: np.ndarray,
-    ts: Sequence[float],
-    *,
-    spacing: Sequence[float],
-    method: Method = Method.ROTATIONAL,
-    correspondence: Correspondence = Correspondence.SHIFT,
-) -> list[np.ndarray]:
-    """In-between slices of one label from its drawn slices ``mask0`` and ``mask1``.
-
-    Two drawn slices through the stack engine (:func:`~rotflow_cli.geometry.stack.interpolate_stack`):
-    with ``Method.ROTATIONAL``, each group of regions that pair one-to-one (see
-    :func:`match_regions`) is carried by rotational flows, holes included; groups that
-    branch, merge, appear or vanish, and flows whose area goes out of range, are
-    filled by shape-based interpolation inside a box around that group.
-
-    Parameters
-    ----------
-    mask0, mask1 : ndarray of shape (R, C)
-        The drawn slices at t = 0 and t = 1.
-    ts : sequence of float
-        Parameters of the slices wanted, in (0, 1), from physical positions.
-    spacing : (float, float)
-        Pixel size ``(row_mm, col_mm)``.
-
-    Returns
-    -------
-    slices : list of ndarray of bool, shape (R, C)
-    """
-    # imported here: the engine itself is built from this module's pieces
-    from rotflow_cli.geometry.stack import Grid, Plane, interpolate_stack
-
-    method = Method(method)
-    spacing = np.asarray(spacing, dtype=float)
-    grid = Grid(np.zeros(2), spacing, mask0.shape)
-    rot = method is Method.ROTATIONAL
-    planes = [Plane(t, (lambda m=m: regions_mm(m, spacing)) if rot else [], m) for t, m in ((0.0, mask0), (1.0, mask1))]
-    (fills,) = interpolate_stack(
-        planes, [list(ts)], method=method, correspondence=correspondence,
-        step=0.5 * float(spacing.min()), grid=grid,
-    )
-    return [f.to_mask(grid) for f in fills]
-

@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from rotflow_cli.geometry.interpolate import Method
+from rotflow_cli.geometry.planes import Grid
 from rotflow_cli.geometry.raster import rasterize
-from rotflow_cli.geometry.stack import Grid, StackReport, _Stack
 
 __all__ = ["CANDIDATES", "CHECK_STEP_FACTOR", "SelfCheck"]
 
@@ -30,9 +30,12 @@ class SelfCheck:
     drawn neighbours (the plane left out of the stack) by each candidate and scored
     against what was drawn there (Dice); a gap takes the candidate that predicted its two
     planes best (``per="gap"``), or a structure the one that predicted all its planes best
-    (``per="structure"``). A candidate must beat the first by more than ``margin``."""
+    (``per="structure"``). A candidate must beat the first by more than ``margin``.
 
-    def __init__(self, engine: _Stack, per: str, candidates, margin: float, floor: float):
+    ``engine`` is the stack engine that asks (``rotflow_cli.geometry.stack._Stack``): a
+    plane is predicted by its sub-stacks (``engine.sub``), which share its caches."""
+
+    def __init__(self, engine, per: str, candidates, margin: float, floor: float):
         if per not in ("gap", "structure"):
             raise ValueError(f"check must be 'gap' or 'structure', not {per!r}")
         self.e, self.per, self.margin, self.floor = engine, per, float(margin), float(floor)
@@ -79,9 +82,7 @@ class SelfCheck:
             ts = []
             for a, b in zip(keep[:-1], keep[1:]):
                 ts.append([(z[j] - z[a]) / (z[b] - z[a])] if b - a == 2 else e.ts[a])
-            sub = _Stack([e.planes[i] for i in keep], keep, ts, e.method, e.corr, e.step * CHECK_STEP_FACTOR,
-                         e.grid, e.order, StackReport(), flows=e._flows, sdf=e._sdf, sweep=False)
-            sub.parent = e
+            sub = e.sub(keep, ts, e.step * CHECK_STEP_FACTOR)
             truth, raster = self._raster(j)
             out = {}
             for m, o in self.cands:

@@ -15,19 +15,28 @@ engine makes a fine local grid round each group of regions (:meth:`Grid.around`)
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from rotflow_cli.geometry.contours import Region, extract_regions, region_polygons, signed_area
+from rotflow_cli.geometry import tangents as tg
+from rotflow_cli.geometry.contours import Region, signed_area
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.flows import as_complex, from_complex
-from rotflow_cli.geometry.interpolate import Method, region_arcs, signed_distance, vanish
-from rotflow_cli.geometry.raster import rasterize
+from rotflow_cli.geometry.interpolate import (
+    Method,
+    region_arcs,
+    regions_mm,
+    signed_distance,
+    vanish,
+)
+from rotflow_cli.geometry.planes import LOCAL_MAX_PX, Grid, Plane, PlaneFill, StackReport
+from rotflow_cli.geometry.selfcheck import SelfCheck
 from rotflow_cli.geometry.topology import match_regions
 
-__all__ = ["Grid", "Plane", "PlaneFill", "StackReport", "interpolate_stack", "AREA_RANGE"]
+__all__ = ["Grid", "Plane", "PlaneFill", "StackReport", "interpolate_stack", "interpolate_pair", "AREA_RANGE",
+           "LOCAL_MAX_PX"]
 
 #: Accepted range of the area of a flowed region, relative to the linear blend of the
 #: two drawn areas. Outside it the flow is taken to have failed (a bad correspondence)
@@ -36,153 +45,6 @@ AREA_RANGE = (0.5, 1.6)
 #: A gap's stack terms use a neighbouring gap only when that gap is at most this many
 #: times as long or as short (None: any).
 CHAIN_RATIO: float | None = 2.0
-#: Local grids (``grid=None``): the largest side in pixels.
-LOCAL_MAX_PX = 1500
-
-
-@dataclass(frozen=True)
-class Grid:
-    """A pixel grid of a plane: pixel ``(r, c)`` has its centre at
-    ``origin + (c * spacing[1], r * spacing[0])`` in-plane mm ``(x, y)``.
-
-    Examples
-    --------
-    >>> g = Grid(np.array([10.0, 20.0]), np.array([2.0, 1.0]), (4, 5))
-    >>> g.to_pixels(np.array([[12.0, 24.0]])).tolist()
-    [[2.0, 2.0]]
-    """
-
-    origin: np.ndarray
-    spacing: np.ndarray
-    shape: tuple[int, int]
-
-    @classmethod
-    def around(cls, regions: Sequence[Region], step: float, margin: float) -> Grid:
-        """A square-pixel grid of side ``step`` (coarser if it would exceed
-        ``LOCAL_MAX_PX``) covering the regions' outer boundaries with ``margin`` mm."""
-        pts = np.concatenate([r.outer for r in regions])
-        lo = pts.min(axis=0) - margin
-        hi = pts.max(axis=0) + margin
-        h = max(step, float((hi - lo).max()) / LOCAL_MAX_PX)
-        shape = (int(np.ceil((hi[1] - lo[1]) / h)) + 1, int(np.ceil((hi[0] - lo[0]) / h)) + 1)
-        return cls(lo, np.array([h, h]), shape)
-
-    def to_pixels(self, points: np.ndarray) -> np.ndarray:
-        """``(K, 2)`` mm ``(x, y)`` -> pixel ``(row, col)``."""
-        return (points - self.origin)[:, ::-1] / self.spacing
-
-    def rasterize(self, regions: Sequence[Region]) -> np.ndarray:
-        """Even-odd mask of the regions' boundaries."""
-        if not regions:
-            return np.zeros(self.shape, dtype=bool)
-        return rasterize([self.to_pixels(p) for p in region_polygons(list(regions))], self.shape)
-
-    def regions(self, mask: np.ndarray) -> list[Region]:
-        """The regions of a mask on this grid, in mm."""
-        scale = self.spacing[::-1]
-        return [Region(r.outer * scale + self.origin, [q * scale + self.origin for q in r.holes])
-                for r in extract_regions(mask)]
-
-    def box(self, regions: Sequence[Region], margin_px: int = 3) -> np.ndarray:
-        """Boolean box round each region's outer boundary, with a margin in pixels."""
-        zone = np.zeros(self.shape, dtype=bool)
-        for reg in regions:
-            px = self.to_pixels(reg.outer)
-            r0, c0 = np.floor(px.min(axis=0)).astype(int) - margin_px
-            r1, c1 = np.ceil(px.max(axis=0)).astype(int) + margin_px + 1
-            zone[max(r0, 0) : max(r1, 0), max(c0, 0) : max(c1, 0)] = True
-        return zone
-
-
-class Plane:
-    """One drawn plane of a structure: its position (mm) and its regions (mm ``(x, y)``).
-
-    ``regions`` may be given as a list, or as a function that makes it (called once, the
-    first time the engine needs it). ``mask`` is the plane on the engine's fixed grid,
-    when the caller has one. A plane without regions (and with an empty mask) was drawn
-    *empty*: the structure is absent there.
-    """
-
-    def __init__(
-        self,
-        position: float,
-        regions: list[Region] | Callable[[], list[Region]],
-        mask: np.ndarray | None = None,
-    ):
-        self.position = float(position)
-        self._regions = regions
-        self.mask = mask
-
-    @property
-    def regions(self) -> list[Region]:
-        if callable(self._regions):
-            self._regions = self._regions()
-        return self._regions
-
-    @property
-    def empty(self) -> bool:
-        if self.mask is not None:
-            return not self.mask.any()
-        return not self.regions
-
-    def raster(self, grid: Grid, fixed: bool) -> np.ndarray:
-        """The plane on ``grid``: its own mask on the fixed grid, else its regions rasterised."""
-        if fixed and self.mask is not None:
-            return self.mask
-        return grid.rasterize(self.regions)
-
-
-@dataclass
-class PlaneFill:
-    """What the engine puts on one target plane.
-
-    Attributes
-    ----------
-    flowed : list of list of ndarray of shape (K, 2)
-        One entry per region carried by a flow: its boundaries in mm ``(x, y)``, outer
-        first (counter-clockwise), then holes; a boundary may self-intersect.
-    shaped : list of (Grid, ndarray of bool)
-        Masks from the shape-based fallback and from vanishing, each on its grid.
-    common : (Plane, Plane) or None
-        Where regions were carried by flows, the gap's two drawn planes: what lies inside
-        both stays inside (the fill's floor; a flow that slides a boundary along itself,
-        or a shape that grows at one end and shrinks at the other, would otherwise move
-        pixels that both drawn planes have). Shape-based blends keep it by themselves.
-    """
-
-    flowed: list[list[np.ndarray]] = field(default_factory=list)
-    shaped: list[tuple[Grid, np.ndarray]] = field(default_factory=list)
-    common: tuple[Plane, Plane] | None = None
-
-    def to_mask(self, grid: Grid) -> np.ndarray:
-        """The fill on the fixed grid ``grid``: flowed boundaries by the positive winding
-        rule (a self-overlapping outer boundary stays filled), shape-based masks and the
-        common part of each flowed pair added."""
-        out = np.zeros(grid.shape, dtype=bool)
-        for polys in self.flowed:
-            out |= rasterize([grid.to_pixels(p) for p in polys], grid.shape, rule="positive")
-        for _, m in self.shaped:
-            out |= m
-        if self.common is not None:
-            out |= self.common_mask(grid)
-        return out
-
-    def common_mask(self, grid: Grid) -> np.ndarray:
-        """What both drawn planes of ``common`` have, on ``grid`` (their own masks when it
-        is their fixed grid)."""
-        p, q = self.common
-        if p.mask is not None and q.mask is not None and p.mask.shape == grid.shape:
-            return p.mask & q.mask
-        return grid.rasterize(p.regions) & grid.rasterize(q.regions)
-
-
-@dataclass
-class StackReport:
-    """Counts of how the gaps were filled."""
-
-    gaps: int = 0
-    flow_groups: int = 0
-    fallback_groups: int = 0
 
 
 def interpolate_stack(
@@ -266,10 +128,50 @@ def interpolate_stack(
     engine = _Stack(planes, list(range(len(planes))), ts, Method(method), Correspondence(correspondence),
                     step, grid, order, report if report is not None else StackReport())
     if check is not None and order > 1:
-        from rotflow_cli.geometry.selfcheck import SelfCheck  # built on this module's engine
-
         engine.checker = SelfCheck(engine, check, candidates, margin, floor)
     return [engine.fill_gap(g) for g in range(len(targets))]
+
+
+def interpolate_pair(
+    mask0: np.ndarray,
+    mask1: np.ndarray,
+    ts: Sequence[float],
+    *,
+    spacing: Sequence[float],
+    method: Method = Method.ROTATIONAL,
+    correspondence: Correspondence = Correspondence.SHIFT,
+) -> list[np.ndarray]:
+    """In-between slices of one label from its drawn slices ``mask0`` and ``mask1``.
+
+    Two drawn slices through the stack engine (:func:`interpolate_stack`):
+    with ``Method.ROTATIONAL``, each group of regions that pair one-to-one (see
+    :func:`match_regions`) is carried by rotational flows, holes included; groups that
+    branch, merge, appear or vanish, and flows whose area goes out of range, are
+    filled by shape-based interpolation inside a box around that group.
+
+    Parameters
+    ----------
+    mask0, mask1 : ndarray of shape (R, C)
+        The drawn slices at t = 0 and t = 1.
+    ts : sequence of float
+        Parameters of the slices wanted, in (0, 1), from physical positions.
+    spacing : (float, float)
+        Pixel size ``(row_mm, col_mm)``.
+
+    Returns
+    -------
+    slices : list of ndarray of bool, shape (R, C)
+    """
+    method = Method(method)
+    spacing = np.asarray(spacing, dtype=float)
+    grid = Grid(np.zeros(2), spacing, mask0.shape)
+    rot = method is Method.ROTATIONAL
+    planes = [Plane(t, (lambda m=m: regions_mm(m, spacing)) if rot else [], m) for t, m in ((0.0, mask0), (1.0, mask1))]
+    (fills,) = interpolate_stack(
+        planes, [list(ts)], method=method, correspondence=correspondence,
+        step=0.5 * float(spacing.min()), grid=grid,
+    )
+    return [f.to_mask(grid) for f in fills]
 
 
 @dataclass
@@ -296,6 +198,14 @@ class _Stack:
         self.sweep = sweep  # drop cache entries behind the sweep
         self.checker = None
         self.parent = None  # a self-check's sub-stack: its whole stack
+
+    def sub(self, keep: list[int], ts, step: float) -> _Stack:
+        """The sub-stack of planes ``keep`` (numbers in this stack) with gaps' ``ts``,
+        sharing this stack's caches and never sweeping them (the self-check's)."""
+        s = _Stack([self.planes[i] for i in keep], keep, ts, self.method, self.corr, step, self.grid,
+                   self.order, StackReport(), flows=self._flows, sdf=self._sdf, sweep=False)
+        s.parent = self
+        return s
 
     # ----------------------------------------------------------------- gaps
     def fill_gap(self, g: int, method: Method | None = None, order: int | None = None) -> list[PlaneFill]:
@@ -426,23 +336,23 @@ class _Stack:
         out = [[] for _ in ts]
         for c, arc in enumerate(arcs):
             z0 = as_complex(arc.x0)
-            vplus, vminus = _velocities(arc, h)
+            vplus, vminus = tg.velocities(arc, h)
             dp = dq = None
             if prev is not None:
-                pa = _partner(prev, arc.key, 1)
+                pa = tg.partner(prev, arc.key, 1)
                 if pa is not None:
-                    vin = _affine_field(pa.x1, _velocities(pa, hp)[1], z0)
+                    vin = tg.affine_field(pa.x1, tg.velocities(pa, hp)[1], z0)
                     dp = h * (vin - vplus) / (hp + h)
-                    dp = _similarity_part(dp, z0, _rates(_expansion(vin, z0), _expansion(vplus, z0), hp, h),
-                                          _shift_rates(vin.mean(), vplus.mean(), hp, h))
+                    dp = tg.similarity_part(dp, z0, tg.rates(tg.expansion(vin, z0), tg.expansion(vplus, z0), hp, h),
+                                          tg.shift_rates(vin.mean(), vplus.mean(), hp, h))
             if nxt is not None:
-                na = _partner(nxt, arc.key, 0)
+                na = tg.partner(nxt, arc.key, 0)
                 if na is not None:
                     z1 = as_complex(arc.x1)
-                    vout = _affine_field(na.x0, _velocities(na, hn)[0], z1)
+                    vout = tg.affine_field(na.x0, tg.velocities(na, hn)[0], z1)
                     dq = h * (vout - vminus) / (h + hn)
-                    dq = _similarity_part(dq, z1, _rates(_expansion(vminus, z1), _expansion(vout, z1), h, hn),
-                                          _shift_rates(vminus.mean(), vout.mean(), h, hn))
+                    dq = tg.similarity_part(dq, z1, tg.rates(tg.expansion(vminus, z1), tg.expansion(vout, z1), h, hn),
+                                          tg.shift_rates(vminus.mean(), vout.mean(), h, hn))
             for k, t in enumerate(ts):
                 x = as_complex(flowed[k][c])
                 if dp is not None:
@@ -539,94 +449,6 @@ class _Stack:
                     d = np.clip(d, lo, hi)
                 out.append(d < 0)
         return out
-
-
-def _partner(arcs, key, side):
-    """The arc of a neighbouring gap continuing contour ``key``: the outer boundary goes
-    on as the outer boundary, a hole as the hole it was matched with."""
-    for arc in arcs:
-        if key[0] == "outer" and arc.key[0] == "outer":
-            return arc
-        if key[0] == "hole" and arc.key[0] == "hole":
-            mine = key[1] if side == 1 else key[2]
-            theirs = arc.key[2] if side == 1 else arc.key[1]
-            if mine == theirs:
-                return arc
-    return None
-
-
-def _velocities(arc, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Complex velocities (mm per mm of plane position) leaving ``x0`` and reaching ``x1``."""
-    dz = as_complex(arc.x1) - as_complex(arc.x0)
-    ratio = 1.0 / np.sinc(arc.theta / (2 * np.pi)) / h
-    return dz * np.exp(-0.5j * arc.theta) * ratio, dz * np.exp(0.5j * arc.theta) * ratio
-
-
-def _affine_field(points: np.ndarray, v: np.ndarray, query: np.ndarray) -> np.ndarray:
-    """The velocities ``v`` given at ``points`` (``(M, 2)``) as a similarity motion field
-    ``a (z - mean) + b`` (least squares), evaluated at the complex points ``query``: the
-    neighbouring gap's velocity at this gap's points, whatever the two samplings."""
-    z = as_complex(points)
-    zbar = z.mean()
-    w = z - zbar
-    a = np.vdot(w, v) / max(np.vdot(w, w).real, 1e-300)
-    return a * (query - zbar) + v.mean()
-
-
-def _expansion(v: np.ndarray, z: np.ndarray) -> float:
-    """The expansion rate ``Re a`` of the similarity field ``a (z - mean) + b`` fitted to
-    the velocities ``v`` at the points ``z`` (per mm of plane position)."""
-    w = z - z.mean()
-    return float((np.vdot(w, v) / max(np.vdot(w, w).real, 1e-300)).real)
-
-
-def _rates(e0: float, e1: float, h0: float, h1: float) -> tuple[float, float]:
-    """The Bessel and PCHIP (Fritsch-Butland) estimates of a contour's expansion rate at a
-    drawn plane, from the rates ``e0`` of the gap before it (length ``h0``) and ``e1`` of
-    the gap after (``h1``): the velocities' own expansion, so that Bessel's estimate is
-    exactly the expansion of the Bessel mean velocity."""
-    bessel = (h1 * e0 + h0 * e1) / (h0 + h1)
-    if e0 * e1 <= 0:
-        pchip = 0.0
-    else:
-        w0, w1 = 2 * h1 + h0, h1 + 2 * h0
-        pchip = (w0 + w1) / (w0 / e0 + w1 / e1)
-    return bessel, pchip
-
-
-def _shift_rates(v0: complex, v1: complex, h0: float, h1: float) -> tuple[complex, complex]:
-    """The Bessel and the limited estimate of the centroid's velocity at a drawn plane, from
-    its velocities ``v0`` in the gap before (length ``h0``) and ``v1`` after (``h1``). The
-    limited one is zero where the centroid stops or turns back (the two at 90 degrees or
-    more), else Bessel's at most 3x the smaller speed (Fritsch-Carlson's bound), so a region
-    that moved and then stays put is not carried past its drawn place (a one-voxel region
-    left its pixel and the gap got nothing)."""
-    bessel = (h1 * v0 + h0 * v1) / (h0 + h1)
-    if (v0.conjugate() * v1).real <= 0:
-        return bessel, 0j
-    bound = 3.0 * min(abs(v0), abs(v1))
-    return bessel, bessel if abs(bessel) <= bound else bessel * (bound / abs(bessel))
-
-
-def _similarity_part(d: np.ndarray, z0: np.ndarray, rates, shift_rates=None) -> np.ndarray:
-    """The correction ``d`` (complex, one per point ``z0``) projected on the similarity
-    motions, ``a (z0 - mean) + b`` (least squares), its expansion rate ``Re a`` limited
-    (``rates``: the Bessel and monotone estimates from :func:`_rates`).
-
-    The projection keeps Theorem 3 through the stack (a similarity of S[0] plus similarity
-    velocities is a similarity) and drops the point-to-point noise of velocities taken from
-    pixel contours. The expansion is the size's Hermite tangent at the plane: Bessel's
-    estimate is replaced by the monotone (Fritsch-Butland) one, so the size never overshoots
-    between two drawn planes (zero where the size stops growing or turns back); the
-    translation likewise with ``shift_rates`` (from :func:`_shift_rates`).
-    """
-    w = z0 - z0.mean()
-    a = np.vdot(w, d) / max(np.vdot(w, w).real, 1e-300)
-    bessel, monotone = rates
-    b = d.mean()
-    if shift_rates is not None:  # the centroid's tangent limited as the size's
-        b = b - (shift_rates[0] - shift_rates[1])
-    return (a - (bessel - monotone)) * w + b
 
 
 def _vanish(plane: Plane, ts, fills, grid, step) -> None:

@@ -21,7 +21,7 @@ from scipy import ndimage
 from rotflow_cli.errors import InputError
 from rotflow_cli.geometry import metrics
 from rotflow_cli.geometry.contours import extract_regions
-from rotflow_cli.geometry.interpolate import interpolate_pair
+from rotflow_cli.geometry.stack import interpolate_pair
 from rotflow_cli.io.atomic import is_dicom
 from rotflow_cli.pipeline.qa.polygons import polygon_problems
 from rotflow_cli.pipeline.qa.structures import (
