@@ -133,7 +133,7 @@ def test_bad_parameters_raise_input_errors_that_name_them():
         (lambda: compare_masks(vol, vol[:3], sp), r"test has shape \(3, 8, 8\)"),
         (lambda: compare_masks(vol, vol, sp, tolerance_mm=-1), "tolerance_mm must be a non-negative"),
         (lambda: compare_masks(vol, vol, sp, every=3), "every applies with drawn"),
-        (lambda: compare_masks(vol, vol, sp, labels=[2]), "no voxel has label"),
+        (lambda: compare_masks(vol, vol, sp, labels=[2]), "no label numbered 2"),
         (lambda: compare_masks(vol * 0, vol * 0, sp), "no structure"),
         (lambda: compare_masks(vol, vol, sp, axis=-1), "axis must be 0, 1 or 2"),
     ]

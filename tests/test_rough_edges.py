@@ -154,7 +154,7 @@ def test_label_image_nothing_to_fill_says_why(sample_dir, tmp_path):
 
 def test_labels_not_in_the_image_is_an_error(sample_dir, tmp_path):
     r = run("fill", sample_dir / "twist_tube_sparse.nii.gz", "-o", tmp_path / "o.nii.gz", "--labels", "999")
-    assert r.exit_code == 3 and "999" in r.stderr and "not in the image" in r.stderr, r.output
+    assert r.exit_code == 3 and "no label numbered 999" in r.stderr, r.output
     assert not (tmp_path / "o.nii.gz").exists()
     r = run("fill", sample_dir / "twist_tube_sparse.nii.gz", "-o", tmp_path / "o.nii.gz", "--labels", "Liver")
     assert r.exit_code == 3 and "'Liver'" in r.stderr and "twisting_ellipse" in r.stderr, r.output
@@ -172,17 +172,27 @@ def test_labels_by_name_from_the_sidecar(sample_dir, tmp_path):
     assert np.array_equal(_array(both), _array(tmp_path / "v.nii.gz")) is False
 
 
-def test_rtstruct_refuses_labels_and_axis_instead_of_ignoring_them(slicer_sparse, tmp_path):
-    """--labels and --axis select values and axes of label images; an RTSTRUCT fill used to
-    ignore them and fill every ROI. It now says so (exit 3) and names --roi."""
+def test_rtstruct_takes_labels_as_roi_numbers_and_names_and_refuses_axis(slicer_sparse, tmp_path):
+    """--labels selects ROIs of an RTSTRUCT by ROI Number or name, as --roi does (issue 22: it
+    was refused); an explicit --axis is still refused (an RTSTRUCT is filled between its planes)."""
+    import pydicom
+
     rs = slicer_sparse
+    by_number, by_name, by_roi = tmp_path / "n.dcm", tmp_path / "l.dcm", tmp_path / "r.dcm"
+    assert run("fill", rs, "-o", by_number, "--labels", "4").exit_code == 0  # ROI Number 4: Rectum
+    assert run("fill", rs, "-o", by_name, "--labels", "rectum").exit_code == 0
+    assert run("fill", rs, "-o", by_roi, "--roi", "RECTUM").exit_code == 0
+
+    def counts(p):
+        d = pydicom.dcmread(p)
+        return {int(r.ReferencedROINumber): len(getattr(r, "ContourSequence", [])) for r in d.ROIContourSequence}
+
+    src = counts(rs)
+    a, b, c = counts(by_number), counts(by_name), counts(by_roi)
+    assert a == b == c and a[4] > src[4] and all(a[k] == src[k] for k in src if k != 4)
     out = tmp_path / "o.dcm"
-    r = run("fill", rs, "-o", out, "--labels", "1")
-    assert r.exit_code == 3 and "--labels applies to a label image or a SEG" in r.stderr, r.output
-    assert "--roi" in r.stderr and not out.exists()
     r = run("fill", rs, "-o", out, "--axis", "z", "--labels", "Rectum")
-    assert r.exit_code == 3 and "--labels and --axis apply" in r.stderr and not out.exists(), r.output
-    assert run("fill", rs, "-o", out, "--roi", "Rectum").exit_code == 0
+    assert r.exit_code == 3 and "--axis applies" in r.stderr and not out.exists(), r.output
 
 
 def test_batch_labels_by_name_as_fill(sample_dir, tmp_path):

@@ -200,7 +200,7 @@ def test_fill_labels_by_segment_number_or_label(ts, thinned, tmp_path):
     assert np.array_equal(a, b) and (a == 2).sum() > (thin == 2).sum()
     assert a.shape == thin.shape and np.array_equal(np.where(a == 2, 0, a), np.where(thin == 2, 0, thin))
     res = run("fill", src, "-o", tmp_path / "x.dcm", "--labels", "No Such Organ")
-    assert res.exit_code == 3 and "no segment is named so" in res.stderr and name in res.stderr, res.output
+    assert res.exit_code == 3 and "no segment named 'No Such Organ'" in res.stderr and name in res.stderr, res.output
 
 
 def test_fill_marks_manual_segments_semiautomatic(ts, tmp_path):

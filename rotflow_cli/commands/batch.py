@@ -7,7 +7,7 @@ import sys
 
 import click
 
-from rotflow_cli.commands.common import handle_errors, label_selection
+from rotflow_cli.commands.common import handle_errors
 from rotflow_cli.commands.fill import command as fill
 from rotflow_cli.errors import ExitCode
 
@@ -61,18 +61,18 @@ def _line(row: dict, n: int, total: int) -> str:
 
 
 #: the fill options, taken from ``rotflow fill`` itself so defaults and choices stay the same
-_FILL_OPTIONS = ("axis", "method", "correspondence", "labels", "every", "holes")
+_FILL_OPTIONS = ("axis", "method", "correspondence", "order", "labels", "rois", "every", "ct_dir", "spacing", "holes")
 
 
 def _fill_options(func):
     params = {p.name: p for p in fill.params}
     for name in reversed(_FILL_OPTIONS):
-        func = click.option(*params[name].opts, **_option_kwargs(params[name]))(func)
+        func = click.option(*params[name].opts, name, **_option_kwargs(params[name]))(func)
     return func
 
 
 def _option_kwargs(p: click.Option) -> dict:
-    return dict(default=p.default, show_default=p.show_default, type=p.type, help=p.help)
+    return dict(default=p.default, show_default=p.show_default, type=p.type, help=p.help, multiple=p.multiple)
 
 
 @click.command("batch")
@@ -84,12 +84,15 @@ def _option_kwargs(p: click.Option) -> dict:
 @_fill_options
 @click.option("--force", is_flag=True, help="Redo every case, replacing existing outputs.")
 @handle_errors
-def command(input, output_dir, jobs, pattern, scheduler, axis, method, correspondence, labels, every, holes, force):
+def command(input, output_dir, jobs, pattern, scheduler, axis, method, correspondence, order, labels, rois, every,
+            ct_dir, spacing, holes, force):
     """Fill every case of INPUT into OUTPUT_DIR, in parallel; rerun to resume.
 
     INPUT is a folder of label images (outputs keep their file names and sub-folders) or
     a CSV manifest with rows input,output[,ct] (relative inputs from the manifest's
-    folder, relative outputs inside OUTPUT_DIR). Cases whose outputs are complete are
+    folder, relative outputs inside OUTPUT_DIR); a manifest with a header row may also
+    have the columns spacing, labels and every, which replace the options for their row
+    (ct: the row's CT, else --ct). The fill options mean what they mean in rotflow fill. Cases whose outputs are complete are
     skipped; a changed input or different options is redone. OUTPUT_DIR gets
     batch_summary.json and batch_summary.csv.
 
@@ -98,10 +101,12 @@ def command(input, output_dir, jobs, pattern, scheduler, axis, method, correspon
     """
     from rotflow_cli.pipeline.batch.cases import FillOptions, discover_cases
     from rotflow_cli.pipeline.batch.run import run_batch
+    from rotflow_cli.structures.model import Selection
 
-    options = FillOptions(axis=axis, method=method, correspondence=correspondence,
-                          labels=label_selection(labels), every=every, holes=holes)
-    cases = discover_cases(input, output_dir, pattern=pattern)
+    selection = Selection.of(labels, rois)
+    options = FillOptions(axis=axis, method=method, correspondence=correspondence, order=int(order),
+                          labels=selection.items or None, every=every, holes=holes, spacing=spacing)
+    cases = discover_cases(input, output_dir, pattern=pattern, ct=ct_dir)
     progress = _Progress()
     try:
         result = run_batch(cases, output_dir, options=options, jobs=jobs, scheduler=scheduler,

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import click
 
-from rotflow_cli.commands.common import handle_errors, label_numbers
+from rotflow_cli.commands.common import handle_errors
+from rotflow_cli.commands.options import axis_option, selection_options
 from rotflow_cli.errors import ExitCode, OutputError
 from rotflow_cli.io.atomic import atomic_path, check_output
 
@@ -75,11 +76,7 @@ def _json_text(data: dict) -> str:
     return json.dumps(data, indent=2, allow_nan=False) + "\n"
 
 
-_axis_option = click.option(
-    "--axis", default="z", show_default=True, type=click.Choice(["x", "y", "z"], case_sensitive=False),
-    help="Slice axis (compare: per-slice metrics; check: the slices it inspects): the image's first (x), second (y) or third (z) voxel axis.",
-)
-_labels = click.option("--labels", default=None, help="Comma-separated labels to use (default: all).")
+_labels = selection_options
 _force = click.option("--force", is_flag=True, help="Replace existing output files.")
 
 
@@ -101,13 +98,10 @@ def command() -> None:
 @click.option("--drawn", type=click.Path(path_type=Path), help="The input TEST was filled from (same kind and grid as REFERENCE): score only the slices the fill made, per structure.")
 @click.option("--every", type=click.IntRange(min=2), default=None, help="With --drawn: the fill's --every; the empty slices of that series were drawn empty and are not scored.")
 @_labels
-@click.option(
-    "--axis", default="auto", show_default=True, type=click.Choice(["auto", "x", "y", "z"], case_sensitive=False),
-    help="Slice axis of the per-slice metrics (label images): auto as fill (the acquisition axis, or the drawn input's), or the image's first (x), second (y) or third (z) voxel axis.",
-)
+@axis_option
 @_force
 @handle_errors
-def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, axis, force):
+def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, rois, axis, force):
     """Compare TEST with REFERENCE, structure by structure.
 
     Both are label images on the same grid (every non-zero label is a structure, named
@@ -116,6 +110,7 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     """
     from rotflow_cli.pipeline.qa.compare import compare_files
     from rotflow_cli.pipeline.report import check_report_suffix, write_report
+    from rotflow_cli.structures.model import Selection
 
     if every and drawn is None:
         raise click.UsageError("--every applies with --drawn")
@@ -126,7 +121,7 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     _prepare_outputs([json_out, csv_out, report_out], inputs, force)
     result = compare_files(
         reference, test, tolerance_mm=tolerance, surface=surface, ct=ct, resample=resample,
-        labels=label_numbers(labels), axis=_AXES.get(axis.lower()), drawn=drawn, every=every,
+        labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), drawn=drawn, every=every,
     )
     table_err = _to_stdout(json_out) or _to_stdout(csv_out)
     for line in result.summary_lines():
@@ -152,10 +147,10 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
 @click.option("--fail-on", default="error", show_default=True, type=click.Choice(["warning", "error"]), help="Exit with status 6 when a finding of this severity (or worse) is found.")
 @click.option("--every", type=click.IntRange(min=2), default=None, help="The structures were drawn on every K-th slice (CT slice for an RTSTRUCT) from each one's first: the slices between are not skipped ones; an empty slice of that series is.")
 @_labels
-@_axis_option
+@axis_option
 @_force
 @handle_errors
-def check(input, ct_dir, json_out, fail_on, every, labels, axis, force):
+def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, force):
     """Look for drawing errors in INPUT (a label image, or an RTSTRUCT with --ct).
 
     Per structure: empty slices inside its extent, invalid polygons, tiny fragments,
@@ -164,10 +159,11 @@ def check(input, ct_dir, json_out, fail_on, every, labels, axis, force):
     on stdout; exit status 6 when findings reach --fail-on.
     """
     from rotflow_cli.pipeline.qa.check import Severity, check_files
+    from rotflow_cli.structures.model import Selection
 
     _check_inputs([input], ct_dir)
     _prepare_outputs([json_out], [input] + ([ct_dir] if ct_dir else []), force)
-    result = check_files(input, ct=ct_dir, labels=label_numbers(labels), axis=_AXES[axis.lower()], every=every)
+    result = check_files(input, ct=ct_dir, labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), every=every)
     for f in result.findings:
         click.echo(f.line(), err=_to_stdout(json_out))
     n_err, n_warn = result.count(Severity.ERROR), result.count(Severity.WARNING)

@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rotflow_cli.errors import InputError
 from rotflow_cli.pipeline.fill import detect_axis, gap_counts
 
 __all__ = ["ACQUISITION_RATIO", "AxisChoice", "acquisition_axis", "choose_axis", "resolve_labels"]
@@ -93,53 +92,40 @@ def choose_axis(array: np.ndarray, spacing: Sequence[float], labels: Sequence[in
 
 
 def label_values(
-    selection: Sequence[int | str], names: dict[int, str], *, where: str, kind: str = "label"
+    selection, names: dict[int, str], *, where: str, kind: str = "label"
 ) -> list[int]:
-    """``--labels`` items -> values: a number is itself, a name the one value of that name
-    (exact, else case-insensitive when only one name matches). ``kind`` names what the
-    values are in the error ("label", "segment").
+    """``--labels`` items -> values (:meth:`~rotflow_cli.structures.model.Selection.resolve`
+    with every number taken as given). ``kind`` names what the values are in the error.
 
     >>> label_values([3, "liver"], {1: "Liver", 2: "Spleen"}, where="x")
     [3, 1]
     """
-    out: list[int] = []
-    for item in selection:
-        if isinstance(item, str):
-            hits = [v for v, n in names.items() if n == item] or [
-                v for v, n in names.items() if n.lower() == item.lower()]
-            if len(hits) != 1:
-                known = ", ".join(f"{v}={n}" for v, n in sorted(names.items())[:12]) or "none (no sidecar)"
-                raise InputError(
-                    f"{where}: --labels {item!r}: {'several ' + kind + 's are' if hits else 'no ' + kind + ' is'} "
-                    f"named so; {kind} names: {known}"
-                )
-            item = hits[0]
-        out.append(int(item))
-    return out
+    from rotflow_cli.structures.model import Selection
+
+    return Selection.of(selection).resolve(names, where=where, kind=kind, present=lambda v: True)
 
 
 def resolve_labels(
-    selection: Sequence[int | str] | None, array: np.ndarray, names: dict[int, str], *, where: str
+    selection, array: np.ndarray, names: dict[int, str], *, where: str, rois=()
 ) -> list[int] | None:
-    """``--labels``: label values and names (from the sidecar) -> label values in the image.
-
-    A name matches exactly, else case-insensitively when only one name does.
+    """``--labels``/``--roi``: label values and names (from the sidecar) -> label values in
+    the image (:class:`~rotflow_cli.structures.model.Selection`); None selects every label.
 
     Raises
     ------
     InputError
         A name no label has, or a value that is not in the image.
     """
-    if selection is None:
+    from rotflow_cli.structures.model import Selection
+
+    sel = Selection.of(selection, rois)
+    if sel.everything:
         return None
-    out = label_values(selection, names, where=where)
-    absent = [v for v in out if not np.any(array == v)]
-    if absent:
-        present = [int(v) for v in np.flatnonzero(np.bincount(array.ravel())[1:]) + 1] if array.dtype.itemsize <= 2 else []
-        listed = ", ".join(f"{v}{' (' + names[v] + ')' if v in names else ''}" for v in present[:12])
-        more = f" and {len(present) - 12} more" if len(present) > 12 else ""
-        raise InputError(
-            f"{where}: --labels: {', '.join(map(str, absent))} {'is' if len(absent) == 1 else 'are'} not "
-            f"in the image{'; it has ' + listed + more if present else ''}"
-        )
+    def listing() -> list[int]:  # only for the message: the labels the image has
+        if array.dtype.itemsize <= 2 and array.size:
+            return [int(v) for v in np.flatnonzero(np.bincount(array.ravel())[1:]) + 1]
+        return list(names)
+
+    out = sel.resolve(names, where=where, kind="label", listing=listing,
+                      present=lambda v: bool(np.any(array == v)))
     return sorted(set(out))

@@ -39,6 +39,8 @@ from rotflow_cli.io.rtstruct import (
     read_rtstruct,
     write_new_rtstruct,
 )
+from rotflow_cli.structures.labelmap import selected_labels
+from rotflow_cli.structures.rtstruct import selected_rois
 
 __all__ = [
     "ConvertResult",
@@ -110,9 +112,10 @@ def parse_names(names: str | None, seg_path: Path) -> dict[int, str]:
 
 def labels_to_rtstruct(
     seg_path: Path | str, ct_dir: Path | str, output: Path | str, *, names: str | None = None,
-    force: bool = False, holes: str = "xor",
+    force: bool = False, holes: str = "xor", labels=None, rois=(),
 ) -> ConvertResult:
-    """Convert a label image on the CT grid into an RTSTRUCT, one ROI per label.
+    """Convert a label image on the CT grid into an RTSTRUCT, one ROI per label (or per
+    label ``labels``/``rois`` select: :class:`~rotflow_cli.structures.model.Selection`).
 
     ``holes="xor"`` writes each hole as a contour of its own (combined by the even-odd
     rule); ``"keyhole"`` joins holes to their outer contour by zero-width channels, for
@@ -126,10 +129,11 @@ def labels_to_rtstruct(
     check_rtstruct_output(output, hint=" (an RTSTRUCT input gives masks: a label map or a folder)")
     img = read_label_image(seg_path)
     volume = align_to_ct(img.array, img.affine, ct, name=str(seg_path))
-    labels = [int(v) for v in np.unique(volume) if v != 0]
-    if not labels:
+    values = [int(v) for v in np.unique(volume) if v != 0]
+    if not values:
         raise InputError(f"{seg_path}: has no labelled voxels")
-    items = ((lab, label_names.get(lab, f"label_{lab}"), volume == lab) for lab in labels)
+    values = selected_labels(values, label_names, labels, rois, where=str(seg_path))
+    items = ((lab, label_names.get(lab, f"label_{lab}"), volume == lab) for lab in values)
     rois = masks_to_rois(items, ct, holes=holes, description=f"rotflow convert of {seg_path.name}")
     write_new_rtstruct(output, ct, rois)
     return ConvertResult(seg_path, output, "labels to RTSTRUCT ROIs", len(rois))
@@ -168,7 +172,7 @@ def roi_plane_polygons(
             f"{rs.path}: contours are in Frame of Reference {rs.frame_of_reference_uid}, the CT "
             f"series in {ct.frame_of_reference_uid}"
         )
-    wanted = set(rois) if rois else None
+    wanted = None if rois is None else set(rois)  # [] selects no ROI
     if wanted:
         missing = wanted - {r.name for r in rs.rois}
         if missing:
@@ -180,7 +184,7 @@ def roi_plane_polygons(
     normal = ct.normal
     out: dict[str, dict[int, list[np.ndarray]]] = {}
     for roi in rs.rois:
-        if wanted and roi.name not in wanted:
+        if wanted is not None and roi.name not in wanted:
             continue
         if roi.frame_of_reference_uid and roi.frame_of_reference_uid != ct.frame_of_reference_uid:
             raise InputError(f"{rs.path}: ROI {roi.name!r} is on another Frame of Reference than the CT")
@@ -277,7 +281,7 @@ def _safe_name(name: str) -> str:
 
 def rtstruct_to_mask_files(
     rs_path: Path | str, ct_dir: Path | str, output: Path | str, *, force: bool = False, rois=None,
-    overlap: str = "error",
+    overlap: str = "error", labels=None,
 ) -> ConvertResult:
     """Write the ROIs of an RTSTRUCT as images on the CT grid.
 
@@ -288,6 +292,7 @@ def rtstruct_to_mask_files(
     """
     rs_path, output = Path(rs_path), Path(output)
     read = read_rtstruct(rs_path), read_ct_series(ct_dir)  # inputs before outputs
+    rois = selected_rois(read[0], labels, rois or ())
     if output.exists() and output.resolve() == rs_path.resolve():
         raise OutputError(f"{output}: output is the same file as the input; choose another path")
     is_file = compound_suffix(output) in WRITE_SUFFIXES

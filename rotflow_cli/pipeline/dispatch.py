@@ -30,13 +30,16 @@ def _is_seg(path: Path) -> bool:
 
 
 def fill_any(
-    input, output, *, axis, method, correspondence, labels, ct_dir, rois, force, workers=None,
+    input, output, *, axis="auto", method="rotational", correspondence="shift", labels=None, ct_dir=None,
+    rois=(), force=False, workers=None,
     holes=None, every=None, spacing=None, order=3,
 ):
     """Fill ``input`` (label image, RTSTRUCT or SEG) into ``output``; returns a result with ``summary()``.
 
     The input is judged first (it exists, and is an RTSTRUCT or a label image by its
-    content), then the options that apply to one kind only, then the output.
+    content), then the options that apply to one kind only, then the output. ``labels``
+    and ``rois`` select structures the same way for every kind
+    (:class:`~rotflow_cli.structures.model.Selection`).
     """
     path = Path(input)
     check_input_file(path, expected="a label image, RTSTRUCT or SEG")
@@ -44,19 +47,18 @@ def fill_any(
         from rotflow_cli.pipeline.segfill import fill_seg_file
 
         _refuse(path, "an RTSTRUCT or a label image, not a SEG", " (a SEG is filled along its frames' normal)",
-                roi=rois, holes=holes, spacing=spacing, axis=_explicit(axis))
+                holes=holes, spacing=spacing, axis=_explicit(axis))
         return fill_seg_file(
             path, output, ct_dir=ct_dir, method=method, correspondence=correspondence, labels=labels,
-            force=force, every=every, workers=workers, order=order,
+            rois=rois, force=force, every=every, workers=workers, order=order,
         )
     if is_dicom(path):
         from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
 
         _refuse(path, "a label image or a SEG, not an RTSTRUCT",
-                " (an RTSTRUCT is filled between its planes; choose structures with --roi NAME)",
-                labels=labels, axis=_explicit(axis))
+                " (an RTSTRUCT is filled between its planes)", axis=_explicit(axis))
         return fill_rtstruct_file(
-            path, output, ct_dir=ct_dir, rois=rois, force=force, correspondence=correspondence,
+            path, output, ct_dir=ct_dir, labels=labels, rois=rois, force=force, correspondence=correspondence,
             method=method, holes=holes or "xor", every=every, spacing=spacing, order=order,
         )
     # Imported here: SimpleITK (label images) costs ~0.1 s of start-up that a SEG or an
@@ -66,8 +68,8 @@ def fill_any(
 
     check_label_header(path)
     _refuse(path, "an RTSTRUCT input, not a label image", " (to make an RTSTRUCT from labels, use rotflow convert)",
-            ct=ct_dir, roi=rois, holes=holes, spacing=spacing)
+            ct=ct_dir, holes=holes, spacing=spacing)
     return fill_image_file(
         path, output, axis=axis, method=method, correspondence=correspondence,
-        labels=labels, force=force, workers=workers, every=every, order=order,
+        labels=labels, rois=rois, force=force, workers=workers, every=every, order=order,
     )

@@ -203,16 +203,17 @@ def fill_image_file(
     axis: str = "auto",
     method: Method | str = Method.ROTATIONAL,
     correspondence: Correspondence | str = Correspondence.SHIFT,
-    labels: list[int | str] | None = None,
+    labels: list[int | str] | str | None = None,
     force: bool = False,
     workers: int | None = None,
     every: int | None = None,
     order: int = 3,
+    rois: list[str] | str = (),
 ) -> FillResult:
     """Fill the label image ``input`` and write it to ``output`` (format from extension).
 
-    ``labels`` are label values or names of the ``INPUT.labels.json`` sidecar; each must
-    be in the image. ``axis="auto"`` follows :func:`~rotflow_cli.pipeline.axis.choose_axis`.
+    ``labels`` (and ``rois``, names) are label values or names of the ``INPUT.labels.json``
+    sidecar (:class:`~rotflow_cli.structures.model.Selection`); each must be in the image. ``axis="auto"`` follows :func:`~rotflow_cli.pipeline.axis.choose_axis`.
     A fill that fills nothing writes an unchanged copy and says why in its summary.
     """
     input, output = Path(input), Path(output)
@@ -227,7 +228,7 @@ def fill_image_file(
         # an earlier output would name this one's labels wrongly
         check_output(side_out, [side_in], force=force)
     img = read_label_image(input)
-    labels = resolve_labels(labels, img.array, names, where=str(input))
+    labels = resolve_labels(labels, img.array, names, where=str(input), rois=rois)
     ax = parse_axis(axis)
     auto = None
     if ax is None:

@@ -35,10 +35,10 @@ from rotflow_cli.io.rtstruct import (
     NewContour,
     RTStructure,
     check_rtstruct_output,
-    name_list,
     read_rtstruct,
     write_filled_rtstruct,
 )
+from rotflow_cli.structures.rtstruct import selected_rois
 
 __all__ = [
     "PlaneFrame",
@@ -407,7 +407,7 @@ def fill_rtstruct_file(
     path: str | Path, output: str | Path, *, ct_dir: str | Path | None = None,
     rois: Sequence[str] | str = (), force: bool = False, correspondence: Correspondence | str = "shift",
     method: Method | str = "rotational", holes: str = "xor", every: int | None = None,
-    spacing: float | None = None, order: int = 3,
+    spacing: float | None = None, order: int = 3, labels=None,
 ) -> RTFillResult:
     """Fill the planes between the drawn planes of an RTSTRUCT's ROIs into a new RTSTRUCT.
 
@@ -421,8 +421,10 @@ def fill_rtstruct_file(
     ct_dir : str or Path, optional
         CT series folder: fill on its slices. Else planes ``spacing`` mm apart, else at
         the spacing inferred from the drawn planes (InputError when none can be).
-    rois : sequence of str, optional
-        Fill only these ROIs (names); the others are copied. Default: every ROI.
+    rois, labels : optional
+        Fill only these ROIs (``rois``: names; ``labels``: ROI Numbers and names, as
+        ``--labels``; see :class:`~rotflow_cli.structures.model.Selection`); the others are
+        copied. Default: every ROI.
     correspondence, method, holes, every
         As ``--correspondence`` (``"shift"``, ``"dp"``), ``--method`` (``"rotational"``,
         ``"sdf"``), ``--holes`` (``"xor"``, ``"keyhole"``) and ``--every`` (needs ``ct_dir``).
@@ -448,11 +450,7 @@ def fill_rtstruct_file(
     if holes not in ("xor", "keyhole") or (every is not None and (int(every) != every or every < 2)):
         raise InputError(f"holes must be 'xor' or 'keyhole' (not {holes!r}), every an integer >= 2 or None (not {every!r})")
     rs = read_rtstruct(path)  # the input first: a wrong input is named before the output
-    rois = [rois] if isinstance(rois, str) else list(rois or [])
-    names = [r.name for r in rs.rois]
-    missing = [n for n in rois if n not in names]
-    if missing:
-        raise InputError(f"{path}: no ROI named {', '.join(map(repr, missing))}; it has {name_list(names)}")
+    rois = selected_rois(rs, labels, rois)
     if every and not ct_dir:
         raise InputError(f"{path}: --every counts CT slices: give the CT series with --ct")
     if spacing is not None and ct_dir:

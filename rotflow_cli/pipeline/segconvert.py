@@ -10,6 +10,7 @@ series, one segment per label or ROI.
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ from rotflow_cli.errors import InputError
 from rotflow_cli.io.atomic import check_output
 from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series
 from rotflow_cli.io.images import read_label_image
-from rotflow_cli.io.rtstruct import check_rtstruct_output, write_new_rtstruct
+from rotflow_cli.io.rtstruct import check_rtstruct_output, read_rtstruct, write_new_rtstruct
 from rotflow_cli.io.seg import SegImage, grid_of, new_segments, write_seg
 from rotflow_cli.pipeline.convert import (
     ConvertResult,
@@ -28,6 +29,9 @@ from rotflow_cli.pipeline.convert import (
     rtstruct_to_masks,
 )
 from rotflow_cli.pipeline.segfill import read_seg_grid
+from rotflow_cli.structures.labelmap import selected_labels
+from rotflow_cli.structures.rtstruct import selected_rois
+from rotflow_cli.structures.seg import selected_segments
 
 __all__ = [
     "labels_to_seg",
@@ -51,13 +55,15 @@ def segment_values(image: SegImage) -> dict[int, int]:
     return values
 
 
-def segment_masks(image: SegImage) -> tuple[dict[str, np.ndarray], dict[str, int]]:
-    """A read SEG's segments as masks by segment label (a repeated label gets ``_NUMBER``),
-    and each name's label value (:func:`segment_values`)."""
+def segment_masks(image: SegImage, only: Sequence[int] | None = None) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+    """A read SEG's segments (those numbered ``only``, default all) as masks by segment label
+    (a repeated label gets ``_NUMBER``), and each name's label value (:func:`segment_values`)."""
     values = segment_values(image)
     masks: dict[str, np.ndarray] = {}
     numbers: dict[str, int] = {}
     for s in image.segments:
+        if only is not None and s.number not in only:
+            continue
         name = s.label
         while name in masks:
             name = f"{name}_{s.number}"
@@ -86,9 +92,10 @@ def _write_segments(output, items, ct, *, description, force, inputs):
 
 def labels_to_seg(
     label_path: Path | str, ct_dir: Path | str, output: Path | str, *, names: str | None = None,
-    force: bool = False,
+    force: bool = False, labels=None, rois=(),
 ) -> ConvertResult:
-    """A label image on the CT grid -> a SEG on the CT series, one segment per label."""
+    """A label image on the CT grid -> a SEG on the CT series, one segment per label (those
+    ``labels``/``rois`` select)."""
     label_path, output = Path(label_path), Path(output)
     check_output(output, [label_path], force=force)
     ct = read_ct_series(ct_dir)
@@ -98,13 +105,15 @@ def labels_to_seg(
     values = [int(v) for v in np.unique(volume) if v != 0]
     if not values:
         raise InputError(f"{label_path}: has no labelled voxels")
-    if max(values) > 65535:
+    top = max(values)
+    values = selected_labels(values, label_names, labels, rois, where=str(label_path))
+    if top > 65535:
         raise InputError(f"{label_path}: label values above 65535 cannot be recorded in a SEG")
     segments = new_segments(
         [(v, label_names.get(v, f"label_{v}")) for v in values],
         description=f"rotflow convert of {label_path.name}",
     )
-    lut = np.zeros(max(values) + 1, np.uint16)
+    lut = np.zeros(top + 1, np.uint16)  # labels not selected -> 0
     lut[values] = [s.number for s in segments]
     write_seg(output, segments=segments, labels=lut[volume], ct=ct,
               description=f"rotflow convert of {label_path.name}", force=force, inputs=[label_path])
@@ -113,28 +122,32 @@ def labels_to_seg(
 
 def seg_to_mask_files(
     seg_path: Path | str, output: Path | str, *, ct_dir: Path | str | None = None,
-    force: bool = False, overlap: str = "error",
+    force: bool = False, overlap: str = "error", labels=None, rois=(),
 ) -> ConvertResult:
     """A SEG -> one label map (image extension) or one mask file per segment (a folder),
-    on the SEG's own grid or on the CT series ``ct_dir``."""
+    on the SEG's own grid or on the CT series ``ct_dir``; the segments ``labels``/``rois``
+    select (default all)."""
     seg_path, output = Path(seg_path), Path(output)
     image, ct = read_seg_grid(seg_path, ct_dir)
     grid = ct if ct is not None else grid_of(image)
-    masks, numbers = segment_masks(image)
+    masks, numbers = segment_masks(image, selected_segments(image, labels, rois))
     return masks_to_files(seg_path, masks, numbers, grid, output, force=force, overlap=overlap, what="segments")
 
 
 def seg_to_rtstruct(
     seg_path: Path | str, ct_dir: Path | str, output: Path | str, *, force: bool = False,
-    holes: str = "xor",
+    holes: str = "xor", labels=None, rois=(),
 ) -> ConvertResult:
-    """A SEG -> an RTSTRUCT on the CT series: one ROI per segment (ROI Number = label value)."""
+    """A SEG -> an RTSTRUCT on the CT series: one ROI per segment (ROI Number = label value),
+    of the segments ``labels``/``rois`` select (default all)."""
     seg_path, output = Path(seg_path), Path(output)
     check_output(output, [seg_path], force=force)
     check_rtstruct_output(output)
     image, ct = read_seg_grid(seg_path, ct_dir)
     values = segment_values(image)
-    items = ((values[s.number], s.label, image.mask(s.number)) for s in image.segments)
+    chosen = selected_segments(image, labels, rois)
+    items = ((values[s.number], s.label, image.mask(s.number)) for s in image.segments
+             if chosen is None or s.number in chosen)
     rois = masks_to_rois(items, ct, holes=holes, description=f"rotflow convert of {seg_path.name}")
     rois = [r for r in rois if r.contours]
     if not rois:
@@ -145,13 +158,16 @@ def seg_to_rtstruct(
 
 def rtstruct_to_seg(
     rs_path: Path | str, ct_dir: Path | str, output: Path | str, *, force: bool = False, rois=None,
+    labels=None,
 ) -> ConvertResult:
     """An RTSTRUCT -> a SEG on the CT series: one segment per ROI (its ROI Number recorded
-    as the label value, ROIs may overlap)."""
+    as the label value, ROIs may overlap), of the ROIs ``labels``/``rois`` select."""
     rs_path, output = Path(rs_path), Path(output)
+    rs = read_rtstruct(rs_path)  # the input first
+    chosen = selected_rois(rs, labels, rois or ())
     check_output(output, [rs_path], force=force)
     numbers: dict[str, int] = {}
-    masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=rois, numbers=numbers)
+    masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=chosen, numbers=numbers, read=(rs, read_ct_series(ct_dir)))
     items = [(numbers[n], n, m) for n, m in masks.items() if m.any()]
     if not items:
         raise InputError(f"{rs_path}: has no ROI with contours to convert")

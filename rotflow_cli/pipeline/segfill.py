@@ -16,14 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from rotflow_cli.errors import InputError, OutputError
+from rotflow_cli.errors import OutputError
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method
 from rotflow_cli.io.atomic import check_output
 from rotflow_cli.io.dicom_ct import read_ct_series
 from rotflow_cli.io.seg import filled_segment, place_on_ct, read_seg, write_seg
-from rotflow_cli.pipeline.axis import label_values
 from rotflow_cli.pipeline.fill import FillReport, LabelReport, fill_volume
+from rotflow_cli.structures.seg import selected_segments
 
 __all__ = ["SegFillResult", "fill_seg_file", "read_seg_grid"]
 
@@ -61,16 +61,17 @@ def fill_seg_file(
     ct_dir: Path | str | None = None,
     method: Method | str = Method.ROTATIONAL,
     correspondence: Correspondence | str = Correspondence.SHIFT,
-    labels: list[int | str] | None = None,
+    labels: list[int | str] | str | None = None,
     force: bool = False,
     every: int | None = None,
     workers: int | None = None,
     order: int = 3,
+    rois: list[str] | str = (),
 ) -> SegFillResult:
     """``rotflow fill SEG.dcm -o OUT.dcm [--ct CT]``: read, fill each segment, write a new SEG.
 
-    ``labels`` selects segments to fill by number or Segment Label (the others are copied
-    unchanged).
+    ``labels`` (and ``rois``) select segments to fill by number or Segment Label
+    (:class:`~rotflow_cli.structures.model.Selection`; the others are copied unchanged).
     """
     input, output = Path(input), Path(output)
     check_output(output, [input], force=force)
@@ -78,12 +79,7 @@ def fill_seg_file(
         raise OutputError(f"{output}: a SEG input is filled into a DICOM SEG: give an output ending in .dcm")
     image, ct = read_seg_grid(input, ct_dir)
     numbers = [s.number for s in image.segments]
-    if labels:
-        labels = label_values(labels, {s.number: s.label for s in image.segments}, where=str(input),
-                              kind="segment")
-        missing = sorted(set(labels) - set(numbers))
-        if missing:
-            raise InputError(f"{input}: no segment numbered {', '.join(map(str, missing))}; it has 1..{len(numbers)}")
+    labels = selected_segments(image, labels, rois)
     spacing = image.spacing
     positions = ct.positions if ct is not None else None
     options = dict(

@@ -46,12 +46,19 @@ class Case:
     name : str
         Short name for messages: the path relative to the input folder, or the
         manifest's input cell.
+    spacing, labels, every : optional
+        The manifest row's own fill options, which replace the batch's
+        (:meth:`FillOptions.for_case`).
     """
 
     input: Path
     output: Path
     ct: Path | None = None
     name: str = ""
+    #: the manifest row's own ``spacing``, ``labels`` and ``every`` (None: the batch's options)
+    spacing: float | None = None
+    labels: str | None = None
+    every: int | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "input", Path(self.input))
@@ -74,6 +81,9 @@ class FillOptions:
     every: int | None = None
     #: RTSTRUCT cases only: how generated contours write holes ("xor" or "keyhole").
     holes: str | None = None
+    order: int = 3
+    #: RTSTRUCT cases without a CT: the plane spacing (mm).
+    spacing: float | None = None
 
     def __post_init__(self):
         from rotflow_cli.pipeline.images import parse_axis
@@ -99,10 +109,25 @@ class FillOptions:
         if self.holes not in (None, "xor", "keyhole"):
             raise ValueError(f"holes must be 'xor' or 'keyhole', not {self.holes!r}")
         object.__setattr__(self, "holes", self.holes or "xor")  # the default, said or not
+        if self.order not in (1, 3):
+            raise ValueError(f"order must be 1 or 3, not {self.order!r}")
+
+    def for_case(self, case: Case) -> FillOptions:
+        """These options with the case's own (a manifest row's ``spacing``, ``labels``,
+        ``every``) in place of the batch's."""
+        from dataclasses import replace
+
+        own = {k: getattr(case, k) for k in ("spacing", "labels", "every") if getattr(case, k) is not None}
+        if "labels" in own:
+            from rotflow_cli.structures.model import Selection
+
+            own["labels"] = Selection.of(own["labels"]).items
+        return replace(self, **own) if own else self
 
     def as_dict(self) -> dict:
-        """Plain JSON-able form, as recorded in the state file."""
-        return {
+        """Plain JSON-able form, as recorded in the state file (``order`` and ``spacing``
+        only when not the defaults, so that the records of earlier versions still match)."""
+        out = {
             "axis": self.axis,
             "method": self.method.value,
             "correspondence": self.correspondence.value,
@@ -110,6 +135,11 @@ class FillOptions:
             "every": self.every,
             "holes": self.holes,
         }
+        if self.order != 3:
+            out["order"] = self.order
+        if self.spacing is not None:
+            out["spacing"] = self.spacing
+        return out
 
 
 def _label_tuple(labels) -> tuple[int | str, ...]:
@@ -202,19 +232,49 @@ def find_cases(folder: Path | str, output_dir: Path | str, *, pattern: str | Non
     return cases
 
 
-def read_manifest(manifest: Path | str, output_dir: Path | str) -> list[Case]:
+#: The columns a manifest may have, by header name; without a header: input,output[,ct].
+MANIFEST_COLUMNS = ("input", "output", "ct", "spacing", "labels", "every")
+
+
+def _row_options(cells: dict[str, str], where: str) -> dict:
+    """A manifest row's own ``spacing``, ``labels`` and ``every`` (empty cells: the batch's)."""
+    out: dict = {}
+    if cells.get("spacing"):
+        try:
+            out["spacing"] = float(cells["spacing"])
+        except ValueError:
+            out["spacing"] = float("nan")
+        if not out["spacing"] > 0:
+            raise InputError(f"{where}: spacing must be a positive number of mm, not {cells['spacing']!r}")
+    if cells.get("every"):
+        text = cells["every"]
+        if not text.isdigit() or int(text) < 2:
+            raise InputError(f"{where}: every must be an integer >= 2, not {text!r}")
+        out["every"] = int(text)
+    if cells.get("labels"):
+        from rotflow_cli.structures.model import Selection
+
+        Selection.of(cells["labels"])  # a bad item is the manifest's error, before any case runs
+        out["labels"] = cells["labels"]
+    return out
+
+
+def read_manifest(manifest: Path | str, output_dir: Path | str, *, ct: Path | str | None = None) -> list[Case]:
     """Cases from a CSV manifest with rows ``input,output[,ct]``.
 
     An optional header row starting with ``input`` is skipped, as are blank rows and
-    rows whose first cell starts with ``#``. Relative ``input`` and ``ct`` paths are
-    relative to the manifest's folder; relative ``output`` paths are relative to
-    ``output_dir``.
+    rows whose first cell starts with ``#``. With a header, the columns are named by it:
+    ``input``, ``output``, and any of ``ct``, ``spacing``, ``labels`` (quoted when it has
+    commas) and ``every``, the row's own fill options (an empty cell: the batch's). Relative
+    ``input`` and ``ct`` paths are relative to the manifest's folder; relative ``output``
+    paths are relative to ``output_dir``. ``ct``: the CT of rows without one (``--ct``).
 
     Raises
     ------
     InputError
         The manifest cannot be read, a row has the wrong number of cells or an empty
-        cell, two rows write the same output, or there are no rows.
+        cell, a header names an unknown column, a row's option is not valid, two rows
+        write the same output, or there are no rows.
 
     Examples
     --------
@@ -223,6 +283,10 @@ def read_manifest(manifest: Path | str, output_dir: Path | str) -> list[Case]:
     >>> _ = (d / "m.csv").write_text("input,output\\na.nii.gz,filled/a.nii.gz\\n")
     >>> [c.output.relative_to(d / "out").as_posix() for c in read_manifest(d / "m.csv", d / "out")]
     ['filled/a.nii.gz']
+    >>> _ = (d / "n.csv").write_text('input,output,labels,every\\nb.nii.gz,b.nii.gz,"Liver,2",3\\n')
+    >>> c = read_manifest(d / "n.csv", d / "out")[0]
+    >>> c.labels, c.every
+    ('Liver,2', 3)
     """
     manifest = Path(manifest).resolve()
     output_dir = Path(output_dir).resolve()
@@ -233,45 +297,66 @@ def read_manifest(manifest: Path | str, output_dir: Path | str) -> list[Case]:
     base = manifest.parent
     cases: list[Case] = []
     seen: dict[Path, int] = {}
+    header: list[str] | None = None
     for lineno, row in enumerate(csv.reader(io.StringIO(text)), start=1):
         cells = [c.strip() for c in row]
         if not any(cells) or cells[0].startswith("#"):
             continue
         if lineno == 1 and cells[0].lower() == "input":
+            header = [c.lower() for c in cells]
+            while header and not header[-1]:
+                header.pop()
+            unknown = [c for c in header if c not in MANIFEST_COLUMNS]
+            if unknown or len(set(header)) != len(header) or header[1:2] != ["output"]:
+                raise InputError(
+                    f"{manifest}, line 1: the header must be input,output then any of "
+                    f"{', '.join(MANIFEST_COLUMNS[2:])}, each once; got {','.join(row)!r}"
+                )
             continue
-        while cells and not cells[-1] and len(cells) > 2:
-            cells.pop()
-        if len(cells) not in (2, 3) or not cells[0] or not cells[1]:
-            raise InputError(
-                f"{manifest}, line {lineno}: expected 'input,output[,ct]', got {','.join(row)!r}"
-            )
-        inp = base / cells[0]
-        out = output_dir / cells[1]
-        ct = base / cells[2] if len(cells) == 3 and cells[2] else None
-        out = Path(os.path.normpath(out))
+        where = f"{manifest}, line {lineno}"
+        if header is not None and len(header) > 2:
+            while len(cells) > len(header) and not cells[-1]:
+                cells.pop()
+            if len(cells) > len(header) or len(cells) < 2 or not cells[0] or not cells[1]:
+                raise InputError(f"{where}: expected {','.join(header)!r}, got {','.join(row)!r}")
+            named = dict(zip(header, cells))
+        else:
+            while cells and not cells[-1] and len(cells) > 2:
+                cells.pop()
+            if len(cells) not in (2, 3) or not cells[0] or not cells[1]:
+                raise InputError(f"{where}: expected 'input,output[,ct]', got {','.join(row)!r}")
+            named = dict(zip(("input", "output", "ct"), cells))
+        inp = base / named["input"]
+        out = Path(os.path.normpath(output_dir / named["output"]))
+        row_ct = base / named["ct"] if named.get("ct") else (Path(ct).resolve() if ct else None)
         if out in seen:
-            raise InputError(
-                f"{manifest}, line {lineno}: output {out} is also the output of line {seen[out]}"
-            )
+            raise InputError(f"{where}: output {out} is also the output of line {seen[out]}")
         seen[out] = lineno
         cases.append(Case(input=Path(os.path.normpath(inp)), output=out,
-                          ct=Path(os.path.normpath(ct)) if ct else None, name=cells[0]))
+                          ct=Path(os.path.normpath(row_ct)) if row_ct else None, name=named["input"],
+                          **_row_options(named, where)))
     if not cases:
         raise InputError(f"{manifest}: the manifest has no cases")
     return cases
 
 
 def discover_cases(
-    input: Path | str, output_dir: Path | str, *, pattern: str | None = None
+    input: Path | str, output_dir: Path | str, *, pattern: str | None = None, ct: Path | str | None = None
 ) -> list[Case]:
-    """Cases from a folder (:func:`find_cases`) or a ``.csv`` manifest (:func:`read_manifest`)."""
+    """Cases from a folder (:func:`find_cases`) or a ``.csv`` manifest (:func:`read_manifest`);
+    ``ct`` (``--ct``) is the CT of every case that has none of its own."""
     path = Path(input)
     if path.is_dir():
-        return find_cases(path, output_dir, pattern=pattern)
+        cases = find_cases(path, output_dir, pattern=pattern)
+        if ct:
+            from dataclasses import replace
+
+            cases = [replace(c, ct=Path(ct).resolve()) for c in cases]
+        return cases
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
     if path.suffix.lower() != ".csv":
         raise InputError(f"{path}: batch input is a folder of label images or a .csv manifest")
     if pattern is not None:
         raise InputError("--pattern applies to a folder input, not a manifest")
-    return read_manifest(path, output_dir)
+    return read_manifest(path, output_dir, ct=ct)

@@ -78,7 +78,7 @@ def _identity(path: Path) -> tuple | None:
 
 
 def _fingerprint(case: Case, options: FillOptions, exclude: frozenset[str] = frozenset()) -> dict:
-    opts = options.as_dict()
+    opts = options.for_case(case).as_dict()
     if not holes_apply(case.input):
         opts.pop("holes")  # label images and SEGs ignore --holes: it must not redo them
     return {

@@ -72,12 +72,14 @@ def run_case(
            "status": "failed",
            "structures_filled": None, "filled_slices": None, "error": "", "warnings": []}
     try:
+        options = options.for_case(case)  # a manifest row's own options
         case.output.parent.mkdir(parents=True, exist_ok=True)
         result = fill_any(
             case.input, case.output, axis=options.axis, method=options.method,
             correspondence=options.correspondence,
             labels=list(options.labels) if options.labels is not None else None,
             ct_dir=str(case.ct) if case.ct else None, rois=[], force=force, every=options.every,
+            order=options.order, spacing=options.spacing,
             holes=options.holes if holes_apply(case.input) else None,
             **({"workers": threads} if threads else {}),
         )

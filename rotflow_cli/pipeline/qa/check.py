@@ -31,6 +31,7 @@ from rotflow_cli.pipeline.qa.structures import (
     _image_structures,
     _numbered,
     json_number,
+    select_dicom,
 )
 
 __all__ = [
@@ -477,7 +478,7 @@ def check_files(
     *,
     ct: Path | str | None = None,
     labels: Sequence[int] | None = None,
-    axis: int = 0,
+    axis: int | None = 0,
     thresholds: CheckThresholds = CheckThresholds(),
     every: int | None = None,
 ) -> CheckResult:
@@ -487,14 +488,19 @@ def check_files(
     Numbers, polygon problems by patient mm; contours rotflow fill generated are not
     drawn slices (see :func:`check_structure`). A SEG is checked on the regions of its
     masks, every non-empty frame a drawn slice. ``every``: drawn on every K-th slice
-    (plane of the CT), so the slices between are not skipped ones.
+    (plane of the CT), so the slices between are not skipped ones. ``axis=None`` (``--axis
+    auto``): a label image's slice axis by the rule of ``fill``
+    (:func:`~rotflow_cli.pipeline.axis.choose_axis`); DICOM inputs use their planes.
+    ``labels``: numbers and names (:class:`~rotflow_cli.structures.model.Selection`); what
+    is not selected is not read nor checked.
     """
     path = Path(input)
     if is_dicom(path):
         from rotflow_cli.io.seg import is_seg
 
         numbers: dict[str, int] = {}
-        masks, spacing, positions = _dicom_masks(path, ct, numbers=numbers)
+        only = select_dicom([path], labels)  # what is not selected is not read nor checked
+        masks, spacing, positions = _dicom_masks(path, ct, numbers=numbers, only=only)
         if is_seg(path):
             structures = _numbered(list(masks), numbers)
             checks = [
@@ -510,7 +516,9 @@ def check_files(
 
         geometry = read_ct_series(ct)
         drawn_planes: dict[str, set[int]] = {}
-        drawn = roi_plane_polygons(read_rtstruct(path), geometry, drawn=drawn_planes)
+        rs = read_rtstruct(path)
+        drawn = roi_plane_polygons(rs, geometry, drawn=drawn_planes,
+                                   rois=None if only is None else [r.name for r in rs.rois if r.name in only])
         names = SliceNames(np.asarray(positions, float), geometry.instance_numbers,
                            lambda k, rc: geometry.index_to_patient(rc, k))
         structures = _numbered(list(masks), numbers)
@@ -529,6 +537,10 @@ def check_files(
 
     img = read_label_image(path)
     structures = _image_structures([img.array], [read_label_names(path)], labels, str(path))
+    if axis is None:  # --axis auto: the rule of fill
+        from rotflow_cli.pipeline.axis import choose_axis
+
+        axis = choose_axis(img.array, img.spacing, [s.label for s in structures]).axis
     if not structures:
         raise InputError(f"{path}: no structure (non-zero label) in the image")
     checks = [

@@ -26,6 +26,7 @@ from rotflow_cli.pipeline.qa.structures import (
     _image_structures,
     _numbered,
     json_number,
+    select_dicom,
 )
 
 __all__ = [
@@ -335,8 +336,9 @@ def compare_masks(
         Tolerance of surface Dice and of the added path length (default 2 mm).
     axis : int
         The slice axis (array axis) of the per-slice metrics and of the added path length.
-    labels : sequence of int, optional
-        Compare only these labels (each must be in one of the volumes).
+    labels : sequence of int and str, or str, optional
+        Compare only these labels: values and names (``names``), as ``--labels``
+        (:class:`~rotflow_cli.structures.model.Selection`); each must be in one of the volumes.
     names : dict of int to str, optional
         Structure names by label value; default ``label_N``.
     drawn : ndarray, optional
@@ -485,7 +487,8 @@ def compare_files(
         if drawn is not None and not is_dicom(Path(drawn)):
             raise InputError(f"{drawn}: --drawn must be an RTSTRUCT or a SEG, like REFERENCE and TEST")
         return _compare_rtstructs(
-            reference, test, ct, tolerance_mm=tolerance_mm, drawn=drawn, every=every, surface=surface
+            reference, test, ct, tolerance_mm=tolerance_mm, drawn=drawn, every=every, surface=surface,
+            labels=labels,
         )
     if drawn is not None and is_dicom(Path(drawn)):
         raise InputError(f"{drawn}: --drawn must be a label image, like REFERENCE and TEST")
@@ -534,13 +537,15 @@ def compare_files(
 
 
 def _compare_rtstructs(
-    reference: Path, test: Path, ct, *, tolerance_mm: float, drawn=None, every=None, surface=metrics.Surface.SURFELS
+    reference: Path, test: Path, ct, *, tolerance_mm: float, drawn=None, every=None, surface=metrics.Surface.SURFELS,
+    labels=None,
 ) -> Comparison:
     share = 3 if drawn is not None else 2  # sets of masks held at once
+    only = select_dicom([reference, test], labels)  # what is not selected is not read
     ref_numbers: dict[str, int] = {}
     test_numbers: dict[str, int] = {}
-    ref_masks, spacing, ref_pos = _dicom_masks(reference, ct, share, ref_numbers)
-    test_masks, spacing_t, test_pos = _dicom_masks(test, ct, share, test_numbers)
+    ref_masks, spacing, ref_pos = _dicom_masks(reference, ct, share, ref_numbers, only)
+    test_masks, spacing_t, test_pos = _dicom_masks(test, ct, share, test_numbers, only)
     _check_same_slices(reference, test, ref_masks, test_masks, ref_pos, test_pos, spacing, spacing_t)
     names = list(ref_masks) + [n for n in test_masks if n not in ref_masks]
     if not names:
@@ -553,7 +558,7 @@ def _compare_rtstructs(
             log.warning("ROI %r is only in %s", s.name, reference if s.name in ref_masks else test)
     drawn_of = None
     if drawn is not None:
-        drawn_masks, spacing_d, drawn_pos = _dicom_masks(Path(drawn), ct, share)
+        drawn_masks, spacing_d, drawn_pos = _dicom_masks(Path(drawn), ct, share, None, only)
         _check_same_slices(reference, Path(drawn), ref_masks, drawn_masks, ref_pos, drawn_pos, spacing, spacing_d)
         drawn_of = lambda s: (drawn_masks[s.name], 0) if s.name in drawn_masks else None  # noqa: E731
     results = _scored(

@@ -18,7 +18,8 @@ import numpy as np
 from rotflow_cli.errors import InputError
 from rotflow_cli.geometry import metrics
 from rotflow_cli.pipeline.qa.compare import Comparison, _ct_slices, compare_structure
-from rotflow_cli.pipeline.qa.structures import Structure, _dicom_masks
+from rotflow_cli.pipeline.qa.structures import Structure, _dicom_masks, dicom_catalog
+from rotflow_cli.structures.labelmap import selected_labels
 
 __all__ = ["compare_image_rtstruct"]
 
@@ -37,18 +38,17 @@ def compare_image_rtstruct(
     image_path, rs_path = (reference, test) if image_is_reference else (test, reference)
     if not ct:
         raise InputError(f"{rs_path}: comparing an RTSTRUCT or SEG with a label image needs --ct CT_DIR (its CT series)")
-    numbers: dict[str, int] = {}
-    masks, spacing, _ = _dicom_masks(rs_path, ct, 2, numbers)
     img = read_label_image(image_path)
     volume = align_to_ct(img.array, img.affine, read_ct_series(ct), name=str(image_path))
-    by_number = {numbers[n]: n for n in masks}
     names = read_label_names(image_path)
-    values = sorted({int(v) for v in np.unique(volume) if v} | set(by_number))
-    if labels is not None:
-        missing = sorted(set(labels) - set(values))
-        if missing:
-            raise InputError(f"{image_path}, {rs_path}: no label or ROI Number {', '.join(map(str, missing))}")
-        values = sorted(set(labels))
+    catalog = dicom_catalog(rs_path)  # ROI (Segment) Number -> name
+    values = sorted({int(v) for v in np.unique(volume) if v} | set(catalog))
+    if labels is not None:  # numbers, and names of the ROIs or the labels (the ROI's first)
+        values = selected_labels(values, {**names, **catalog}, labels, where=f"{image_path}, {rs_path}")
+    only = None if labels is None else {catalog[v] for v in values if v in catalog}
+    numbers: dict[str, int] = {}
+    masks, spacing, _ = _dicom_masks(rs_path, ct, 2, numbers, only)
+    by_number = {numbers[n]: n for n in masks}
     if not values:
         raise InputError(f"{reference}, {test}: no structure in either input")
     differ = [(v, names[v], by_number[v]) for v in values if v in names and v in by_number and names[v] != by_number[v]]

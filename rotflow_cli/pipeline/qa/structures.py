@@ -16,6 +16,8 @@ import numpy as np
 from scipy import ndimage
 
 from rotflow_cli.errors import InputError
+from rotflow_cli.structures.labelmap import selected_labels
+from rotflow_cli.structures.model import Selection
 
 __all__ = [
     "Structure",
@@ -61,29 +63,87 @@ def _bbox(mask: np.ndarray, margin: int) -> tuple[slice, ...] | None:
 def _image_structures(
     arrays: Sequence[np.ndarray], names: Sequence[dict], labels, where: str
 ) -> list[Structure]:
+    """The structures of label volumes: every non-zero label of any, or those ``labels``
+    (numbers and names, a :class:`~rotflow_cli.structures.model.Selection`) select."""
     present: set[int] = set()
     for a in arrays:
         present.update(int(v) for v in np.unique(a) if v != 0)
-    if labels is not None:
-        missing = sorted(set(labels) - present)
-        if missing:
-            raise InputError(f"{where}: no voxel has label(s) {', '.join(map(str, missing))}")
-        present = set(labels)
-    out = []
-    for lab in sorted(present):
-        name = next((n[lab] for n in names if lab in n), f"label_{lab}")
-        out.append(Structure(lab, name))
-    return out
+    named = {}
+    for n in reversed(list(names)):  # the first mapping's name wins
+        named.update({int(k): v for k, v in n.items()})
+    chosen = selected_labels(sorted(present), named, labels, where=where)
+    return [Structure(lab, named.get(lab, f"label_{lab}")) for lab in chosen]
 
 
-def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None):
+def dicom_catalog(path: Path) -> dict[int, str]:
+    """``{number: name}`` of an RTSTRUCT's ROIs (ROI Numbers) or a SEG's segments (their
+    label values, as the masks of :func:`_dicom_masks` are numbered), names as the masks
+    are keyed."""
+    from rotflow_cli.io.seg import is_seg
+
+    if is_seg(path):
+        import pydicom
+
+        from rotflow_cli.io.seg import SegSegment, label_value
+
+        ds = pydicom.dcmread(path, stop_before_pixels=True)
+        segments = [SegSegment(int(item.SegmentNumber), str(item.get("SegmentLabel", "")), None,
+                               str(item.get("TrackingID", ""))) for item in ds.get("SegmentSequence", [])]
+        values = [label_value(s) for s in segments]
+        if len(set(values)) != len(values):  # as segment_values: the numbers then
+            values = [s.number for s in segments]
+        out: dict[int, str] = {}
+        for s, v in zip(segments, values):
+            name = s.label
+            while name in out.values():
+                name = f"{name}_{s.number}"
+            out[v] = name
+        return out
+    from rotflow_cli.io.rtstruct import read_rtstruct
+
+    return {int(r.number): r.name for r in read_rtstruct(path).rois}
+
+
+def select_dicom(paths: Sequence[Path], labels, *, catalogs: Sequence[dict[int, str]] | None = None) -> set[str] | None:
+    """The structure names ``labels`` select among RTSTRUCTs and SEGs ``paths`` (an item
+    must match in at least one; numbers are ROI or Segment Numbers), None for all.
+
+    Raises
+    ------
+    InputError
+        An item that matches in none of them (exit 3), named in the message.
+    """
+    sel = Selection.of(labels)
+    if sel.everything:
+        return None
+    catalogs = [dicom_catalog(Path(p)) for p in paths] if catalogs is None else catalogs
+    where = ", ".join(map(str, paths))
+    chosen: set[str] = set()
+    unknown: set = set(sel.items)
+    for cat in catalogs:
+        numbers, missing = sel.split(cat, where=where, kind="structure")
+        chosen.update(cat[n] for n in numbers)
+        unknown &= set(missing)
+    if unknown:
+        merged = {k: v for cat in reversed(list(catalogs)) for k, v in cat.items()}
+        Selection.fail([u for u in sel.items if u in unknown], merged, where=where, kind="structure")
+    return chosen
+
+
+def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None,
+                    only: set[str] | None = None):
     if not ct_dir:
         raise InputError(f"{path}: an RTSTRUCT input needs --ct CT_DIR (its CT series)")
     try:
+        from rotflow_cli.io.dicom_ct import read_ct_series
+        from rotflow_cli.io.rtstruct import read_rtstruct
         from rotflow_cli.pipeline.convert import rtstruct_to_masks
     except ImportError as exc:
         raise InputError(f"{path}: RTSTRUCT support needs the DICOM module") from exc
-    masks, geometry = rtstruct_to_masks(path, ct_dir, share=share, numbers=numbers)
+    rs = read_rtstruct(path)
+    rois = None if only is None else [r.name for r in rs.rois if r.name in only]
+    masks, geometry = rtstruct_to_masks(path, ct_dir, share=share, numbers=numbers, rois=rois,
+                                        read=(rs, read_ct_series(ct_dir)))
     positions = np.asarray(geometry.positions, float)
     gaps = np.diff(positions)
     dz = float(np.median(gaps)) if gaps.size else 1.0
@@ -93,7 +153,8 @@ def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbe
     return {str(k): np.asarray(v, bool) for k, v in masks.items()}, spacing, positions
 
 
-def _seg_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None):
+def _seg_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None,
+               only: set[str] | None = None):
     """A SEG's segments as masks by segment label, on its own grid or the CT's (``ct_dir``);
     ``numbers`` gets each label's value. Returns ``(masks, spacing, positions)``."""
     from rotflow_cli.errors import TooLargeError
@@ -109,7 +170,18 @@ def _seg_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: d
             f"{path}: {len(image.segments)} segments as masks need about {need / 1024**3:.2f} GiB, over the "
             f"memory limit of {limit / 1024**3:.2f} GiB (set ROTFLOW_MAX_MEMORY)"
         )
-    masks, values = segment_masks(image)
+    chosen = None
+    if only is not None:  # the segments' names as segment_masks keys them
+        seen: list[str] = []
+        chosen = []
+        for seg in image.segments:
+            name = seg.label
+            while name in seen:
+                name = f"{name}_{seg.number}"
+            seen.append(name)
+            if name in only:
+                chosen.append(seg.number)
+    masks, values = segment_masks(image, chosen)
     if numbers is not None:
         numbers.update(values)
     if ct is not None:
@@ -127,13 +199,15 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _dicom_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None):
-    """Masks by name of an RTSTRUCT (on ``ct_dir``) or a SEG: ``(masks, spacing, positions)``."""
+def _dicom_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None,
+                 only: set[str] | None = None):
+    """Masks by name of an RTSTRUCT (on ``ct_dir``) or a SEG: ``(masks, spacing, positions)``;
+    with ``only`` (names, from :func:`select_dicom`) just those structures are read."""
     from rotflow_cli.io.seg import is_seg
 
     if is_seg(path):
-        return _seg_masks(path, ct_dir, share, numbers)
-    return _rtstruct_masks(path, ct_dir, share, numbers)
+        return _seg_masks(path, ct_dir, share, numbers, only)
+    return _rtstruct_masks(path, ct_dir, share, numbers, only)
 
 
 def _numbered(names: list[str], numbers: dict[str, int]) -> list[Structure]:
