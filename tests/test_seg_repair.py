@@ -10,6 +10,7 @@ highdicom warns about the name with a Python warning and a source line.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -23,9 +24,15 @@ from test_dicom_helpers import dciodvfy_errors
 LABELS = (1, 2, 5)  # a few of the 31, to keep the case small
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
 def rotflow(*args, cwd: Path) -> subprocess.CompletedProcess:
+    """The command as a user runs it (its own process: warnings reach stderr as they would),
+    from this checkout's code."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     return subprocess.run([sys.executable, "-m", "rotflow_cli", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd, timeout=600)
+                          text=True, cwd=cwd, timeout=600, env=env)
 
 
 @pytest.fixture(scope="module")

@@ -487,7 +487,8 @@ def align_to_ct(array: np.ndarray, affine: np.ndarray, ct: SliceGeometry, *, nam
     return np.ascontiguousarray(out)
 
 
-def write_volume_on_ct(path: Path | str, array: np.ndarray, ct: SliceGeometry, *, force: bool, inputs=()) -> None:
+def write_volume_on_ct(path: Path | str, array: np.ndarray, ct: SliceGeometry, *, force: bool, inputs=(),
+                       names: dict[int, str] | None = None, colors: dict | None = None) -> None:
     """Write a ``(Z, rows, cols)`` volume on the CT grid as a NIfTI/NRRD/MHA image, atomically.
 
     The slice spacing written is the mean of the CT's (an image file has one); a
@@ -495,9 +496,8 @@ def write_volume_on_ct(path: Path | str, array: np.ndarray, ct: SliceGeometry, *
     """
     import SimpleITK as sitk
 
-    from rotflow_cli.errors import OutputError
-    from rotflow_cli.io.atomic import atomic_path, check_output, compound_suffix
-    from rotflow_cli.io.images import check_write_suffix
+    from rotflow_cli.io.atomic import check_output
+    from rotflow_cli.io.images import check_write_suffix, write_image
 
     path = Path(path)
     check_output(path, list(inputs), force=force)
@@ -510,8 +510,4 @@ def write_volume_on_ct(path: Path | str, array: np.ndarray, ct: SliceGeometry, *
     img.SetSpacing((float(ct.spacing[1]), float(ct.spacing[0]), dz))
     img.SetOrigin(tuple(float(v) for v in ct.origins[0]))
     img.SetDirection(tuple(float(v) for v in np.stack([ct.row_dir, ct.col_dir, ct.normal], axis=1).ravel()))
-    try:
-        with atomic_path(path) as tmp:
-            sitk.WriteImage(img, str(tmp), useCompression=compound_suffix(path) != ".nii")
-    except RuntimeError as exc:
-        raise OutputError(f"{path}: cannot be written: {str(exc).strip().splitlines()[-1][:160]}") from exc
+    write_image(img, path, names=names, colors=colors)  # a .seg.nrrd names its segments

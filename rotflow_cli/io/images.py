@@ -28,6 +28,7 @@ __all__ = [
     "read_label_image",
     "check_label_header",
     "write_label_image",
+    "write_image",
     "READ_SUFFIXES",
     "WRITE_SUFFIXES",
     "AXIS_NAMES",
@@ -67,6 +68,10 @@ class LabelImage:
     spacing: np.ndarray
     image: sitk.Image
     path: Path
+    #: a 3D Slicer segmentation (``.seg.nrrd``) read: its segments' descriptions (names,
+    #: colours, IDs, terminology) by number, and its other fields, written back with it
+    segments: dict | None = None
+    segmentation_header: dict | None = None
 
     @property
     def affine(self) -> np.ndarray:
@@ -281,6 +286,57 @@ def _check_label_kind(path: Path, reader_or_image) -> None:
         )
 
 
+def _sitk_from(array: np.ndarray, affine: np.ndarray) -> sitk.Image:
+    """An image of ``array`` ``(z, y, x)`` with the geometry of ``affine`` (index -> LPS mm)."""
+    img = sitk.GetImageFromArray(np.ascontiguousarray(array))
+    steps = np.asarray(affine, float)[:3, :3][:, ::-1]  # columns: mm steps of x, y, z
+    spacing = np.linalg.norm(steps, axis=0)
+    img.SetSpacing(tuple(float(v) for v in spacing))
+    img.SetOrigin(tuple(float(v) for v in np.asarray(affine, float)[:3, 3]))
+    img.SetDirection(tuple(float(v) for v in (steps / spacing).ravel()))
+    return img
+
+
+def _read_slicer(path: Path) -> LabelImage:
+    """A ``.seg.nrrd`` whose segments do not overlap, as a label image of segment numbers."""
+    from rotflow_cli.io.slicerseg import read_seg_nrrd
+
+    seg = read_seg_nrrd(path)
+    array = seg.label_map()
+    return LabelImage(array=array, spacing=seg.spacing, image=_sitk_from(array, seg.affine), path=path,
+                      segments=dict(enumerate(seg.segments, start=1)), segmentation_header=seg.header)
+
+
+def write_image(image: sitk.Image, path: Path, *, names: dict[int, str] | None = None,
+                colors: dict | None = None, segments: dict | None = None, header: dict | None = None) -> None:
+    """Write ``image`` to ``path`` atomically: by SimpleITK, or, for a ``.seg.nrrd``, as a 3D
+    Slicer segmentation whose segments are the labels (``segments``: the descriptions read
+    with a segmentation, kept; else made from ``names`` and ``colors``)."""
+    from rotflow_cli.io.slicerseg import is_seg_nrrd, new_segment, write_seg_nrrd
+
+    if is_seg_nrrd(path):
+        array = sitk.GetArrayViewFromImage(image)
+        present = [int(v) for v in np.unique(array) if v]
+        d = np.array(image.GetDirection()).reshape(3, 3)
+        affine = np.eye(4)
+        affine[:3, :3] = (d * np.array(image.GetSpacing()))[:, ::-1]
+        affine[:3, 3] = image.GetOrigin()
+        names, colors, segments = names or {}, colors or {}, segments or {}
+        numbers = sorted(set(present) | set(segments))
+        described = {n: segments.get(n) or new_segment(n, names.get(n, f"label_{n}"), colors.get(n)) for n in numbers}
+        write_seg_nrrd(path, np.asarray(array), affine, described, header=header)
+        return
+    try:
+        with atomic_path(path) as tmp, quiet_itk():
+            sitk.WriteImage(image, str(tmp), useCompression=compound_suffix(path) != ".nii")
+    except RuntimeError as exc:
+        raise OutputError(f"{path}: cannot be written: {str(exc).strip().splitlines()[-1][:160]}") from exc
+
+
+def _is_slicer(path: Path) -> bool:
+    return str(path).lower().endswith(".seg.nrrd")
+
+
 def check_label_header(path: Path | str) -> None:
     """Raise :class:`InputError` unless ``path`` is a label image by its header (no voxel is
     read): a file SimpleITK reads, 3-D, one integer component per voxel; and
@@ -290,6 +346,9 @@ def check_label_header(path: Path | str) -> None:
     """
     path = Path(path)
     check_input_file(path)
+    if _is_slicer(path):  # layers are a 4-D NRRD: its reader judges it
+        check_memory(path)
+        return
     reader = sitk.ImageFileReader()
     reader.SetFileName(str(path))
     try:
@@ -325,6 +384,8 @@ def read_label_image(path: Path | str) -> LabelImage:
     path = Path(path)
     check_input_file(path)
     check_memory(path)
+    if _is_slicer(path):
+        return _read_slicer(path)
     try:
         image = _itk_read(path)
     except RuntimeError as exc:
@@ -352,16 +413,15 @@ def check_write_suffix(path: Path) -> None:
 
 
 def write_label_image(
-    path: Path | str, array: np.ndarray, like: LabelImage, *, force: bool = False
+    path: Path | str, array: np.ndarray, like: LabelImage, *, force: bool = False,
+    names: dict[int, str] | None = None, colors: dict | None = None,
 ) -> None:
-    """Write ``array`` with the geometry and pixel type of ``like``, atomically."""
+    """Write ``array`` with the geometry and pixel type of ``like``, atomically; a
+    ``.seg.nrrd`` gets ``like``'s segment descriptions (when it was one), else segments
+    named from ``names`` and coloured from ``colors``."""
     path = Path(path)
     check_output(path, [like.path], force=force)
     check_write_suffix(path)
     out = sitk.GetImageFromArray(np.ascontiguousarray(array.astype(like.array.dtype, copy=False)))
     out.CopyInformation(like.image)
-    try:
-        with atomic_path(path) as tmp, quiet_itk():
-            sitk.WriteImage(out, str(tmp), useCompression=compound_suffix(path) != ".nii")
-    except RuntimeError as exc:
-        raise OutputError(f"{path}: cannot be written: {str(exc).strip().splitlines()[-1][:160]}") from exc
+    write_image(out, path, names=names, colors=colors, segments=like.segments, header=like.segmentation_header)

@@ -50,15 +50,28 @@ def read_names_file(path: Path | str) -> dict[int, str]:
 
 
 def read_label_names(image_path: Path | str) -> dict[int, str]:
-    """``{label: name}`` from the sidecar of ``image_path``; empty when there is none.
+    """``{label: name}`` from the sidecar of ``image_path``; empty when there is none. A 3D
+    Slicer segmentation (``.seg.nrrd``) names its segments itself (numbers 1..N in file order).
 
     Raises
     ------
     InputError
         The sidecar exists but is not a JSON object of label numbers to strings.
     """
+    if str(image_path).lower().endswith(".seg.nrrd") and Path(image_path).is_file():
+        return _segment_names(Path(image_path))
     side = sidecar_path(image_path)
     return read_names_file(side) if side.is_file() else {}
+
+
+def _segment_names(path: Path) -> dict[int, str]:
+    import slicerio
+
+    try:
+        seg = slicerio.read_segmentation(str(path), skip_voxels=True)
+    except Exception as exc:
+        raise InputError(f"{path}: cannot be read as a 3D Slicer segmentation: {' '.join(str(exc).split())[:200]}") from exc
+    return {n: str(s.get("name") or s.get("id") or f"Segment_{n}") for n, s in enumerate(seg.get("segments", []), start=1)}
 
 
 def write_label_names(image_path: Path | str, names: dict[int, str]) -> Path:

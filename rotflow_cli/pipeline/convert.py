@@ -355,6 +355,9 @@ def masks_to_files(
                         "%s: %s %r keeps %d of its %d voxels in the label map (%s)", rs_path, one, n, kept, volumes[i],
                         f"none: it lies inside smaller {what}" if not kept else f"the rest went to smaller {what}",
                     )
+        if str(output).lower().endswith(".seg.nrrd"):  # a Slicer segmentation names its segments
+            write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path], names=dict(zip(values, names)))
+            return ConvertResult(rs_path, output, f"{what} to a 3D Slicer segmentation", len(names), [output])
         check_output(sidecar_path(output), [rs_path], force=force)
         write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path])
         try:

@@ -25,6 +25,7 @@ from rotflow_cli.io.images import (
     write_label_image,
 )
 from rotflow_cli.io.labelnames import read_label_names, sidecar_path, write_label_names
+from rotflow_cli.io.slicerseg import is_seg_nrrd
 from rotflow_cli.pipeline.axis import choose_axis, resolve_labels
 from rotflow_cli.pipeline.fill import FillReport, fill_volume
 
@@ -218,11 +219,22 @@ def fill_image_file(
     """
     input, output = Path(input), Path(output)
     check_label_header(input)  # the input first: a wrong input is named before the output
+    if is_seg_nrrd(input):
+        from rotflow_cli.io.slicerseg import read_seg_nrrd
+
+        seg = read_seg_nrrd(input)
+        if seg.overlapping:  # layers: each filled on its own
+            from rotflow_cli.pipeline.slicerfill import fill_layers
+
+            return fill_layers(seg, output, axis_index=parse_axis(axis), force=force, labels=labels, rois=rois,
+                               method=method, correspondence=correspondence, workers=workers, every=every,
+                               order=order, inplace=True)
     check_output(output, [input], force=force)
     check_write_suffix(output)
     names = read_label_names(input)  # the sidecar's names go with the output
     side_in, side_out = sidecar_path(input), sidecar_path(output)
-    same_sidecar = os.path.realpath(side_in) == os.path.realpath(side_out)  # a.nii.gz -> a.nii
+    # a .seg.nrrd output holds its segments' names itself: no sidecar
+    same_sidecar = os.path.realpath(side_in) == os.path.realpath(side_out) or is_seg_nrrd(output)
     if not same_sidecar and (names or side_out.exists()):
         # replaced by the input's names, or removed when it has none: a sidecar left from
         # an earlier output would name this one's labels wrongly
@@ -241,7 +253,7 @@ def fill_image_file(
         inplace=True,  # the array is ours: read for this fill alone
         every=every, order=order,
     )
-    write_label_image(output, filled, img, force=force)
+    write_label_image(output, filled, img, force=force, names=names)
     if not same_sidecar:
         if names:
             write_label_names(output, names)
