@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cases import real_cases, sparsify, synthetic_cases  # noqa: E402
+from cases import real_cases, rearranged_cases, sparsify, synthetic_cases  # noqa: E402
 from peers import KNOWS_K, METHODS  # noqa: E402
 from scoring import score  # noqa: E402
 
@@ -58,7 +58,7 @@ def main(argv=None):
     if a.only in ("synthetic", "all"):
         cases += synthetic_cases()
     if a.only in ("real", "all"):
-        cases += real_cases(a.data, limit_openkbp=a.limit_openkbp)
+        cases += real_cases(a.data, limit_openkbp=a.limit_openkbp) + rearranged_cases(a.data)
     if a.cases:
         cases = [c for c in cases if any(s in c[0] for s in a.cases)]
     rows = run(cases, a.k, a.methods)

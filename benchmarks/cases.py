@@ -88,6 +88,31 @@ def real_cases(data_dir: Path, *, limit_openkbp: int | None = None):
     return out
 
 
+def rearranged_cases(data_dir: Path):
+    """Real shapes put together as a real drawing has them, where tests/data has no such case.
+
+    ``rearr_ptv_two_parts``: a PTV in two parts along the axis with 8 empty slices between
+    them whose sides do not overlap in-plane (issue 25.1): OpenKBP pt_21's PTV70 (24 slices),
+    then 8 empty slices, then the same shape mirrored left-right and upside down.
+    """
+    return [("rearr_ptv_two_parts", "rearranged", *two_part_ptv(Path(data_dir)))]
+
+
+def two_part_ptv(data_dir: Path, empty: int = 8):
+    """``(array, spacing)`` of :func:`rearranged_cases`' two-part PTV (label 1)."""
+    import SimpleITK as sitk
+
+    img = sitk.ReadImage(str(Path(data_dir) / "volumes" / "openkbp__pt_21__PTV70.nii.gz"))
+    a = sitk.GetArrayFromImage(img) > 0
+    z = np.flatnonzero(a.any(axis=(1, 2)))
+    part = a[z[0] : z[-1] + 1]
+    n = part.shape[0]
+    vol = np.zeros((2 * n + empty + 4, *a.shape[1:]), np.uint8)
+    vol[2 : 2 + n][part] = 1
+    vol[2 + n + empty : 2 + 2 * n + empty][part[::-1, :, ::-1]] = 1
+    return vol, tuple(float(s) for s in img.GetSpacing()[::-1])
+
+
 def label_names(data_dir: Path, name: str) -> dict[int, str]:
     p = Path(data_dir) / "volumes" / f"{name}.labels.json"
     if not p.exists():

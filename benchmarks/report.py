@@ -13,7 +13,7 @@ def _agg(rows, kind, k, method, key, fn):
 
 def accuracy_table(rows, methods):
     out = ["| data | k | method | mean Dice | min Dice | median HD95 mm | mean MSD mm | worst gap to best peer |", "|---|---|---|---|---|---|---|---|"]
-    for kind in ("synthetic", "real"):
+    for kind in ("synthetic", "real", "rearranged"):
         for k in sorted({r["k"] for r in rows}):
             sub = [r for r in rows if r["kind"] == kind and r["k"] == k]
             if not sub:

@@ -23,12 +23,12 @@ PEERS = ("rotflow-sdf", "itk-mci")
 
 def per_case_gaps(rows, method="rotflow"):
     """Per (kind, k): how many structures are more than the issue's margin below the best peer."""
-    margin = {"synthetic": 0.005, "real": 0.02}
+    margin = {"synthetic": 0.005, "real": 0.02, "rearranged": 0.02}
     table = {}
     for r in rows:
         table.setdefault((r["kind"], r["k"], r["case"], r["label"]), {})[r["method"]] = r["dice"]
     out = ["| data | k | structures | below best of sdf/ITK by more than the margin | worst gap | where |", "|---|---|---|---|---|---|"]
-    for kind in ("synthetic", "real"):
+    for kind in ("synthetic", "real", "rearranged"):
         for k in sorted({key[1] for key in table}):
             items = [(key, v) for key, v in table.items() if key[0] == kind and key[1] == k and method in v]
             if not items:

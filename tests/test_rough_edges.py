@@ -85,9 +85,12 @@ def test_auto_axis_leaves_a_complete_segmentation_unchanged(seg, tmp_path):
     assert r.exit_code == 0, r.output
     assert "nothing to fill along z" in r.stderr and "acquisition axis" in r.stderr and "--axis" in r.stderr
     assert np.array_equal(_array(out), _array(seg))
-    # asked for explicitly, the other axis is still filled
+    # asked for explicitly, the other axis is used: two structures there have runs of 59 and
+    # 91 empty x-slices between parts apart in-plane, on a cadence of one slice; they were
+    # bridged before issue 25 and are taken as drawn empty now
     r = run("fill", seg, "-o", tmp_path / "x.nii.gz", "--axis", "x")
-    assert r.exit_code == 0 and (_array(tmp_path / "x.nii.gz") != _array(seg)).sum() > 0
+    assert r.exit_code == 0 and "nothing to fill along x" in r.stderr and "taken as drawn empty" in r.stderr, r.stderr
+    assert np.array_equal(_array(tmp_path / "x.nii.gz"), _array(seg))
 
 
 def test_batch_leaves_complete_cases_unchanged(seg, tmp_path):

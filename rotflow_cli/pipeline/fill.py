@@ -15,6 +15,7 @@ import numpy as np
 from scipy import ndimage
 
 from rotflow_cli.errors import AxisError, InputError
+from rotflow_cli.geometry import cadence as cad
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method, regions_mm
 from rotflow_cli.geometry.stack import Grid, Plane, StackReport, interpolate_stack
@@ -25,6 +26,8 @@ log = logging.getLogger(__name__)
 
 #: In-plane margin (pixels) around a label's bounding box, room for flows that bulge.
 _MARGIN = 8
+#: A long gap (geometry.cadence) whose two sides overlap in-plane is bridged all the same.
+OVERLAP_BRIDGES = True
 
 
 @dataclass
@@ -33,6 +36,8 @@ class LabelReport:
     drawn_slices: int
     filled_slices: int
     gaps: int
+    #: empty slices taken as drawn empty without --every (runs of several cadences, geometry.cadence)
+    drawn_empty: int = 0
 
 
 @dataclass
@@ -234,9 +239,13 @@ def fill_volume(
         log.warning("label %d is not in the image", lab)
     todo = sorted(wanted & set(boxes))
 
+    crops = {lab: _crop(src, lab, boxes[lab]) for lab in todo}
+    # the cadence of a structure too short to have its own (geometry.cadence)
+    fallback = None if every else cad.image_cadence([c[2] for c in crops.values()])
+
     def job(lab):
         return _label_fills(
-            src, lab, boxes[lab], positions, plane_spacing, method, correspondence, every, order, check
+            crops.pop(lab), lab, positions, plane_spacing, method, correspondence, every, order, check, fallback
         )
 
     # Labels may be interpolated in parallel threads; their fills are applied in label
@@ -271,20 +280,40 @@ def fill_volume(
     return out_full, report
 
 
-def _label_fills(src, lab, box, positions, plane_spacing, method, correspondence, every=None, order=3, check=None):
-    """Interpolated slices of one label: its report and ``[(region, mask), ...]``.
-
-    The label's drawn slices become the stack engine's planes (regions in mm on the
-    label's pixel grid); the engine's fills come back as masks on that grid.
-    """
+def _crop(src, lab, box):
+    """A label's mask in its bounding box with a margin in-plane: ``(region, mask, drawn)``,
+    ``drawn`` its slices with the label (numbers in the box)."""
     zs, rs, cs = box
     rs = slice(max(rs.start - _MARGIN, 0), min(rs.stop + _MARGIN, src.shape[1]))
     cs = slice(max(cs.start - _MARGIN, 0), min(cs.stop + _MARGIN, src.shape[2]))
     mask = src[zs, rs, cs] == lab
-    drawn = np.flatnonzero(mask.any(axis=(1, 2)))
+    return (zs, rs, cs), mask, np.flatnonzero(mask.any(axis=(1, 2)))
+
+
+def _label_fills(crop, lab, positions, plane_spacing, method, correspondence, every=None, order=3, check=None,
+                 fallback=None):
+    """Interpolated slices of one label (``crop``: from :func:`_crop`): its report and
+    ``[(region, mask), ...]``.
+
+    The label's drawn slices become the stack engine's planes (regions in mm on the
+    label's pixel grid); the engine's fills come back as masks on that grid.
+    """
+    (zs, rs, cs), mask, drawn = crop
     rep = LabelReport(label=lab, drawn_slices=int(drawn.size), filled_slices=0, gaps=0)
     if every:  # empty slices of the drawing series are drawn slices too (drawn empty)
+        problem = cad.series_problem(drawn + zs.start, int(every))
+        if problem:
+            raise InputError(f"label {lab}: {problem}")
         drawn = np.union1d(drawn, np.arange(drawn[0], drawn[-1] + 1, int(every)))
+    else:  # a gap of several cadences whose two sides do not overlap was drawn empty
+        empty = [k for g, c in cad.long_gaps(drawn, fallback=fallback)
+                 if not (OVERLAP_BRIDGES and (mask[drawn[g]] & mask[drawn[g + 1]]).any())
+                 for k in cad.drawn_empty(drawn[g], drawn[g + 1], c)]
+        rep.drawn_empty = len(empty)
+        if empty:
+            log.debug("label %d: slices %s taken as drawn empty (gaps of several cadences)", lab,
+                      ", ".join(str(k + zs.start) for k in empty))
+            drawn = np.union1d(drawn, empty)
     grid = Grid(np.zeros(2), np.asarray(plane_spacing, dtype=float), mask.shape[1:])
     rot = Method(method) is Method.ROTATIONAL
     planes = [

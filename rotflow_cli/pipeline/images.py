@@ -59,6 +59,9 @@ def _why_nothing(report: FillReport, axis: str, names: dict[int, str]) -> str:
     for r in report.labels:
         if r.drawn_slices < 2:
             why = "drawn on one slice"
+        elif not r.gaps and r.drawn_empty:
+            why = ("its empty slices are runs of several drawing steps between parts apart in-plane, "
+                   "taken as drawn empty (give --every K to say how it was drawn)")
         elif not r.gaps:
             why = "no empty slice inside the extent"
         else:

@@ -25,6 +25,7 @@ import numpy as np
 import shapely
 
 from rotflow_cli.errors import InputError, choice
+from rotflow_cli.geometry.cadence import series_problem
 from rotflow_cli.geometry.contours import Region, region_rings, signed_area
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method
@@ -492,6 +493,10 @@ def fill_rtstruct_file(
                         f"{ct_pos[k]:.3f} mm, {abs(ct_pos[k] - s):.3f} mm away); fill without --ct "
                         "to fill on the drawn planes' own spacing"
                     )
+            if every:  # drawn on the --every series of CT slices, or the fill would be wrong
+                problem = series_problem([int(np.argmin(np.abs(ct_pos - s))) for s in positions], int(every))
+                if problem:
+                    raise InputError(f"{where}: {problem} (CT slice numbers from 0)")
 
         def series(first, last):  # every k-th CT slice from the ROI's first drawn one
             f, la = (int(np.argmin(np.abs(ct_pos - s))) for s in (first, last))
