@@ -189,3 +189,21 @@ def test_a_structure_drawn_twice_takes_the_images_cadence():
     assert two[[1, 2, 3, 11, 12, 13]].all() and not two[4:11].any()
     alone = np.where(vol == 2, vol, 0)  # without label 1 there is no cadence to go by: bridged
     assert (fill_volume(alone, (3.0, 1.0, 1.0), axis=0)[0] == 2).any(axis=(1, 2))[1:14].all()
+
+
+def test_a_wrong_every_on_an_rtstruct_exits_3_with_ct_slice_numbers(data_dir, tmp_path):
+    from rotflow_cli.io.dicom_ct import read_ct_series
+    from rotflow_cli.io.rtstruct import NewContour, NewROI, write_new_rtstruct
+
+    ct_dir = data_dir / "dicom" / "ts_ct_series"
+    ct = read_ct_series(ct_dir)
+    a = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    disc = np.c_[256 + 30 * np.cos(a), 256 + 30 * np.sin(a)]
+    rs = write_new_rtstruct(tmp_path / "rs.dcm", ct, [NewROI(1, "GTV", [
+        NewContour(ct.index_to_patient(disc, k), k) for k in (2, 4, 6, 8, 10)])])
+    res = CliRunner().invoke(main, ["fill", str(rs), "--ct", str(ct_dir), "-o", str(tmp_path / "o.dcm"), "--every", "3"])
+    assert res.exit_code == 3, res.output
+    assert "ROI 'GTV': drawn slices 4, 6 lie off the --every 3 series" in res.output  # 8 is on it, 10 after it
+    assert "they fit --every 2 (CT slice numbers from 0)" in res.output and not (tmp_path / "o.dcm").exists()
+    res = CliRunner().invoke(main, ["fill", str(rs), "--ct", str(ct_dir), "-o", str(tmp_path / "o.dcm"), "--every", "2"])
+    assert res.exit_code == 0, res.output
