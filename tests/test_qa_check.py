@@ -90,14 +90,44 @@ def test_fail_on_levels(phantom, tmp_path):
     labels = phantom["labels"].copy()
     zs = np.flatnonzero((labels == RECTUM).any(axis=(1, 2)))
     gap = int(zs[len(zs) // 2])
-    labels[gap][labels[gap] == RECTUM] = 0  # a skipped slice: a warning
+    labels[gap][labels[gap] == RECTUM] = 0  # a slice left out where the rectum goes on: an error
     path = tmp_path / "gap.nii.gz"
     _write(labels, phantom["image"], path)
     res = _check(path)
+    assert res.exit_code == ExitCode.FINDINGS, res.output
+    assert "error" in res.output and "where the structure goes on" in res.output and str(gap) in res.output
+    labels = phantom["labels"].copy()
+    k = int(zs[len(zs) // 2])
+    rr, cc = np.nonzero(labels[k] == RECTUM)
+    labels[k, rr.min() - 12: rr.min() - 10, cc.min(): cc.min() + 2] = RECTUM  # 4 mm² beside: a warning
+    path = tmp_path / "speck.nii.gz"
+    _write(labels, phantom["image"], path)
+    res = _check(path)
     assert res.exit_code == 0, res.output
-    assert "warning" in res.output and "empty slice" in res.output and str(gap) in res.output
+    assert "warning" in res.output and "mm²" in res.output
     res = _check(path, "--fail-on", "warning")
     assert res.exit_code == ExitCode.FINDINGS
+
+
+def test_gap_between_parts_that_do_not_overlap_is_a_warning():
+    """Vertebrae: separate parts with an empty slice between them are not a left-out slice."""
+    m = np.zeros((12, 30, 30), bool)
+    m[0:5, 5:12, 5:12] = True
+    m[6:12, 18:25, 18:25] = True
+    found = check_structure(Structure(1, "v"), m, (2.0, 1.0, 1.0)).findings
+    assert [(f.kind, f.slices) for f in found if f.kind in (FindingKind.GAP, FindingKind.SKIPPED_SLICES)] \
+        == [(FindingKind.SKIPPED_SLICES, [5])]
+    m[6:12] = np.roll(m[6:12], -13, axis=(1, 2))  # now the parts overlap across the empty slice
+    found = check_structure(Structure(1, "v"), m, (2.0, 1.0, 1.0)).findings
+    assert [(f.kind, f.slices) for f in found if f.kind in (FindingKind.GAP, FindingKind.SKIPPED_SLICES)] \
+        == [(FindingKind.GAP, [5])]
+
+
+def test_stray_piece_with_nothing_near_it_is_an_error():
+    m = _blob_volume()
+    m[10, 40:46, 2:8] = True  # 36 px = 54 mm², far from the tube on slices 9 and 11
+    found = check_structure(Structure(1, "tube"), m, (2.0, 1.0, 1.5)).findings
+    assert [(f.kind, f.slices) for f in found if f.severity.value == "error"] == [(FindingKind.ISOLATED_PIECE, [10])]
 
 
 def _blob_volume():

@@ -50,10 +50,6 @@ __all__ = [
 #: In-plane margin (pixels) kept around a structure when slices are cropped for QA.
 _MARGIN = 8
 
-#: The consistency check's thresholds were set on the surface-voxel MSD of slices, so it
-#: keeps that model (``qa compare`` defaults to surfels).
-_VOXELS = metrics.Surface.VOXELS
-
 
 class Severity(str, Enum):
     """How bad a finding is; ``--fail-on`` names the lowest severity that fails."""
@@ -68,6 +64,8 @@ class Severity(str, Enum):
 
 class FindingKind(str, Enum):
     SKIPPED_SLICES = "skipped_slices"
+    GAP = "gap"
+    ISOLATED_PIECE = "isolated_piece"
     INVALID_POLYGON = "invalid_polygon"
     TINY_FRAGMENT = "tiny_fragment"
     AREA_JUMP = "area_jump"
@@ -78,6 +76,8 @@ class FindingKind(str, Enum):
 #: Severity of each kind of finding.
 SEVERITY = {
     FindingKind.SKIPPED_SLICES: Severity.WARNING,
+    FindingKind.GAP: Severity.ERROR,
+    FindingKind.ISOLATED_PIECE: Severity.ERROR,
     FindingKind.INVALID_POLYGON: Severity.ERROR,
     FindingKind.TINY_FRAGMENT: Severity.WARNING,
     FindingKind.AREA_JUMP: Severity.WARNING,
@@ -107,16 +107,31 @@ class CheckThresholds:
         apart than ``max(centroid_mm, centroid_radius_factor * r_eq,
         centroid_median_factor * median shift)``, ``r_eq`` the equivalent radius of the
         smaller slice.
-    inconsistency_mm, inconsistency_factor, inconsistency_ratio : float
-        A drawn slice is inconsistent with its drawn neighbours (the drawn slices just
-        before and after it) when the in-plane mean surface distance ``d`` between it and
-        its rotational-flow prediction from them exceeds
-        ``max(inconsistency_mm, pixel size, inconsistency_factor * median d)`` over the
-        structure, exceeds ``inconsistency_ratio`` times the distance between the two
-        neighbours themselves (a fast-changing shape is hard to predict, a mis-drawn
-        slice between two similar ones is not), and is not smaller than the ``d`` of
-        the slices beside it (a shifted slice spoils its neighbours' predictions by
-        about half as much).
+    gap_overlap : float
+        An empty slice (or run of them) inside the extent is an error, a gap, when the
+        slices on either side overlap by at least this fraction of the smaller one (the
+        structure goes on through it); otherwise a warning (separate parts, as vertebrae).
+    isolated_px, isolated_mm2 : float
+        A region (at least ``isolated_mm2``) of an inner drawn slice with nothing of the
+        structure within this many pixels on the drawn slices before and after it is an
+        isolated piece (an error): a stray blob, a slice drawn on the wrong structure.
+    inconsistency_px, inconsistency_mm, inconsistency_z, inconsistency_ratio : float
+        Each inner drawn slice is predicted from the drawn slices before and after it
+        (rotational flows); ``d`` is the in-plane mean surface distance between the slice
+        and its prediction, ``n`` the distance between the two neighbours themselves. A
+        slice is inconsistent when ``d`` exceeds ``max(floor, median + inconsistency_z *
+        1.4826 MAD)`` of ``d`` over the structure's own slices (a robust z-score: the
+        limit adapts to how much that structure's slices normally disagree) and
+        ``d - inconsistency_ratio * n`` exceeds the floor too (a shape that really
+        changes fast is hard to predict, a mis-drawn slice between two that agree is
+        not); ``floor = max(inconsistency_px * pixel, inconsistency_mm)``. Or ...
+    radius_px, radius_mm, radius_z : float
+        ... when its size excess ``|r - ((1 - t) r_prev + t r_next)|`` (``r`` the
+        equivalent radius ``sqrt(area / pi)``, ``t`` the slice's position between its
+        neighbours, so a slice drawn 5 mm too wide has an excess of about 5 mm) exceeds ``max(radius_px * pixel, radius_mm, median +
+        radius_z * 1.4826 MAD)`` and, less ``inconsistency_ratio`` times the neighbours'
+        own difference of ``r``, that floor. Either way, only the worst of a slice and its two
+        neighbours is flagged (a mis-drawn slice spoils its neighbours' predictions too).
     min_predicted : int
         Fewer predictable slices than this: no interpolation-consistency check.
     """
@@ -128,9 +143,16 @@ class CheckThresholds:
     centroid_mm: float = 5.0
     centroid_radius_factor: float = 0.5
     centroid_median_factor: float = 4.0
-    inconsistency_mm: float = 2.0
-    inconsistency_factor: float = 4.0
-    inconsistency_ratio: float = 1.25
+    gap_overlap: float = 0.5
+    isolated_px: float = 1.0
+    isolated_mm2: float = 25.0
+    inconsistency_px: float = 0.3
+    inconsistency_mm: float = 1.0
+    inconsistency_z: float = 3.0
+    inconsistency_ratio: float = 1.0
+    radius_px: float = 0.5
+    radius_mm: float = 1.0
+    radius_z: float = 3.0
     min_predicted: int = 4
 
 
@@ -171,6 +193,10 @@ class SliceScore:
     dice: float
     neighbours: tuple[int, int]
     neighbour_msd_mm: float
+    area_mm2: float = 0.0
+    predicted_area_mm2: float = 0.0
+    radius_excess: float = 0.0
+    neighbour_radius_mm: float = 0.0
 
 
 @dataclass
@@ -195,6 +221,8 @@ class StructureCheck:
                     "dice": json_number(s.dice),
                     "neighbours": list(s.neighbours),
                     "neighbour_msd_mm": json_number(s.neighbour_msd_mm),
+                    "area_mm2": json_number(s.area_mm2),
+                    "predicted_area_mm2": json_number(s.predicted_area_mm2),
                 }
                 for s in self.scores
             ],
@@ -241,6 +269,17 @@ def _runs(idx: Sequence[int]) -> str:
         out.append(f"{idx[i]}" if i == j else f"{idx[i]}-{idx[j]}")
         i = j + 1
     return ", ".join(out)
+
+
+def _consecutive_runs(idx: Sequence[int], step: int = 1) -> list[list[int]]:
+    """``[3, 4, 9]`` -> ``[[3, 4], [9]]`` (``step``: members of one run are that far apart)."""
+    runs: list[list[int]] = []
+    for k in idx:
+        if runs and k - runs[-1][-1] == step:
+            runs[-1].append(k)
+        else:
+            runs.append([k])
+    return runs
 
 
 @dataclass
@@ -359,17 +398,30 @@ def check_structure(
     def add(kind, slices, message, value=None):
         find.append(Finding(lab, name, kind, list(slices), message, value))
 
-    # 1. slices skipped inside the extent (with --every, those of the drawing series only)
+    # 1. slices skipped inside the extent (with --every, those of the drawing series only):
+    # a gap where the structure goes on through it, else separate parts
     first, last = with_voxels[0], with_voxels[-1]
     skipped = [k for k in range(first, last + 1) if not present[k]]
     if every:
         series = set(range(drawn[0], last + 1, int(every)))
         skipped = [k for k in skipped if k in series]
-    if skipped:
+    gaps, parts = [], []
+    for run in _consecutive_runs(skipped, every or 1):
+        before = max(k for k in with_voxels if k < run[0])
+        after = min(k for k in with_voxels if k > run[-1])
+        a_, b_ = m[before], m[after]
+        overlap = float((a_ & b_).sum()) / max(1.0, float(min(a_.sum(), b_.sum())))
+        (gaps if overlap >= th.gap_overlap else parts).append((run, before, after, overlap))
+    for run, before, after, overlap in gaps:
+        add(FindingKind.GAP, run,
+            f"{len(run)} empty slice(s) where the structure goes on ({at.one(before)} and "
+            f"{at.one(after)} overlap by {overlap:.0%}): {at.many(run)}", len(run))
+    if parts:
+        ks = [k for run, *_ in parts for k in run]
         what = f"slice(s) of the every-{every} series" if every else "slice(s)"
-        add(FindingKind.SKIPPED_SLICES, skipped,
-            f"{len(skipped)} empty {what} inside its extent ({at.one(first)} to {at.one(last)}): "
-            f"{at.many(skipped)}", len(skipped))
+        add(FindingKind.SKIPPED_SLICES, ks,
+            f"{len(ks)} empty {what} inside its extent ({at.one(first)} to {at.one(last)}) "
+            f"between parts that do not overlap: {at.many(ks)}", len(ks))
 
     # 2. per-slice regions of the drawn slices: validity and fragments
     areas, centroids, nregions = {}, {}, {}
@@ -412,6 +464,24 @@ def check_structure(
                 f"{len(small)} separate piece(s) under {th.fragment_ml:g} ml on {at.many(ks)}",
                 float(vols_ml[small].sum()))
 
+    # 2b. pieces of an inner drawn slice with nothing near them on the slices before and after
+    grow = max(0, int(round(th.isolated_px)))
+    for prev, k, nxt in zip(drawn, drawn[1:], drawn[2:]):
+        near = m[prev] | m[nxt]
+        if grow:
+            near = ndimage.binary_dilation(near, np.ones((3, 3), bool), iterations=grow)
+        lab2, n2 = ndimage.label(m[k], structure=np.ones((3, 3), bool))
+        if n2 == 0:
+            continue
+        hit = ndimage.maximum(near, lab2, index=np.arange(1, n2 + 1))
+        size = ndimage.sum_labels(m[k], lab2, index=np.arange(1, n2 + 1)) * px_mm2
+        alone = [i for i in range(n2) if not hit[i] and size[i] >= th.isolated_mm2]
+        if alone:
+            add(FindingKind.ISOLATED_PIECE, [k],
+                f"{at.one(k)}: {len(alone)} region(s) ({', '.join(f'{size[i]:.0f}' for i in alone)} mm²) "
+                f"with nothing of the structure near them on {at.one(prev)} or {at.one(nxt)}",
+                float(sum(size[i] for i in alone)))
+
     # 3. abrupt changes between consecutive drawn slices
     max_area = max(areas.values())
     shifts = {}
@@ -435,17 +505,36 @@ def check_structure(
 
     # 4. interpolation consistency: predict each drawn slice from its drawn neighbours
     result.scores = _consistency(m, drawn, pos, sp2, th, add, at)
+    # one slice, one error: an isolated piece explains its slice's disagreement with the prediction
+    isolated = {f.slices[0] for f in find if f.kind is FindingKind.ISOLATED_PIECE}
+    result.findings = [f for f in find
+                       if not (f.kind is FindingKind.INCONSISTENT_SLICE and f.slices[0] in isolated)]
     return result
+
+
+def _robust_limit(values: np.ndarray, z: float, floor: float) -> float:
+    """``max(floor, median + z * 1.4826 * MAD)`` of the finite ``values``."""
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return floor
+    med = float(np.median(v))
+    return max(floor, med + z * 1.4826 * float(np.median(np.abs(v - med))))
 
 
 def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames) -> list[SliceScore]:
     """Predict every inner drawn slice from the drawn slices before and after it."""
     if len(drawn) < th.min_predicted + 2:
         return []
+    px_mm2 = float(sp2[0] * sp2[1])
     scores = []
     for prev, k, nxt in zip(drawn, drawn[1:], drawn[2:]):
-        t = (pos[k] - pos[prev]) / (pos[nxt] - pos[prev])
-        pred = interpolate_pair(m[prev], m[nxt], [float(t)], spacing=sp2)[0]
+        t = float((pos[k] - pos[prev]) / (pos[nxt] - pos[prev]))
+        pred = interpolate_pair(m[prev], m[nxt], [t], spacing=sp2)[0]
+        if not pred.any():  # the flows found no way between them: the nearer neighbour
+            pred = m[prev] if t <= 0.5 else m[nxt]
+        area = [float(x.sum()) * px_mm2 for x in (m[k], pred, m[prev], m[nxt])]
+        r = [math.sqrt(a / math.pi) for a in area]
+        area[1] = math.pi * ((1 - t) * r[2] + t * r[3]) ** 2  # what the neighbours' sizes predict
         scores.append(
             SliceScore(
                 index=k,
@@ -453,21 +542,38 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames) -
                 dice=metrics.dice(pred, m[k]),
                 neighbours=(prev, nxt),
                 neighbour_msd_mm=metrics.mean_surface_distance(m[prev], m[nxt], sp2),
+                area_mm2=area[0],
+                predicted_area_mm2=area[1],
+                radius_excess=abs(r[0] - ((1 - t) * r[2] + t * r[3])),
+                neighbour_radius_mm=abs(r[2] - r[3]),
             )
         )
-    vals = np.array([s.msd_mm for s in scores])
-    vals = np.where(np.isfinite(vals), vals, 1e6)
-    med = float(np.median(vals))
-    limit = max(th.inconsistency_mm, float(np.max(sp2)), th.inconsistency_factor * med)
+    floor_d = max(th.inconsistency_px * float(np.max(sp2)), th.inconsistency_mm)
+    floor_r = max(th.radius_px * float(np.max(sp2)), th.radius_mm)
+    d = np.array([s.msd_mm for s in scores])
+    dr = np.array([s.radius_excess for s in scores])
+    lim_d = _robust_limit(d, th.inconsistency_z, floor_d)
+    lim_r = _robust_limit(dr, th.radius_z, floor_r)
+    excess = d - th.inconsistency_ratio * np.array([s.neighbour_msd_mm for s in scores])
+    # how far past its limit each slice is (> 1: flagged), on the worse of the two terms
+    excess_r = dr - th.inconsistency_ratio * np.array([s.neighbour_radius_mm for s in scores])
+    badness = np.maximum(np.minimum(d / lim_d, excess / floor_d), np.minimum(dr / lim_r, excess_r / floor_r))
     for i, s in enumerate(scores):
-        local_max = all(vals[i] >= vals[j] for j in (i - 1, i + 1) if 0 <= j < len(vals))
-        if vals[i] > limit and local_max and s.msd_mm > th.inconsistency_ratio * s.neighbour_msd_mm:
-            far = (f"mean surface distance {s.msd_mm:.1f} mm" if math.isfinite(s.msd_mm)
-                   else "the prediction is empty")
+        local_max = all(badness[i] >= badness[j] for j in (i - 1, i + 1) if 0 <= j < len(badness))
+        if badness[i] > 1.0 and local_max:
+            why = []
+            if d[i] > lim_d and excess[i] > floor_d:
+                why.append(f"mean surface distance {s.msd_mm:.1f} mm (limit {lim_d:.1f} mm; the two "
+                           f"neighbours differ by {s.neighbour_msd_mm:.1f} mm)")
+            if dr[i] > lim_r and excess_r[i] > floor_r:
+                r = s.area_mm2 / s.predicted_area_mm2
+                why.append(f"area {s.area_mm2:.0f} mm², {max(r, 1 / r):.2f}x "
+                           f"{'larger' if r > 1 else 'smaller'} than its neighbours' "
+                           f"({s.predicted_area_mm2:.0f} mm²; equivalent radius {dr[i]:.1f} mm off, "
+                           f"limit {lim_r:.1f} mm)")
             add(FindingKind.INCONSISTENT_SLICE, [s.index],
                 f"{at.one(s.index)} disagrees with its rotational-flow prediction from "
-                f"{at.one(s.neighbours[0])} and {at.one(s.neighbours[1])}: {far} "
-                f"(limit {limit:.1f} mm; the two neighbours differ by {s.neighbour_msd_mm:.1f} mm), "
+                f"{at.one(s.neighbours[0])} and {at.one(s.neighbours[1])}: {'; '.join(why)}; "
                 f"Dice {s.dice:.2f}", s.msd_mm)
     return scores
 
