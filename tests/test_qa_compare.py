@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
+import brute
 import numpy as np
 import pytest
 import SimpleITK as sitk
@@ -387,8 +388,9 @@ def test_check_rtstruct(rtstructs):
 
 
 def test_drawn_scores_only_the_filled_slices_against_brute_force(pair, tmp_path):
-    """--drawn --surface voxels: Dice over the filled slices; surface voxels on them against
-    the whole other surface (cdist), anisotropic spacing; agrees with the benchmark's scoring."""
+    """--drawn --surface voxels: Dice over the filled slices; on each of them, the in-plane
+    contour pixels of one mask against the other's on that slice (cdist), pooled; anisotropic
+    spacing; Dice agrees with the benchmark's scoring."""
     from cases import sparsify
     from scoring import score
 
@@ -413,16 +415,15 @@ def test_drawn_scores_only_the_filled_slices_against_brute_force(pair, tmp_path)
         assert s["scored_slices"] == dz.size and [sl["index"] for sl in s["slices"]] == sorted(
             k for k in dz if a[k].any() or b[k].any())
         assert s["dice"] == pytest.approx(2 * np.sum(a[dz] & b[dz]) / (a[dz].sum() + b[dz].sum()), abs=1e-6)
-        pa, pb = _bf_surface(a), _bf_surface(b)
-        on_a, on_b = np.isin(pa[:, 0], dz), np.isin(pb[:, 0], dz)
-        d = cdist(pa * sp, pb * sp)
-        both = np.concatenate([d.min(axis=1)[on_a], d.min(axis=0)[on_b]])
+        both = np.concatenate([
+            d for k in dz if a[k].any() or b[k].any()
+            for d in (brute.directed(brute.surface(a[k]), brute.surface(b[k]), sp[1:]),
+                      brute.directed(brute.surface(b[k]), brute.surface(a[k]), sp[1:]))])
         assert s["msd_mm"] == pytest.approx(both.mean(), rel=1e-5)
         assert s["hd_mm"] == pytest.approx(both.max(), rel=1e-5)
         assert s["surface_dice"] == pytest.approx(np.mean(both <= 1.5 + 1e-9), abs=1e-6)
         ref_score = score(a, b, dz, sp)  # the benchmark's own scoring
         assert s["dice"] == pytest.approx(ref_score["dice"], abs=1e-6)
-        assert s["msd_mm"] == pytest.approx(ref_score["msd"], rel=1e-5)
     # The default surfels on the same slices: the metrics' values on the whole arrays (the
     # pipeline crops each structure), and the surfel model named in the JSON.
     from rotflow_cli.geometry import metrics
@@ -434,7 +435,7 @@ def test_drawn_scores_only_the_filled_slices_against_brute_force(pair, tmp_path)
     for s in data["structures"]:
         a, b, dz = full == s["label"], filled == s["label"], dropped[s["label"]]
         on = np.isin(np.arange(full.shape[0]), dz)
-        want = metrics.surface_metrics(a, b, sp, 1.5, on=on, surface="surfels")
+        want = metrics.inplane_surface_metrics(a, b, sp, 1.5, on=on, surface="surfels")
         for key, value in want.items():
             assert s[key] == pytest.approx(value, rel=1e-6, abs=1e-6), (s["label"], key)
         apl = metrics.added_path_length(a, b, sp, 1.5, on=on, surface="surfels")
@@ -447,6 +448,27 @@ def test_drawn_scores_only_the_filled_slices_against_brute_force(pair, tmp_path)
     _write_like(sparse, pair["image"], tmp_path / "other.nii.gz", spacing=(1.0, 1.0, 1.0))
     res = CliRunner().invoke(main, ["qa", "compare", str(paths["full"]), str(paths["filled"]), "--drawn", str(tmp_path / "other.nii.gz")])
     assert res.exit_code == ExitCode.BAD_INPUT and "other.nii.gz" in res.output
+
+
+def test_drawn_every_scored_slice_one_pixel_off_gives_hd95_of_one_pixel(tmp_path):
+    """Issue 23: the scored slices' error is not absorbed by the drawn slices beside them."""
+    z, y, x = np.mgrid[0:13, 0:40, 0:40]
+    full = (((y - 20) ** 2 + (x - 18 - 0.5 * z) ** 2) <= 64).astype(np.uint8)
+    drawn = np.zeros_like(full)
+    drawn[::3] = full[::3]
+    filled = full.copy()
+    scored = [k for k in range(13) if k % 3]
+    filled[scored] = np.roll(full[scored], 1, axis=2)  # every filled slice one column over
+    sp = (2.5, 0.8, 1.3)  # (z, y, x) mm: one column is 1.3 mm
+    from rotflow_cli.pipeline.qa.compare import compare_masks
+
+    for surface in ("surfels", "voxels"):
+        s = compare_masks(full, filled, sp, drawn=drawn, surface=surface).structures[0]
+        assert s.scored_slices == len(scored)
+        assert s.hd95_mm == pytest.approx(1.3) and s.hd_mm == pytest.approx(1.3), surface
+        assert 0.3 < s.msd_mm < 1.3
+    whole = compare_masks(full, filled, sp).structures[0]  # every slice, 3-D: the usual numbers
+    assert whole.hd95_mm <= 1.3
 
 
 def test_drawn_with_rtstructs_matches_the_exact_polygon_scoring(data_dir, tmp_path):

@@ -73,6 +73,7 @@ __all__ = [
     "added_path_length",
     "volume_ml",
     "surface_metrics",
+    "inplane_surface_metrics",
     "DISTANCE_EPS_MM",
 ]
 
@@ -151,6 +152,10 @@ def _weighted(a, b, sp, on, surface_: Surface):
 def _percentile(d: np.ndarray, w: np.ndarray, q: float, surface_: Surface) -> float:
     if surface_ is Surface.SURFELS:
         return _surfels.weighted_percentile(d, w, q)
+    if np.isinf(d).any():  # interpolating towards an infinite distance: infinite, not NaN
+        with np.errstate(invalid="ignore"):
+            v = float(np.percentile(d, q))
+        return np.inf if np.isnan(v) else v
     return float(np.percentile(d, q))
 
 
@@ -296,7 +301,51 @@ def surface_metrics(
     if special is not None:
         sd = 1.0 if special == 0.0 else 0.0
         return {"hd_mm": special, "hd95_mm": special, "msd_mm": special, "surface_dice": sd}
-    dab, wa, dba, wb = _weighted(a, b, sp, on, s)
+    return _pooled(*_weighted(a, b, sp, on, s), tolerance_mm, s)
+
+
+def inplane_surface_metrics(
+    a: np.ndarray, b: np.ndarray, spacing: Sequence[float], tolerance_mm: float,
+    *, on: np.ndarray | None = None, surface: Surface | str = DEFAULT_SURFACE,
+) -> dict[str, float]:
+    """HD, HD95, MSD and surface Dice of the in-plane contours of slices, pooled over them.
+
+    On each slice along axis 0 (those ``on``, default all), the 2-D surface of one mask
+    is measured against the other mask's contour on the *same* slice (surfels: the
+    marching-squares elements weighted by their length; voxels: contour pixels, once
+    each); the distances of all those slices are pooled as :func:`surface_metrics` pools
+    a surface. This is how a fill is scored on the slices it made (``qa compare
+    --drawn``): a slice's error is not absorbed by the drawn slices beside it. A slice
+    where both masks are empty adds nothing; one where exactly one is empty makes its
+    elements infinitely far (HD, HD95 and MSD ``inf``, surface Dice counts them missed),
+    as an empty mask does for :func:`surface_metrics`.
+
+    Examples
+    --------
+    >>> a = np.zeros((2, 6, 6), bool); a[:, 1:4, 1:4] = True
+    >>> b = np.roll(a, 1, axis=2)  # every slice one column (2 mm) over
+    >>> inplane_surface_metrics(a, b, (3.0, 1.0, 2.0), 0.0)["hd95_mm"]
+    2.0
+    """
+    a, b, sp = _check_pair(a, b, spacing)
+    if a.ndim != 3:
+        raise ValueError(f"inplane_surface_metrics needs 3-D masks, got {a.ndim}-D")
+    _check_tolerance(tolerance_mm)
+    s = Surface.coerce(surface)
+    sel = np.ones(a.shape[0], bool) if on is None else np.asarray(on, bool).reshape(-1)
+    if sel.size != a.shape[0]:
+        raise ValueError(f"on needs one value per slice ({a.shape[0]}), got {sel.size}")
+    parts: list[list[np.ndarray]] = [[], [], [], []]
+    for k in np.flatnonzero(sel & (a.any(axis=(1, 2)) | b.any(axis=(1, 2)))):
+        for part, x in zip(parts, _weighted(a[k], b[k], sp[1:], None, s)):
+            part.append(x)
+    if not parts[0] and not parts[2]:
+        return {"hd_mm": 0.0, "hd95_mm": 0.0, "msd_mm": 0.0, "surface_dice": 1.0}
+    return _pooled(*(np.concatenate(p) if p else np.zeros(0) for p in parts), tolerance_mm, s)
+
+
+def _pooled(dab, wa, dba, wb, tolerance_mm: float, s: Surface) -> dict[str, float]:
+    """HD, HD95, MSD and surface Dice of two weighted sets of directed distances."""
     sides = [(d, w) for d, w in ((dab, wa), (dba, wb)) if d.size]
     if not sides:  # no surface on the selected slices in either mask
         return {"hd_mm": 0.0, "hd95_mm": 0.0, "msd_mm": 0.0, "surface_dice": 1.0}

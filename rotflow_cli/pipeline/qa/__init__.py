@@ -2,7 +2,8 @@
 (drawing errors in one).
 
 Modules: :mod:`.structures` (structures and masks from label images or RTSTRUCTs, shared
-by both), :mod:`.compare` (the comparison and its metrics), :mod:`.check` (the checks),
+by both), :mod:`.comparison` (a comparison and its metrics), :mod:`.compare` and
+:mod:`.mixed` (reading the inputs of ``qa compare``), :mod:`.check` (the checks),
 :mod:`.polygons` (validity of contours as drawn). The visual report of a comparison is
 :mod:`rotflow_cli.pipeline.report`. The public names are re-exported here.
 """

@@ -1,8 +1,10 @@
 """``qa compare``: two segmentations compared structure by structure.
 
-The metrics come from :mod:`rotflow_cli.geometry.metrics` (surface definition there).
 :func:`compare_masks` compares two label volumes held in memory; :func:`compare_files`
-reads label images (and calls it) or RTSTRUCTs with their CT.
+reads label images (and calls it), RTSTRUCTs or SEGs with their CT, or one of each
+(:mod:`.mixed`). What a comparison holds and how one structure is scored is in
+:mod:`.comparison`; its names are re-exported here. Imports run one way:
+``comparison`` <- ``mixed`` <- ``compare``.
 """
 
 from __future__ import annotations
@@ -10,8 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import numbers
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -19,13 +20,21 @@ import numpy as np
 from rotflow_cli.errors import InputError, choice
 from rotflow_cli.geometry import metrics
 from rotflow_cli.io.atomic import is_dicom
+from rotflow_cli.pipeline.qa.comparison import (
+    CSV_FIELDS,
+    Comparison,
+    SliceComparison,
+    StructureComparison,
+    _scored,
+    compare_structure,
+    ct_under_report,
+    filled_slices,
+)
+from rotflow_cli.pipeline.qa.mixed import compare_image_rtstruct
 from rotflow_cli.pipeline.qa.structures import (
-    Structure,
-    _bbox,
     _dicom_masks,
     _image_structures,
     _numbered,
-    json_number,
 )
 
 __all__ = [
@@ -40,264 +49,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class SliceComparison:
-    """Metrics of one slice (inside the union extent of reference and test)."""
-
-    index: int
-    dice: float
-    hd_mm: float
-    area_ref_mm2: float
-    area_test_mm2: float
-
-    def to_dict(self) -> dict:
-        return {
-            "index": self.index,
-            "dice": json_number(self.dice),
-            "hd_mm": json_number(self.hd_mm),
-            "area_ref_mm2": json_number(self.area_ref_mm2),
-            "area_test_mm2": json_number(self.area_test_mm2),
-        }
-
-
-@dataclass
-class StructureComparison:
-    """Metrics of one structure; distances in mm, volumes in ml (``inf`` = undefined)."""
-
-    label: int
-    name: str
-    dice: float
-    hd_mm: float
-    hd95_mm: float
-    msd_mm: float
-    surface_dice: float
-    apl_mm: float
-    volume_ref_ml: float
-    volume_test_ml: float
-    slices: list[SliceComparison] = field(default_factory=list)
-    #: With ``--drawn``: how many slices were scored (the ones the fill made), else None.
-    scored_slices: int | None = None
-
-    def to_dict(self) -> dict:
-        return {
-            "label": self.label,
-            "name": self.name,
-            "scored_slices": self.scored_slices,
-            "dice": json_number(self.dice),
-            "hd95_mm": json_number(self.hd95_mm),
-            "hd_mm": json_number(self.hd_mm),
-            "msd_mm": json_number(self.msd_mm),
-            "surface_dice": json_number(self.surface_dice),
-            "apl_mm": json_number(self.apl_mm),
-            "volume_ref_ml": json_number(self.volume_ref_ml),
-            "volume_test_ml": json_number(self.volume_test_ml),
-            "slices": [s.to_dict() for s in self.slices],
-        }
-
-    def worst_slices(self, n: int) -> list[SliceComparison]:
-        """The ``n`` slices that disagree over the largest area (ties: lower Dice).
-
-        The disagreement area is ``|ref| + |test| - 2|ref ∩ test|`` (mm²), what an editor
-        has to add or remove: a tiny end slice with Dice 0 ranks below a large slice
-        that is off by a few millimetres all round.
-        """
-
-        def key(s: SliceComparison):
-            both = s.area_ref_mm2 + s.area_test_mm2
-            return (-(both * (1.0 - s.dice)), s.dice)
-
-        return sorted(self.slices, key=key)[:n]
-
-
-CSV_FIELDS = (
-    "label", "name", "scored_slices", "dice", "hd95_mm", "hd_mm", "msd_mm", "surface_dice", "apl_mm",
-    "volume_ref_ml", "volume_test_ml",
-)
-
-
-@dataclass
-class Comparison:
-    """Result of ``qa compare``: per-structure metrics and what the report needs.
-
-    ``mask_pair(label)`` gives the full reference and test masks ``(Z, Y, X)`` of a
-    structure, in the original array orientation; ``axis`` is the slice axis.
-    """
-
-    reference: str
-    test: str
-    tolerance_mm: float
-    axis: int
-    spacing: np.ndarray
-    structures: list[StructureComparison]
-    mask_pair: Callable[[int], tuple[np.ndarray, np.ndarray]] | None = None
-    ct: np.ndarray | None = None
-    surface: metrics.Surface = metrics.Surface.SURFELS
-
-    def to_dict(self) -> dict:
-        return {
-            "reference": self.reference,
-            "test": self.test,
-            "tolerance_mm": float(self.tolerance_mm),
-            "surface": metrics.Surface(self.surface).value,
-            "slice_axis": "zyx"[self.axis],
-            "spacing_mm": [float(s) for s in self.spacing],
-            "structures": [s.to_dict() for s in self.structures],
-        }
-
-    def csv_rows(self) -> list[dict]:
-        rows = []
-        for s in self.structures:
-            d = s.to_dict()
-            rows.append({k: ("" if d[k] is None else d[k]) for k in CSV_FIELDS})
-        return rows
-
-    def summary_lines(self) -> list[str]:
-        """One line per structure, then the means over structures (undefined values left out)."""
-
-        def f(x, spec, unit=""):  # fixed width, so that the columns line up
-            width = len(format(0.0, spec))
-            return ("n/a".rjust(width) if not math.isfinite(x) else format(x, spec)) + unit
-
-        def line(head, dice, hd95, msd, sd, apl):
-            return (
-                f"{head} Dice {f(dice, '5.3f')}  HD95 {f(hd95, '6.2f', ' mm')}  MSD {f(msd, '5.2f', ' mm')}  "
-                f"sDice@{self.tolerance_mm:g} {f(sd, '5.3f')}  APL {f(apl, '8.1f', ' mm')}"
-            )
-
-        out = []
-        for s in self.structures:
-            n = "" if s.scored_slices is None else f" [{s.scored_slices} sl]"
-            out.append(line(f"{s.label:>4} {(s.name[:28] + n):<36}", s.dice, s.hd95_mm, s.msd_mm, s.surface_dice, s.apl_mm))
-
-        def mean(attr):
-            v = [getattr(s, attr) for s in self.structures if math.isfinite(getattr(s, attr))]
-            return float(np.mean(v)) if v else float("nan")
-
-        scored = self.structures and self.structures[0].scored_slices is not None
-        head = f"mean of {len(self.structures)} structure{'s' if len(self.structures) != 1 else ''}"
-        head += " (filled slices only)" if scored else ""
-        out.append(line(f"{head:<41}", *(mean(a) for a in ("dice", "hd95_mm", "msd_mm", "surface_dice", "apl_mm"))))
-        return out
-
-
-def compare_structure(
-    structure: Structure,
-    ref: np.ndarray,
-    test: np.ndarray,
-    spacing: Sequence[float],
-    *,
-    tolerance_mm: float = 2.0,
-    axis: int = 0,
-    on: np.ndarray | None = None,
-    surface: metrics.Surface | str = metrics.Surface.SURFELS,
-) -> StructureComparison:
-    """All metrics of one structure; ``ref`` and ``test`` are boolean volumes on one grid.
-
-    With ``on`` (bool, one per slice along ``axis``) only those slices are scored: Dice
-    over them, their surface against the other mask's whole surface, APL and the
-    per-slice table on them; volumes stay those of the whole structures.
-
-    Parameters
-    ----------
-    ref, test : ndarray of bool, shape (Z, Y, X)
-    spacing : (float, float, float)
-        Voxel size in mm per array axis.
-    tolerance_mm : float
-        Tolerance of surface Dice and of the added path length.
-    axis : int
-        Slice axis (array axis) of the per-slice metrics and of the APL.
-    surface : Surface or str
-        Surface model of the distance metrics: surfels with their areas (DeepMind's
-        surface-distance, the default) or surface voxels counted once.
-    """
-    surface = metrics.Surface.coerce(surface)
-    ref = np.moveaxis(np.asarray(ref, bool), axis, 0)
-    test = np.moveaxis(np.asarray(test, bool), axis, 0)
-    sp = np.asarray(spacing, float)
-    sp = np.concatenate([[sp[axis]], np.delete(sp, axis)])
-    box = _bbox(ref | test, 1)
-    if box is None:  # both empty
-        ref = test = np.zeros((1, 1, 1), bool)
-        box = (slice(0, 1),) * 3
-    r, t = ref[box], test[box]
-    sel = None if on is None else np.asarray(on, bool)[box[0]]
-    surf = metrics.surface_metrics(r, t, sp, tolerance_mm, on=sel, surface=surface)
-    px_mm2 = float(sp[1] * sp[2])
-    slices = []
-    for k in range(r.shape[0]):
-        rk, tk = r[k], t[k]
-        if (not rk.any() and not tk.any()) or (sel is not None and not sel[k]):
-            continue
-        slices.append(
-            SliceComparison(
-                index=int(box[0].start + k),
-                dice=metrics.dice(rk, tk),
-                hd_mm=metrics.hausdorff(rk, tk, sp[1:], surface=surface),
-                area_ref_mm2=float(rk.sum()) * px_mm2,
-                area_test_mm2=float(tk.sum()) * px_mm2,
-            )
-        )
-    return StructureComparison(
-        label=structure.label,
-        name=structure.name,
-        dice=metrics.dice(r, t) if sel is None else metrics.dice(r[sel], t[sel]),
-        hd_mm=surf["hd_mm"],
-        hd95_mm=surf["hd95_mm"],
-        msd_mm=surf["msd_mm"],
-        surface_dice=surf["surface_dice"],
-        apl_mm=metrics.added_path_length(r, t, sp, tolerance_mm, axis=0, on=sel, surface=surface),
-        volume_ref_ml=metrics.volume_ml(r, sp),
-        volume_test_ml=metrics.volume_ml(t, sp),
-        slices=slices,
-        scored_slices=None if on is None else int(np.count_nonzero(on)),
-    )
-
-
-def filled_slices(drawn: np.ndarray, axis: int = 0, every: int | None = None) -> np.ndarray | None:
-    """The slices a fill of ``drawn`` makes: inside its extent along ``axis``, not drawn.
-
-    With ``every`` (the fill's ``--every``), the slices of the drawing series from the
-    first drawn one are drawn too, even when empty, and are not counted.
-    Returns a bool array (one per slice), or None when ``drawn`` is empty.
-
-    Examples
-    --------
-    >>> d = np.zeros((7, 2, 2), bool); d[[1, 4, 5], 0, 0] = True
-    >>> filled_slices(d).astype(int).tolist()
-    [0, 0, 1, 1, 0, 0, 0]
-    >>> d = np.zeros((8, 2, 2), bool); d[[0, 6, 7], 0, 0] = True
-    >>> filled_slices(d, every=3).astype(int).tolist()  # slice 3 was drawn empty
-    [0, 1, 1, 0, 1, 1, 0, 0]
-    """
-    present = np.moveaxis(np.asarray(drawn, bool), axis, 0).reshape(drawn.shape[axis], -1).any(axis=1)
-    idx = np.flatnonzero(present)
-    if not idx.size:
-        return None
-    on = np.zeros(present.size, bool)
-    on[idx[0] : idx[-1] + 1] = True
-    if every:
-        on[np.arange(idx[0], idx[-1] + 1, int(every))] = False
-    return on & ~present
-
-
-def _scored(structures, results_of, drawn_of, where: str, every: int | None = None):
-    """Compare each structure, on the slices its drawn input lacks (``drawn_of`` given)."""
-    out = []
-    for s in structures:
-        on = None
-        if drawn_of is not None:
-            d = drawn_of(s)
-            on = None if d is None else filled_slices(d[0], d[1], every)
-            if on is None:
-                log.warning("%s: structure %s is not in the drawn input; not scored", where, s.name)
-                continue
-            if not on.any():
-                log.warning("%s: structure %s has no slice between drawn slices; not scored", where, s.name)
-                continue
-        out.append(results_of(s, on))
-    return out
 
 
 def _check_tolerance(tolerance_mm, name: str) -> None:
@@ -478,7 +229,6 @@ def compare_files(
         if not all(dicom):
             if drawn is not None:
                 raise InputError(f"{drawn}: --drawn needs REFERENCE and TEST of one kind (both label images or RTSTRUCTs)")
-            from rotflow_cli.pipeline.qa.mixed import compare_image_rtstruct
 
             return compare_image_rtstruct(reference, test, ct, image_is_reference=dicom[1],
                                           tolerance_mm=tolerance_mm, labels=labels, surface=surface)
@@ -572,7 +322,7 @@ def _compare_rtstructs(
         n = by_label[label]
         return ref_masks.get(n, empty), test_masks.get(n, empty)
 
-    ct_array = _ct_slices(ct, shape) if ct else None
+    ct_array = ct_under_report(ct, shape) if ct else None
     return Comparison(
         reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=0,
         spacing=spacing, structures=results, mask_pair=mask_pair, ct=ct_array,
@@ -590,18 +340,3 @@ def _check_same_slices(a: Path, b: Path, masks_a, masks_b, pos_a, pos_b, sp_a, s
     )
     if not same:
         raise InputError(f"{a}, {b}: the SEGs are not on the same voxel grid; pass --ct CT_DIR to put both on the CT's")
-
-
-def _ct_slices(ct_dir, shape) -> np.ndarray | None:
-    """CT voxels of a series folder in the masks' ``(slice, row, col)`` order, if they fit."""
-    from rotflow_cli.io.grid import read_ct_array
-
-    try:
-        arr = read_ct_array(ct_dir)
-    except InputError as exc:
-        log.warning("CT not drawn in the report: %s", exc)
-        return None
-    if arr.shape != tuple(shape):
-        log.warning("CT not drawn in the report: its shape %s is not that of the masks %s", arr.shape, shape)
-        return None
-    return arr

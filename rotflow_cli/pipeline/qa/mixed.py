@@ -17,7 +17,7 @@ import numpy as np
 
 from rotflow_cli.errors import InputError
 from rotflow_cli.geometry import metrics
-from rotflow_cli.pipeline.qa.compare import Comparison, _ct_slices, compare_structure
+from rotflow_cli.pipeline.qa.comparison import Comparison, compare_structure, ct_under_report
 from rotflow_cli.pipeline.qa.structures import Structure, _dicom_masks
 
 __all__ = ["compare_image_rtstruct"]
@@ -73,5 +73,5 @@ def compare_image_rtstruct(
     ]
     return Comparison(
         reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=0,
-        spacing=spacing, structures=results, mask_pair=pair, ct=_ct_slices(ct, volume.shape),
+        spacing=spacing, structures=results, mask_pair=pair, ct=ct_under_report(ct, volume.shape),
     )
