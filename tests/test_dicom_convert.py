@@ -104,7 +104,7 @@ def test_names_from_sidecar_and_option(paths, tmp_path):
 def test_rtstruct_to_files_folder_and_label_map(paths, converted, tmp_path):
     seg, ct_dir = paths
     runner = CliRunner()
-    res = runner.invoke(main, ["convert", str(converted), "--ct", str(ct_dir), "-o", str(tmp_path / "masks")])
+    res = runner.invoke(main, ["convert", str(converted), "--ct", str(ct_dir), "-o", f"{tmp_path / 'masks'}/"])
     assert res.exit_code == 0, res.output
     files = sorted((tmp_path / "masks").glob("*.nii.gz"))
     assert len(files) == 31
@@ -161,7 +161,7 @@ def test_overlapping_rois_need_a_folder(paths, tmp_path, caplog):
     assert res.exit_code == 0, res.output
     assert "ROI 'C' keeps 0 of its 10000 voxels" in caplog.text, caplog.text
     res = CliRunner().invoke(main, ["convert", str(paths[0]), "--ct", str(paths[1]), "-o", str(tmp_path / "x.dcm"), "--overlap", "smaller"])
-    assert res.exit_code == 2 and "--overlap applies to an RTSTRUCT input" in res.output
+    assert res.exit_code == 3 and "--overlap applies to an RTSTRUCT or SEG input" in res.output
 
 
 def test_other_frame_of_reference_refused(data_dir, paths):

@@ -237,7 +237,7 @@ CASES = [
     Case("convert-ct-duplicate-slice", lambda d, x: ["convert", x["seg"], "--ct", x["ct_dup"], "-o", d / "o.dcm"], 3, "ct_duplicate_slice", "duplicate"),
     Case("convert-ct-mixed-series", lambda d, x: ["convert", x["seg"], "--ct", x["ct_mixed"], "-o", d / "o.dcm"], 3, "ct_mixed_series", "several image series"),
     Case("convert-not-on-ct-grid", lambda d, x: ["convert", _ok(d), "--ct", x["ct"], "-o", d / "o.dcm"], 3, "in.nii.gz", "CT"),
-    Case("convert-ct-slice-as-rtstruct", lambda d, x: ["convert", x["ct_slice"], "--ct", x["ct"], "-o", d / "masks"], 3, "ct_slice.dcm", "not an RTSTRUCT"),
+    Case("convert-ct-slice-as-rtstruct", lambda d, x: ["convert", x["ct_slice"], "--ct", x["ct"], "-o", f"{d / 'masks'}/"], 3, "ct_slice.dcm", "not an RTSTRUCT"),
     Case("convert-rs-other-frame", lambda d, x: ["convert", x["rs"], "--ct", x["ct"], "-o", d / "labels.nii.gz"], 3, "slicerrt_prostate_phantom_RS.dcm", "Frame of Reference"),
     Case("convert-out-extension", lambda d, x: ["convert", x["seg"], "--ct", x["ct"], "-o", d / "o.nii.gz"], 4, "o.nii.gz", "extension"),
     Case("convert-out-is-input", lambda d, x: ["convert", x["seg"], "--ct", x["ct"], "-o", x["seg"], "--force"], 4, "ts_ct_seg.nii.gz", "same file"),
@@ -475,10 +475,10 @@ def test_rtstruct_masks_over_the_memory_limit(data_dir, tmp_path, monkeypatch):
     labels_to_rtstruct(data_dir / "dicom" / "ts_ct_seg.nii.gz", ct, rs)
     monkeypatch.setenv("ROTFLOW_MAX_MEMORY", "100M")
     before = _snapshot([tmp_path])
-    for argv in (["convert", rs, "--ct", ct, "-o", tmp_path / "masks"], ["qa", "compare", rs, rs, "--ct", ct]):
+    for argv in (["convert", rs, "--ct", ct, "-o", f"{tmp_path / 'masks'}/"], ["qa", "compare", rs, rs, "--ct", ct]):
         r = _run(argv)
         assert r.exit_code == ExitCode.TOO_LARGE and len(_error_lines(r.stderr)) == 1, r.stderr
         assert "31 ROIs" in r.stderr and "--roi" in r.stderr
     assert _snapshot([tmp_path]) == before
-    r = _run(["convert", rs, "--ct", ct, "-o", tmp_path / "masks", "--roi", "label_1", "--roi", "label_5"])
+    r = _run(["convert", rs, "--ct", ct, "-o", f"{tmp_path / 'masks'}/", "--roi", "label_1", "--roi", "label_5"])
     assert r.exit_code == 0, r.stderr

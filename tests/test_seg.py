@@ -192,7 +192,10 @@ def test_fill_labels_by_segment_number_or_label(ts, thinned, tmp_path):
     seg = hd.seg.segread(src)
     name = seg.get_segment_description(2).segment_label
     by_number, by_name = tmp_path / "n.dcm", tmp_path / "l.dcm"
-    assert run("fill", src, "-o", by_number, "--labels", "2").exit_code == 0
+    # a number is the label value the segment was made from (issue 22: the same number as in
+    # the label image and the RTSTRUCT), recorded as TrackingID 'label N'
+    value = seg.get_segment_description(2).tracking_id.split()[1]
+    assert run("fill", src, "-o", by_number, "--labels", value).exit_code == 0
     res = run("fill", src, "-o", by_name, "--labels", name.upper())
     assert res.exit_code == 0, res.output
     a, b = (hd.seg.segread(p).get_volume(combine_segments=True).array for p in (by_number, by_name))
@@ -255,7 +258,7 @@ def test_rtstruct_to_seg_with_overlapping_rois(ts, overlapping):
     assert [seg.get_segment_description(n).tracking_id for n in (1, 2)] == ["label 4", "label 9"]
     res = run("convert", overlapping["seg"], "-o", tmp / "ov.nii.gz")
     assert res.exit_code == 3 and "several segments" in res.output and "one file per segment" in res.output
-    res = run("convert", overlapping["seg"], "--ct", ts["ct_dir"], "-o", tmp / "ovdir")
+    res = run("convert", overlapping["seg"], "--ct", ts["ct_dir"], "-o", f"{tmp / 'ovdir'}/")
     assert res.exit_code == 0, res.output
     got = sitk.GetArrayFromImage(sitk.ReadImage(str(tmp / "ovdir" / "B.nii.gz"))) > 0
     assert np.array_equal(got, b)
@@ -314,18 +317,18 @@ def test_refusals(ts, tmp_path):
     ct_file = sorted(ts["ct_dir"].iterdir())[0]
     with pytest.raises(InputError, match="not a DICOM Segmentation"):
         read_seg(ct_file)
-    res = run("fill", ts["seg"], "-o", tmp_path / "x.nii.gz")
-    assert res.exit_code == 4 and ".dcm" in res.output
+    res = run("fill", ts["seg"], "-o", tmp_path / "x.png")
+    assert res.exit_code == 4 and ".dcm" in res.output and not (tmp_path / "x.png").exists()
     res = run("fill", ts["seg"], "-o", tmp_path / "x.dcm", "--axis", "x")
     assert res.exit_code == 3 and "--axis" in res.output
     res = run("fill", ts["seg"], "-o", tmp_path / "x.dcm", "--roi", "A")
     assert res.exit_code == 3 and "--roi" in res.output
     res = run("convert", ts["seg"], "-o", tmp_path / "x.dcm")
-    assert res.exit_code == 2 and "--ct is required" in res.output
+    assert res.exit_code == 3 and "--ct is required" in res.output
     res = run("convert", ts["seg"], "-o", tmp_path / "x.nii.gz", "--format", "seg")
-    assert res.exit_code == 2 and "--format" in res.output
+    assert res.exit_code == 3 and "--format" in res.output
     res = run("convert", ts["nifti"], "-o", tmp_path / "x.dcm", "--format", "seg")
-    assert res.exit_code == 2 and "--ct is required" in res.output
+    assert res.exit_code == 3 and "--ct is required" in res.output
     other = read_ct_series(ts["ct_dir"])
     other.frame_of_reference_uid = "1.2.3"
     with pytest.raises(InputError, match="Frame of Reference"):

@@ -11,6 +11,7 @@ from rotflow_cli.commands.options import (
     correspondence_option,
     ct_option,
     every_option,
+    format_option,
     holes_option,
     labels_option,
     method_option,
@@ -24,7 +25,8 @@ __all__ = ["command"]
 
 @click.command(name="fill")
 @click.argument("input", type=click.Path(path_type=str))
-@click.option("-o", "--output", required=True, type=click.Path(path_type=str), help="Output file; format from its extension.")
+@click.option("-o", "--output", required=True, type=click.Path(path_type=str), help="Output file: its kind from its extension (.dcm: RTSTRUCT or SEG, see --format; .nii.gz, .nii, .nrrd, .mha: a label map); another kind than the input's is written as convert does (a label image to or from DICOM needs --ct).")
+@format_option
 @axis_option
 @method_option
 @correspondence_option
@@ -37,7 +39,7 @@ __all__ = ["command"]
 @holes_option
 @click.option("--force", is_flag=True, help="Replace an existing output.")
 @handle_errors
-def command(input, output, axis, method, correspondence, order, labels, every, ct_dir, spacing, rois, holes, force):
+def command(input, output, fmt, axis, method, correspondence, order, labels, every, ct_dir, spacing, rois, holes, force):
     """Fill the empty slices between drawn slices of INPUT and write OUTPUT.
 
     INPUT is a label image (NIfTI, NRRD, MHA/MHD), a DICOM RTSTRUCT or a DICOM SEG. The
@@ -48,6 +50,6 @@ def command(input, output, axis, method, correspondence, order, labels, every, c
     result = fill_any(
         input, output, axis=axis, method=method, correspondence=correspondence, order=int(order),
         labels=labels, ct_dir=ct_dir, rois=list(rois), force=force, holes=holes,
-        every=every, spacing=spacing,
+        every=every, spacing=spacing, fmt=fmt,
     )
     click.echo(result.summary(), err=True)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import click
 
 __all__ = [
-    "axis_option", "ct_option", "every_option", "holes_option", "labels_option", "method_option",
+    "axis_option", "ct_option", "format_option", "every_option", "holes_option", "labels_option", "method_option",
     "correspondence_option", "order_option", "roi_option", "selection_options", "spacing_option",
 ]
 
@@ -63,6 +63,11 @@ spacing_option = click.option(
     "--spacing", type=click.FloatRange(min=0, min_open=True), default=None,
     help="RTSTRUCT input without --ct: the plane spacing (mm), when the drawn planes cannot tell it "
          "(every ROI drawn on every k-th plane).",
+)
+format_option = click.option(
+    "--format", "fmt", default=None, type=click.Choice(["rtstruct", "seg"]),
+    help="The kind of a .dcm output: rtstruct or seg (fill: default the input's kind, an RTSTRUCT for a "
+         "label image; convert: the other kind than a DICOM input, an RTSTRUCT for a label image).",
 )
 holes_option = click.option(
     "--holes", default=None, type=click.Choice(["xor", "keyhole"]),

@@ -90,6 +90,16 @@ class SegSegment:
         """Label value in a label map: the one rotflow recorded, else the segment number."""
         return label_value(self)
 
+    @property
+    def color(self) -> tuple[int, int, int] | None:
+        """The Recommended Display CIELab Value as RGB (0-255), or None."""
+        lab = None if self.description is None else self.description.get("RecommendedDisplayCIELabValue")
+        if not lab or len(lab) != 3:
+            return None
+        import highdicom as hd
+
+        return tuple(int(c) for c in hd.color.CIELabColor.from_dicom_value([int(v) for v in lab]).to_rgb(clip=True))
+
 
 def label_value(segment: SegSegment) -> int:
     """``N`` for a segment rotflow made from label value N (``TrackingID 'label N'``),
@@ -400,11 +410,13 @@ def _stand_ins(image: SegImage) -> tuple[list, list]:
     return source, further
 
 
-def new_segments(names: list[tuple[int, str]], *, description: str) -> list[SegSegment]:
+def new_segments(names: list[tuple[int, str]], *, description: str,
+                 colors: dict[int, tuple[int, int, int]] | None = None) -> list[SegSegment]:
     """Segments 1..N for label values and names ``[(value, name), ...]``, in that order.
 
     Each records its label value as ``TrackingID 'label N'`` (the SEG -> label map
-    conversion gives the values back) and rotflow convert as its algorithm.
+    conversion gives the values back), rotflow convert as its algorithm, and its colour
+    (``colors``: label value -> RGB 0-255) as Recommended Display CIELab Value.
     """
     import highdicom as hd
 
@@ -417,6 +429,7 @@ def new_segments(names: list[tuple[int, str]], *, description: str) -> list[SegS
             segment_number=number, segment_label=name[:64], segmented_property_category=hd.sr.CodedConcept(*_TISSUE),
             segmented_property_type=hd.sr.CodedConcept(*_TISSUE), algorithm_type="AUTOMATIC", algorithm_identification=algo,
             tracking_id=f"label {value}", tracking_uid=hd.UID(),
+            display_color=hd.color.CIELabColor.from_rgb(*colors[value]) if (colors or {}).get(value) else None,
         )
         desc.SegmentDescription = description[:1024]
         out.append(SegSegment(number, name, desc, f"label {value}"))

@@ -25,7 +25,9 @@ from rotflow_cli.io.atomic import check_output, compound_suffix
 from rotflow_cli.io.dicom_ct import SliceGeometry, align_to_ct, read_ct_series, write_volume_on_ct
 from rotflow_cli.io.images import WRITE_SUFFIXES, check_label_header, max_memory, read_label_image
 from rotflow_cli.io.labelnames import (
+    read_label_colors,
     read_label_names,
+    read_label_table,
     read_names_file,
     sidecar_path,
     write_label_names,
@@ -110,6 +112,14 @@ def parse_names(names: str | None, seg_path: Path) -> dict[int, str]:
     return read_label_names(seg_path)
 
 
+def parse_colors(names: str | None, seg_path: Path) -> dict[int, tuple[int, int, int]]:
+    """Label colours: from ``--names`` when it is a JSON file, else the image's sidecar."""
+    if names:
+        p = Path(names)
+        return read_label_table(p)[1] if p.suffix.lower() == ".json" or p.is_file() else read_label_colors(seg_path)
+    return read_label_colors(seg_path)
+
+
 def labels_to_rtstruct(
     seg_path: Path | str, ct_dir: Path | str, output: Path | str, *, names: str | None = None,
     force: bool = False, holes: str = "xor", labels=None, rois=(),
@@ -123,7 +133,7 @@ def labels_to_rtstruct(
     """
     seg_path, output = Path(seg_path), Path(output)
     check_label_header(seg_path)  # inputs before outputs: a wrong input is named first
-    label_names = parse_names(names, seg_path)
+    label_names, colors = parse_names(names, seg_path), parse_colors(names, seg_path)
     ct = read_ct_series(ct_dir)
     check_output(output, [seg_path], force=force)
     check_rtstruct_output(output, hint=" (an RTSTRUCT input gives masks: a label map or a folder)")
@@ -134,13 +144,14 @@ def labels_to_rtstruct(
         raise InputError(f"{seg_path}: has no labelled voxels")
     values = selected_labels(values, label_names, labels, rois, where=str(seg_path))
     items = ((lab, label_names.get(lab, f"label_{lab}"), volume == lab) for lab in values)
-    rois = masks_to_rois(items, ct, holes=holes, description=f"rotflow convert of {seg_path.name}")
+    rois = masks_to_rois(items, ct, holes=holes, description=f"rotflow convert of {seg_path.name}", colors=colors)
     write_new_rtstruct(output, ct, rois)
     return ConvertResult(seg_path, output, "labels to RTSTRUCT ROIs", len(rois))
 
 
 def masks_to_rois(
-    items: Iterable[tuple[int, str, np.ndarray]], ct: SliceGeometry, *, holes: str = "xor", description: str = ""
+    items: Iterable[tuple[int, str, np.ndarray]], ct: SliceGeometry, *, holes: str = "xor", description: str = "",
+    colors: dict[int, tuple[int, int, int]] | None = None,
 ) -> list[NewROI]:
     """ROIs of closed planar contours for masks on the CT grid: ``(number, name, mask)`` items
     (read one at a time) with masks of shape ``ct.shape``; one contour per ring of each
@@ -153,7 +164,7 @@ def masks_to_rois(
             for ring in region_rings(extract_regions(mask[k]), holes=holes):
                 rc = drop_collinear(ring)[:, ::-1]  # (x, y) = (col, row) -> (row, col)
                 contours.append(NewContour(ct.index_to_patient(rc, int(k)), int(k)))
-        rois.append(NewROI(number=number, name=name, contours=contours,
+        rois.append(NewROI(number=number, name=name, contours=contours, color=(colors or {}).get(number),
                            generation_algorithm="AUTOMATIC", generation_description=description))
     return rois
 
@@ -304,12 +315,15 @@ def rtstruct_to_mask_files(
     masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=rois, numbers=numbers, read=read)
     if not masks:
         raise InputError(f"{rs_path}: has no ROIs to convert")
-    return masks_to_files(rs_path, masks, numbers, ct, output, force=force, overlap=overlap, what="ROIs")
+    colors = {r.name: r.color for r in read[0].rois if r.color}
+    return masks_to_files(rs_path, masks, numbers, ct, output, force=force, overlap=overlap, what="ROIs",
+                          colors=colors)
 
 
 def masks_to_files(
     rs_path: Path, masks: dict[str, np.ndarray], numbers: dict[str, int], ct: SliceGeometry,
     output: Path, *, force: bool, overlap: str = "error", what: str = "ROIs",
+    colors: dict[str, tuple[int, int, int]] | None = None,
 ) -> ConvertResult:
     """Write named masks on the grid ``ct`` as one label map (``output`` with an image
     extension; label values from ``numbers``) or as one binary image per mask in the
@@ -358,7 +372,9 @@ def masks_to_files(
         check_output(sidecar_path(output), [rs_path], force=force)
         write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path])
         try:
-            sidecar = write_label_names(output, dict(zip(values, names)))
+            colors = colors or {}
+            sidecar = write_label_names(output, dict(zip(values, names)),
+                                        {v: colors[n] for v, n in zip(values, names) if colors.get(n)})
         except OutputError:
             output.unlink(missing_ok=True)  # no label map without its names
             raise

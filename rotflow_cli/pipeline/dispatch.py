@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
-from rotflow_cli.errors import InputError
+from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.io.atomic import check_input_file, is_dicom
 
-__all__ = ["fill_any", "is_dicom"]
+__all__ = ["convert_any", "fill_any", "is_dicom"]
 
 
 def _refuse(path: Path, kind: str, hint: str, **options) -> None:
@@ -29,47 +30,173 @@ def _is_seg(path: Path) -> bool:
     return is_seg(path)
 
 
+@dataclass
+class FillConvertResult:
+    """A fill written as another kind: the fill's result (its report, through attribute
+    access) and the conversion's."""
+
+    fill: object
+    convert: object
+    output: Path
+    kind: object
+
+    def __getattr__(self, name):  # report, rois, filled_planes ... of the fill
+        if name in ("fill", "convert", "output", "kind"):
+            raise AttributeError(name)
+        return getattr(self.fill, name)
+
+    def summary(self) -> str:
+        head = self.fill.summary().rsplit(" -> ", 1)[0]
+        return f"{head}, written as {self.kind.what} ({self.convert.count} structures) -> {self.output}"
+
+
 def fill_any(
     input, output, *, axis="auto", method="rotational", correspondence="shift", labels=None, ct_dir=None,
     rois=(), force=False, workers=None,
-    holes=None, every=None, spacing=None, order=3,
+    holes=None, every=None, spacing=None, order=3, fmt=None,
 ):
     """Fill ``input`` (label image, RTSTRUCT or SEG) into ``output``; returns a result with ``summary()``.
 
     The input is judged first (it exists, and is an RTSTRUCT or a label image by its
     content), then the options that apply to one kind only, then the output. ``labels``
     and ``rois`` select structures the same way for every kind
-    (:class:`~rotflow_cli.structures.model.Selection`).
+    (:class:`~rotflow_cli.structures.model.Selection`). The output kind comes from its
+    extension and ``fmt`` (:func:`~rotflow_cli.structures.kinds.output_kind`; a ``.dcm``
+    is the input's kind, an RTSTRUCT for a label image): another kind than the input's is
+    the fill written through ``convert`` (a label image to or from DICOM needs ``ct_dir``).
     """
-    path = Path(input)
+    from rotflow_cli.structures.kinds import Kind, input_kind, output_kind
+
+    path, output = Path(input), Path(output)
     check_input_file(path, expected="a label image, RTSTRUCT or SEG")
-    if is_dicom(path) and _is_seg(path):
+    src = input_kind(path)
+    if src is Kind.LABELMAP:
+        from rotflow_cli.io.images import check_label_header
+
+        check_label_header(path)
+    dst = output_kind(output, fmt, folders=False, default_dicom=Kind.SEG if src is Kind.SEG else Kind.RTSTRUCT)
+    to_rt = dst is Kind.RTSTRUCT
+    if src is Kind.SEG:
+        _refuse(path, "an RTSTRUCT or a label image, not a SEG", " (a SEG is filled along its frames' normal)",
+                holes=holes if not to_rt else None, spacing=spacing, axis=_explicit(axis))
+    elif src is Kind.RTSTRUCT:
+        _refuse(path, "a label image or a SEG, not an RTSTRUCT", " (an RTSTRUCT is filled between its planes)",
+                axis=_explicit(axis))
+    else:
+        _refuse(path, "an RTSTRUCT input or a .dcm output, not a label image to a label image",
+                " (a label image is filled on its own grid)", ct=ct_dir if dst is Kind.LABELMAP else None,
+                holes=holes if not to_rt else None)
+        _refuse(path, "an RTSTRUCT input, not a label image", "", spacing=spacing)
+    if dst is not src and not ct_dir and not (src is Kind.SEG and dst is Kind.LABELMAP):
+        raise OutputError(
+            f"{output}: {src.what} is filled into {dst.what} on a CT grid: give --ct CT, or an output "
+            f"extension of the input's kind"
+        )
+    options = dict(method=method, correspondence=correspondence, labels=labels, rois=rois, every=every, order=order)
+    if dst is src:
+        return _fill_same(src, path, output, ct_dir=ct_dir, axis=axis, holes=holes, spacing=spacing, force=force,
+                          workers=workers, **options)
+    import tempfile
+
+    from rotflow_cli.io.atomic import check_output
+
+    check_output(output, [path], force=force)
+    with tempfile.TemporaryDirectory(dir=output.parent, prefix=".rotflow-fill-") as tmp:
+        filled = Path(tmp) / ("filled.nii.gz" if src is Kind.LABELMAP else "filled.dcm")
+        result = _fill_same(src, path, filled, ct_dir=ct_dir, axis=axis, holes=holes, spacing=spacing, force=False,
+                            workers=workers, **options)
+        converted = _convert_filled(src, dst, filled, output, ct_dir=ct_dir, holes=holes, force=force)
+    result.input = path
+    return FillConvertResult(result, converted, output, dst)
+
+
+def _fill_same(src, path, output, *, ct_dir, axis, holes, spacing, force, workers, **options):
+    """The fill of ``path`` into an output of its own kind."""
+    from rotflow_cli.structures.kinds import Kind
+
+    if src is Kind.SEG:
         from rotflow_cli.pipeline.segfill import fill_seg_file
 
-        _refuse(path, "an RTSTRUCT or a label image, not a SEG", " (a SEG is filled along its frames' normal)",
-                holes=holes, spacing=spacing, axis=_explicit(axis))
-        return fill_seg_file(
-            path, output, ct_dir=ct_dir, method=method, correspondence=correspondence, labels=labels,
-            rois=rois, force=force, every=every, workers=workers, order=order,
-        )
-    if is_dicom(path):
+        return fill_seg_file(path, output, ct_dir=ct_dir, force=force, workers=workers, **options)
+    if src is Kind.RTSTRUCT:
         from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
 
-        _refuse(path, "a label image or a SEG, not an RTSTRUCT",
-                " (an RTSTRUCT is filled between its planes)", axis=_explicit(axis))
-        return fill_rtstruct_file(
-            path, output, ct_dir=ct_dir, labels=labels, rois=rois, force=force, correspondence=correspondence,
-            method=method, holes=holes or "xor", every=every, spacing=spacing, order=order,
-        )
+        return fill_rtstruct_file(path, output, ct_dir=ct_dir, force=force, holes=holes or "xor", spacing=spacing,
+                                  **options)
     # Imported here: SimpleITK (label images) costs ~0.1 s of start-up that a SEG or an
     # RTSTRUCT fill does not need.
-    from rotflow_cli.io.images import check_label_header
     from rotflow_cli.pipeline.images import fill_image_file
 
-    check_label_header(path)
-    _refuse(path, "an RTSTRUCT input, not a label image", " (to make an RTSTRUCT from labels, use rotflow convert)",
-            ct=ct_dir, holes=holes, spacing=spacing)
-    return fill_image_file(
-        path, output, axis=axis, method=method, correspondence=correspondence,
-        labels=labels, rois=rois, force=force, workers=workers, every=every, order=order,
-    )
+    return fill_image_file(path, output, axis=axis, force=force, workers=workers, **options)
+
+
+def _convert_filled(src, dst, filled: Path, output: Path, *, ct_dir, holes, force):
+    """A filled file of the input's kind, written as ``dst`` (every structure)."""
+    from rotflow_cli.pipeline import convert as conv
+    from rotflow_cli.pipeline import segconvert as segc
+    from rotflow_cli.structures.kinds import Kind
+
+    if src is Kind.LABELMAP:
+        if dst is Kind.SEG:
+            return segc.labels_to_seg(filled, ct_dir, output, force=force)
+        return conv.labels_to_rtstruct(filled, ct_dir, output, force=force, holes=holes or "xor")
+    if src is Kind.RTSTRUCT:
+        if dst is Kind.SEG:
+            return segc.rtstruct_to_seg(filled, ct_dir, output, force=force)
+        return conv.rtstruct_to_mask_files(filled, ct_dir, output, force=force)
+    if dst is Kind.RTSTRUCT:
+        return segc.seg_to_rtstruct(filled, ct_dir, output, force=force, holes=holes or "xor")
+    return segc.seg_to_mask_files(filled, output, ct_dir=ct_dir, force=force)
+
+
+def convert_any(
+    input, output, *, ct_dir=None, fmt=None, names=None, labels=None, rois=(), holes="xor", overlap=None,
+    force=False,
+):
+    """Convert ``input`` (label image, RTSTRUCT or SEG) into ``output``, whose kind comes from
+    its extension and ``fmt`` (:func:`~rotflow_cli.structures.kinds.output_kind`; a ``.dcm``
+    is the other DICOM kind than a DICOM input, an RTSTRUCT for a label image). ``labels``
+    and ``rois`` select the structures converted. Returns a result with ``summary()``.
+
+    Raises
+    ------
+    InputError
+        A bad input, an option that does not apply to it (the message names it), a
+        selection that matches nothing.
+    OutputError
+        An unknown output extension (before anything is read), an output the input cannot
+        be converted to.
+    """
+    from rotflow_cli.structures.kinds import Kind, input_kind, output_kind
+
+    path = Path(input)
+    check_input_file(path, expected="a label image, RTSTRUCT or SEG")
+    src = input_kind(path)
+    default = {Kind.RTSTRUCT: Kind.SEG, Kind.SEG: Kind.RTSTRUCT}.get(src, Kind.RTSTRUCT)
+    dst = output_kind(output, fmt, folders=src is not Kind.LABELMAP, default_dicom=default)
+    if dst is src:
+        raise OutputError(f"{output}: {src.what} converts to another kind, not to {dst.what}: give an output "
+                          "extension (or --format) of another kind")
+    if src is Kind.LABELMAP and dst is Kind.FOLDER:
+        raise OutputError(f"{output}: a label image converts to an RTSTRUCT or a SEG (.dcm)")
+    if names and src is not Kind.LABELMAP:
+        raise InputError(f"{path}: --names applies to a label image input, not {src.what}")
+    if overlap and dst is not Kind.LABELMAP:
+        raise InputError(f"{path}: --overlap applies to an RTSTRUCT or SEG input with a label map output")
+    if not ct_dir and not (src is Kind.SEG and dst in (Kind.LABELMAP, Kind.FOLDER)):
+        raise InputError(f"{path}: --ct is required for {src.what} to {dst.what}")
+    from rotflow_cli.pipeline import convert as conv
+    from rotflow_cli.pipeline import segconvert as segc
+
+    sel = dict(labels=labels, rois=rois)
+    if src is Kind.SEG and dst is Kind.RTSTRUCT:
+        return segc.seg_to_rtstruct(path, ct_dir, output, force=force, holes=holes or "xor", **sel)
+    if src is Kind.SEG:
+        return segc.seg_to_mask_files(path, output, ct_dir=ct_dir, force=force, overlap=overlap or "error", **sel)
+    if src is Kind.RTSTRUCT and dst is Kind.SEG:
+        return segc.rtstruct_to_seg(path, ct_dir, output, force=force, **sel)
+    if src is Kind.RTSTRUCT:
+        return conv.rtstruct_to_mask_files(path, ct_dir, output, force=force, overlap=overlap or "error", **sel)
+    if dst is Kind.SEG:
+        return segc.labels_to_seg(path, ct_dir, output, names=names, force=force, **sel)
+    return conv.labels_to_rtstruct(path, ct_dir, output, names=names, force=force, holes=holes or "xor", **sel)

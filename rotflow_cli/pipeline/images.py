@@ -24,7 +24,12 @@ from rotflow_cli.io.images import (
     read_label_image,
     write_label_image,
 )
-from rotflow_cli.io.labelnames import read_label_names, sidecar_path, write_label_names
+from rotflow_cli.io.labelnames import (
+    read_label_colors,
+    read_label_names,
+    sidecar_path,
+    write_label_names,
+)
 from rotflow_cli.pipeline.axis import choose_axis, resolve_labels
 from rotflow_cli.pipeline.fill import FillReport, fill_volume
 
@@ -220,7 +225,8 @@ def fill_image_file(
     check_label_header(input)  # the input first: a wrong input is named before the output
     check_output(output, [input], force=force)
     check_write_suffix(output)
-    names = read_label_names(input)  # the sidecar's names go with the output
+    names = read_label_names(input)  # the sidecar's names (and colours) go with the output
+    colors = read_label_colors(input)
     side_in, side_out = sidecar_path(input), sidecar_path(output)
     same_sidecar = os.path.realpath(side_in) == os.path.realpath(side_out)  # a.nii.gz -> a.nii
     if not same_sidecar and (names or side_out.exists()):
@@ -244,7 +250,7 @@ def fill_image_file(
     write_label_image(output, filled, img, force=force)
     if not same_sidecar:
         if names:
-            write_label_names(output, names)
+            write_label_names(output, names, colors)
         else:
             side_out.unlink(missing_ok=True)
     log.info("filled %d slices along %s", report.filled_slices, axis_names[ax])

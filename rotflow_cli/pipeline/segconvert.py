@@ -25,6 +25,7 @@ from rotflow_cli.pipeline.convert import (
     ConvertResult,
     masks_to_files,
     masks_to_rois,
+    parse_colors,
     parse_names,
     rtstruct_to_masks,
 )
@@ -72,10 +73,10 @@ def segment_masks(image: SegImage, only: Sequence[int] | None = None) -> tuple[d
     return masks, numbers
 
 
-def _write_segments(output, items, ct, *, description, force, inputs):
+def _write_segments(output, items, ct, *, description, force, inputs, colors=None):
     """``items``: ``[(value, name, mask), ...]`` on the CT grid -> a SEG (labels when no
-    voxel is in two masks, else a stack)."""
-    segments = new_segments([(v, n) for v, n, _ in items], description=description)
+    voxel is in two masks, else a stack); ``colors``: value -> RGB."""
+    segments = new_segments([(v, n) for v, n, _ in items], description=description, colors=colors)
     count = np.zeros(ct.shape, np.uint16)
     for _, _, m in items:
         count += m
@@ -111,7 +112,7 @@ def labels_to_seg(
         raise InputError(f"{label_path}: label values above 65535 cannot be recorded in a SEG")
     segments = new_segments(
         [(v, label_names.get(v, f"label_{v}")) for v in values],
-        description=f"rotflow convert of {label_path.name}",
+        description=f"rotflow convert of {label_path.name}", colors=parse_colors(names, label_path),
     )
     lut = np.zeros(top + 1, np.uint16)  # labels not selected -> 0
     lut[values] = [s.number for s in segments]
@@ -131,7 +132,21 @@ def seg_to_mask_files(
     image, ct = read_seg_grid(seg_path, ct_dir)
     grid = ct if ct is not None else grid_of(image)
     masks, numbers = segment_masks(image, selected_segments(image, labels, rois))
-    return masks_to_files(seg_path, masks, numbers, grid, output, force=force, overlap=overlap, what="segments")
+    colors = {n: c for n, c in zip(_mask_names(image), (s.color for s in image.segments)) if c}
+    return masks_to_files(seg_path, masks, numbers, grid, output, force=force, overlap=overlap, what="segments",
+                          colors=colors)
+
+
+def _mask_names(image: SegImage) -> list[str]:
+    """The names :func:`segment_masks` gives the segments, in order (a repeated label gets
+    ``_NUMBER``)."""
+    seen: list[str] = []
+    for s in image.segments:
+        name = s.label
+        while name in seen:
+            name = f"{name}_{s.number}"
+        seen.append(name)
+    return seen
 
 
 def seg_to_rtstruct(
@@ -148,7 +163,8 @@ def seg_to_rtstruct(
     chosen = selected_segments(image, labels, rois)
     items = ((values[s.number], s.label, image.mask(s.number)) for s in image.segments
              if chosen is None or s.number in chosen)
-    rois = masks_to_rois(items, ct, holes=holes, description=f"rotflow convert of {seg_path.name}")
+    colors = {values[s.number]: s.color for s in image.segments if s.color}
+    rois = masks_to_rois(items, ct, holes=holes, description=f"rotflow convert of {seg_path.name}", colors=colors)
     rois = [r for r in rois if r.contours]
     if not rois:
         raise InputError(f"{seg_path}: every segment is empty")
@@ -171,6 +187,7 @@ def rtstruct_to_seg(
     items = [(numbers[n], n, m) for n, m in masks.items() if m.any()]
     if not items:
         raise InputError(f"{rs_path}: has no ROI with contours to convert")
+    colors = {numbers[n]: c for n, c in ((r.name, r.color) for r in rs.rois) if c and n in numbers}
     _write_segments(output, items, ct, description=f"rotflow convert of {rs_path.name}", force=force,
-                    inputs=[rs_path])
+                    inputs=[rs_path], colors=colors)
     return ConvertResult(rs_path, output, "ROIs to SEG segments", len(items))
