@@ -24,7 +24,12 @@ from rotflow_cli.io.images import (
     read_label_image,
     write_label_image,
 )
-from rotflow_cli.io.labelnames import read_label_names, sidecar_path, write_label_names
+from rotflow_cli.io.labelnames import (
+    read_label_colors,
+    read_label_names,
+    sidecar_path,
+    write_label_names,
+)
 from rotflow_cli.io.slicerseg import is_seg_nrrd
 from rotflow_cli.pipeline.axis import choose_axis, resolve_labels
 from rotflow_cli.pipeline.fill import FillReport, fill_volume
@@ -234,7 +239,8 @@ def fill_image_file(
                                order=order, inplace=True)
     check_output(output, [input], force=force)
     check_write_suffix(output)
-    names = read_label_names(input)  # the sidecar's names go with the output
+    names = read_label_names(input)  # the sidecar's names (and colours) go with the output
+    colors = read_label_colors(input)
     side_in, side_out = sidecar_path(input), sidecar_path(output)
     # a .seg.nrrd output holds its segments' names itself: no sidecar
     same_sidecar = os.path.realpath(side_in) == os.path.realpath(side_out) or is_seg_nrrd(output)
@@ -256,10 +262,10 @@ def fill_image_file(
         inplace=True,  # the array is ours: read for this fill alone
         every=every, order=order,
     )
-    write_label_image(output, filled, img, force=force, names=names)
+    write_label_image(output, filled, img, force=force, names=names, colors=colors)
     if not same_sidecar:
         if names:
-            write_label_names(output, names)
+            write_label_names(output, names, colors)
         else:
             side_out.unlink(missing_ok=True)
     log.info("filled %d slices along %s", report.filled_slices, axis_names[ax])
