@@ -370,7 +370,9 @@ def masks_to_files(
                         f"none: it lies inside smaller {what}" if not kept else f"the rest went to smaller {what}",
                     )
         if str(output).lower().endswith(".seg.nrrd"):  # a Slicer segmentation names its segments
-            write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path], names=dict(zip(values, names)))
+            shades = colors or {}
+            write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path], names=dict(zip(values, names)),
+                               colors={v: shades[n] for v, n in zip(values, names) if shades.get(n)})
             return ConvertResult(rs_path, output, f"{what} to a 3D Slicer segmentation", len(names), [output])
         check_output(sidecar_path(output), [rs_path], force=force)
         write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path])
