@@ -53,3 +53,6 @@ def command(input, output, fmt, axis, method, correspondence, order, labels, eve
         every=every, spacing=spacing, fmt=fmt,
     )
     click.echo(result.summary(), err=True)
+    verbose = bool(click.get_current_context().find_root().params.get("verbose"))
+    for line in result.details(verbose=verbose):
+        click.echo(line, err=True)

@@ -40,6 +40,18 @@ class LabelReport:
     drawn_empty: int = 0
 
 
+    def why_none(self, unit: str = "slice") -> str:
+        """Why this label got no filled slice (when it got none)."""
+        if self.drawn_slices < 2:
+            return f"drawn on {'no' if not self.drawn_slices else 'one'} {unit}"
+        if not self.gaps and self.drawn_empty:
+            return (f"its empty {unit}s are runs of several drawing steps between parts apart in-plane, "
+                    "taken as drawn empty")
+        if not self.gaps:
+            return f"no empty {unit} inside the extent"
+        return f"only {unit}s drawn empty (--every) or taken by other labels between drawn {unit}s"
+
+
 @dataclass
 class FillReport:
     axis: int
@@ -49,6 +61,22 @@ class FillReport:
     @property
     def filled_slices(self) -> int:
         return sum(r.filled_slices for r in self.labels)
+
+    def structure_lines(self, names: dict[int, str], *, verbose: bool, unit: str = "slice",
+                        kind: str = "label") -> list[str]:
+        """One line per label (``verbose``), or per label left unfilled while others were
+        filled (a partial fill is never silent): its slices filled, or why none were."""
+        filled_any = any(r.filled_slices for r in self.labels)
+        lines = []
+        for r in self.labels:
+            if not verbose and (r.filled_slices or not filled_any):
+                continue
+            who = f"{kind} {r.label}" + (f" ({names[r.label]})" if r.label in names else "")
+            if r.filled_slices:
+                lines.append(f"rotflow:   {who}: {r.filled_slices} {unit}(s) filled between {r.drawn_slices} drawn")
+            else:
+                lines.append(f"rotflow:   {who}: none filled ({r.why_none(unit)})")
+        return lines
 
 
 def _bboxes(array: np.ndarray) -> dict[int, tuple[slice, ...]]:

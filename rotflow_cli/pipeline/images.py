@@ -8,7 +8,7 @@ import logging
 import math
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +47,12 @@ class FillResult:
     report: FillReport
     #: why nothing was filled, when nothing was (see :meth:`summary`)
     nothing: str = ""
+    #: label value -> name (the sidecar's), for :meth:`details`
+    names: dict = field(default_factory=dict)
+
+    def details(self, *, verbose: bool = False) -> list[str]:
+        """Per label: slices filled, or why none were (see :meth:`FillReport.structure_lines`)."""
+        return self.report.structure_lines(self.names, verbose=verbose)
 
     def summary(self) -> str:
         """One line for the user: what was filled, where; or why nothing was."""
@@ -63,15 +69,9 @@ def _why_nothing(report: FillReport, axis: str, names: dict[int, str]) -> str:
     """Per label, why a fill along ``axis`` filled nothing (grouped by reason)."""
     reasons: dict[str, list[str]] = {}
     for r in report.labels:
-        if r.drawn_slices < 2:
-            why = "drawn on one slice"
-        elif not r.gaps and r.drawn_empty:
-            why = ("its empty slices are runs of several drawing steps between parts apart in-plane, "
-                   "taken as drawn empty (give --every K to say how it was drawn)")
-        elif not r.gaps:
-            why = "no empty slice inside the extent"
-        else:
-            why = "only slices drawn empty (--every) or taken by other labels between drawn slices"
+        why = r.why_none()
+        if not r.gaps and r.drawn_empty:
+            why += " (give --every K to say how it was drawn)"
         reasons.setdefault(why, []).append(f"{r.label}{' (' + names[r.label] + ')' if r.label in names else ''}")
     if not reasons:
         return f"nothing to fill along {axis}: the image has no labelled voxels; the output is an unchanged copy"
@@ -273,4 +273,5 @@ def fill_image_file(
     if not report.filled_slices:
         gapless = auto is not None and not auto.gaps[ax]
         nothing = auto.nothing_to_fill(img.spacing) if gapless else _why_nothing(report, axis_names[ax], names)
-    return FillResult(input=input, output=output, axis=axis_names[ax], report=report, nothing=nothing)
+    return FillResult(input=input, output=output, axis=axis_names[ax], report=report, nothing=nothing,
+                      names=names)

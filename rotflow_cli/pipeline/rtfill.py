@@ -120,18 +120,33 @@ class RTFillResult:
     def filled_planes(self) -> int:
         return sum(r.filled_planes for r in self.rois)
 
+    def details(self, *, verbose: bool = False) -> list[str]:
+        """One line per ROI (``verbose``), or per ROI left unfilled while others were filled
+        (a partial fill is never silent): its planes filled, or why none were."""
+        filled_any = any(r.filled_planes for r in self.rois)
+        lines = []
+        for r in self.rois:
+            if not verbose and (r.filled_planes or not filled_any):
+                continue
+            who = f"ROI {r.number} ({r.name})"
+            if r.filled_planes:
+                lines.append(f"rotflow:   {who}: {r.filled_planes} plane(s) filled between {r.drawn_planes} drawn")
+            else:
+                lines.append(f"rotflow:   {who}: none filled ({self._why(r)})")
+        return lines
+
+    def _why(self, r: RoiFillReport) -> str:
+        if not r.drawn_planes:
+            return "no closed contour"
+        if r.drawn_planes == 1:
+            return "drawn on one plane"
+        return "drawn on consecutive CT slices" if self.with_ct else "drawn planes one plane spacing apart"
+
     def why_nothing(self) -> str:
         """Per ROI (grouped), why no plane was filled."""
         reasons: dict[str, list[str]] = {}
         for r in self.rois:
-            if not r.drawn_planes:
-                why = "no closed contour"
-            elif r.drawn_planes == 1:
-                why = "drawn on one plane"
-            else:
-                why = ("drawn on consecutive CT slices" if self.with_ct
-                       else "drawn planes one plane spacing apart")
-            reasons.setdefault(why, []).append(repr(r.name))
+            reasons.setdefault(self._why(r), []).append(repr(r.name))
         if not reasons:
             return "no ROI to fill"
         return "; ".join(f"{why}: {', '.join(n[:8])}{' ...' if len(n) > 8 else ''}" for why, n in reasons.items())

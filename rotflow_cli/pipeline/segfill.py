@@ -11,7 +11,7 @@ filled marked as such (rotflow as their first algorithm, MANUAL -> SEMIAUTOMATIC
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +35,12 @@ class SegFillResult:
     input: Path
     output: Path
     report: FillReport
+    #: segment number -> Segment Label, for :meth:`details`
+    names: dict = field(default_factory=dict)
+
+    def details(self, *, verbose: bool = False) -> list[str]:
+        """Per segment: frames filled, or why none were."""
+        return self.report.structure_lines(self.names, verbose=verbose, unit="frame", kind="segment")
 
     def summary(self) -> str:
         n = len([r for r in self.report.labels if r.filled_slices])
@@ -110,4 +116,5 @@ def fill_seg_file(
         description=f"rotflow fill of {input.name}", force=force, inputs=[input], **out,
     )
     log.info("filled %d frames", report.filled_slices)
-    return SegFillResult(input=input, output=output, report=report)
+    return SegFillResult(input=input, output=output, report=report,
+                         names={sg.number: sg.label for sg in image.segments})

@@ -70,4 +70,5 @@ def fill_layers(seg: SlicerSegmentation, output: Path, *, axis_index: int | None
                    else _why_nothing(report, axis_names[axis_index], names))
     log.info("filled %d slices of %d layer(s) along %s", report.filled_slices, seg.layers.shape[0],
              axis_names[axis_index])
-    return FillResult(input=seg.path, output=output, axis=axis_names[axis_index], report=report, nothing=nothing)
+    return FillResult(input=seg.path, output=output, axis=axis_names[axis_index], report=report, nothing=nothing,
+                      names=names)
