@@ -111,3 +111,37 @@ def test_nothing_to_fill_says_why_without_an_empty_phrase(data_dir, tmp_path):
     assert res.exit_code == 0, res.output
     assert "nothing to fill (" in res.output and "drawn on one plane:" in res.output
     assert "no inferred planes" not in res.output and "on the drawn planes alone" in res.output
+
+
+def test_qa_compare_takes_the_axis_from_drawn_after_a_fill_along_x(data_dir, tmp_path):
+    """A CT-grid label map (2 mm slices: z is the acquisition axis) drawn along x, every 3rd
+    column, filled with --axis x: qa compare --drawn scores along x, as docs/qa.md says."""
+    import SimpleITK as sitk
+
+    img = sitk.ReadImage(str(data_dir / "volumes" / "ts_ct_total_1mm_dicomgrid.nii.gz"))
+    arr = sitk.GetArrayFromImage(img)
+    values, counts = np.unique(arr[arr > 0], return_counts=True)
+    lab = int(values[np.argsort(counts)[len(counts) // 2]])  # a middle-sized structure
+    full = (arr == lab).astype(np.uint8)
+    xs = np.flatnonzero(full.any(axis=(0, 1)))
+    keep = np.zeros(full.shape[2], bool)
+    keep[xs[::3]] = True
+    keep[xs[-1]] = True
+    sparse = full.copy()
+    sparse[:, :, ~keep] = 0
+    paths = {}
+    for name, a in (("full", full), ("sparse", sparse)):
+        out = sitk.GetImageFromArray(a)
+        out.CopyInformation(img)
+        paths[name] = tmp_path / f"{name}.nii.gz"
+        sitk.WriteImage(out, str(paths[name]))
+    filled = tmp_path / "filled.nii.gz"
+    res = run("fill", paths["sparse"], "-o", filled, "--axis", "x")
+    assert res.exit_code == 0, res.output
+    res = run("qa", "compare", paths["full"], filled, "--drawn", paths["sparse"], "--json", "-")
+    assert res.exit_code == 0, res.output
+    import json
+
+    got = json.loads(res.stdout[res.stdout.index("{"):])
+    (s,) = got["structures"]
+    assert s["scored_slices"] == int((~keep[xs[0]: xs[-1] + 1]).sum()) and s["dice"] > 0.7

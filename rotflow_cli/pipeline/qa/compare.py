@@ -270,8 +270,12 @@ def compare_files(
     if axis is None:  # --axis auto, as fill decides it
         from rotflow_cli.pipeline.axis import acquisition_axis, choose_axis
 
-        axis = (choose_axis(drawn_img.array, drawn_img.spacing).axis if drawn_img is not None
-                else acquisition_axis(ref_img.spacing))
+        filled = filled_axis(drawn_img.array, test_img.array) if drawn_img is not None else None
+        if filled is not None:  # the axis the fill of DRAWN made TEST's new slices along
+            axis = filled
+        else:
+            axis = (choose_axis(drawn_img.array, drawn_img.spacing).axis if drawn_img is not None
+                    else acquisition_axis(ref_img.spacing))
         axis = 0 if axis is None else axis
     if drawn is not None:
         check_same_grid(ref_img, drawn_img, hint="--drawn must be on the grid of REFERENCE")
@@ -284,6 +288,36 @@ def compare_files(
     )
     result.ct = read_ct_on_grid(ct, ref_img.image) if ct else None
     return result
+
+
+def filled_axis(drawn: np.ndarray, test: np.ndarray) -> int | None:
+    """The array axis along which ``test`` holds a label on slices where ``drawn`` has none
+    of it, inside the label's drawn extent: the axis a fill of ``drawn`` filled along (None
+    when no axis has such slices, or two have as many).
+
+    Examples
+    --------
+    >>> d = np.zeros((4, 4, 9), np.uint8); d[1:3, 1:3, [0, 4, 8]] = 1
+    >>> t = d.copy(); t[1:3, 1:3, :] = 1
+    >>> filled_axis(d, t)  # filled along x, the third array axis
+    2
+    """
+    if drawn.shape != test.shape:
+        return None
+    counts = np.zeros(3, int)
+    for lab in (int(v) for v in np.unique(drawn) if v):
+        d, t = drawn == lab, test == lab
+        for ax in range(3):
+            others = tuple(a for a in range(3) if a != ax)
+            on_d, on_t = d.any(axis=others), t.any(axis=others)
+            idx = np.flatnonzero(on_d)
+            inside = np.zeros_like(on_d)
+            inside[idx[0]: idx[-1] + 1] = True
+            counts[ax] += int((on_t & ~on_d & inside).sum())
+    best = int(np.argmax(counts))
+    if not counts[best] or (counts == counts[best]).sum() > 1:
+        return None
+    return best
 
 
 def _compare_rtstructs(
