@@ -492,6 +492,7 @@ def write_seg(
     description: str = "rotflow",
     force: bool = False,
     inputs=(),
+    stack_zyxs: np.ndarray | None = None,
 ) -> Path:
     """Write a BINARY SEG of ``segments`` (empty frames omitted), atomically.
 
@@ -503,6 +504,8 @@ def write_seg(
         Segment numbers per voxel (segments that do not overlap).
     stack : ndarray of shape (S, Z, Y, X), bool, optional
         One mask per segment, in ``segments`` order (segments may overlap).
+    stack_zyxs : ndarray of shape (Z, Y, X, S), uint8, optional
+        The same, already in the layout highdicom takes (no copy is made).
     ct : SliceGeometry, optional
         The volume is on this CT's grid (``Z`` = its slices); each frame references
         its CT slice.
@@ -516,12 +519,16 @@ def write_seg(
     check_output(path, list(inputs), force=force)
     if path.suffix.lower() != ".dcm":
         raise OutputError(f"{path}: a DICOM SEG output needs the extension .dcm")
+    if stack_zyxs is not None:  # the stack as highdicom takes it, made by the caller
+        stack = stack_zyxs
     if (labels is None) == (stack is None):
         raise ValueError("give labels or stack")
     if [s.number for s in segments] != list(range(1, len(segments) + 1)):
         raise ValueError("segments must be numbered 1..N")
     if labels is not None:  # highdicom's label-map style: segment numbers per voxel
         pixels = labels.astype(np.uint8 if len(segments) < 256 else np.uint16, copy=False)
+    elif stack_zyxs is not None:
+        pixels = stack_zyxs
     else:  # stacked segments, the last axis
         pixels = np.moveaxis(stack, 0, 3).astype(np.uint8)
     if not pixels.any():

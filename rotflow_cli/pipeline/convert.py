@@ -312,12 +312,68 @@ def rtstruct_to_mask_files(
     if is_file:
         check_output(output, [rs_path], force=force)
     numbers: dict[str, int] = {}
+    colors = {r.name: r.color for r in read[0].rois if r.color}
+    if is_file:
+        # ROIs that do not overlap (the usual case) go straight into the label map, a plane at a
+        # time, with no mask per ROI held; overlapping ones take the masks' way below
+        polygons = roi_plane_polygons(read[0], read[1], rois=rois, numbers=numbers)
+        if not polygons:
+            raise InputError(f"{rs_path}: has no ROIs to convert")
+        drawn = [(numbers[n], n, planes) for n, planes in polygons.items()]
+        labels = disjoint_label_map(drawn, read[1])
+        if labels is not None:
+            names = [n for _, n, _ in drawn]
+            values = [v for v, _, _ in drawn]
+            if len(set(values)) != len(values) or min(values) < 1 or max(values) > 65535:
+                log.warning("%s: ROI numbers %s cannot be label values; the label map numbers the ROIs 1..%d",
+                            rs_path, values[:8], len(names))
+                values = list(range(1, len(names) + 1))
+            lut = np.zeros(len(drawn) + 1, np.uint8 if max(values) < 256 else np.uint16)
+            lut[1:] = values
+            return write_label_map(rs_path, lut[labels], values, names, read[1], output, force=force,
+                                   colors=colors, what="ROIs")
+        del labels
+        numbers = {}
     masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=rois, numbers=numbers, read=read)
     if not masks:
         raise InputError(f"{rs_path}: has no ROIs to convert")
-    colors = {r.name: r.color for r in read[0].rois if r.color}
     return masks_to_files(rs_path, masks, numbers, ct, output, force=force, overlap=overlap, what="ROIs",
                           colors=colors)
+
+
+def disjoint_label_map(drawn, ct) -> np.ndarray | None:
+    """``drawn``: ``[(value, name, {slice: polygons}), ...]`` -> a label map of their positions
+    (1..N) on the CT grid, or None as soon as two share a voxel."""
+    labels = np.zeros(ct.shape, np.uint8 if len(drawn) < 256 else np.uint16)
+    for i, (_, _, planes) in enumerate(drawn, start=1):
+        for k, polys in planes.items():
+            plane = rasterize(polys, ct.shape[1:], rule="evenodd")
+            if labels[k][plane].any():
+                return None
+            labels[k][plane] = i
+    return labels
+
+
+def write_label_map(
+    src: Path, labels: np.ndarray, values: list[int], names: list[str], ct: SliceGeometry, output: Path, *,
+    force: bool, colors: dict[str, tuple[int, int, int]] | None = None, what: str = "ROIs",
+) -> ConvertResult:
+    """Write the label map ``labels`` (label ``values[i]`` is ``names[i]``) on the grid ``ct``,
+    with its names (and colours) in a ``.labels.json`` sidecar, or in a ``.seg.nrrd`` itself."""
+    shades = colors or {}
+    by_value = {v: shades[n] for v, n in zip(values, names) if shades.get(n)}
+    if str(output).lower().endswith(".seg.nrrd"):  # a Slicer segmentation names its segments
+        write_volume_on_ct(output, labels, ct, force=force, inputs=[src], names=dict(zip(values, names)),
+                           colors=by_value)
+        return ConvertResult(src, output, f"{what} to a 3D Slicer segmentation", len(names), [output])
+    check_output(sidecar_path(output), [src], force=force)
+    write_volume_on_ct(output, labels, ct, force=force, inputs=[src])
+    try:
+        sidecar = write_label_names(output, dict(zip(values, names)), by_value)
+    except OutputError:
+        output.unlink(missing_ok=True)  # no label map without its names
+        raise
+    return ConvertResult(src, output, f"{what} to a label map", len(names), [output, sidecar])
 
 
 def masks_to_files(
@@ -334,7 +390,8 @@ def masks_to_files(
         names = list(masks)
         if len(names) > 65535:
             raise InputError(f"{rs_path}: too many {what} for one label map")
-        count = np.zeros(ct.shape, dtype=np.uint16)  # masks per voxel, without a stacked copy
+        # masks per voxel, without a stacked copy (a byte each while they fit)
+        count = np.zeros(ct.shape, dtype=np.uint8 if len(names) < 255 else np.uint16)
         for n in names:
             count += masks[n]
         shared = count > 1
@@ -369,21 +426,7 @@ def masks_to_files(
                         "%s: %s %r keeps %d of its %d voxels in the label map (%s)", rs_path, one, n, kept, volumes[i],
                         f"none: it lies inside smaller {what}" if not kept else f"the rest went to smaller {what}",
                     )
-        if str(output).lower().endswith(".seg.nrrd"):  # a Slicer segmentation names its segments
-            shades = colors or {}
-            write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path], names=dict(zip(values, names)),
-                               colors={v: shades[n] for v, n in zip(values, names) if shades.get(n)})
-            return ConvertResult(rs_path, output, f"{what} to a 3D Slicer segmentation", len(names), [output])
-        check_output(sidecar_path(output), [rs_path], force=force)
-        write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path])
-        try:
-            colors = colors or {}
-            sidecar = write_label_names(output, dict(zip(values, names)),
-                                        {v: colors[n] for v, n in zip(values, names) if colors.get(n)})
-        except OutputError:
-            output.unlink(missing_ok=True)  # no label map without its names
-            raise
-        return ConvertResult(rs_path, output, f"{what} to a label map", len(names), [output, sidecar])
+        return write_label_map(rs_path, labels, values, names, ct, output, force=force, colors=colors, what=what)
     output.mkdir(parents=False, exist_ok=True) if output.parent.is_dir() else None
     if not output.is_dir():
         raise OutputError(f"{output}: folder {output.parent} does not exist")

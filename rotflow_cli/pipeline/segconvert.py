@@ -16,18 +16,21 @@ from pathlib import Path
 import numpy as np
 
 from rotflow_cli.errors import InputError
-from rotflow_cli.io.atomic import check_output
+from rotflow_cli.io.atomic import check_output, compound_suffix
 from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series
-from rotflow_cli.io.images import read_label_image
+from rotflow_cli.io.images import WRITE_SUFFIXES, read_label_image
 from rotflow_cli.io.rtstruct import check_rtstruct_output, read_rtstruct, write_new_rtstruct
 from rotflow_cli.io.seg import SegImage, grid_of, new_segments, write_seg
 from rotflow_cli.pipeline.convert import (
     ConvertResult,
+    disjoint_label_map,
     masks_to_files,
     masks_to_rois,
     parse_colors,
     parse_names,
+    roi_plane_polygons,
     rtstruct_to_masks,
+    write_label_map,
 )
 from rotflow_cli.pipeline.segfill import read_seg_grid
 from rotflow_cli.structures.labelmap import selected_labels
@@ -81,12 +84,18 @@ def _write_segments(output, items, ct, *, description, force, inputs, colors=Non
     for _, _, m in items:
         count += m
     if count.max() <= 1:
-        labels = np.zeros(ct.shape, np.uint16)
+        del count
+        labels = np.zeros(ct.shape, np.uint8 if len(segments) < 256 else np.uint16)
         for seg, (_, _, m) in zip(segments, items):
             labels[m] = seg.number
         out = {"labels": labels}
     else:
-        out = {"stack": np.stack([m for _, _, m in items])}
+        del count
+        # the (Z, Y, X, S) bytes highdicom takes, filled mask by mask: no stacked copy beside it
+        pixels = np.zeros((*ct.shape, len(items)), np.uint8)
+        for i, (_, _, m) in enumerate(items):
+            pixels[..., i] = m
+        out = {"stack_zyxs": pixels}
     write_seg(output, segments=segments, ct=ct, description=description, force=force, inputs=inputs, **out)
     return segments
 
@@ -114,7 +123,7 @@ def labels_to_seg(
         [(v, label_names.get(v, f"label_{v}")) for v in values],
         description=f"rotflow convert of {label_path.name}", colors=parse_colors(names, label_path),
     )
-    lut = np.zeros(top + 1, np.uint16)  # labels not selected -> 0
+    lut = np.zeros(top + 1, np.uint8 if len(segments) < 256 else np.uint16)  # labels not selected -> 0
     lut[values] = [s.number for s in segments]
     write_seg(output, segments=segments, labels=lut[volume], ct=ct,
               description=f"rotflow convert of {label_path.name}", force=force, inputs=[label_path])
@@ -131,8 +140,23 @@ def seg_to_mask_files(
     seg_path, output = Path(seg_path), Path(output)
     image, ct = read_seg_grid(seg_path, ct_dir)
     grid = ct if ct is not None else grid_of(image)
-    masks, numbers = segment_masks(image, selected_segments(image, labels, rois))
+    chosen = selected_segments(image, labels, rois)
     colors = {n: c for n, c in zip(_mask_names(image), (s.color for s in image.segments)) if c}
+    if image.labels is not None and compound_suffix(output) in WRITE_SUFFIXES:
+        # segments that do not overlap, to one label map: straight from the SEG's own, no mask
+        # per segment held (memory: two label maps)
+        check_output(output, [seg_path], force=force)
+        values = segment_values(image)
+        keep = [(s, n) for s, n in zip(image.segments, _mask_names(image)) if chosen is None or s.number in chosen]
+        vals = [values[s.number] for s, _ in keep]
+        if len(set(vals)) != len(vals) or min(vals) < 1 or max(vals) > 65535:
+            vals = list(range(1, len(keep) + 1))
+        lut = np.zeros(max(s.number for s in image.segments) + 1, np.uint8 if max(vals) < 256 else np.uint16)
+        for (s, _), v in zip(keep, vals):
+            lut[s.number] = v
+        return write_label_map(seg_path, lut[image.labels], vals, [n for _, n in keep], grid, output, force=force,
+                               colors=colors, what="segments")
+    masks, numbers = segment_masks(image, chosen)
     return masks_to_files(seg_path, masks, numbers, grid, output, force=force, overlap=overlap, what="segments",
                           colors=colors)
 
@@ -183,11 +207,33 @@ def rtstruct_to_seg(
     chosen = selected_rois(rs, labels, rois or ())
     check_output(output, [rs_path], force=force)
     numbers: dict[str, int] = {}
-    masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=chosen, numbers=numbers, read=(rs, read_ct_series(ct_dir)))
+    ct = read_ct_series(ct_dir)
+    colors = {r.number: r.color for r in rs.rois if r.color}
+    description = f"rotflow convert of {rs_path.name}"
+    # ROIs that do not overlap (the usual case) go straight into one label map, one plane at
+    # a time: no mask per ROI is held (memory: the label map, ~1 byte a voxel)
+    polygons = roi_plane_polygons(rs, ct, rois=chosen, numbers=numbers)
+    drawn = [(numbers[n], n, planes) for n, planes in polygons.items() if any(len(p) for p in planes.values())]
+    labels = disjoint_label_map(drawn, ct)
+    if labels is not None:
+        present = set(np.unique(labels).tolist()) - {0}
+        if not present:
+            raise InputError(f"{rs_path}: has no ROI with contours to convert")
+        kept = [(i, v, n) for i, (v, n, _) in enumerate(drawn, start=1) if i in present]
+        segments = new_segments([(v, n) for _, v, n in kept], description=description,
+                                colors={v: colors[v] for _, v, _ in kept if v in colors})
+        renumber = np.zeros(len(drawn) + 1, labels.dtype)
+        for seg, (i, _, _) in zip(segments, kept):
+            renumber[i] = seg.number
+        write_seg(output, segments=segments, labels=renumber[labels], ct=ct, description=description,
+                  force=force, inputs=[rs_path])
+        return ConvertResult(rs_path, output, "ROIs to SEG segments", len(segments))
+    del labels
+    masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=chosen, numbers=numbers, read=(rs, ct))
     items = [(numbers[n], n, m) for n, m in masks.items() if m.any()]
     if not items:
         raise InputError(f"{rs_path}: has no ROI with contours to convert")
-    colors = {numbers[n]: c for n, c in ((r.name, r.color) for r in rs.rois) if c and n in numbers}
-    _write_segments(output, items, ct, description=f"rotflow convert of {rs_path.name}", force=force,
-                    inputs=[rs_path], colors=colors)
+    _write_segments(output, items, ct, description=description, force=force,
+                    inputs=[rs_path], colors={numbers[n]: c for n, c in ((r.name, r.color) for r in rs.rois)
+                                              if c and n in numbers})
     return ConvertResult(rs_path, output, "ROIs to SEG segments", len(items))
