@@ -588,8 +588,8 @@ def test_holes_does_not_redo_label_image_cases(cases_dir, tmp_path):
 
 
 def test_rerun_with_other_holes_or_every_redoes_the_cases_they_change(tmp_path, data_dir, sample_dir):
-    # An RTSTRUCT row (a ring: one ROI with a hole, drawn on CT slices 2, 5, 8) and a label
-    # row. --holes changes only RTSTRUCT outputs, --every both: a rerun that changes them
+    # An RTSTRUCT row (a ring: one ROI with a hole, drawn on CT slices 2, 6, 10) and a label
+    # row (drawn on every 4th slice; --every must fit both since issue 24.4). --holes changes only RTSTRUCT outputs, --every both: a rerun that changes them
     # must redo those rows and write the new output, not skip and keep the old one.
     import pydicom
 
@@ -603,7 +603,7 @@ def test_rerun_with_other_holes_or_every_redoes_the_cases_they_change(tmp_path, 
     def circle(r, k):
         return NewContour(ct.index_to_patient(np.c_[256 + r * np.cos(a), 256 + r * np.sin(a)], k), k)
 
-    write_new_rtstruct(tmp_path / "rs.dcm", ct, [NewROI(1, "ring", [c for k in (2, 5, 8) for c in (circle(30, k), circle(10, k))])])
+    write_new_rtstruct(tmp_path / "rs.dcm", ct, [NewROI(1, "ring", [c for k in (2, 6, 10) for c in (circle(30, k), circle(10, k))])])
     shutil.copy(sample_dir / SAMPLE, tmp_path / SAMPLE)
     manifest = tmp_path / "cases.csv"
     manifest.write_text(f"input,output,ct\nrs.dcm,rs_filled.dcm,{ct_dir}\n{SAMPLE},{SAMPLE}\n")
@@ -619,15 +619,15 @@ def test_rerun_with_other_holes_or_every_redoes_the_cases_they_change(tmp_path, 
 
     assert {s for s, _ in run().values()} == {"done"}
     xor = contours()
-    assert xor == 6 + 2 * 4  # drawn rings, and an outer and an inner contour on 4 new slices
+    assert xor == 6 + 2 * 6  # drawn rings, and an outer and an inner contour on 6 new slices
     st = run("--holes", "keyhole")
     assert st["rs.dcm"][0] == "done" and "options" in st["rs.dcm"][1], st
     assert st[SAMPLE][0] == "skipped", st  # label images ignore --holes
-    assert contours() == 6 + 4  # one keyhole contour a new slice
+    assert contours() == 6 + 6  # one keyhole contour a new slice
     assert {s for s, _ in run("--holes", "keyhole").values()} == {"skipped"}
     label_mtime = (out / SAMPLE).stat().st_mtime_ns
-    st = run("--holes", "keyhole", "--every", "3")
+    st = run("--holes", "keyhole", "--every", "4")
     assert st["rs.dcm"][0] == st[SAMPLE][0] == "done", st
     assert "options" in st["rs.dcm"][1] and "options" in st[SAMPLE][1], st
     assert (out / SAMPLE).stat().st_mtime_ns != label_mtime
-    assert {s for s, _ in run("--holes", "keyhole", "--every", "3").values()} == {"skipped"}
+    assert {s for s, _ in run("--holes", "keyhole", "--every", "4").values()} == {"skipped"}

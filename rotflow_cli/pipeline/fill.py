@@ -258,9 +258,10 @@ def fill_volume(
         results = [job(lab) for lab in todo]
     gaps: dict[tuple[int, int], float] = {}  # (slice, label) -> length of the gap filled there
     floors: dict[tuple[int, int], tuple] = {}  # (slice, label) -> (region, drawn on both sides of its gap)
+    pieces = []  # (region, label, fewest pixels a piece of it keeps) of each filled slice
     for lab, (rep, fills) in zip(todo, results):
         report.labels.append(rep)
-        for region, fill, gap, both in fills:
+        for region, fill, gap, both, least in fills:
             # background in the input: still 0, or set by an earlier label's fill
             fill = fill & ((out[region] == 0) | claimed[region])
             if not fill.any():
@@ -277,6 +278,12 @@ def fill_volume(
                     fill = mine & ~_held(mine, out[region], region, floors)
             out[region][fill] = lab
             claimed[region] |= fill
+            pieces.append((region, lab, least))
+    # Last, once every label is in (a later label may take voxels that split an earlier one's
+    # fill): the pieces of each filled slice that its drawn slices did not have go (issue 24.3).
+    for region, lab, least in pieces:
+        mine = (out[region] == lab) & claimed[region]
+        out[region][mine & ~_without_fragments(mine, least)] = 0
     return out_full, report
 
 
@@ -328,11 +335,49 @@ def _label_fills(crop, lab, positions, plane_spacing, method, correspondence, ev
     )
     rep.gaps = stats.gaps
     fills = []
+    limit = FRAGMENT_MM2 / float(plane_spacing[0] * plane_spacing[1])  # pixels
+    smallest = {}  # drawn slice -> its smallest region (pixels)
     for i, j, gap in zip(drawn[:-1], drawn[1:], gaps):
+        if not gap:
+            continue
         h = float(positions[zs.start + j] - positions[zs.start + i])
         both = mask[i] & mask[j]  # drawn on both sides of the gap
-        fills.extend(((k, rs, cs), f.to_mask(grid), h, both) for k, f in enumerate(gap, start=zs.start + i + 1))
+        for e in (i, j):
+            if e not in smallest:
+                smallest[e] = _smallest_region(mask[e])
+        least = min(limit, smallest[i], smallest[j])  # a fill's pieces smaller than this are fragments
+        fills.extend(((k, rs, cs), f.to_mask(grid), h, both, least) for k, f in enumerate(gap, start=zs.start + i + 1))
     return rep, fills
+
+
+#: A piece of a filled slice smaller than this (mm²), beside a larger one, that no drawn slice
+#: of its gap has a piece as small as, is a fragment and is not kept (issue 24.3).
+FRAGMENT_MM2 = 10.0
+
+
+def _smallest_region(m: np.ndarray) -> float:
+    """Pixels of the smallest 4-connected piece of a drawn slice (inf when it is empty)."""
+    lab, n = ndimage.label(m)
+    return float(np.bincount(lab.ravel())[1:].min()) if n else np.inf
+
+
+def _without_fragments(fill: np.ndarray, least: float) -> np.ndarray:
+    """``fill`` without its 4-connected pieces of fewer than ``least`` pixels when a larger
+    piece is beside them: what the drawing did not have (a flow's small loop, a pixel that
+    both drawn slices share where the flow passed elsewhere, a sliver left by another label).
+    4-connected as the contours of :mod:`rotflow_cli.geometry.contours` (and ``qa check``)
+    see them: two pixels that touch at a corner are two regions."""
+    if least <= 1:
+        return fill
+    lab, n = ndimage.label(fill)
+    if n < 2:
+        return fill
+    size = np.bincount(lab.ravel())
+    small = size < least
+    small[0] = False
+    if not small.any() or small[1:].all():
+        return fill
+    return fill & ~small[lab]
 
 
 #: Contested voxels go to the label filled across the shorter gap when the two gaps differ
