@@ -21,7 +21,7 @@ def test_without_fragments_drops_small_pieces_beside_a_larger_one_only():
     m[10, 1:3] = True  # 2 px
     np.testing.assert_array_equal(_without_fragments(m, 3), m & ~(np.arange(12)[:, None] >= 8))
     np.testing.assert_array_equal(_without_fragments(m, 2), m & ~(np.arange(12)[:, None] == 8))
-    assert _without_fragments(m, 1) is m  # nothing is smaller than one pixel
+    np.testing.assert_array_equal(_without_fragments(m, 1), m)  # nothing is smaller than one pixel
     small = np.zeros((5, 5), bool)
     small[0, 0] = small[3, 3] = True  # only small pieces: a structure that ends, kept
     np.testing.assert_array_equal(_without_fragments(small, 5), small)

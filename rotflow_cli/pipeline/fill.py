@@ -281,9 +281,17 @@ def fill_volume(
             pieces.append((region, lab, least))
     # Last, once every label is in (a later label may take voxels that split an earlier one's
     # fill): the pieces of each filled slice that its drawn slices did not have go (issue 24.3).
+    by_label: dict[int, list] = {}
     for region, lab, least in pieces:
-        mine = (out[region] == lab) & claimed[region]
-        out[region][mine & ~_without_fragments(mine, least)] = 0
+        by_label.setdefault(lab, []).append((region, least))
+    for lab, items in by_label.items():
+        ks = np.array([r[0] for r, _ in items])
+        (_, rs, cs), least = items[0][0], np.array([q for _, q in items])
+        sub = out[ks, rs, cs]
+        drop = _fragments(sub == lab, least) & claimed[ks, rs, cs]
+        if drop.any():
+            sub[drop] = 0
+            out[ks, rs, cs] = sub
     return out_full, report
 
 
@@ -336,15 +344,12 @@ def _label_fills(crop, lab, positions, plane_spacing, method, correspondence, ev
     rep.gaps = stats.gaps
     fills = []
     limit = FRAGMENT_MM2 / float(plane_spacing[0] * plane_spacing[1])  # pixels
-    smallest = {}  # drawn slice -> its smallest region (pixels)
+    smallest = dict(zip(drawn.tolist(), _smallest_regions(mask[drawn]).tolist()))  # drawn slice -> pixels
     for i, j, gap in zip(drawn[:-1], drawn[1:], gaps):
         if not gap:
             continue
         h = float(positions[zs.start + j] - positions[zs.start + i])
         both = mask[i] & mask[j]  # drawn on both sides of the gap
-        for e in (i, j):
-            if e not in smallest:
-                smallest[e] = _smallest_region(mask[e])
         least = min(limit, smallest[i], smallest[j])  # a fill's pieces smaller than this are fragments
         fills.extend(((k, rs, cs), f.to_mask(grid), h, both, least) for k, f in enumerate(gap, start=zs.start + i + 1))
     return rep, fills
@@ -355,29 +360,48 @@ def _label_fills(crop, lab, positions, plane_spacing, method, correspondence, ev
 FRAGMENT_MM2 = 10.0
 
 
-def _smallest_region(m: np.ndarray) -> float:
-    """Pixels of the smallest 4-connected piece of a drawn slice (inf when it is empty)."""
-    lab, n = ndimage.label(m)
-    return float(np.bincount(lab.ravel())[1:].min()) if n else np.inf
+#: 4-connectivity within each slice of a stack, none across slices.
+_IN_PLANE = np.zeros((3, 3, 3), dtype=bool)
+_IN_PLANE[1] = ndimage.generate_binary_structure(2, 1)
+
+
+def _pieces(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 4-connected pieces of each slice of ``stack``: their labels (0: none), sizes
+    (pixels, by label) and slices (by label)."""
+    lab, n = ndimage.label(stack, structure=_IN_PLANE)
+    size = np.bincount(lab.ravel(), minlength=n + 1)
+    where = np.array([o[0].start if o is not None else 0 for o in ndimage.find_objects(lab)] or [0], dtype=int)
+    return lab, size[1:], where[:n]
+
+
+def _smallest_regions(stack: np.ndarray) -> np.ndarray:
+    """Pixels of the smallest 4-connected piece of each slice of ``stack`` (inf when empty)."""
+    _, size, where = _pieces(stack)
+    out = np.full(stack.shape[0], np.inf)
+    np.minimum.at(out, where, size.astype(float))
+    return out
+
+
+def _fragments(stack: np.ndarray, least: np.ndarray) -> np.ndarray:
+    """The 4-connected pieces of each slice ``k`` of ``stack`` with fewer than ``least[k]``
+    pixels when a piece of at least that many is beside them: what the drawing did not have
+    (a flow's small loop, a pixel that both drawn slices share where the flow passed
+    elsewhere, a sliver left by another label). 4-connected as the contours of
+    :mod:`rotflow_cli.geometry.contours` (and ``qa check``) see them: two pixels that touch at
+    a corner are two regions."""
+    lab, size, where = _pieces(stack)
+    if size.size < 2:
+        return np.zeros(stack.shape, dtype=bool)
+    lim = np.asarray(least, dtype=float)[where]
+    big = np.zeros(stack.shape[0], dtype=bool)
+    big[where[size >= lim]] = True
+    bad = np.concatenate([[False], (size < lim) & big[where]])
+    return bad[lab]
 
 
 def _without_fragments(fill: np.ndarray, least: float) -> np.ndarray:
-    """``fill`` without its 4-connected pieces of fewer than ``least`` pixels when a larger
-    piece is beside them: what the drawing did not have (a flow's small loop, a pixel that
-    both drawn slices share where the flow passed elsewhere, a sliver left by another label).
-    4-connected as the contours of :mod:`rotflow_cli.geometry.contours` (and ``qa check``)
-    see them: two pixels that touch at a corner are two regions."""
-    if least <= 1:
-        return fill
-    lab, n = ndimage.label(fill)
-    if n < 2:
-        return fill
-    size = np.bincount(lab.ravel())
-    small = size < least
-    small[0] = False
-    if not small.any() or small[1:].all():
-        return fill
-    return fill & ~small[lab]
+    """One slice ``fill`` without its :func:`_fragments` (fewer than ``least`` pixels)."""
+    return fill & ~_fragments(fill[None], np.array([least]))[0]
 
 
 #: Contested voxels go to the label filled across the shorter gap when the two gaps differ
