@@ -25,7 +25,9 @@ from rotflow_cli.io.atomic import check_output, compound_suffix
 from rotflow_cli.io.dicom_ct import SliceGeometry, align_to_ct, read_ct_series, write_volume_on_ct
 from rotflow_cli.io.images import WRITE_SUFFIXES, check_label_header, max_memory, read_label_image
 from rotflow_cli.io.labelnames import (
+    read_label_colors,
     read_label_names,
+    read_label_table,
     read_names_file,
     sidecar_path,
     write_label_names,
@@ -39,6 +41,8 @@ from rotflow_cli.io.rtstruct import (
     read_rtstruct,
     write_new_rtstruct,
 )
+from rotflow_cli.structures.labelmap import selected_labels
+from rotflow_cli.structures.rtstruct import selected_rois
 
 __all__ = [
     "ConvertResult",
@@ -108,11 +112,20 @@ def parse_names(names: str | None, seg_path: Path) -> dict[int, str]:
     return read_label_names(seg_path)
 
 
+def parse_colors(names: str | None, seg_path: Path) -> dict[int, tuple[int, int, int]]:
+    """Label colours: from ``--names`` when it is a JSON file, else the image's sidecar."""
+    if names:
+        p = Path(names)
+        return read_label_table(p)[1] if p.suffix.lower() == ".json" or p.is_file() else read_label_colors(seg_path)
+    return read_label_colors(seg_path)
+
+
 def labels_to_rtstruct(
     seg_path: Path | str, ct_dir: Path | str, output: Path | str, *, names: str | None = None,
-    force: bool = False, holes: str = "xor",
+    force: bool = False, holes: str = "xor", labels=None, rois=(),
 ) -> ConvertResult:
-    """Convert a label image on the CT grid into an RTSTRUCT, one ROI per label.
+    """Convert a label image on the CT grid into an RTSTRUCT, one ROI per label (or per
+    label ``labels``/``rois`` select: :class:`~rotflow_cli.structures.model.Selection`).
 
     ``holes="xor"`` writes each hole as a contour of its own (combined by the even-odd
     rule); ``"keyhole"`` joins holes to their outer contour by zero-width channels, for
@@ -120,23 +133,25 @@ def labels_to_rtstruct(
     """
     seg_path, output = Path(seg_path), Path(output)
     check_label_header(seg_path)  # inputs before outputs: a wrong input is named first
-    label_names = parse_names(names, seg_path)
+    label_names, colors = parse_names(names, seg_path), parse_colors(names, seg_path)
     ct = read_ct_series(ct_dir)
     check_output(output, [seg_path], force=force)
     check_rtstruct_output(output, hint=" (an RTSTRUCT input gives masks: a label map or a folder)")
     img = read_label_image(seg_path)
     volume = align_to_ct(img.array, img.affine, ct, name=str(seg_path))
-    labels = [int(v) for v in np.unique(volume) if v != 0]
-    if not labels:
+    values = [int(v) for v in np.unique(volume) if v != 0]
+    if not values:
         raise InputError(f"{seg_path}: has no labelled voxels")
-    items = ((lab, label_names.get(lab, f"label_{lab}"), volume == lab) for lab in labels)
-    rois = masks_to_rois(items, ct, holes=holes, description=f"rotflow convert of {seg_path.name}")
+    values = selected_labels(values, label_names, labels, rois, where=str(seg_path))
+    items = ((lab, label_names.get(lab, f"label_{lab}"), volume == lab) for lab in values)
+    rois = masks_to_rois(items, ct, holes=holes, description=f"rotflow convert of {seg_path.name}", colors=colors)
     write_new_rtstruct(output, ct, rois)
     return ConvertResult(seg_path, output, "labels to RTSTRUCT ROIs", len(rois))
 
 
 def masks_to_rois(
-    items: Iterable[tuple[int, str, np.ndarray]], ct: SliceGeometry, *, holes: str = "xor", description: str = ""
+    items: Iterable[tuple[int, str, np.ndarray]], ct: SliceGeometry, *, holes: str = "xor", description: str = "",
+    colors: dict[int, tuple[int, int, int]] | None = None,
 ) -> list[NewROI]:
     """ROIs of closed planar contours for masks on the CT grid: ``(number, name, mask)`` items
     (read one at a time) with masks of shape ``ct.shape``; one contour per ring of each
@@ -149,7 +164,7 @@ def masks_to_rois(
             for ring in region_rings(extract_regions(mask[k]), holes=holes):
                 rc = drop_collinear(ring)[:, ::-1]  # (x, y) = (col, row) -> (row, col)
                 contours.append(NewContour(ct.index_to_patient(rc, int(k)), int(k)))
-        rois.append(NewROI(number=number, name=name, contours=contours,
+        rois.append(NewROI(number=number, name=name, contours=contours, color=(colors or {}).get(number),
                            generation_algorithm="AUTOMATIC", generation_description=description))
     return rois
 
@@ -168,7 +183,7 @@ def roi_plane_polygons(
             f"{rs.path}: contours are in Frame of Reference {rs.frame_of_reference_uid}, the CT "
             f"series in {ct.frame_of_reference_uid}"
         )
-    wanted = set(rois) if rois else None
+    wanted = None if rois is None else set(rois)  # [] selects no ROI
     if wanted:
         missing = wanted - {r.name for r in rs.rois}
         if missing:
@@ -180,7 +195,7 @@ def roi_plane_polygons(
     normal = ct.normal
     out: dict[str, dict[int, list[np.ndarray]]] = {}
     for roi in rs.rois:
-        if wanted and roi.name not in wanted:
+        if wanted is not None and roi.name not in wanted:
             continue
         if roi.frame_of_reference_uid and roi.frame_of_reference_uid != ct.frame_of_reference_uid:
             raise InputError(f"{rs.path}: ROI {roi.name!r} is on another Frame of Reference than the CT")
@@ -199,7 +214,7 @@ def roi_plane_polygons(
             k = ct.slice_index(float(s.mean()), tol=tol)
             if k is None:
                 raise InputError(
-                    f"{rs.path}: ROI {roi.name!r} contour {n + 1} at {s.mean():.2f} mm lies between CT slices"
+                    f"{rs.path}: ROI {roi.name!r} contour {n + 1} at {s.mean():.2f} mm {ct.off_slices(float(s.mean()))}"
                 )
             planes.setdefault(k, []).append(ct.patient_to_index(c.points, k))
             if roi.drawn(c):
@@ -277,7 +292,7 @@ def _safe_name(name: str) -> str:
 
 def rtstruct_to_mask_files(
     rs_path: Path | str, ct_dir: Path | str, output: Path | str, *, force: bool = False, rois=None,
-    overlap: str = "error",
+    overlap: str = "error", labels=None,
 ) -> ConvertResult:
     """Write the ROIs of an RTSTRUCT as images on the CT grid.
 
@@ -288,6 +303,7 @@ def rtstruct_to_mask_files(
     """
     rs_path, output = Path(rs_path), Path(output)
     read = read_rtstruct(rs_path), read_ct_series(ct_dir)  # inputs before outputs
+    rois = selected_rois(read[0], labels, rois or ())
     if output.exists() and output.resolve() == rs_path.resolve():
         raise OutputError(f"{output}: output is the same file as the input; choose another path")
     is_file = compound_suffix(output) in WRITE_SUFFIXES
@@ -299,12 +315,15 @@ def rtstruct_to_mask_files(
     masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=rois, numbers=numbers, read=read)
     if not masks:
         raise InputError(f"{rs_path}: has no ROIs to convert")
-    return masks_to_files(rs_path, masks, numbers, ct, output, force=force, overlap=overlap, what="ROIs")
+    colors = {r.name: r.color for r in read[0].rois if r.color}
+    return masks_to_files(rs_path, masks, numbers, ct, output, force=force, overlap=overlap, what="ROIs",
+                          colors=colors)
 
 
 def masks_to_files(
     rs_path: Path, masks: dict[str, np.ndarray], numbers: dict[str, int], ct: SliceGeometry,
     output: Path, *, force: bool, overlap: str = "error", what: str = "ROIs",
+    colors: dict[str, tuple[int, int, int]] | None = None,
 ) -> ConvertResult:
     """Write named masks on the grid ``ct`` as one label map (``output`` with an image
     extension; label values from ``numbers``) or as one binary image per mask in the
@@ -350,10 +369,17 @@ def masks_to_files(
                         "%s: %s %r keeps %d of its %d voxels in the label map (%s)", rs_path, one, n, kept, volumes[i],
                         f"none: it lies inside smaller {what}" if not kept else f"the rest went to smaller {what}",
                     )
+        if str(output).lower().endswith(".seg.nrrd"):  # a Slicer segmentation names its segments
+            shades = colors or {}
+            write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path], names=dict(zip(values, names)),
+                               colors={v: shades[n] for v, n in zip(values, names) if shades.get(n)})
+            return ConvertResult(rs_path, output, f"{what} to a 3D Slicer segmentation", len(names), [output])
         check_output(sidecar_path(output), [rs_path], force=force)
         write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path])
         try:
-            sidecar = write_label_names(output, dict(zip(values, names)))
+            colors = colors or {}
+            sidecar = write_label_names(output, dict(zip(values, names)),
+                                        {v: colors[n] for v, n in zip(values, names) if colors.get(n)})
         except OutputError:
             output.unlink(missing_ok=True)  # no label map without its names
             raise

@@ -24,7 +24,13 @@ from rotflow_cli.io.images import (
     read_label_image,
     write_label_image,
 )
-from rotflow_cli.io.labelnames import read_label_names, sidecar_path, write_label_names
+from rotflow_cli.io.labelnames import (
+    read_label_colors,
+    read_label_names,
+    sidecar_path,
+    write_label_names,
+)
+from rotflow_cli.io.slicerseg import is_seg_nrrd
 from rotflow_cli.pipeline.axis import choose_axis, resolve_labels
 from rotflow_cli.pipeline.fill import FillReport, fill_volume
 
@@ -206,31 +212,44 @@ def fill_image_file(
     axis: str = "auto",
     method: Method | str = Method.ROTATIONAL,
     correspondence: Correspondence | str = Correspondence.SHIFT,
-    labels: list[int | str] | None = None,
+    labels: list[int | str] | str | None = None,
     force: bool = False,
     workers: int | None = None,
     every: int | None = None,
     order: int = 3,
+    rois: list[str] | str = (),
 ) -> FillResult:
     """Fill the label image ``input`` and write it to ``output`` (format from extension).
 
-    ``labels`` are label values or names of the ``INPUT.labels.json`` sidecar; each must
-    be in the image. ``axis="auto"`` follows :func:`~rotflow_cli.pipeline.axis.choose_axis`.
+    ``labels`` (and ``rois``, names) are label values or names of the ``INPUT.labels.json``
+    sidecar (:class:`~rotflow_cli.structures.model.Selection`); each must be in the image. ``axis="auto"`` follows :func:`~rotflow_cli.pipeline.axis.choose_axis`.
     A fill that fills nothing writes an unchanged copy and says why in its summary.
     """
     input, output = Path(input), Path(output)
     check_label_header(input)  # the input first: a wrong input is named before the output
+    if is_seg_nrrd(input):
+        from rotflow_cli.io.slicerseg import read_seg_nrrd
+
+        seg = read_seg_nrrd(input)
+        if seg.overlapping:  # layers: each filled on its own
+            from rotflow_cli.pipeline.slicerfill import fill_layers
+
+            return fill_layers(seg, output, axis_index=parse_axis(axis), force=force, labels=labels, rois=rois,
+                               method=method, correspondence=correspondence, workers=workers, every=every,
+                               order=order, inplace=True)
     check_output(output, [input], force=force)
     check_write_suffix(output)
-    names = read_label_names(input)  # the sidecar's names go with the output
+    names = read_label_names(input)  # the sidecar's names (and colours) go with the output
+    colors = read_label_colors(input)
     side_in, side_out = sidecar_path(input), sidecar_path(output)
-    same_sidecar = os.path.realpath(side_in) == os.path.realpath(side_out)  # a.nii.gz -> a.nii
+    # a .seg.nrrd output holds its segments' names itself: no sidecar
+    same_sidecar = os.path.realpath(side_in) == os.path.realpath(side_out) or is_seg_nrrd(output)
     if not same_sidecar and (names or side_out.exists()):
         # replaced by the input's names, or removed when it has none: a sidecar left from
         # an earlier output would name this one's labels wrongly
         check_output(side_out, [side_in], force=force)
     img = read_label_image(input)
-    labels = resolve_labels(labels, img.array, names, where=str(input))
+    labels = resolve_labels(labels, img.array, names, where=str(input), rois=rois)
     ax = parse_axis(axis)
     auto = None
     if ax is None:
@@ -243,10 +262,10 @@ def fill_image_file(
         inplace=True,  # the array is ours: read for this fill alone
         every=every, order=order,
     )
-    write_label_image(output, filled, img, force=force)
+    write_label_image(output, filled, img, force=force, names=names, colors=colors)
     if not same_sidecar:
         if names:
-            write_label_names(output, names)
+            write_label_names(output, names, colors)
         else:
             side_out.unlink(missing_ok=True)
     log.info("filled %d slices along %s", report.filled_slices, axis_names[ax])
