@@ -689,3 +689,20 @@ def test_the_cubic_terms_of_a_group_come_from_the_regions_chained_with_it():
     # and the cubic term is there: order 1 differs
     o1 = interpolate_stack([Plane(0.0, [a]), Plane(2.0, [a]), Plane(4.0, split)], targets, order=1)
     assert any(not np.array_equal(f.shaped[0][1], h.shaped[0][1]) for f, h in zip(o1[1], without[1]))
+
+
+def test_merge_times_retime_only_groups_that_merge_or_split(monkeypatch):
+    """``MERGE_POWER`` (issue 25.2, off: it did not gain, RESULTS.md): a group whose one side
+    has one region and the other several has its blend's t run faster towards the one."""
+    from rotflow_cli.geometry.topology import Group
+
+    ts = [0.25, 0.5]
+    merge, split, pair = Group([0, 1], [0]), Group([0], [0, 1]), Group([0], [0])
+    assert stack_mod.MERGE_POWER is None
+    assert stack_mod._merge_times(merge, ts) == ts
+    monkeypatch.setattr(stack_mod, "MERGE_POWER", 0.5)
+    assert stack_mod._merge_times(merge, ts) == pytest.approx([0.5, 0.5**0.5])
+    assert stack_mod._merge_times(split, ts) == pytest.approx([1 - 0.75**0.5, 1 - 0.5**0.5])
+    assert stack_mod._merge_times(pair, ts) == ts
+    assert stack_mod._merge_times(Group([0, 1], [0, 1]), ts) == ts
+    assert stack_mod._merge_times(Group([0], []), ts) == ts

@@ -265,18 +265,22 @@ class _Stack:
             return
         grid = self.grid
         if grid is not None:  # the whole planes' blend, inside boxes round the groups
-            zone = np.zeros(grid.shape, dtype=bool)
+            by_time: dict[tuple, np.ndarray] = {}  # the blend's t values -> the zone blended with them
             for grp in fallback:
-                zone |= grid.box([reg0[i] for i in grp.first]) | grid.box([reg1[j] for j in grp.second])
-            for fill, m in zip(fills, self._blend(g, ts, grid, None, order=order)):
-                fill.shaped.append((grid, m & zone))
+                zone = grid.box([reg0[i] for i in grp.first]) | grid.box([reg1[j] for j in grp.second])
+                key = tuple(_merge_times(grp, ts))
+                by_time[key] = by_time[key] | zone if key in by_time else zone
+            for key, zone in by_time.items():
+                for fill, m in zip(fills, self._blend(g, list(key), grid, None, order=order)):
+                    fill.shaped.append((grid, m & zone))
             return
         for grp in fallback:
             a, b = [reg0[i] for i in grp.first], [reg1[j] for j in grp.second]
             local = Grid.around(a + b, self.step, margin=4 * self.step + 2.0)
             m0, m1 = local.rasterize(a), local.rasterize(b)
+            times = _merge_times(grp, ts)
             if m0.any() and m1.any():
-                masks = self._blend(g, ts, local, (m0, m1), self._chained(g, grp, local, order), order=order)
+                masks = self._blend(g, times, local, (m0, m1), self._chained(g, grp, local, order), order=order)
             else:
                 masks = _shape_based(m0, m1, ts, local)
             for fill, m in zip(fills, masks):
@@ -449,6 +453,26 @@ class _Stack:
                     d = np.clip(d, lo, hi)
                 out.append(d < 0)
         return out
+
+
+#: Regions that merge (or split) within a gap: the shape-based blend's weight runs as
+#: ``t ** MERGE_POWER`` towards the side where they are one region (None: linear in t), so
+#: the joined shape grows in from the side where it is drawn (issue 25.2). Off: measured on
+#: the 27 OpenKBP mandibles and parotids of tests/data, 0.5 gave k = 3 0.8770 -> 0.8787 and
+#: k = 5 0.8371 -> 0.8363 (0.7: 0.8792, 0.8370), with single structures -0.06 to +0.034.
+MERGE_POWER: float | None = None
+
+
+def _merge_times(grp, ts) -> list[float]:
+    """The t values of a fallback group's blend: ``ts``, or re-timed towards the side with
+    one region when the other has several (:data:`MERGE_POWER`)."""
+    if MERGE_POWER is None or grp.one_to_one or not grp.first or not grp.second:
+        return list(ts)
+    if len(grp.second) == 1 < len(grp.first):
+        return [float(t) ** MERGE_POWER for t in ts]
+    if len(grp.first) == 1 < len(grp.second):
+        return [1.0 - (1.0 - float(t)) ** MERGE_POWER for t in ts]
+    return list(ts)
 
 
 def _vanish(plane: Plane, ts, fills, grid, step) -> None:
