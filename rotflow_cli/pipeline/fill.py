@@ -178,7 +178,10 @@ def fill_volume(
         first drawn slice: an empty slice of that series inside the label's extent was
         drawn *empty* (the structure is absent there) and is not bridged. Next to such a
         slice the structure ends (or starts) by :func:`~rotflow_cli.geometry.interpolate.vanish`.
-        Default: every slice with the label is a drawn slice and nothing else is.
+        Drawn slices between two members of the series raise InputError (a wrong ``every``).
+        Default: inferred (:mod:`rotflow_cli.geometry.cadence`): a gap of several cadences
+        between regions that do not overlap in-plane was drawn empty on that cadence; every
+        other gap is bridged.
     order : {3, 1}
         3 (default): flows and shape-based blends through the whole drawn stack
         (:func:`~rotflow_cli.geometry.stack.interpolate_stack`); 1: each gap from its two
@@ -191,7 +194,9 @@ def fill_volume(
     -------
     filled : ndarray
         A new array of the same shape and dtype (``array`` itself with ``inplace``).
-        Voxels that are non-zero in ``array`` are never changed.
+        Voxels that are non-zero in ``array`` are never changed. A filled slice keeps no
+        piece under ``FRAGMENT_MM2`` beside a larger one unless a drawn slice of its gap
+        has a piece as small.
     report : FillReport
 
     Notes
