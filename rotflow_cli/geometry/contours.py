@@ -82,12 +82,17 @@ def extract_contours(mask: np.ndarray) -> list[np.ndarray]:
     [12]
     """
     mask = np.asarray(mask, dtype=bool)
-    if not mask.any():
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if not rows.size:
         return []
-    padded = np.pad(mask, 1).astype(np.float32)
+    # marching squares over the mask's bounding box only (the same contours: the rows and
+    # columns left out have no edge; coordinates are k + 0.5, exact after the shift back)
+    r0, c0 = int(rows[0]), int(cols[0])
+    padded = np.pad(mask[r0 : rows[-1] + 1, c0 : cols[-1] + 1], 1).astype(np.float32)
+    shift = np.array([r0 - 1.0, c0 - 1.0])
     out = []
     for c in measure.find_contours(padded, 0.5):
-        c = c[:-1] - 1.0 if np.allclose(c[0], c[-1]) else c - 1.0
+        c = c[:-1] + shift if np.allclose(c[0], c[-1]) else c + shift
         if len(c) < 3 or abs(signed_area(c[:, ::-1])) < MIN_CONTOUR_AREA_PX:
             continue
         out.append(c)
