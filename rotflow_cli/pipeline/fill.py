@@ -206,7 +206,10 @@ def fill_volume(
         first drawn slice: an empty slice of that series inside the label's extent was
         drawn *empty* (the structure is absent there) and is not bridged. Next to such a
         slice the structure ends (or starts) by :func:`~rotflow_cli.geometry.interpolate.vanish`.
-        Default: every slice with the label is a drawn slice and nothing else is.
+        Drawn slices between two members of the series raise InputError (a wrong ``every``).
+        Default: inferred (:mod:`rotflow_cli.geometry.cadence`): a gap of several cadences
+        between regions that do not overlap in-plane was drawn empty on that cadence; every
+        other gap is bridged.
     order : {3, 1}
         3 (default): flows and shape-based blends through the whole drawn stack
         (:func:`~rotflow_cli.geometry.stack.interpolate_stack`); 1: each gap from its two
@@ -219,7 +222,9 @@ def fill_volume(
     -------
     filled : ndarray
         A new array of the same shape and dtype (``array`` itself with ``inplace``).
-        Voxels that are non-zero in ``array`` are never changed.
+        Voxels that are non-zero in ``array`` are never changed. A filled slice keeps no
+        piece under ``FRAGMENT_MM2`` beside a larger one unless a drawn slice of its gap
+        has a piece as small.
     report : FillReport
 
     Notes
@@ -286,9 +291,10 @@ def fill_volume(
         results = [job(lab) for lab in todo]
     gaps: dict[tuple[int, int], float] = {}  # (slice, label) -> length of the gap filled there
     floors: dict[tuple[int, int], tuple] = {}  # (slice, label) -> (region, drawn on both sides of its gap)
+    pieces = []  # (region, label, fewest pixels a piece of it keeps) of each filled slice
     for lab, (rep, fills) in zip(todo, results):
         report.labels.append(rep)
-        for region, fill, gap, both in fills:
+        for region, fill, gap, both, least in fills:
             # background in the input: still 0, or set by an earlier label's fill
             fill = fill & ((out[region] == 0) | claimed[region])
             if not fill.any():
@@ -305,6 +311,20 @@ def fill_volume(
                     fill = mine & ~_held(mine, out[region], region, floors)
             out[region][fill] = lab
             claimed[region] |= fill
+            pieces.append((region, lab, least))
+    # Last, once every label is in (a later label may take voxels that split an earlier one's
+    # fill): the pieces of each filled slice that its drawn slices did not have go (issue 24.3).
+    by_label: dict[int, list] = {}
+    for region, lab, least in pieces:
+        by_label.setdefault(lab, []).append((region, least))
+    for lab, items in by_label.items():
+        ks = np.array([r[0] for r, _ in items])
+        (_, rs, cs), least = items[0][0], np.array([q for _, q in items])
+        sub = out[ks, rs, cs]
+        drop = _fragments(sub == lab, least) & claimed[ks, rs, cs]
+        if drop.any():
+            sub[drop] = 0
+            out[ks, rs, cs] = sub
     return out_full, report
 
 
@@ -356,11 +376,65 @@ def _label_fills(crop, lab, positions, plane_spacing, method, correspondence, ev
     )
     rep.gaps = stats.gaps
     fills = []
+    limit = FRAGMENT_MM2 / float(plane_spacing[0] * plane_spacing[1])  # pixels
+    smallest = dict(zip(drawn.tolist(), _smallest_regions(mask[drawn]).tolist()))  # drawn slice -> pixels
     for i, j, gap in zip(drawn[:-1], drawn[1:], gaps):
+        if not gap:
+            continue
         h = float(positions[zs.start + j] - positions[zs.start + i])
         both = mask[i] & mask[j]  # drawn on both sides of the gap
-        fills.extend(((k, rs, cs), f.to_mask(grid), h, both) for k, f in enumerate(gap, start=zs.start + i + 1))
+        least = min(limit, smallest[i], smallest[j])  # a fill's pieces smaller than this are fragments
+        fills.extend(((k, rs, cs), f.to_mask(grid), h, both, least) for k, f in enumerate(gap, start=zs.start + i + 1))
     return rep, fills
+
+
+#: A piece of a filled slice smaller than this (mm²), beside a larger one, that no drawn slice
+#: of its gap has a piece as small as, is a fragment and is not kept (issue 24.3).
+FRAGMENT_MM2 = 10.0
+
+
+#: 4-connectivity within each slice of a stack, none across slices.
+_IN_PLANE = np.zeros((3, 3, 3), dtype=bool)
+_IN_PLANE[1] = ndimage.generate_binary_structure(2, 1)
+
+
+def _pieces(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 4-connected pieces of each slice of ``stack``: their labels (0: none), sizes
+    (pixels, by label) and slices (by label)."""
+    lab, n = ndimage.label(stack, structure=_IN_PLANE)
+    size = np.bincount(lab.ravel(), minlength=n + 1)
+    where = np.array([o[0].start if o is not None else 0 for o in ndimage.find_objects(lab)] or [0], dtype=int)
+    return lab, size[1:], where[:n]
+
+
+def _smallest_regions(stack: np.ndarray) -> np.ndarray:
+    """Pixels of the smallest 4-connected piece of each slice of ``stack`` (inf when empty)."""
+    _, size, where = _pieces(stack)
+    out = np.full(stack.shape[0], np.inf)
+    np.minimum.at(out, where, size.astype(float))
+    return out
+
+
+def _fragments(stack: np.ndarray, least: np.ndarray) -> np.ndarray:
+    """The 4-connected pieces of each slice ``k`` of ``stack`` with fewer than ``least[k]``
+    pixels when a piece of at least that many is beside them: what the drawing did not have
+    (a flow's small loop, a pixel that both drawn slices share where the flow passed
+    elsewhere, a sliver left by another label). 4-connected as the contours of
+    :mod:`rotflow_cli.geometry.contours` (and ``qa check``) see them: two pixels that touch at
+    a corner are two regions."""
+    lab, size, where = _pieces(stack)
+    if size.size < 2:
+        return np.zeros(stack.shape, dtype=bool)
+    lim = np.asarray(least, dtype=float)[where]
+    big = np.zeros(stack.shape[0], dtype=bool)
+    big[where[size >= lim]] = True
+    bad = np.concatenate([[False], (size < lim) & big[where]])
+    return bad[lab]
+
+
+def _without_fragments(fill: np.ndarray, least: float) -> np.ndarray:
+    """One slice ``fill`` without its :func:`_fragments` (fewer than ``least`` pixels)."""
+    return fill & ~_fragments(fill[None], np.array([least]))[0]
 
 
 #: Contested voxels go to the label filled across the shorter gap when the two gaps differ
