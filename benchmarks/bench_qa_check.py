@@ -9,7 +9,10 @@ an edited slice) within one slice and was not among the findings of the unedited
 at any level.
 
 Kinds: ``shift`` (in-plane by max(10 mm, half the slice's equivalent diameter)), ``delete``,
-``grow`` (5 mm), ``shrink`` (4 mm), ``replace`` (by the contour 4 slices away), ``stray`` (a
+``grow`` (5 mm), ``shrink`` (4 mm; the contour of a mask lies half a pixel beyond its
+edge pixels' centres, so a pixel is in the grown mask when its centre is within 5 mm plus half
+a pixel of the mask's, and stays in the shrunk one when it is more than 4 mm plus half a pixel
+inside), ``replace`` (by the contour 4 slices away), ``stray`` (a
 disc of radius 6 mm whose centre is 30 mm beyond the structure along x), ``lr_swap`` (the
 slice exchanged with the paired organ's: parotids, femoral heads, kidneys, adrenals),
 ``label_swap`` (the nearest other structure's region on that slice drawn on this structure
@@ -53,7 +56,7 @@ KINDS = ["shift", "delete", "grow", "shrink", "replace", "stray", "lr_swap", "la
 #: paired organs, by structure name (OpenKBP, SlicerRT) or TotalSegmentator label value
 PAIRS = [("LeftParotid", "RightParotid"), ("Femoral_Head_Lt", "Femoral_Head_RT"),
          ("label_2", "label_3"), ("label_8", "label_9")]
-TUNE = re.compile(r"^(openkbp__pt_2[1-5]__|ts_ct_total_3mm)")
+TUNE = re.compile(r"^(openkbp__pt_2[1-5]|ts_ct_total_3mm)$")
 MIN_SLICES = 8
 
 
@@ -113,10 +116,10 @@ def inject(kind, name, structures, k, sp):
         m[k] = _shift(s, 0, dc)
     elif kind == "delete":
         m[k] = False
-    elif kind == "grow":
-        m[k] = ndimage.distance_transform_edt(~s, sampling=sp2) <= 5.0
+    elif kind == "grow":  # the contour lies half a pixel beyond the centres of the edge pixels
+        m[k] = ndimage.distance_transform_edt(~s, sampling=sp2) <= 5.0 + 0.5 * min(sp2)
     elif kind == "shrink":
-        m[k] = ndimage.distance_transform_edt(s, sampling=sp2) > 4.0
+        m[k] = ndimage.distance_transform_edt(s, sampling=sp2) > 4.0 + 0.5 * min(sp2)
     elif kind == "replace":
         j = k + 4 if k + 4 <= zs[-1] else k - 4
         if j < zs[0]:

@@ -522,3 +522,41 @@ def test_drawn_with_every_scores_what_the_benchmark_scores(data_dir, tmp_path):
     assert got["every"][2]["dice"] == pytest.approx(0.548, abs=0.002)
     res = CliRunner().invoke(main, ["qa", "compare", str(p["full"]), str(p["every"]), "--every", "3"])
     assert res.exit_code == 2 and "--drawn" in res.output
+
+
+# ---------------------------------------------------------------- --thresholds: acceptance
+
+
+def test_thresholds_pass_fail_per_structure(pair, tmp_path):
+    """A name row (any case) and a * row; the failing criteria are named in the table, JSON,
+    CSV and report; exit 6 when one fails, 0 when all pass; bad CSVs are one-line errors."""
+    ref, test = str(pair["ref"]), str(pair["test"])
+    out = tmp_path / "m.json"
+    assert _run(["qa", "compare", ref, test, "--json", str(out)]).exit_code == 0
+    by_label = {s["label"]: s for s in json.loads(out.read_text())["structures"]}
+    name_a = by_label[SMALL_A]["name"]
+    worst = min(by_label.values(), key=lambda s: s["dice"])
+    crit = tmp_path / "t.csv"
+    # SMALL_A must reach a Dice above its own (fails); every other structure only a low bar
+    crit.write_text(f"Structure,dice_min,hd95_mm_max\n{name_a.upper()},{by_label[SMALL_A]['dice'] + 0.01},\n*,0.0,\n")
+    j, c, rep = tmp_path / "t.json", tmp_path / "t.csv.out", tmp_path / "t.html"
+    res = CliRunner().invoke(main, ["qa", "compare", ref, test, "--thresholds", str(crit), "--json", str(j),
+                                    "--csv", str(c), "--report", str(rep)])
+    assert res.exit_code == ExitCode.FINDINGS, res.output
+    data = json.loads(j.read_text())
+    got = {s["label"]: s for s in data["structures"]}
+    assert got[SMALL_A]["pass"] is False and got[SMALL_A]["failed"][0].startswith("dice ")
+    assert all(s["pass"] is True and s["failed"] == [] for k, s in got.items() if k != SMALL_A)
+    assert data["pass"] is False
+    assert "FAIL: dice" in res.output and "1 fail" in res.output
+    rows = list(csv.DictReader(c.read_text().splitlines()))
+    assert {r["label"]: r["pass"] for r in rows}[str(SMALL_A)] == "False"
+    assert "FAIL: dice" in rep.read_text()
+    crit.write_text(f"structure,dice_min\n*,{worst['dice'] - 0.01}\n")
+    res = _run(["qa", "compare", ref, test, "--thresholds", str(crit)])
+    assert res.exit_code == 0 and "FAIL" not in res.output
+    for text, why in (("name,dice_min\nx,1\n", "'structure' column"), ("structure,dice\nx,1\n", "unknown column"),
+                      ("structure,dice_min\nx,high\n", "not a number"), ("structure,dice_min\nx,1\nX,2\n", "has a row already")):
+        crit.write_text(text)
+        res = CliRunner().invoke(main, ["qa", "compare", ref, test, "--thresholds", str(crit)])
+        assert res.exit_code == ExitCode.BAD_INPUT and why in res.output, res.output

@@ -105,22 +105,25 @@ def command() -> None:
     "--axis", default="auto", show_default=True, type=click.Choice(["auto", "x", "y", "z"], case_sensitive=False),
     help="Slice axis of the per-slice metrics (label images): auto as fill (the acquisition axis, or the drawn input's), or the image's first (x), second (y) or third (z) voxel axis.",
 )
+@click.option("--thresholds", type=click.Path(path_type=Path), help="Acceptance criteria (CSV: structure, and any of dice_min, surface_dice_min, hd95_mm_max, msd_mm_max, apl_mm_max): each structure passes or fails; exit status 6 when one fails.")
 @_force
 @handle_errors
-def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, axis, force):
+def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, axis, force, thresholds):
     """Compare TEST with REFERENCE, structure by structure.
 
     Both are label images on the same grid (every non-zero label is a structure, named
     from <stem>.labels.json), or both RTSTRUCTs of the CT series given with --ct.
     Prints a table; --json/--csv/--report write the metrics and the visual report.
     """
+    from rotflow_cli.pipeline.qa.acceptance import judge, read_thresholds
     from rotflow_cli.pipeline.qa.compare import compare_files
     from rotflow_cli.pipeline.report import check_report_suffix, write_report
 
     if every and drawn is None:
         raise click.UsageError("--every applies with --drawn")
     inputs = [reference, test] + [p for p in (ct, drawn) if p]
-    _check_inputs([reference, test, drawn], ct)
+    _check_inputs([reference, test, drawn, thresholds], ct)
+    criteria = read_thresholds(thresholds) if thresholds is not None else None
     if report_out is not None:
         check_report_suffix(report_out)
     _prepare_outputs([json_out, csv_out, report_out], inputs, force)
@@ -128,21 +131,23 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
         reference, test, tolerance_mm=tolerance, surface=surface, ct=ct, resample=resample,
         labels=label_numbers(labels), axis=_AXES.get(axis.lower()), drawn=drawn, every=every,
     )
+    if criteria is not None:
+        judge(result, criteria)
     table_err = _to_stdout(json_out) or _to_stdout(csv_out)
     for line in result.summary_lines():
         click.echo(line, err=table_err)
     if json_out is not None:
         _write_text(json_out, _json_text(result.to_dict()))
     if csv_out is not None:
-        from rotflow_cli.pipeline.qa.compare import CSV_FIELDS
-
         buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=list(CSV_FIELDS), lineterminator="\n")
+        writer = csv.DictWriter(buf, fieldnames=list(result.csv_fields()), lineterminator="\n")
         writer.writeheader()
         writer.writerows(result.csv_rows())
         _write_text(csv_out, buf.getvalue())
     if report_out is not None:
         write_report(result, report_out, more_in=[n for o, n in ((json_out, "JSON"), (csv_out, "CSV")) if o])
+    if result.fails:
+        click.get_current_context().exit(int(ExitCode.FINDINGS))
 
 
 @command.command("check")

@@ -57,17 +57,35 @@ def _fmt(x: float, digits: int = 3) -> str:
     return "n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}g}"
 
 
-def _table_rows(structures: list[StructureComparison]) -> list[list[str]]:
+def _ml(x: float) -> str:
+    """A volume in ml with digits that mean something: 2281, 45.3, 3.14, 0.052."""
+    if x is None or not math.isfinite(x):
+        return "n/a"
+    for bound, spec in ((100, ".0f"), (10, ".1f"), (0.1, ".2f")):
+        if abs(x) >= bound:
+            return format(x, spec)
+    return format(x, ".3f")
+
+
+def _verdict(s: StructureComparison) -> str:
+    return {True: "pass", False: "FAIL: " + "; ".join(s.failed), None: "no criteria"}[s.passed]
+
+
+def _table_rows(structures: list[StructureComparison], judged: bool = False) -> list[list[str]]:
     return [
         [
             str(s.label), s.name[:24], _fmt(s.dice), _fmt(s.hd95_mm), _fmt(s.msd_mm),
-            _fmt(s.surface_dice), _fmt(s.apl_mm, 4), _fmt(s.volume_ref_ml), _fmt(s.volume_test_ml),
-        ]
+            _fmt(s.surface_dice), _fmt(s.apl_mm, 4), _ml(s.volume_ref_ml), _ml(s.volume_test_ml),
+        ] + ([_verdict(s)[:40]] if judged else [])
         for s in structures
     ]
 
 
 _HEADER = ["label", "name", "Dice", "HD95 mm", "MSD mm", "sDice", "APL mm", "V ref ml", "V test ml"]
+
+
+def _header(comp: Comparison) -> list[str]:
+    return _HEADER + (["thresholds"] if comp.judged else [])
 
 
 def _by_dice(comp: Comparison) -> list[StructureComparison]:
@@ -138,7 +156,7 @@ def render_comparison(comp: Comparison, *, more_in: Sequence[str] = ()) -> Figur
 
     ax = fig.add_subplot(gs[0, :])
     ax.axis("off")
-    tab = ax.table(cellText=_table_rows(table_structs), colLabels=_HEADER, loc="upper center",
+    tab = ax.table(cellText=_table_rows(table_structs, comp.judged), colLabels=_header(comp), loc="upper center",
                    cellLoc="center", colLoc="center")
     tab.auto_set_font_size(False)
     tab.set_fontsize(8.5)
@@ -199,9 +217,9 @@ _SURFACE_TEXT = {
 def _html(comp: Comparison, png: bytes) -> str:
     rows = "\n".join(
         "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
-        for row in _table_rows(_by_dice(comp))
+        for row in _table_rows(_by_dice(comp), comp.judged)
     )
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in _HEADER)
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in _header(comp))
     b64 = base64.b64encode(png).decode("ascii")
     title = f"rotflow qa compare: {Path(comp.reference).name} vs {Path(comp.test).name}"
     return f"""<!DOCTYPE html>

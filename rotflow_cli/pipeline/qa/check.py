@@ -108,9 +108,10 @@ class CheckThresholds:
         centroid_median_factor * median shift)``, ``r_eq`` the equivalent radius of the
         smaller slice.
     gap_overlap : float
-        An empty slice (or run of them) inside the extent is an error, a gap, when the
-        slices on either side overlap by at least this fraction of the smaller one (the
-        structure goes on through it); otherwise a warning (separate parts, as vertebrae).
+        A single empty slice inside the extent is an error, a gap, when the slices on
+        either side overlap by at least this fraction of the smaller one (the structure
+        goes on through it: a slice left out); other empty slices are a warning
+        (separate parts, as vertebrae; several empty slices in a row, as a disc).
     isolated_px, isolated_mm2 : float
         A region (at least ``isolated_mm2``) of an inner drawn slice with nothing of the
         structure within this many pixels on the drawn slices before and after it is an
@@ -143,7 +144,7 @@ class CheckThresholds:
     centroid_mm: float = 5.0
     centroid_radius_factor: float = 0.5
     centroid_median_factor: float = 4.0
-    gap_overlap: float = 0.5
+    gap_overlap: float = 0.25
     isolated_px: float = 1.0
     isolated_mm2: float = 25.0
     inconsistency_px: float = 0.3
@@ -411,7 +412,8 @@ def check_structure(
         after = min(k for k in with_voxels if k > run[-1])
         a_, b_ = m[before], m[after]
         overlap = float((a_ & b_).sum()) / max(1.0, float(min(a_.sum(), b_.sum())))
-        (gaps if overlap >= th.gap_overlap else parts).append((run, before, after, overlap))
+        left_out = len(run) == 1 and overlap >= th.gap_overlap
+        (gaps if left_out else parts).append((run, before, after, overlap))
     for run, before, after, overlap in gaps:
         add(FindingKind.GAP, run,
             f"{len(run)} empty slice(s) where the structure goes on ({at.one(before)} and "
@@ -554,7 +556,7 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames) -
     dr = np.array([s.radius_excess for s in scores])
     lim_d = _robust_limit(d, th.inconsistency_z, floor_d)
     lim_r = _robust_limit(dr, th.radius_z, floor_r)
-    excess = d - th.inconsistency_ratio * np.array([s.neighbour_msd_mm for s in scores])
+    excess = d - th.inconsistency_ratio * np.array([s.neighbour_msd_mm for s in scores])  # > floor
     # how far past its limit each slice is (> 1: flagged), on the worse of the two terms
     excess_r = dr - th.inconsistency_ratio * np.array([s.neighbour_radius_mm for s in scores])
     badness = np.maximum(np.minimum(d / lim_d, excess / floor_d), np.minimum(dr / lim_r, excess_r / floor_r))

@@ -69,6 +69,9 @@ class StructureComparison:
     slices: list[SliceComparison] = field(default_factory=list)
     #: With ``--drawn``: how many slices were scored (the ones the fill made), else None.
     scored_slices: int | None = None
+    #: With ``--thresholds``: whether it passes (None: no criteria for it) and what it fails.
+    passed: bool | None = None
+    failed: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {
@@ -124,23 +127,45 @@ class Comparison:
     mask_pair: Callable[[int], tuple[np.ndarray, np.ndarray]] | None = None
     ct: np.ndarray | None = None
     surface: metrics.Surface = metrics.Surface.SURFELS
+    #: True once ``--thresholds`` judged the structures (:func:`.acceptance.judge`).
+    judged: bool = False
+
+    def _structure_dict(self, s: StructureComparison) -> dict:
+        d = s.to_dict()
+        if self.judged:
+            d["pass"] = s.passed
+            d["failed"] = list(s.failed)
+        return d
 
     def to_dict(self) -> dict:
-        return {
+        out = {
             "reference": self.reference,
             "test": self.test,
             "tolerance_mm": float(self.tolerance_mm),
             "surface": metrics.Surface(self.surface).value,
             "slice_axis": "zyx"[self.axis],
             "spacing_mm": [float(s) for s in self.spacing],
-            "structures": [s.to_dict() for s in self.structures],
+            "structures": [self._structure_dict(s) for s in self.structures],
         }
+        if self.judged:
+            out["pass"] = not self.fails
+        return out
+
+    @property
+    def fails(self) -> bool:
+        """With ``--thresholds``: some structure fails its criteria."""
+        return any(s.passed is False for s in self.structures)
+
+    def csv_fields(self) -> tuple[str, ...]:
+        return CSV_FIELDS + (("pass", "failed") if self.judged else ())
 
     def csv_rows(self) -> list[dict]:
         rows = []
         for s in self.structures:
-            d = s.to_dict()
-            rows.append({k: ("" if d[k] is None else d[k]) for k in CSV_FIELDS})
+            d = self._structure_dict(s)
+            if self.judged:
+                d["failed"] = "; ".join(d["failed"])
+            rows.append({k: ("" if d[k] is None else d[k]) for k in self.csv_fields()})
         return rows
 
     def summary_lines(self) -> list[str]:
@@ -159,7 +184,10 @@ class Comparison:
         out = []
         for s in self.structures:
             n = "" if s.scored_slices is None else f" [{s.scored_slices} sl]"
-            out.append(line(f"{s.label:>4} {(s.name[:28] + n):<36}", s.dice, s.hd95_mm, s.msd_mm, s.surface_dice, s.apl_mm))
+            row = line(f"{s.label:>4} {(s.name[:28] + n):<36}", s.dice, s.hd95_mm, s.msd_mm, s.surface_dice, s.apl_mm)
+            if self.judged:
+                row += {True: "  PASS", False: "  FAIL: " + "; ".join(s.failed), None: "  (no criteria)"}[s.passed]
+            out.append(row)
 
         def mean(attr):
             v = [getattr(s, attr) for s in self.structures if math.isfinite(getattr(s, attr))]
@@ -169,6 +197,12 @@ class Comparison:
         head = f"mean of {len(self.structures)} structure{'s' if len(self.structures) != 1 else ''}"
         head += " (filled slices only)" if scored else ""
         out.append(line(f"{head:<41}", *(mean(a) for a in ("dice", "hd95_mm", "msd_mm", "surface_dice", "apl_mm"))))
+        if self.judged:
+            n_pass = sum(s.passed is True for s in self.structures)
+            n_fail = sum(s.passed is False for s in self.structures)
+            out.append(f"thresholds: {n_pass} pass, {n_fail} fail"
+                       + (f", {len(self.structures) - n_pass - n_fail} without criteria"
+                          if n_pass + n_fail < len(self.structures) else ""))
         return out
 
 
