@@ -560,3 +560,56 @@ def test_thresholds_pass_fail_per_structure(pair, tmp_path):
         crit.write_text(text)
         res = CliRunner().invoke(main, ["qa", "compare", ref, test, "--thresholds", str(crit)])
         assert res.exit_code == ExitCode.BAD_INPUT and why in res.output, res.output
+
+
+# ---------------------------------------------------------------- --manifest: cohorts
+
+
+def test_manifest_cohort_rows_summary_report_and_resume(pair, tmp_path):
+    """Two cases (a relative and an absolute path): one row per case and structure, the
+    per-structure median and IQR, box plots in the report; a rerun reuses the state, and a
+    changed input is scored again."""
+    import shutil
+
+    case_dir = tmp_path / "cases"
+    case_dir.mkdir()
+    shutil.copy(pair["ref"], case_dir / "ref.nii.gz")
+    shutil.copy(pair["ref"].with_suffix("").with_suffix(".labels.json"), case_dir / "ref.labels.json")
+    shutil.copy(pair["test"], case_dir / "test.nii.gz")
+    manifest = case_dir / "pairs.csv"
+    manifest.write_text(f"reference,test\nref.nii.gz,test.nii.gz\n{case_dir / 'ref.nii.gz'},ref.nii.gz\n")
+    cohort, js, rep = tmp_path / "cohort.csv", tmp_path / "cohort.json", tmp_path / "cohort.html"
+    args = ["qa", "compare", "--manifest", str(manifest), "--csv", str(cohort), "--json", str(js),
+            "--report", str(rep), "--jobs", "1"]
+    res = _run(args)
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader(cohort.read_text().splitlines()))
+    n_structures = len(np.unique(pair["ref_array"])) - 1
+    assert len(rows) == 2 * n_structures and {r["case"] for r in rows} == {"test.nii.gz", "ref.nii.gz"}
+    data = json.loads(js.read_text())
+    kidney = data["summary"]["Kidney"]["dice"]
+    dices = sorted(float(r["dice"]) for r in rows if r["name"] == "Kidney")  # shifted once, identical once
+    assert dices[1] == 1.0 and kidney["n"] == 2
+    assert kidney["median"] == pytest.approx(np.median(dices), abs=1e-5) and kidney["iqr"] == pytest.approx(
+        np.percentile(dices, 75) - np.percentile(dices, 25), abs=1e-5)
+    assert "box plots" in rep.read_text() and "Kidney" in res.output
+    # a rerun resumes: nothing scored again (the state is read), same rows
+    before = cohort.read_text()
+    res = _run(args)
+    assert res.exit_code == 0 and cohort.read_text() == before
+    lines = (tmp_path / ".cohort.csv.rotflow_cohort.jsonl").read_text().splitlines()
+    assert len(lines) == 2
+    # an input changed in place: that case is scored again
+    shutil.copy(pair["ref"], case_dir / "test.nii.gz")
+    res = _run(args)
+    assert res.exit_code == 0
+    lines = (tmp_path / ".cohort.csv.rotflow_cohort.jsonl").read_text().splitlines()
+    assert len(lines) == 3
+    rows = list(csv.DictReader(cohort.read_text().splitlines()))
+    assert all(float(r["dice"]) == 1.0 for r in rows if r["name"] == "Kidney")
+    # bad manifests and mixed use are one-line errors
+    manifest.write_text("ref,test\na,b\n")
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == ExitCode.BAD_INPUT and "reference,test" in res.output
+    res = CliRunner().invoke(main, ["qa", "compare", str(pair["ref"]), "--manifest", str(manifest), "--csv", str(cohort)])
+    assert res.exit_code == 2

@@ -89,8 +89,8 @@ def command() -> None:
 
 
 @command.command("compare")
-@click.argument("reference", type=click.Path(path_type=Path))
-@click.argument("test", type=click.Path(path_type=Path))
+@click.argument("reference", type=click.Path(path_type=Path), required=False)
+@click.argument("test", type=click.Path(path_type=Path), required=False)
 @click.option("--json", "json_out", type=click.Path(path_type=Path), help="Write the metrics as JSON ('-': to standard output, the table then goes to stderr).")
 @click.option("--csv", "csv_out", type=click.Path(path_type=Path), help="Write one row per structure as CSV ('-': to standard output, the table then goes to stderr).")
 @click.option("--report", "report_out", type=click.Path(path_type=Path), help="Write a visual report (.png or .html).")
@@ -106,9 +106,11 @@ def command() -> None:
     help="Slice axis of the per-slice metrics (label images): auto as fill (the acquisition axis, or the drawn input's), or the image's first (x), second (y) or third (z) voxel axis.",
 )
 @click.option("--thresholds", type=click.Path(path_type=Path), help="Acceptance criteria (CSV: structure, and any of dice_min, surface_dice_min, hd95_mm_max, msd_mm_max, apl_mm_max): each structure passes or fails; exit status 6 when one fails.")
+@click.option("--manifest", type=click.Path(path_type=Path), help="A cohort: CSV with columns reference,test (optional ct, drawn, case), one pair a row, instead of REFERENCE TEST; --csv writes one row per case and structure.")
+@click.option("--jobs", type=click.IntRange(min=1), default=None, help="With --manifest: worker processes (default: the usable cores).")
 @_force
 @handle_errors
-def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, axis, force, thresholds):
+def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, axis, force, thresholds, manifest, jobs):
     """Compare TEST with REFERENCE, structure by structure.
 
     Both are label images on the same grid (every non-zero label is a structure, named
@@ -119,6 +121,13 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     from rotflow_cli.pipeline.qa.compare import compare_files
     from rotflow_cli.pipeline.report import check_report_suffix, write_report
 
+    if manifest is not None:
+        return _cohort(manifest, reference, test, csv_out, json_out, report_out, force, jobs,
+                       dict(tolerance_mm=tolerance, surface=surface, resample=resample, every=every,
+                            labels=label_numbers(labels), axis=_AXES.get(axis.lower())),
+                       ct=ct, drawn=drawn)
+    if reference is None or test is None:
+        raise click.UsageError("give REFERENCE and TEST, or --manifest")
     if every and drawn is None:
         raise click.UsageError("--every applies with --drawn")
     inputs = [reference, test] + [p for p in (ct, drawn) if p]
@@ -148,6 +157,62 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
         write_report(result, report_out, more_in=[n for o, n in ((json_out, "JSON"), (csv_out, "CSV")) if o])
     if result.fails:
         click.get_current_context().exit(int(ExitCode.FINDINGS))
+
+
+def _cohort(manifest, reference, test, csv_out, json_out, report_out, force, jobs, options, *, ct, drawn):
+    """``qa compare --manifest``: the cases of the manifest, in worker processes, resumable."""
+    import os
+
+    from rotflow_cli.pipeline.qa.cohort import (
+        COHORT_FIELDS,
+        cohort_dict,
+        read_pairs,
+        run_cohort,
+        state_path,
+        summarise,
+        summary_lines,
+    )
+    from rotflow_cli.pipeline.report import check_report_suffix, write_cohort_report
+
+    if reference is not None or test is not None:
+        raise click.UsageError("--manifest takes the pairs from the manifest: give no REFERENCE or TEST")
+    if ct is not None or drawn is not None:
+        raise click.UsageError("with --manifest, --ct and --drawn are columns of the manifest")
+    if csv_out is None or _to_stdout(csv_out):
+        raise click.UsageError("--manifest needs --csv FILE (the cohort's rows; its resume state is kept beside it)")
+    _check_inputs([manifest])
+    cases = read_pairs(manifest)
+    if report_out is not None:
+        check_report_suffix(report_out)
+    state = state_path(csv_out)
+    if force and state.exists():
+        state.unlink()
+    resuming = state.exists()
+    _prepare_outputs([json_out, report_out] + ([] if resuming else [csv_out]), [manifest], force or resuming)
+
+    def progress(n, total):
+        click.echo(f"\rrotflow: qa compare: {n}/{total} case(s)", nl=n == total, err=True)
+
+    workers = jobs or max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+    rows, failed = run_cohort(cases, state, jobs=workers, options=options, progress=progress)
+    summary = summarise(rows)
+    table_err = _to_stdout(json_out)
+    for line in summary_lines(summary):
+        click.echo(line, err=table_err)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(COHORT_FIELDS), lineterminator="\n", extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    _write_text(csv_out, buf.getvalue())
+    if json_out is not None:
+        _write_text(json_out, _json_text(cohort_dict(rows, summary, failed)))
+    if report_out is not None:
+        write_cohort_report(rows, summary, report_out, tolerance_mm=options["tolerance_mm"])
+    for case, why in failed:
+        click.echo(f"rotflow: error: case {case}: {why}", err=True)
+    if failed:
+        click.echo(f"rotflow: qa compare: {len(failed)} of {len(cases)} case(s) failed; rerun to retry them", err=True)
+        click.get_current_context().exit(int(ExitCode.PARTIAL))
 
 
 @command.command("check")

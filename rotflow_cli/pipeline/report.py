@@ -26,9 +26,9 @@ from matplotlib.figure import Figure  # noqa: E402
 from rotflow_cli.errors import OutputError  # noqa: E402
 from rotflow_cli.geometry.contours import extract_contours  # noqa: E402
 from rotflow_cli.io.atomic import atomic_path, compound_suffix  # noqa: E402
-from rotflow_cli.pipeline.qa.compare import Comparison, StructureComparison  # noqa: E402
+from rotflow_cli.pipeline.qa.comparison import Comparison, StructureComparison  # noqa: E402
 
-__all__ = ["REPORT_SUFFIXES", "check_report_suffix", "render_comparison", "write_report"]
+__all__ = ["REPORT_SUFFIXES", "check_report_suffix", "render_comparison", "write_report", "write_cohort_report"]
 
 REPORT_SUFFIXES = (".png", ".html")
 #: Rows of the table drawn in the figure (worst Dice first); the rest are in JSON/CSV.
@@ -253,6 +253,80 @@ def write_report(comp: Comparison, path: Path | str, *, more_in: Sequence[str] =
     finally:
         plt.close(fig)
     data = png if compound_suffix(path) == ".png" else _html(comp, png).encode("utf-8")
+    try:
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(data)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot be written: {exc.strerror or exc}") from exc
+
+
+#: The metrics of the cohort report's box plots, with their axis labels.
+_COHORT_PANELS = (("dice", "Dice"), ("surface_dice", "surface Dice"), ("hd95_mm", "HD95 (mm)"),
+                  ("msd_mm", "MSD (mm)"), ("apl_mm", "APL (mm)"))
+
+
+def _number(x) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def write_cohort_report(rows: Sequence[dict], summary: dict, path: Path | str, *, tolerance_mm: float) -> None:
+    """Box plots of a cohort (``qa compare --manifest``): one box per structure and metric
+    over the cases (median, quartiles, whiskers at 1.5 IQR, outliers as points); ``.png`` or
+    ``.html`` (the PNG embedded, with the per-structure summary as a table)."""
+    path = Path(path)
+    check_report_suffix(path)
+    names = list(summary)
+    n_cases = len({r["case"] for r in rows})
+    fig, axes = plt.subplots(len(_COHORT_PANELS), 1, figsize=(max(6.0, 0.6 * len(names) + 2.5),
+                                                              2.3 * len(_COHORT_PANELS) + 0.8), squeeze=False)
+    fig.suptitle(f"rotflow qa compare: cohort of {n_cases} case(s), {len(names)} structure(s)", fontsize=11)
+    for ax, (metric, label) in zip(axes[:, 0], _COHORT_PANELS):
+        data = []
+        for name in names:
+            v = np.array([_number(r.get(metric)) for r in rows if str(r["name"]) == name])
+            data.append(v[np.isfinite(v)])
+        ax.boxplot([d if d.size else [np.nan] for d in data], showfliers=True)
+        ax.set_xticks(range(1, len(names) + 1))
+        ax.set_xticklabels([f"{n[:18]}\n(n={d.size})" for n, d in zip(names, data)], fontsize=7)
+        ax.set_ylabel(label + (f" @ {tolerance_mm:g} mm" if metric in ("surface_dice", "apl_mm") else ""), fontsize=8)
+        ax.tick_params(axis="y", labelsize=7)
+        ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    try:
+        png = _png_bytes(fig)
+    finally:
+        plt.close(fig)
+    if compound_suffix(path) == ".png":
+        data = png
+    else:
+        head = "".join(f"<th>{h}</th>" for h in ("structure", "cases", *(lbl for _, lbl in _COHORT_PANELS)))
+        body = []
+        for name, ms in summary.items():
+            cells = [html.escape(name), str(max(ms[m]["n"] for m in ms))]
+            for metric, _ in _COHORT_PANELS:
+                s = ms[metric]
+                cells.append("n/a" if not s["n"] else
+                             f"{s['mean']:.3g} / {s['median']:.3g} [{s['q1']:.3g}–{s['q3']:.3g}]")
+            body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+        b64 = base64.b64encode(png).decode("ascii")
+        data = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>rotflow qa compare: cohort</title>
+<style>body{{font-family:sans-serif;margin:1.5em}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #bbb;padding:2px 8px;text-align:right}}th{{background:#ddd}}</style>
+</head><body>
+<h1>rotflow qa compare: cohort of {n_cases} case(s)</h1>
+<p>Per structure over the cases: mean / median [first–third quartile]. Surface Dice and
+added path length (APL) at {tolerance_mm:g} mm. Box plots: the box spans the quartiles, the line
+is the median, whiskers reach 1.5 IQR, points beyond are single cases.</p>
+<table><thead><tr>{head}</tr></thead><tbody>
+{chr(10).join(body)}
+</tbody></table>
+<p><img alt="box plots per structure and metric" src="data:image/png;base64,{b64}"></p>
+</body></html>
+""".encode()
     try:
         with atomic_path(path) as tmp:
             tmp.write_bytes(data)

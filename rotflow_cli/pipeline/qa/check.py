@@ -150,7 +150,7 @@ class CheckThresholds:
     inconsistency_px: float = 0.3
     inconsistency_mm: float = 1.0
     inconsistency_z: float = 3.0
-    inconsistency_ratio: float = 1.0
+    inconsistency_ratio: float = 1.5
     radius_px: float = 0.5
     radius_mm: float = 1.0
     radius_z: float = 3.0
