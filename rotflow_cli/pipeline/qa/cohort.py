@@ -103,7 +103,7 @@ def _key(case: CohortCase, options: dict) -> str:
     from rotflow_cli import __version__
 
     stamps = [_stamp(getattr(case, k)) for k in ("reference", "test", "ct", "drawn")]
-    return json.dumps([case.case, stamps, options, __version__], sort_keys=True)
+    return json.dumps([case.case, stamps, options, __version__], sort_keys=True, default=repr)
 
 
 def _score(case: CohortCase, options: dict) -> list[dict]:
