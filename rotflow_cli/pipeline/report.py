@@ -71,21 +71,61 @@ def _verdict(s: StructureComparison) -> str:
     return {True: "pass", False: "FAIL: " + "; ".join(s.failed), None: "no criteria"}[s.passed]
 
 
-def _table_rows(structures: list[StructureComparison], judged: bool = False) -> list[list[str]]:
-    return [
-        [
-            str(s.label), s.name[:24], _fmt(s.dice), _fmt(s.hd95_mm), _fmt(s.msd_mm),
+def _scored(structures) -> bool:
+    return bool(structures) and structures[0].scored_slices is not None
+
+
+def _table_rows(structures: list[StructureComparison], judged: bool = False, *, mean: bool = True) -> list[list[str]]:
+    """One row per structure, then the mean over them (undefined values left out)."""
+    scored = _scored(structures)
+    rows = [
+        [str(s.label), s.name[:24]] + ([str(s.scored_slices)] if scored else []) + [
+            _fmt(s.dice), _fmt(s.hd95_mm), _fmt(s.msd_mm),
             _fmt(s.surface_dice), _fmt(s.apl_mm, 4), _ml(s.volume_ref_ml), _ml(s.volume_test_ml),
         ] + ([_verdict(s)[:40]] if judged else [])
         for s in structures
     ]
+    if mean and len(structures) > 1:
+        def m(attr):
+            v = [getattr(s, attr) for s in structures if math.isfinite(getattr(s, attr))]
+            return float(np.mean(v)) if v else math.nan
+
+        rows.append(["", f"mean of {len(structures)}"] + ([str(sum(s.scored_slices for s in structures))] if scored else [])
+                    + [_fmt(m("dice")), _fmt(m("hd95_mm")), _fmt(m("msd_mm")), _fmt(m("surface_dice")),
+                       _fmt(m("apl_mm"), 4), _ml(m("volume_ref_ml")), _ml(m("volume_test_ml"))]
+                    + ([f"{sum(s.passed is True for s in structures)} pass"] if judged else []))
+    return rows
 
 
 _HEADER = ["label", "name", "Dice", "HD95 mm", "MSD mm", "sDice", "APL mm", "V ref ml", "V test ml"]
 
 
 def _header(comp: Comparison) -> list[str]:
-    return _HEADER + (["thresholds"] if comp.judged else [])
+    head = list(_HEADER)
+    if _scored(comp.structures):
+        head.insert(2, "slices scored")
+    return head + (["thresholds"] if comp.judged else [])
+
+
+def _legend(comp: Comparison) -> list[str]:
+    """What each column means, for the reader of the report."""
+    t = f"{comp.tolerance_mm:g}"
+    out = [
+        "Dice: overlap 2|R∩T| / (|R| + |T|), 1 is perfect.",
+        "HD95: 95th percentile of the distances between the two contours (the larger direction), mm.",
+        "MSD: mean distance between the two contours, both directions, mm.",
+        f"sDice: surface Dice, the share of both contours within {t} mm of the other.",
+        f"APL: added path length, the length of reference contour farther than {t} mm from the test: what would be redrawn, mm.",
+        "V ref / V test: volumes of the whole structures, ml.",
+    ]
+    if _scored(comp.structures):
+        out.append("slices scored: the slices the fill made (between drawn slices, not drawn); Dice and "
+                   "the distances are measured on those slices only, each slice's contours in-plane.")
+    else:
+        out.append("Every slice of each structure is scored; distances on the 3-D surfaces.")
+    if comp.judged:
+        out.append("thresholds: pass or FAIL against --thresholds, with the failed criteria.")
+    return out
 
 
 def _by_dice(comp: Comparison) -> list[StructureComparison]:
@@ -140,14 +180,18 @@ def render_comparison(comp: Comparison, *, more_in: Sequence[str] = ()) -> Figur
         if worst and worst[0].dice < 1.0:
             overlays.append((s, worst[0].index))
     n_over_rows = math.ceil(len(overlays) / 3)
-    table_h = 0.4 + 0.25 * (len(table_structs) + 1)
+    n_rows = len(table_structs) + (len(table_structs) > 1) + 1  # structures, mean, header
+    table_h = 0.3 + 0.21 * n_rows
     heights = [table_h, 3.4] + [3.6] * n_over_rows
-    total_h = sum(heights) + 1.4
+    legend = _legend(comp)
+    legend_h = 0.17 * len(legend) + 0.3
+    total_h = sum(heights) + 1.4 + legend_h
     fig = plt.figure(figsize=(13, total_h))
     gs = fig.add_gridspec(
         len(heights), 3, height_ratios=heights, hspace=0.4, wspace=0.25,
-        top=1 - 0.8 / total_h, bottom=0.6 / total_h, left=0.06, right=0.98,
+        top=1 - 0.8 / total_h, bottom=(0.6 + legend_h) / total_h, left=0.06, right=0.98,
     )
+    fig.text(0.06, (legend_h - 0.1) / total_h, "\n".join(legend), fontsize=7.5, va="top", ha="left")
     fig.suptitle(
         f"rotflow qa compare — reference {Path(comp.reference).name} vs test {Path(comp.test).name}"
         f" (tolerance {comp.tolerance_mm:g} mm)",
@@ -234,6 +278,7 @@ Surface: {_SURFACE_TEXT[comp.surface.value]}.</p>
 <table><thead><tr>{head}</tr></thead><tbody>
 {rows}
 </tbody></table>
+<ul style="font-size:90%">{"".join(f"<li>{html.escape(x)}</li>" for x in _legend(comp))}</ul>
 <p><img alt="per-slice Dice and worst-slice overlays" src="data:image/png;base64,{b64}"></p>
 </body></html>
 """
