@@ -419,6 +419,12 @@ def check_structure(
         add(FindingKind.GAP, run,
             f"{len(run)} empty slice(s) where the structure goes on ({at.one(before)} and "
             f"{at.one(after)} overlap by {overlap:.0%}): {at.many(run)}", len(run))
+    # empty slices between separate parts: no slice is predicted or judged across them
+    breaks = np.array(sorted(k for run, *_ in parts for k in run), int)
+
+    def across(a: int, b: int) -> bool:
+        return bool(np.any((breaks > a) & (breaks < b)))
+
     if parts:
         ks = [k for run, *_ in parts for k in run]
         what = f"slice(s) of the every-{every} series" if every else "slice(s)"
@@ -470,6 +476,8 @@ def check_structure(
     # 2b. pieces of an inner drawn slice with nothing near them on the slices before and after
     grow = max(0, int(round(th.isolated_px)))
     for prev, k, nxt in zip(drawn, drawn[1:], drawn[2:]):
+        if across(prev, nxt):
+            continue
         near = m[prev] | m[nxt]
         if grow:
             near = ndimage.binary_dilation(near, np.ones((3, 3), bool), iterations=grow)
@@ -507,7 +515,7 @@ def check_structure(
                     f"(limit {limit:.1f} mm)", shifts[(a, b)])
 
     # 4. interpolation consistency: predict each drawn slice from its drawn neighbours
-    result.scores = _consistency(m, drawn, pos, sp2, th, add, at)
+    result.scores = _consistency(m, drawn, pos, sp2, th, add, at, across)
     # one slice, one error: an isolated piece explains its slice's disagreement with the prediction
     isolated = {f.slices[0] for f in find if f.kind is FindingKind.ISOLATED_PIECE}
     result.findings = [f for f in find
@@ -524,13 +532,17 @@ def _robust_limit(values: np.ndarray, z: float, floor: float) -> float:
     return max(floor, med + z * 1.4826 * float(np.median(np.abs(v - med))))
 
 
-def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames) -> list[SliceScore]:
-    """Predict every inner drawn slice from the drawn slices before and after it."""
+def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
+                 across=lambda a, b: False) -> list[SliceScore]:
+    """Predict every inner drawn slice from the drawn slices before and after it (not across
+    the empty slices between separate parts: ``across(a, b)``)."""
     if len(drawn) < th.min_predicted + 2:
         return []
     px_mm2 = float(sp2[0] * sp2[1])
     scores = []
     for prev, k, nxt in zip(drawn, drawn[1:], drawn[2:]):
+        if across(prev, nxt):
+            continue
         t = float((pos[k] - pos[prev]) / (pos[nxt] - pos[prev]))
         pred = interpolate_pair(m[prev], m[nxt], [t], spacing=sp2)[0]
         if not pred.any():  # the flows found no way between them: the nearer neighbour
