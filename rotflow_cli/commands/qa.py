@@ -113,7 +113,6 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     """
     from rotflow_cli.pipeline.qa.acceptance import judge, read_thresholds
     from rotflow_cli.pipeline.qa.compare import compare_files
-    from rotflow_cli.pipeline.report import check_report_suffix, write_report
     from rotflow_cli.structures.model import Selection
 
     if manifest is not None:
@@ -128,7 +127,9 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     inputs = [reference, test] + [p for p in (ct, drawn) if p]
     _check_inputs([reference, test, drawn, thresholds], ct)
     criteria = read_thresholds(thresholds) if thresholds is not None else None
-    if report_out is not None:
+    if report_out is not None:  # matplotlib is imported only for a report
+        from rotflow_cli.pipeline.report import check_report_suffix, write_report
+
         check_report_suffix(report_out)
     _prepare_outputs([json_out, csv_out, report_out], inputs, force)
     result = compare_files(

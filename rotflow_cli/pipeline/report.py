@@ -147,8 +147,9 @@ def _overlay(ax, comp: Comparison, s: StructureComparison, index: int) -> None:
     r0, r1 = max(rows.min() - margin, 0), min(rows.max() + margin + 1, r.shape[0])
     c0, c1 = max(cols.min() - margin, 0), min(cols.max() + margin + 1, r.shape[1])
     extent = (c0 * sp[1] - sp[1] / 2, (c1 - 0.5) * sp[1], (r1 - 0.5) * sp[0], r0 * sp[0] - sp[0] / 2)
-    if comp.ct is not None:
-        img = _slice_of(comp.ct, comp.axis, index)[r0:r1, c0:c1]
+    ct = comp.ct_image()
+    if ct is not None:
+        img = _slice_of(ct, comp.axis, index)[r0:r1, c0:c1]
         ax.imshow(img, cmap="gray", vmin=CT_WINDOW[0], vmax=CT_WINDOW[1], extent=extent,
                   interpolation="nearest")
     else:

@@ -8,27 +8,27 @@ by both), :mod:`.comparison` (a comparison and its metrics), :mod:`.compare` and
 :mod:`rotflow_cli.pipeline.report`. The public names are re-exported here.
 """
 
-from rotflow_cli.pipeline.qa.check import (
-    CheckResult,
-    CheckThresholds,
-    Finding,
-    FindingKind,
-    Severity,
-    StructureCheck,
-    check_files,
-    check_structure,
-)
-from rotflow_cli.pipeline.qa.compare import (
-    CSV_FIELDS,
-    Comparison,
-    SliceComparison,
-    StructureComparison,
-    compare_files,
-    compare_structure,
-    filled_slices,
-)
-from rotflow_cli.pipeline.qa.polygons import polygon_problems
-from rotflow_cli.pipeline.qa.structures import Structure, json_number
+import importlib
+
+#: Where each public name lives; imported on first use, so that ``qa compare`` does not load
+#: the check's interpolation engine, nor ``qa check`` the comparison.
+_HOME = {
+    **dict.fromkeys(["CheckResult", "CheckThresholds", "Finding", "FindingKind", "Severity",
+                     "StructureCheck", "check_files", "check_structure"], "check"),
+    **dict.fromkeys(["CSV_FIELDS", "Comparison", "SliceComparison", "StructureComparison",
+                     "compare_structure", "filled_slices"], "comparison"),
+    "compare_files": "compare",
+    "polygon_problems": "polygons",
+    "Structure": "structures",
+    "json_number": "structures",
+}
+
+
+def __getattr__(name: str):
+    if name in _HOME:
+        return getattr(importlib.import_module(f"{__name__}.{_HOME[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "Structure",

@@ -282,7 +282,7 @@ def compare_files(
         labels=labels, tolerance_mm=tolerance_mm, axis=axis, drawn=drawn_array, every=every,
         surface=surface, names_of=(str(reference), str(test), str(drawn)),
     )
-    result.ct = read_ct_on_grid(ct, ref_img.image) if ct else None
+    result.ct = (lambda: read_ct_on_grid(ct, ref_img.image)) if ct else None  # read for a report only
     return result
 
 
@@ -327,7 +327,7 @@ def _compare_rtstructs(
         n = by_label[label]
         return ref_masks.get(n, empty), test_masks.get(n, empty)
 
-    ct_array = ct_under_report(ct, shape) if ct else None
+    ct_array = (lambda: ct_under_report(ct, shape)) if ct else None  # read for a report only
     return Comparison(
         reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=0,
         spacing=spacing, structures=results, mask_pair=mask_pair, ct=ct_array,

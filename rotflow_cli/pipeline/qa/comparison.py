@@ -125,10 +125,17 @@ class Comparison:
     spacing: np.ndarray
     structures: list[StructureComparison]
     mask_pair: Callable[[int], tuple[np.ndarray, np.ndarray]] | None = None
-    ct: np.ndarray | None = None
+    #: the CT under the report's contours, or a function that reads it (only a report needs it)
+    ct: np.ndarray | Callable[[], np.ndarray | None] | None = None
     surface: metrics.Surface = metrics.Surface.SURFELS
     #: True once ``--thresholds`` judged the structures (:func:`.acceptance.judge`).
     judged: bool = False
+
+    def ct_image(self) -> np.ndarray | None:
+        """The CT voxels under the report's contours (read on first use), or None."""
+        if callable(self.ct):
+            self.ct = self.ct()
+        return self.ct
 
     def _structure_dict(self, s: StructureComparison) -> dict:
         d = s.to_dict()

@@ -73,5 +73,5 @@ def compare_image_rtstruct(
     ]
     return Comparison(
         reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=0,
-        spacing=spacing, structures=results, mask_pair=pair, ct=ct_under_report(ct, volume.shape),
+        spacing=spacing, structures=results, mask_pair=pair, ct=lambda: ct_under_report(ct, volume.shape),
     )
