@@ -492,6 +492,16 @@ def test_drawn_with_rtstructs_matches_the_exact_polygon_scoring(data_dir, tmp_pa
     assert set(got) == set(exact)
     assert max(abs(got[n] - exact[n]) for n in got) < 0.03
     assert abs(np.mean(list(got.values())) - np.mean(list(exact.values()))) < 0.01
+    # the report names planes by position and CT image, as qa check does
+    from rotflow_cli.io.dicom_ct import read_ct_series
+    from rotflow_cli.pipeline.qa.compare import compare_files
+
+    comp = compare_files(full, filled, ct=ct)
+    geo = read_ct_series(ct)
+    k = 3
+    assert comp.slice_name(k) == (f"plane {comp.slice_positions[k]:.1f} mm (CT image {geo.instance_numbers[k]}), "
+                                  f"slice {k}")
+    assert np.allclose(np.diff(comp.slice_positions), np.diff(comp.slice_positions)[0])  # evenly spaced planes
 
 
 def test_drawn_with_every_scores_what_the_benchmark_scores(data_dir, tmp_path):

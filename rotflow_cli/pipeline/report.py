@@ -160,7 +160,7 @@ def _overlay(ax, comp: Comparison, s: StructureComparison, index: int) -> None:
             ax.plot((c[:, 1] + c0) * sp[1], (c[:, 0] + r0) * sp[0], style, color=colour, lw=1.6)
     sl = next(x for x in s.slices if x.index == index)
     ax.set_title(
-        f"{s.label} {s.name[:20]} — slice {index}\nDice {_fmt(sl.dice)}, HD "
+        f"{s.label} {s.name[:20]} — {comp.slice_name(index)}\nDice {_fmt(sl.dice)}, HD "
         + ("n/a" if not math.isfinite(sl.hd_mm) else f"{sl.hd_mm:.3g} mm")
         + f", {sl.area_ref_mm2:.0f} / {sl.area_test_mm2:.0f} mm²",
         fontsize=9,
@@ -219,10 +219,13 @@ def render_comparison(comp: Comparison, *, more_in: Sequence[str] = ()) -> Figur
     ax = fig.add_subplot(gs[1, :])
     for s in ordered[:MAX_PLOT_LINES]:
         idx = [x.index for x in s.slices]
+        if comp.slice_positions is not None:
+            idx = [float(comp.slice_positions[i]) for i in idx]
         ax.plot(idx, [x.dice for x in s.slices], marker=".", ms=4, lw=1, label=f"{s.label} {s.name[:18]}")
     ax.set_ylim(-0.02, 1.02)
     ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
-    ax.set_xlabel(f"slice index (array axis {'zyx'[comp.axis]})")
+    ax.set_xlabel("slice position (mm, patient)" if comp.slice_positions is not None
+                  else f"slice index (array axis {'zyx'[comp.axis]})")
     ax.set_ylabel("Dice")
     ax.grid(alpha=0.3)
     shown = min(len(ordered), MAX_PLOT_LINES)

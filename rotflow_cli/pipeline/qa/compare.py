@@ -283,7 +283,27 @@ def compare_files(
         surface=surface, names_of=(str(reference), str(test), str(drawn)),
     )
     result.ct = (lambda: read_ct_on_grid(ct, ref_img.image)) if ct else None  # read for a report only
+    result.slice_positions = _positions(ref_img.image, axis)
     return result
+
+
+def _positions(image, axis: int) -> np.ndarray:
+    """Patient position (mm) of each slice of a SimpleITK image along array ``axis``: its
+    centre projected on the slice normal."""
+    dim = image.GetDimension() - 1 - axis  # array (z, y, x) -> image index (x, y, z)
+    normal = np.asarray(image.GetDirection(), float).reshape(image.GetDimension(), -1)[:, dim]
+    idx = [0] * image.GetDimension()
+    out = []
+    for k in range(image.GetSize()[dim]):
+        idx[dim] = k
+        out.append(float(np.dot(image.TransformIndexToPhysicalPoint(idx), normal)))
+    return np.asarray(out)
+
+
+def is_seg_path(path) -> bool:
+    from rotflow_cli.io.seg import is_seg
+
+    return is_seg(Path(path))
 
 
 def _compare_rtstructs(
@@ -328,9 +348,20 @@ def _compare_rtstructs(
         return ref_masks.get(n, empty), test_masks.get(n, empty)
 
     ct_array = (lambda: ct_under_report(ct, shape)) if ct else None  # read for a report only
+
+    def numbers():
+        from rotflow_cli.io.dicom_ct import read_ct_series
+
+        try:
+            return read_ct_series(ct).instance_numbers
+        except (InputError, OSError):
+            return None
+
     return Comparison(
         reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=0,
         spacing=spacing, structures=results, mask_pair=mask_pair, ct=ct_array,
+        slice_positions=None if ref_pos is None else np.asarray(ref_pos, float),
+        instance_numbers=numbers if ct and not is_seg_path(reference) else None,
     )
 
 

@@ -130,6 +130,22 @@ class Comparison:
     surface: metrics.Surface = metrics.Surface.SURFELS
     #: True once ``--thresholds`` judged the structures (:func:`.acceptance.judge`).
     judged: bool = False
+    #: Position (mm, patient) of each slice along ``axis``, when the inputs say where.
+    slice_positions: np.ndarray | None = None
+    #: The CT's Instance Number of each slice, or a function that reads them (RTSTRUCT inputs).
+    instance_numbers: Sequence | Callable[[], Sequence] | None = None
+
+    def slice_name(self, index: int) -> str:
+        """How the report names a slice: ``plane -123.0 mm (CT image 13)``, else ``slice 13``."""
+        if callable(self.instance_numbers):
+            self.instance_numbers = self.instance_numbers()
+        if self.slice_positions is None:
+            return f"slice {index}"
+        out = f"plane {float(self.slice_positions[index]):.1f} mm"
+        nums = self.instance_numbers
+        if nums is not None and index < len(nums) and nums[index] is not None:
+            out += f" (CT image {nums[index]})"
+        return out + f", slice {index}"
 
     def ct_image(self) -> np.ndarray | None:
         """The CT voxels under the report's contours (read on first use), or None."""
