@@ -284,3 +284,39 @@ def test_selected_slices_share_each_surfel_between_its_two_slices(pair, pick):
         assert sum(getattr(p, w).sum() for p in parts) == pytest.approx(whole.sum(), rel=1e-12)
         assert sum(np.dot(getattr(p, w), getattr(p, d)) for p in parts) == pytest.approx(
             np.dot(whole, getattr(full, d)), rel=1e-12, abs=1e-12)
+
+
+def test_inplane_metrics_pool_deepmind_per_slice_distances(deepmind):
+    """``inplane_surface_metrics`` (qa compare --drawn): DeepMind's 2-D surface distances of
+    each selected slice, concatenated, through DeepMind's own HD95, surface Dice and mean;
+    anisotropic pixels, a slice where the test is empty makes HD and MSD infinite."""
+    rng = np.random.default_rng(3)
+    sp = (2.5, 0.7, 1.3)
+    a = ndimage.binary_opening(rng.random((6, 24, 20)) > 0.45, iterations=1)
+    b = np.roll(a, (1, 2), axis=(1, 2)) | ndimage.binary_dilation(a, iterations=1) & (rng.random(a.shape) > 0.7)
+    on = np.array([0, 1, 1, 0, 1, 1], bool)
+    parts = {k: [] for k in ("distances_gt_to_pred", "distances_pred_to_gt", "surfel_areas_gt", "surfel_areas_pred")}
+    for k in np.flatnonzero(on):
+        d = deepmind._distances(a[k], b[k], sp[1:])
+        for key in parts:
+            parts[key].append(d[key])
+    pooled = {key: np.concatenate(v) for key, v in parts.items()}
+    order_g, order_p = np.argsort(pooled["distances_gt_to_pred"]), np.argsort(pooled["distances_pred_to_gt"])
+    pooled = {"distances_gt_to_pred": pooled["distances_gt_to_pred"][order_g],
+              "surfel_areas_gt": pooled["surfel_areas_gt"][order_g],
+              "distances_pred_to_gt": pooled["distances_pred_to_gt"][order_p],
+              "surfel_areas_pred": pooled["surfel_areas_pred"][order_p]}
+    with deepmind._numpy1():
+        want_hd95 = deepmind.sd.compute_robust_hausdorff(pooled, 95)
+        want_sd = deepmind.sd.compute_surface_dice_at_tolerance(pooled, 1.5)
+    w = np.concatenate([pooled["surfel_areas_gt"], pooled["surfel_areas_pred"]])
+    d = np.concatenate([pooled["distances_gt_to_pred"], pooled["distances_pred_to_gt"]])
+    got = M.inplane_surface_metrics(a, b, sp, 1.5, on=on)
+    assert got["hd95_mm"] == pytest.approx(want_hd95, rel=1e-9)
+    assert got["surface_dice"] == pytest.approx(want_sd, rel=1e-9)
+    assert got["msd_mm"] == pytest.approx(float(np.dot(w, d) / w.sum()), rel=1e-9)
+    assert got["hd_mm"] == pytest.approx(float(d.max()), rel=1e-9)
+    gone = b.copy()
+    gone[4] = False
+    miss = M.inplane_surface_metrics(a, gone, sp, 1.5, on=on)
+    assert math.isinf(miss["hd95_mm"]) and math.isinf(miss["msd_mm"]) and miss["surface_dice"] < got["surface_dice"]
