@@ -70,6 +70,14 @@ def test_clean_real_structures_pass(phantom):
     assert max(c["msd_mm"] for c in bladder["consistency"]) < 3.0
 
 
+def test_check_files_reports_progress_per_structure(phantom):
+    from rotflow_cli.pipeline.qa.check import check_files
+
+    calls = []
+    res = check_files(phantom["clean"], progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(0, 2), (1, 2), (2, 2)] and len(res.structures) == 2
+
+
 def test_misdrawn_slice_is_flagged_and_gates(phantom):
     out = phantom["dir"] / "bad.json"
     res = _check(phantom["bad"], "--json", str(out))

@@ -72,6 +72,32 @@ def _write_text(path: Path, text: str) -> None:
         raise OutputError(f"{path}: cannot be written: {exc.strerror or exc}") from exc
 
 
+def _progress_bar(what: str, unit: str):
+    """A ``progress(done, total)`` that draws a bar on a terminal's stderr once the work has
+    taken more than 2 s (nothing when stderr is not a terminal)."""
+    import sys
+    import time
+
+    start = time.monotonic()
+    shown = [False]
+
+    def progress(done: int, total: int) -> None:
+        if not sys.stderr.isatty() or total <= 1:
+            return
+        if not shown[0] and time.monotonic() - start < 2.0:
+            return
+        shown[0] = True
+        width = 30
+        fill = int(width * done / total)
+        end = "\n" if done == total else ""
+        click.echo(f"\rrotflow: {what} [{'#' * fill}{'.' * (width - fill)}] {done}/{total} {unit}(s)",
+                   nl=False, err=True)
+        if end:
+            click.echo("", err=True)
+
+    return progress
+
+
 def _json_text(data: dict) -> str:
     return json.dumps(data, indent=2, allow_nan=False) + "\n"
 
@@ -186,9 +212,7 @@ def _cohort(manifest, reference, test, csv_out, json_out, report_out, force, job
     resuming = state.exists()
     _prepare_outputs([json_out, report_out] + ([] if resuming else [csv_out]), [manifest], force or resuming)
 
-    def progress(n, total):
-        click.echo(f"\rrotflow: qa compare: {n}/{total} case(s)", nl=n == total, err=True)
-
+    progress = _progress_bar("qa compare", "case")
     workers = jobs or max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
     rows, failed = run_cohort(cases, state, jobs=workers, options=options, progress=progress)
     summary = summarise(rows)
@@ -234,7 +258,7 @@ def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, force):
 
     _check_inputs([input], ct_dir)
     _prepare_outputs([json_out], [input] + ([ct_dir] if ct_dir else []), force)
-    result = check_files(input, ct=ct_dir, labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), every=every)
+    result = check_files(input, progress=_progress_bar("qa check", "structure"), ct=ct_dir, labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), every=every)
     for f in result.findings:
         click.echo(f.line(), err=_to_stdout(json_out))
     n_err, n_warn = result.count(Severity.ERROR), result.count(Severity.WARNING)

@@ -593,6 +593,17 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
     return scores
 
 
+def _tick(items, progress):
+    """``items``, calling ``progress(done, total)`` before each and after the last."""
+    items = list(items)
+    for i, x in enumerate(items):
+        if progress:
+            progress(i, len(items))
+        yield x
+    if progress:
+        progress(len(items), len(items))
+
+
 def check_files(
     input: Path | str,
     *,
@@ -601,6 +612,7 @@ def check_files(
     axis: int | None = 0,
     thresholds: CheckThresholds = CheckThresholds(),
     every: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> CheckResult:
     """``qa check`` on a label image (every label, or ``labels``), an RTSTRUCT with its CT, or a SEG.
 
@@ -627,7 +639,7 @@ def check_files(
                 check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
                                 thresholds=thresholds, every=every,
                                 names=SliceNames(np.asarray(positions, float)))
-                for s in structures
+                for s in _tick(structures, progress)
             ]
             return CheckResult(str(path), 0, checks)
         from rotflow_cli.io.dicom_ct import read_ct_series
@@ -647,7 +659,7 @@ def check_files(
                             polygons={k: p for k, p in drawn.get(s.name, {}).items() if k in drawn_planes.get(s.name, ())},
                             thresholds=thresholds, drawn_slices=sorted(drawn_planes.get(s.name, ())),
                             every=every, names=names)
-            for s in structures
+            for s in _tick(structures, progress)
         ]
         return CheckResult(str(path), 0, checks)
     if ct:
@@ -665,6 +677,6 @@ def check_files(
         raise InputError(f"{path}: no structure (non-zero label) in the image")
     checks = [
         check_structure(s, img.array == s.label, img.spacing, axis=axis, thresholds=thresholds, every=every)
-        for s in structures
+        for s in _tick(structures, progress)
     ]
     return CheckResult(str(path), axis, checks)
