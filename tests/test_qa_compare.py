@@ -492,6 +492,16 @@ def test_drawn_with_rtstructs_matches_the_exact_polygon_scoring(data_dir, tmp_pa
     assert set(got) == set(exact)
     assert max(abs(got[n] - exact[n]) for n in got) < 0.03
     assert abs(np.mean(list(got.values())) - np.mean(list(exact.values()))) < 0.01
+    # the report names planes by position and CT image, as qa check does
+    from rotflow_cli.io.dicom_ct import read_ct_series
+    from rotflow_cli.pipeline.qa.compare import compare_files
+
+    comp = compare_files(full, filled, ct=ct)
+    geo = read_ct_series(ct)
+    k = 3
+    assert comp.slice_name(k) == (f"plane {comp.slice_positions[k]:.1f} mm (CT image {geo.instance_numbers[k]}), "
+                                  f"slice {k}")
+    assert np.allclose(np.diff(comp.slice_positions), np.diff(comp.slice_positions)[0])  # evenly spaced planes
 
 
 def test_drawn_with_every_scores_what_the_benchmark_scores(data_dir, tmp_path):
@@ -522,3 +532,94 @@ def test_drawn_with_every_scores_what_the_benchmark_scores(data_dir, tmp_path):
     assert got["every"][2]["dice"] == pytest.approx(0.548, abs=0.002)
     res = CliRunner().invoke(main, ["qa", "compare", str(p["full"]), str(p["every"]), "--every", "3"])
     assert res.exit_code == 2 and "--drawn" in res.output
+
+
+# ---------------------------------------------------------------- --thresholds: acceptance
+
+
+def test_thresholds_pass_fail_per_structure(pair, tmp_path):
+    """A name row (any case) and a * row; the failing criteria are named in the table, JSON,
+    CSV and report; exit 6 when one fails, 0 when all pass; bad CSVs are one-line errors."""
+    ref, test = str(pair["ref"]), str(pair["test"])
+    out = tmp_path / "m.json"
+    assert _run(["qa", "compare", ref, test, "--json", str(out)]).exit_code == 0
+    by_label = {s["label"]: s for s in json.loads(out.read_text())["structures"]}
+    name_a = by_label[SMALL_A]["name"]
+    worst = min(by_label.values(), key=lambda s: s["dice"])
+    crit = tmp_path / "t.csv"
+    # SMALL_A must reach a Dice above its own (fails); every other structure only a low bar
+    crit.write_text(f"Structure,dice_min,hd95_mm_max\n{name_a.upper()},{by_label[SMALL_A]['dice'] + 0.01},\n*,0.0,\n")
+    j, c, rep = tmp_path / "t.json", tmp_path / "t.csv.out", tmp_path / "t.html"
+    res = CliRunner().invoke(main, ["qa", "compare", ref, test, "--thresholds", str(crit), "--json", str(j),
+                                    "--csv", str(c), "--report", str(rep)])
+    assert res.exit_code == ExitCode.FINDINGS, res.output
+    data = json.loads(j.read_text())
+    got = {s["label"]: s for s in data["structures"]}
+    assert got[SMALL_A]["pass"] is False and got[SMALL_A]["failed"][0].startswith("dice ")
+    assert all(s["pass"] is True and s["failed"] == [] for k, s in got.items() if k != SMALL_A)
+    assert data["pass"] is False
+    assert "FAIL: dice" in res.output and "1 fail" in res.output
+    rows = list(csv.DictReader(c.read_text().splitlines()))
+    assert {r["label"]: r["pass"] for r in rows}[str(SMALL_A)] == "False"
+    assert "FAIL: dice" in rep.read_text()
+    crit.write_text(f"structure,dice_min\n*,{worst['dice'] - 0.01}\n")
+    res = _run(["qa", "compare", ref, test, "--thresholds", str(crit)])
+    assert res.exit_code == 0 and "FAIL" not in res.output
+    for text, why in (("name,dice_min\nx,1\n", "'structure' column"), ("structure,dice\nx,1\n", "unknown column"),
+                      ("structure,dice_min\nx,high\n", "not a number"), ("structure,dice_min\nx,1\nX,2\n", "has a row already")):
+        crit.write_text(text)
+        res = CliRunner().invoke(main, ["qa", "compare", ref, test, "--thresholds", str(crit)])
+        assert res.exit_code == ExitCode.BAD_INPUT and why in res.output, res.output
+
+
+# ---------------------------------------------------------------- --manifest: cohorts
+
+
+def test_manifest_cohort_rows_summary_report_and_resume(pair, tmp_path):
+    """Two cases (a relative and an absolute path): one row per case and structure, the
+    per-structure median and IQR, box plots in the report; a rerun reuses the state, and a
+    changed input is scored again."""
+    import shutil
+
+    case_dir = tmp_path / "cases"
+    case_dir.mkdir()
+    shutil.copy(pair["ref"], case_dir / "ref.nii.gz")
+    shutil.copy(pair["ref"].with_suffix("").with_suffix(".labels.json"), case_dir / "ref.labels.json")
+    shutil.copy(pair["test"], case_dir / "test.nii.gz")
+    manifest = case_dir / "pairs.csv"
+    manifest.write_text(f"reference,test\nref.nii.gz,test.nii.gz\n{case_dir / 'ref.nii.gz'},ref.nii.gz\n")
+    cohort, js, rep = tmp_path / "cohort.csv", tmp_path / "cohort.json", tmp_path / "cohort.html"
+    args = ["qa", "compare", "--manifest", str(manifest), "--csv", str(cohort), "--json", str(js),
+            "--report", str(rep), "--jobs", "1"]
+    res = _run(args)
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader(cohort.read_text().splitlines()))
+    n_structures = len(np.unique(pair["ref_array"])) - 1
+    assert len(rows) == 2 * n_structures and {r["case"] for r in rows} == {"test.nii.gz", "ref.nii.gz"}
+    data = json.loads(js.read_text())
+    kidney = data["summary"]["Kidney"]["dice"]
+    dices = sorted(float(r["dice"]) for r in rows if r["name"] == "Kidney")  # shifted once, identical once
+    assert dices[1] == 1.0 and kidney["n"] == 2
+    assert kidney["median"] == pytest.approx(np.median(dices), abs=1e-5) and kidney["iqr"] == pytest.approx(
+        np.percentile(dices, 75) - np.percentile(dices, 25), abs=1e-5)
+    assert "box plots" in rep.read_text() and "Kidney" in res.output
+    # a rerun resumes: nothing scored again (the state is read), same rows
+    before = cohort.read_text()
+    res = _run(args)
+    assert res.exit_code == 0 and cohort.read_text() == before
+    lines = (tmp_path / ".cohort.csv.rotflow_cohort.jsonl").read_text().splitlines()
+    assert len(lines) == 2
+    # an input changed in place: that case is scored again
+    shutil.copy(pair["ref"], case_dir / "test.nii.gz")
+    res = _run(args)
+    assert res.exit_code == 0
+    lines = (tmp_path / ".cohort.csv.rotflow_cohort.jsonl").read_text().splitlines()
+    assert len(lines) == 3
+    rows = list(csv.DictReader(cohort.read_text().splitlines()))
+    assert all(float(r["dice"]) == 1.0 for r in rows if r["name"] == "Kidney")
+    # bad manifests and mixed use are one-line errors
+    manifest.write_text("ref,test\na,b\n")
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == ExitCode.BAD_INPUT and "reference,test" in res.output
+    res = CliRunner().invoke(main, ["qa", "compare", str(pair["ref"]), "--manifest", str(manifest), "--csv", str(cohort)])
+    assert res.exit_code == 2

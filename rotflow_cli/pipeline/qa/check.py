@@ -109,9 +109,10 @@ class CheckThresholds:
         centroid_median_factor * median shift)``, ``r_eq`` the equivalent radius of the
         smaller slice.
     gap_overlap : float
-        An empty slice (or run of them) inside the extent is an error, a gap, when the
-        slices on either side overlap by at least this fraction of the smaller one (the
-        structure goes on through it); otherwise a warning (separate parts, as vertebrae).
+        A single empty slice inside the extent is an error, a gap, when the slices on
+        either side overlap by at least this fraction of the smaller one (the structure
+        goes on through it: a slice left out); other empty slices are a warning
+        (separate parts, as vertebrae; several empty slices in a row, as a disc).
     isolated_px, isolated_mm2 : float
         A region (at least ``isolated_mm2``) of an inner drawn slice with nothing of the
         structure within this many pixels on the drawn slices before and after it is an
@@ -144,13 +145,13 @@ class CheckThresholds:
     centroid_mm: float = 5.0
     centroid_radius_factor: float = 0.5
     centroid_median_factor: float = 4.0
-    gap_overlap: float = 0.5
+    gap_overlap: float = 0.25
     isolated_px: float = 1.0
     isolated_mm2: float = 25.0
     inconsistency_px: float = 0.3
     inconsistency_mm: float = 1.0
     inconsistency_z: float = 3.0
-    inconsistency_ratio: float = 1.0
+    inconsistency_ratio: float = 1.5
     radius_px: float = 0.5
     radius_mm: float = 1.0
     radius_z: float = 3.0
@@ -412,11 +413,18 @@ def check_structure(
         after = min(k for k in with_voxels if k > run[-1])
         a_, b_ = m[before], m[after]
         overlap = float((a_ & b_).sum()) / max(1.0, float(min(a_.sum(), b_.sum())))
-        (gaps if overlap >= th.gap_overlap else parts).append((run, before, after, overlap))
+        left_out = len(run) == 1 and overlap >= th.gap_overlap
+        (gaps if left_out else parts).append((run, before, after, overlap))
     for run, before, after, overlap in gaps:
         add(FindingKind.GAP, run,
             f"{len(run)} empty slice(s) where the structure goes on ({at.one(before)} and "
             f"{at.one(after)} overlap by {overlap:.0%}): {at.many(run)}", len(run))
+    # empty slices between separate parts: no slice is predicted or judged across them
+    breaks = np.array(sorted(k for run, *_ in parts for k in run), int)
+
+    def across(a: int, b: int) -> bool:
+        return bool(np.any((breaks > a) & (breaks < b)))
+
     if parts:
         ks = [k for run, *_ in parts for k in run]
         what = f"slice(s) of the every-{every} series" if every else "slice(s)"
@@ -468,6 +476,8 @@ def check_structure(
     # 2b. pieces of an inner drawn slice with nothing near them on the slices before and after
     grow = max(0, int(round(th.isolated_px)))
     for prev, k, nxt in zip(drawn, drawn[1:], drawn[2:]):
+        if across(prev, nxt):
+            continue
         near = m[prev] | m[nxt]
         if grow:
             near = ndimage.binary_dilation(near, np.ones((3, 3), bool), iterations=grow)
@@ -505,7 +515,7 @@ def check_structure(
                     f"(limit {limit:.1f} mm)", shifts[(a, b)])
 
     # 4. interpolation consistency: predict each drawn slice from its drawn neighbours
-    result.scores = _consistency(m, drawn, pos, sp2, th, add, at)
+    result.scores = _consistency(m, drawn, pos, sp2, th, add, at, across)
     # one slice, one error: an isolated piece explains its slice's disagreement with the prediction
     isolated = {f.slices[0] for f in find if f.kind is FindingKind.ISOLATED_PIECE}
     result.findings = [f for f in find
@@ -522,13 +532,17 @@ def _robust_limit(values: np.ndarray, z: float, floor: float) -> float:
     return max(floor, med + z * 1.4826 * float(np.median(np.abs(v - med))))
 
 
-def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames) -> list[SliceScore]:
-    """Predict every inner drawn slice from the drawn slices before and after it."""
+def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
+                 across=lambda a, b: False) -> list[SliceScore]:
+    """Predict every inner drawn slice from the drawn slices before and after it (not across
+    the empty slices between separate parts: ``across(a, b)``)."""
     if len(drawn) < th.min_predicted + 2:
         return []
     px_mm2 = float(sp2[0] * sp2[1])
     scores = []
     for prev, k, nxt in zip(drawn, drawn[1:], drawn[2:]):
+        if across(prev, nxt):
+            continue
         t = float((pos[k] - pos[prev]) / (pos[nxt] - pos[prev]))
         pred = interpolate_pair(m[prev], m[nxt], [t], spacing=sp2)[0]
         if not pred.any():  # the flows found no way between them: the nearer neighbour
@@ -555,7 +569,7 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames) -
     dr = np.array([s.radius_excess for s in scores])
     lim_d = _robust_limit(d, th.inconsistency_z, floor_d)
     lim_r = _robust_limit(dr, th.radius_z, floor_r)
-    excess = d - th.inconsistency_ratio * np.array([s.neighbour_msd_mm for s in scores])
+    excess = d - th.inconsistency_ratio * np.array([s.neighbour_msd_mm for s in scores])  # > floor
     # how far past its limit each slice is (> 1: flagged), on the worse of the two terms
     excess_r = dr - th.inconsistency_ratio * np.array([s.neighbour_radius_mm for s in scores])
     badness = np.maximum(np.minimum(d / lim_d, excess / floor_d), np.minimum(dr / lim_r, excess_r / floor_r))
@@ -579,6 +593,17 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames) -
     return scores
 
 
+def _tick(items, progress):
+    """``items``, calling ``progress(done, total)`` before each and after the last."""
+    items = list(items)
+    for i, x in enumerate(items):
+        if progress:
+            progress(i, len(items))
+        yield x
+    if progress:
+        progress(len(items), len(items))
+
+
 def check_files(
     input: Path | str,
     *,
@@ -587,6 +612,7 @@ def check_files(
     axis: int | None = 0,
     thresholds: CheckThresholds = CheckThresholds(),
     every: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> CheckResult:
     """``qa check`` on a label image (every label, or ``labels``), an RTSTRUCT with its CT, or a SEG.
 
@@ -613,7 +639,7 @@ def check_files(
                 check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
                                 thresholds=thresholds, every=every,
                                 names=SliceNames(np.asarray(positions, float)))
-                for s in structures
+                for s in _tick(structures, progress)
             ]
             return CheckResult(str(path), 0, checks)
         from rotflow_cli.io.dicom_ct import read_ct_series
@@ -633,7 +659,7 @@ def check_files(
                             polygons={k: p for k, p in drawn.get(s.name, {}).items() if k in drawn_planes.get(s.name, ())},
                             thresholds=thresholds, drawn_slices=sorted(drawn_planes.get(s.name, ())),
                             every=every, names=names)
-            for s in structures
+            for s in _tick(structures, progress)
         ]
         return CheckResult(str(path), 0, checks)
     if ct:
@@ -651,6 +677,6 @@ def check_files(
         raise InputError(f"{path}: no structure (non-zero label) in the image")
     checks = [
         check_structure(s, img.array == s.label, img.spacing, axis=axis, thresholds=thresholds, every=every)
-        for s in structures
+        for s in _tick(structures, progress)
     ]
     return CheckResult(str(path), axis, checks)
