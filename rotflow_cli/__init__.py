@@ -9,6 +9,10 @@ inference, say). These are the functions the ``rotflow`` command calls:
   the slices of its CT series), as ``rotflow fill RS.dcm`` does.
 - :func:`compare_masks`: compare two label volumes structure by structure, with the
   metrics of ``rotflow qa compare``.
+- :func:`fill_any` and :func:`convert_any`: ``rotflow fill`` and ``rotflow convert`` on
+  files of any kind (label image, RTSTRUCT, SEG) to any kind.
+- :class:`Selection`: ``--labels``/``--roi`` (numbers and names) as every function takes
+  them (``labels=``, ``rois=``).
 
 Errors are rotflow's own (:mod:`rotflow_cli.errors`): :class:`InputError` (a
 ``ValueError``) for a bad parameter or input, :class:`OutputError` (an ``OSError``) for
@@ -47,6 +51,10 @@ _LAZY = {
     "Comparison": "rotflow_cli.pipeline.qa.compare",
     "StructureComparison": "rotflow_cli.pipeline.qa.compare",
     "SliceComparison": "rotflow_cli.pipeline.qa.compare",
+    "fill_any": "rotflow_cli.pipeline.dispatch",
+    "convert_any": "rotflow_cli.pipeline.dispatch",
+    "Selection": "rotflow_cli.structures.model",
+    "StructureSet": "rotflow_cli.structures.model",
 }
 
 __all__ = ["__version__", "RotflowError", "InputError", "OutputError", *_LAZY]

@@ -93,3 +93,11 @@ class DeepMindReference:
 @pytest.fixture(scope="session")
 def deepmind() -> DeepMindReference:
     return DeepMindReference()
+
+
+@pytest.fixture(scope="session")
+def structure_sets(tmp_path_factory):
+    """Three real structures in every format on a crop of the project's CT (tests/structures_data.py)."""
+    from structures_data import build
+
+    return build(shared_data(), tmp_path_factory.mktemp("structure_sets"))

@@ -118,7 +118,8 @@ def test_rtstruct_to_files_folder_and_label_map(paths, converted, tmp_path):
     got = sitk.GetArrayFromImage(out)
     # The label values are the ROI Numbers, i.e. the original labels: the round trip is exact.
     assert np.array_equal(ref_on_out, got)
-    assert all(v == f"label_{k}" for k, v in names.items())
+    # names (and colours: issue 22) travel in the sidecar
+    assert all(v["name"] == f"label_{k}" and len(v["color"]) == 3 for k, v in names.items())
     res = runner.invoke(main, ["qa", "compare", str(seg), str(tmp_path / "lab.nii.gz"), "--resample"])
     assert res.exit_code == 0 and "mean of 31 structures" in res.output and "Dice 1.000" in res.output.splitlines()[-1]
     # Refusals: existing output without --force; the input as output.
@@ -153,7 +154,8 @@ def test_overlapping_rois_need_a_folder(paths, tmp_path, caplog):
     masks, _ = rtstruct_to_masks(rs, paths[1])
     assert (lm[masks["B"]] == 2).all()
     assert ((lm == 1) == (masks["A"] & ~masks["B"])).all()
-    assert json.loads((tmp_path / "lm.labels.json").read_text()) == {"1": "A", "2": "B"}
+    side = json.loads((tmp_path / "lm.labels.json").read_text())
+    assert {k: v["name"] for k, v in side.items()} == {"1": "A", "2": "B"}  # with the ROIs' colours
     # An ROI inside smaller ones loses its voxels: the warning names it.
     rois.append(NewROI(3, "C", [NewContour(ct.index_to_patient(sq(100.5, 200.5), 3), 3)]))
     rs = write_new_rtstruct(tmp_path / "ov3.dcm", ct, rois)

@@ -250,7 +250,8 @@ CASES = [
     Case("compare-truncated", lambda d, x: ["qa", "compare", _ok(d), _truncated(d, "trunc.nii")], 3, "trunc.nii", "truncated"),
     Case("compare-float", lambda d, x: ["qa", "compare", _ok(d), _image(d / "f.nii.gz", _sparse(np.float32))], 3, "f.nii.gz", "integer"),
     Case("compare-grids-differ", lambda d, x: ["qa", "compare", _ok(d), _off_grid(d)], 3, "other_grid.nii.gz", "grid"),
-    Case("compare-rtstruct-without-ct", lambda d, x: ["qa", "compare", x["rs"], x["rs"]], 3, "slicerrt_prostate_phantom_RS.dcm", "--ct"),
+    # two RTSTRUCTs without a CT are compared on their planes (issue 22); with a label image they need it
+    Case("compare-rtstruct-image-without-ct", lambda d, x: ["qa", "compare", x["rs"], x["seg"]], 3, "slicerrt_prostate_phantom_RS.dcm", "--ct"),
     Case("compare-json-exists", lambda d, x: ["qa", "compare", _ok(d), _ok(d), "--json", _bytes(d / "m.json", b"{}")], 4, "m.json", "--force"),
     Case("compare-json-is-input", lambda d, x: ["qa", "compare", _ok(d), _ok(d), "--csv", _ok(d), "--force"], 4, "in.nii.gz", "same file"),
     Case("compare-report-extension", lambda d, x: ["qa", "compare", _ok(d), _ok(d), "--report", d / "r.pdf"], 4, "r.pdf", "extension"),
@@ -321,10 +322,7 @@ def test_ids_unique():
     [
         ["fill", "IN", "-o", "OUT", "--axis", "w"],
         ["fill", "IN", "-o", "OUT", "--method", "spline"],
-        ["fill", "IN", "-o", "OUT", "--labels", ",,"],
-        ["fill", "IN", "-o", "OUT", "--labels", "0"],
         ["fill", "IN"],
-        ["convert", "IN", "-o", "OUT"],
         ["qa", "compare", "IN"],
         ["qa", "check", "IN", "--fail-on", "never"],
         ["qa", "compare", "IN", "IN", "--tolerance", "wide"],
@@ -333,6 +331,9 @@ def test_ids_unique():
     ],
     ids=lambda a: "-".join(str(x) for x in a).replace("/", "_")[:40],
 )
+# --labels ',,' and '0' were usage errors; issue 22 makes every bad selection exit 3 (in every
+# command: test_structures_matrix.py), and convert IN -o OUT (a label image to a label image)
+# an output problem (exit 4, test_bad_input).
 def test_usage_errors(args, tmp_path):
     src = _ok(tmp_path)
     before = _snapshot([tmp_path])

@@ -217,8 +217,8 @@ def test_batch_labels_by_name_as_fill(sample_dir, tmp_path):
 
 def test_dicom_without_preamble_is_recognised(pydicom_rs, data_dir, tmp_path):
     assert pydicom_rs.read_bytes()[128:132] != b"DICM"
-    r = run("qa", "check", pydicom_rs)
-    assert r.exit_code == 3 and "needs --ct" in r.stderr, r.output  # an RTSTRUCT, not "an image"
+    r = run("qa", "check", pydicom_rs)  # an RTSTRUCT, not "an image": checked on its planes (issue 22)
+    assert r.exit_code in (0, 6) and "qa check:" in r.stderr and "structure(s)" in r.stderr, r.output
     # the real RTSTRUCT with its preamble and file meta stripped, as old systems wrote them
     ds = pydicom.dcmread(data_dir / "dicom" / "rtstruct" / "slicerrt_prostate_phantom_RS.dcm")
     bare = tmp_path / "bare.dcm"

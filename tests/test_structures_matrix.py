@@ -18,7 +18,7 @@ import pydicom
 import pytest
 import SimpleITK as sitk
 from click.testing import CliRunner
-from structures_data import STRUCTURES, build
+from structures_data import STRUCTURES
 from test_dicom_helpers import dciodvfy_errors
 
 from rotflow_cli.cli import main
@@ -35,8 +35,8 @@ SELECTIONS = {
 
 
 @pytest.fixture(scope="module")
-def sets(data_dir, tmp_path_factory):
-    return build(data_dir, tmp_path_factory.mktemp("structures"))
+def sets(structure_sets):
+    return structure_sets
 
 
 def run(*args):
@@ -178,7 +178,7 @@ def _qa_structures(json_path: Path) -> set[int]:
     return {int(s["label"]) for s in json.loads(json_path.read_text())["structures"]}
 
 
-QA_KINDS = ["labels", "rtstruct+ct", "seg"]
+QA_KINDS = ["labels", "rtstruct+ct", "rtstruct", "seg"]  # "rtstruct": on the planes of its contours
 
 
 @pytest.mark.parametrize("selection", list(SELECTIONS))
@@ -198,7 +198,8 @@ def test_qa_check(sets, tmp_path, kind, selection):
 @pytest.mark.parametrize("kind", QA_KINDS)
 def test_qa_compare(sets, tmp_path, kind, selection):
     """qa compare scores the selected structures only, on every kind."""
-    full = {"labels": sets["labels_full"], "rtstruct+ct": sets["rtstruct_full"], "seg": sets["seg_full"]}[kind]
+    full = {"labels": sets["labels_full"], "rtstruct+ct": sets["rtstruct_full"], "rtstruct": sets["rtstruct_full"],
+            "seg": sets["seg_full"]}[kind]
     src, opts = inputs(sets)[kind]
     if kind == "seg":  # the two SEGs store frames of different extents: both on the CT's grid
         opts = ["--ct", sets["ct"]]
@@ -330,3 +331,22 @@ def test_batch_takes_every_fill_option(sets):
     fill = " ".join(run("fill", "--help").output.split())
     for opt in ("--order", "--spacing", "--roi", "--ct", "--labels", "--every", "--axis", "--method", "--holes"):
         assert opt in text and opt in fill, opt
+
+
+def test_qa_of_rtstructs_without_a_ct_is_on_their_planes(sets, tmp_path):
+    """qa check RS.dcm and qa compare A.dcm B.dcm needed --ct; without it they work on the
+    planes the contours lie on, and measure what they measure on the CT: the same Dice and
+    HD95 within a pixel of the contour grid (0.5 mm) here, where the CT's pixel is 0.98 mm."""
+    def metrics(*extra):
+        out = tmp_path / f"m{len(extra)}.json"
+        res = run("qa", "compare", sets["rtstruct_full"], sets["rtstruct"], "--json", out, *extra)
+        assert res.exit_code == 0, res.output
+        return {s["label"]: s for s in json.loads(out.read_text())["structures"]}
+
+    on_ct, on_planes = metrics("--ct", sets["ct"]), metrics()
+    assert on_ct.keys() == on_planes.keys() == ALL
+    for k in ALL:
+        assert on_planes[k]["dice"] == pytest.approx(on_ct[k]["dice"], abs=0.03)
+        assert on_planes[k]["hd95_mm"] == pytest.approx(on_ct[k]["hd95_mm"], abs=1.0)
+    res = run("qa", "check", sets["rtstruct"], "--spacing", "2")  # planes every 2 mm: every other one skipped
+    assert res.exit_code == 0 and "empty slice" in res.output, res.output

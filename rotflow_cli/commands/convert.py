@@ -6,7 +6,12 @@ from __future__ import annotations
 import click
 
 from rotflow_cli.commands.common import handle_errors
-from rotflow_cli.commands.options import format_option, selection_options
+from rotflow_cli.commands.options import (
+    format_option,
+    into_option,
+    replace_option,
+    selection_options,
+)
 
 __all__ = ["command"]
 
@@ -20,9 +25,11 @@ __all__ = ["command"]
 @selection_options
 @click.option("--holes", default="xor", show_default=True, type=click.Choice(["xor", "keyhole"]), help="Label image input: write holes as contours of their own (xor) or joined to the outer contour by a zero-width channel (keyhole, for readers that fill every contour).")
 @click.option("--overlap", default=None, type=click.Choice(["error", "smaller"]), help="RTSTRUCT input to one label map: ROIs sharing voxels are an error (the default), or each shared voxel goes to the smaller ROI.")
+@into_option
+@replace_option
 @click.option("--force", is_flag=True, help="Replace existing outputs.")
 @handle_errors
-def convert(input, ct_dir, output, fmt, names, labels, rois, holes, overlap, force):
+def convert(input, ct_dir, output, fmt, names, labels, rois, holes, overlap, into, replace, force):
     """Convert between label images, RTSTRUCTs and DICOM SEGs on a CT series.
 
     The direction comes from INPUT and OUTPUT: a label image (NIfTI, NRRD, MHA) gives
@@ -33,7 +40,7 @@ def convert(input, ct_dir, output, fmt, names, labels, rois, holes, overlap, for
     from rotflow_cli.pipeline.dispatch import convert_any
 
     result = convert_any(input, output, ct_dir=ct_dir, fmt=fmt, names=names, labels=labels, rois=rois,
-                         holes=holes, overlap=overlap, force=force)
+                         holes=holes, overlap=overlap, force=force, into=into, replace=list(replace))
     click.echo(result.summary(), err=True)
 
 

@@ -13,9 +13,11 @@ from rotflow_cli.commands.options import (
     every_option,
     format_option,
     holes_option,
+    into_option,
     labels_option,
     method_option,
     order_option,
+    replace_option,
     roi_option,
     spacing_option,
 )
@@ -37,9 +39,12 @@ __all__ = ["command"]
 @spacing_option
 @roi_option
 @holes_option
+@into_option
+@replace_option
 @click.option("--force", is_flag=True, help="Replace an existing output.")
 @handle_errors
-def command(input, output, fmt, axis, method, correspondence, order, labels, every, ct_dir, spacing, rois, holes, force):
+def command(input, output, fmt, axis, method, correspondence, order, labels, every, ct_dir, spacing, rois, holes,
+            into, replace, force):
     """Fill the empty slices between drawn slices of INPUT and write OUTPUT.
 
     INPUT is a label image (NIfTI, NRRD, MHA/MHD), a DICOM RTSTRUCT or a DICOM SEG. The
@@ -50,6 +55,6 @@ def command(input, output, fmt, axis, method, correspondence, order, labels, eve
     result = fill_any(
         input, output, axis=axis, method=method, correspondence=correspondence, order=int(order),
         labels=labels, ct_dir=ct_dir, rois=list(rois), force=force, holes=holes,
-        every=every, spacing=spacing, fmt=fmt,
+        every=every, spacing=spacing, fmt=fmt, into=into, replace=list(replace),
     )
     click.echo(result.summary(), err=True)

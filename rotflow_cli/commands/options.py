@@ -11,7 +11,7 @@ from __future__ import annotations
 import click
 
 __all__ = [
-    "axis_option", "ct_option", "format_option", "every_option", "holes_option", "labels_option", "method_option",
+    "axis_option", "ct_option", "format_option", "into_option", "replace_option", "every_option", "holes_option", "labels_option", "method_option",
     "correspondence_option", "order_option", "roi_option", "selection_options", "spacing_option",
 ]
 
@@ -62,12 +62,20 @@ ct_option = click.option(
 spacing_option = click.option(
     "--spacing", type=click.FloatRange(min=0, min_open=True), default=None,
     help="RTSTRUCT input without --ct: the plane spacing (mm), when the drawn planes cannot tell it "
-         "(every ROI drawn on every k-th plane).",
+         "(fill: every ROI drawn on every k-th plane; qa: planes not on one lattice).",
 )
 format_option = click.option(
     "--format", "fmt", default=None, type=click.Choice(["rtstruct", "seg"]),
     help="The kind of a .dcm output: rtstruct or seg (fill: default the input's kind, an RTSTRUCT for a "
          "label image; convert: the other kind than a DICOM input, an RTSTRUCT for a label image).",
+)
+into_option = click.option(
+    "--into", default=None, type=click.Path(path_type=str),
+    help="An RTSTRUCT: the output (an RTSTRUCT) holds its ROIs, unchanged, plus the new ones (same Frame "
+         "of Reference; a name it has already is an error unless --replace names it).",
+)
+replace_option = click.option(
+    "--replace", multiple=True, help="With --into: an ROI of that RTSTRUCT the new one of the same name replaces (repeatable).",
 )
 holes_option = click.option(
     "--holes", default=None, type=click.Choice(["xor", "keyhole"]),

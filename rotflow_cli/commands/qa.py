@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from rotflow_cli.commands.common import handle_errors
-from rotflow_cli.commands.options import axis_option, selection_options
+from rotflow_cli.commands.options import axis_option, selection_options, spacing_option
 from rotflow_cli.errors import ExitCode, OutputError
 from rotflow_cli.io.atomic import atomic_path, check_output
 
@@ -99,9 +99,10 @@ def command() -> None:
 @click.option("--every", type=click.IntRange(min=2), default=None, help="With --drawn: the fill's --every; the empty slices of that series were drawn empty and are not scored.")
 @_labels
 @axis_option
+@spacing_option
 @_force
 @handle_errors
-def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, rois, axis, force):
+def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, rois, axis, spacing, force):
     """Compare TEST with REFERENCE, structure by structure.
 
     Both are label images on the same grid (every non-zero label is a structure, named
@@ -121,7 +122,7 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     _prepare_outputs([json_out, csv_out, report_out], inputs, force)
     result = compare_files(
         reference, test, tolerance_mm=tolerance, surface=surface, ct=ct, resample=resample,
-        labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), drawn=drawn, every=every,
+        labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), drawn=drawn, every=every, spacing=spacing,
     )
     table_err = _to_stdout(json_out) or _to_stdout(csv_out)
     for line in result.summary_lines():
@@ -148,9 +149,10 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
 @click.option("--every", type=click.IntRange(min=2), default=None, help="The structures were drawn on every K-th slice (CT slice for an RTSTRUCT) from each one's first: the slices between are not skipped ones; an empty slice of that series is.")
 @_labels
 @axis_option
+@spacing_option
 @_force
 @handle_errors
-def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, force):
+def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, spacing, force):
     """Look for drawing errors in INPUT (a label image, or an RTSTRUCT with --ct).
 
     Per structure: empty slices inside its extent, invalid polygons, tiny fragments,
@@ -163,7 +165,8 @@ def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, force):
 
     _check_inputs([input], ct_dir)
     _prepare_outputs([json_out], [input] + ([ct_dir] if ct_dir else []), force)
-    result = check_files(input, ct=ct_dir, labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), every=every)
+    result = check_files(input, ct=ct_dir, labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), every=every,
+                         spacing=spacing)
     for f in result.findings:
         click.echo(f.line(), err=_to_stdout(json_out))
     n_err, n_warn = result.count(Severity.ERROR), result.count(Severity.WARNING)

@@ -53,7 +53,7 @@ class FillConvertResult:
 def fill_any(
     input, output, *, axis="auto", method="rotational", correspondence="shift", labels=None, ct_dir=None,
     rois=(), force=False, workers=None,
-    holes=None, every=None, spacing=None, order=3, fmt=None,
+    holes=None, every=None, spacing=None, order=3, fmt=None, into=None, replace=(),
 ):
     """Fill ``input`` (label image, RTSTRUCT or SEG) into ``output``; returns a result with ``summary()``.
 
@@ -64,6 +64,9 @@ def fill_any(
     extension and ``fmt`` (:func:`~rotflow_cli.structures.kinds.output_kind`; a ``.dcm``
     is the input's kind, an RTSTRUCT for a label image): another kind than the input's is
     the fill written through ``convert`` (a label image to or from DICOM needs ``ct_dir``).
+    ``into`` (an RTSTRUCT output only): the output holds the ROIs of that RTSTRUCT and the
+    selected (filled) ones (:func:`~rotflow_cli.io.rtmerge.merge_into`; ``replace`` names
+    those the new ones replace).
     """
     from rotflow_cli.structures.kinds import Kind, input_kind, output_kind
 
@@ -92,6 +95,12 @@ def fill_any(
             f"{output}: {src.what} is filled into {dst.what} on a CT grid: give --ct CT, or an output "
             f"extension of the input's kind"
         )
+    _check_into(into, replace, dst)
+    if into is not None:
+        return _written_into(into, replace, output, force, lambda out: fill_any(
+            path, out, axis=axis, method=method, correspondence=correspondence, labels=labels, ct_dir=ct_dir,
+            rois=rois, workers=workers, holes=holes, every=every, spacing=spacing, order=order, fmt=fmt),
+            selection=(labels, rois))
     options = dict(method=method, correspondence=correspondence, labels=labels, rois=rois, every=every, order=order)
     if dst is src:
         return _fill_same(src, path, output, ct_dir=ct_dir, axis=axis, holes=holes, spacing=spacing, force=force,
@@ -108,6 +117,41 @@ def fill_any(
         converted = _convert_filled(src, dst, filled, output, ct_dir=ct_dir, holes=holes, force=force)
     result.input = path
     return FillConvertResult(result, converted, output, dst)
+
+
+def _check_into(into, replace, dst) -> None:
+    from rotflow_cli.structures.kinds import Kind
+
+    if replace and into is None:
+        raise InputError("--replace applies with --into RS.dcm")
+    if into is not None:
+        if dst is not Kind.RTSTRUCT:
+            raise InputError(f"{into}: --into adds ROIs to an RTSTRUCT: the output must be one (.dcm), not {dst.what}")
+        check_input_file(Path(into), expected="an RTSTRUCT (--into)")
+
+
+def _written_into(into, replace, output, force, write, selection=None):
+    """``write(path)`` into a temporary RTSTRUCT, then ``output`` = the ROIs of ``into`` and those
+    (those ``selection`` = ``(labels, rois)`` selects, when given: a fill's filled ones)."""
+    import tempfile
+
+    from rotflow_cli.io.atomic import check_output
+    from rotflow_cli.io.rtmerge import merge_into
+
+    output = Path(output)
+    check_output(output, [Path(into)], force=force)
+    with tempfile.TemporaryDirectory(dir=output.parent, prefix=".rotflow-into-") as tmp:
+        new = Path(tmp) / "new.dcm"
+        result = write(new)
+        only = None
+        if selection is not None:
+            from rotflow_cli.io.rtstruct import read_rtstruct
+            from rotflow_cli.structures.rtstruct import selected_rois
+
+            only = selected_rois(read_rtstruct(new), *selection)
+        merge_into(into, new, output, replace=list(replace or ()), only=only)
+    result.output = output
+    return result
 
 
 def _fill_same(src, path, output, *, ct_dir, axis, holes, spacing, force, workers, **options):
@@ -151,12 +195,14 @@ def _convert_filled(src, dst, filled: Path, output: Path, *, ct_dir, holes, forc
 
 def convert_any(
     input, output, *, ct_dir=None, fmt=None, names=None, labels=None, rois=(), holes="xor", overlap=None,
-    force=False,
+    force=False, into=None, replace=(),
 ):
     """Convert ``input`` (label image, RTSTRUCT or SEG) into ``output``, whose kind comes from
     its extension and ``fmt`` (:func:`~rotflow_cli.structures.kinds.output_kind`; a ``.dcm``
     is the other DICOM kind than a DICOM input, an RTSTRUCT for a label image). ``labels``
-    and ``rois`` select the structures converted. Returns a result with ``summary()``.
+    and ``rois`` select the structures converted; ``into`` (an RTSTRUCT output): the output
+    holds the ROIs of that RTSTRUCT too (``replace``: those the new ones replace). Returns a
+    result with ``summary()``.
 
     Raises
     ------
@@ -172,6 +218,8 @@ def convert_any(
     path = Path(input)
     check_input_file(path, expected="a label image, RTSTRUCT or SEG")
     src = input_kind(path)
+    if Path(output).exists() and Path(output).resolve() == path.resolve():
+        raise OutputError(f"{output}: output is the same file as the input; choose another path")
     default = {Kind.RTSTRUCT: Kind.SEG, Kind.SEG: Kind.RTSTRUCT}.get(src, Kind.RTSTRUCT)
     dst = output_kind(output, fmt, folders=src is not Kind.LABELMAP, default_dicom=default)
     if dst is src:
@@ -185,6 +233,10 @@ def convert_any(
         raise InputError(f"{path}: --overlap applies to an RTSTRUCT or SEG input with a label map output")
     if not ct_dir and not (src is Kind.SEG and dst in (Kind.LABELMAP, Kind.FOLDER)):
         raise InputError(f"{path}: --ct is required for {src.what} to {dst.what}")
+    _check_into(into, replace, dst)
+    if into is not None:
+        return _written_into(into, replace, output, force, lambda out: convert_any(
+            path, out, ct_dir=ct_dir, fmt=fmt, names=names, labels=labels, rois=rois, holes=holes, overlap=overlap))
     from rotflow_cli.pipeline import convert as conv
     from rotflow_cli.pipeline import segconvert as segc
 

@@ -31,6 +31,7 @@ from rotflow_cli.pipeline.qa.structures import (
     _image_structures,
     _numbered,
     json_number,
+    qa_grid,
     select_dicom,
 )
 
@@ -481,6 +482,7 @@ def check_files(
     axis: int | None = 0,
     thresholds: CheckThresholds = CheckThresholds(),
     every: int | None = None,
+    spacing: float | None = None,
 ) -> CheckResult:
     """``qa check`` on a label image (every label, or ``labels``), an RTSTRUCT with its CT, or a SEG.
 
@@ -492,7 +494,9 @@ def check_files(
     auto``): a label image's slice axis by the rule of ``fill``
     (:func:`~rotflow_cli.pipeline.axis.choose_axis`); DICOM inputs use their planes.
     ``labels``: numbers and names (:class:`~rotflow_cli.structures.model.Selection`); what
-    is not selected is not read nor checked.
+    is not selected is not read nor checked. An RTSTRUCT without ``ct`` is checked on the
+    planes its contours lie on (:func:`~rotflow_cli.pipeline.qa.structures.qa_grid`;
+    ``spacing``: the plane spacing where the planes cannot tell it).
     """
     path = Path(input)
     if is_dicom(path):
@@ -500,7 +504,8 @@ def check_files(
 
         numbers: dict[str, int] = {}
         only = select_dicom([path], labels)  # what is not selected is not read nor checked
-        masks, spacing, positions = _dicom_masks(path, ct, numbers=numbers, only=only)
+        grid = qa_grid([path], ct, spacing=spacing)  # the CT, or the contours' planes
+        masks, spacing, positions = _dicom_masks(path, grid, numbers=numbers, only=only)
         if is_seg(path):
             structures = _numbered(list(masks), numbers)
             checks = [
@@ -514,7 +519,7 @@ def check_files(
         from rotflow_cli.io.rtstruct import read_rtstruct
         from rotflow_cli.pipeline.convert import roi_plane_polygons
 
-        geometry = read_ct_series(ct)
+        geometry = read_ct_series(ct) if ct else grid
         drawn_planes: dict[str, set[int]] = {}
         rs = read_rtstruct(path)
         drawn = roi_plane_polygons(rs, geometry, drawn=drawn_planes,

@@ -26,6 +26,7 @@ from rotflow_cli.pipeline.qa.structures import (
     _image_structures,
     _numbered,
     json_number,
+    qa_grid,
     select_dicom,
 )
 
@@ -449,8 +450,11 @@ def compare_files(
     drawn: Path | str | None = None,
     every: int | None = None,
     surface: metrics.Surface | str = metrics.Surface.SURFELS,
+    spacing: float | None = None,
 ) -> Comparison:
-    """Compare two label images on one grid, two RTSTRUCTs or SEGs on the CT series ``ct``, or a
+    """Compare two label images on one grid, two RTSTRUCTs or SEGs on the CT series ``ct`` (two
+    RTSTRUCTs without it: on the planes their contours lie on, ``spacing`` where the planes
+    cannot tell it; :func:`~rotflow_cli.pipeline.qa.structures.qa_grid`), or a
     label image and an RTSTRUCT (either order) on ``ct``
     (:func:`~rotflow_cli.pipeline.qa.mixed.compare_image_rtstruct`).
 
@@ -488,7 +492,7 @@ def compare_files(
             raise InputError(f"{drawn}: --drawn must be an RTSTRUCT or a SEG, like REFERENCE and TEST")
         return _compare_rtstructs(
             reference, test, ct, tolerance_mm=tolerance_mm, drawn=drawn, every=every, surface=surface,
-            labels=labels,
+            labels=labels, grid=qa_grid([reference, test, drawn], ct, spacing=spacing),
         )
     if drawn is not None and is_dicom(Path(drawn)):
         raise InputError(f"{drawn}: --drawn must be a label image, like REFERENCE and TEST")
@@ -538,14 +542,15 @@ def compare_files(
 
 def _compare_rtstructs(
     reference: Path, test: Path, ct, *, tolerance_mm: float, drawn=None, every=None, surface=metrics.Surface.SURFELS,
-    labels=None,
+    labels=None, grid=None,
 ) -> Comparison:
     share = 3 if drawn is not None else 2  # sets of masks held at once
+    grid = ct if grid is None else grid  # the CT, or the planes of the contours
     only = select_dicom([reference, test], labels)  # what is not selected is not read
     ref_numbers: dict[str, int] = {}
     test_numbers: dict[str, int] = {}
-    ref_masks, spacing, ref_pos = _dicom_masks(reference, ct, share, ref_numbers, only)
-    test_masks, spacing_t, test_pos = _dicom_masks(test, ct, share, test_numbers, only)
+    ref_masks, spacing, ref_pos = _dicom_masks(reference, grid, share, ref_numbers, only)
+    test_masks, spacing_t, test_pos = _dicom_masks(test, grid, share, test_numbers, only)
     _check_same_slices(reference, test, ref_masks, test_masks, ref_pos, test_pos, spacing, spacing_t)
     names = list(ref_masks) + [n for n in test_masks if n not in ref_masks]
     if not names:
@@ -558,7 +563,7 @@ def _compare_rtstructs(
             log.warning("ROI %r is only in %s", s.name, reference if s.name in ref_masks else test)
     drawn_of = None
     if drawn is not None:
-        drawn_masks, spacing_d, drawn_pos = _dicom_masks(Path(drawn), ct, share, None, only)
+        drawn_masks, spacing_d, drawn_pos = _dicom_masks(Path(drawn), grid, share, None, only)
         _check_same_slices(reference, Path(drawn), ref_masks, drawn_masks, ref_pos, drawn_pos, spacing, spacing_d)
         drawn_of = lambda s: (drawn_masks[s.name], 0) if s.name in drawn_masks else None  # noqa: E731
     results = _scored(

@@ -130,10 +130,31 @@ def select_dicom(paths: Sequence[Path], labels, *, catalogs: Sequence[dict[int, 
     return chosen
 
 
+def qa_grid(paths: Sequence[Path], ct, *, spacing: float | None = None):
+    """What RTSTRUCT inputs are made into masks on: the CT series ``ct`` when given, else
+    (every input an RTSTRUCT) a grid on the planes their contours lie on
+    (:func:`~rotflow_cli.structures.rtstruct.contour_grid`, ``spacing`` where the planes
+    cannot tell it); None otherwise (a SEG, a label image)."""
+    from rotflow_cli.io.atomic import is_dicom
+    from rotflow_cli.io.seg import is_seg
+
+    if ct:
+        if spacing is not None:
+            raise InputError(f"{ct}: --spacing sets the planes without a CT; with --ct the CT's slices are used")
+        return ct
+    paths = [Path(p) for p in paths if p is not None]
+    if not paths or not all(is_dicom(p) and not is_seg(p) for p in paths):
+        return None
+    from rotflow_cli.io.rtstruct import read_rtstruct
+    from rotflow_cli.structures.rtstruct import contour_grid
+
+    return contour_grid([read_rtstruct(p) for p in paths], spacing=spacing, where=", ".join(map(str, paths)))
+
+
 def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None,
                     only: set[str] | None = None):
-    if not ct_dir:
-        raise InputError(f"{path}: an RTSTRUCT input needs --ct CT_DIR (its CT series)")
+    if ct_dir is None or (isinstance(ct_dir, (str, Path)) and not str(ct_dir)):
+        raise InputError(f"{path}: an RTSTRUCT input with a SEG or a label image needs --ct CT_DIR (its CT series)")
     try:
         from rotflow_cli.io.dicom_ct import read_ct_series
         from rotflow_cli.io.rtstruct import read_rtstruct
@@ -142,13 +163,14 @@ def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbe
         raise InputError(f"{path}: RTSTRUCT support needs the DICOM module") from exc
     rs = read_rtstruct(path)
     rois = None if only is None else [r.name for r in rs.rois if r.name in only]
-    masks, geometry = rtstruct_to_masks(path, ct_dir, share=share, numbers=numbers, rois=rois,
-                                        read=(rs, read_ct_series(ct_dir)))
+    grid = ct_dir if hasattr(ct_dir, "positions") else read_ct_series(ct_dir)  # a grid (qa_grid) or a CT folder
+    masks, geometry = rtstruct_to_masks(path, ct_dir, share=share, numbers=numbers, rois=rois, read=(rs, grid))
     positions = np.asarray(geometry.positions, float)
     gaps = np.diff(positions)
     dz = float(np.median(gaps)) if gaps.size else 1.0
     if gaps.size and np.ptp(gaps) > 0.01 * dz:
-        log.warning("%s: slices are unevenly spaced; volume metrics use the median gap %.3g mm", ct_dir, dz)
+        log.warning("%s: slices are unevenly spaced; volume metrics use the median gap %.3g mm",
+                    getattr(ct_dir, "source", None) or ct_dir, dz)
     spacing = np.array([dz, *np.asarray(geometry.spacing, float)])
     return {str(k): np.asarray(v, bool) for k, v in masks.items()}, spacing, positions
 
