@@ -320,8 +320,9 @@ def test_rtstruct_and_image_mixed_is_an_error(data_dir, pair):
     rs = data_dir / "dicom" / "rtstruct" / "slicerrt_prostate_phantom_RS.dcm"
     res = CliRunner().invoke(main, ["qa", "compare", str(rs), str(pair["test"])])
     assert res.exit_code == ExitCode.BAD_INPUT
+    # two RTSTRUCTs without a CT: compared on the planes of their contours (issue 22)
     res = CliRunner().invoke(main, ["qa", "compare", str(rs), str(rs)])
-    assert res.exit_code == ExitCode.BAD_INPUT and "--ct" in res.output
+    assert res.exit_code == 0 and "mean of 16 structures" in res.output, res.output
 
 
 @pytest.fixture(scope="module")
@@ -379,8 +380,10 @@ def test_check_rtstruct(rtstructs):
     # structures carry their ROI Numbers (here the label values the RTSTRUCT was made from)
     assert {s["label"]: s["name"] for s in data["structures"]} == {1: "label_1", 6: "label_6", 32: "label_32"}
     assert data["errors"] == 0
-    res = CliRunner().invoke(main, ["qa", "check", str(rtstructs["test"])])
-    assert res.exit_code == ExitCode.BAD_INPUT and "--ct" in res.output
+    # without the CT: checked on the planes of its contours (issue 22), the same structures
+    res = CliRunner().invoke(main, ["qa", "check", str(rtstructs["test"]), "--json", "-"])
+    assert res.exit_code == 0, res.output
+    assert {s["label"] for s in json.loads(res.stdout)["structures"]} == {1, 6, 32}
 
 
 # ---------------------------------------------------------------- --drawn: filled slices only

@@ -329,7 +329,7 @@ def test_batch_takes_every_fill_option(sets):
     """batch had no --order, --spacing, --roi or --ct."""
     text = " ".join(run("batch", "--help").output.split())
     fill = " ".join(run("fill", "--help").output.split())
-    for opt in ("--order", "--spacing", "--roi", "--ct", "--labels", "--every", "--axis", "--method", "--holes"):
+    for opt in ("--order", "--spacing", "--roi", "--ct", "--labels", "--every", "--axis", "--method", "--holes", "--format"):
         assert opt in text and opt in fill, opt
 
 

@@ -61,7 +61,8 @@ def _line(row: dict, n: int, total: int) -> str:
 
 
 #: the fill options, taken from ``rotflow fill`` itself so defaults and choices stay the same
-_FILL_OPTIONS = ("axis", "method", "correspondence", "order", "labels", "rois", "every", "ct_dir", "spacing", "holes")
+#: (not --into/--replace: they name one RTSTRUCT, which cases do not share)
+_FILL_OPTIONS = ("fmt", "axis", "method", "correspondence", "order", "labels", "rois", "every", "ct_dir", "spacing", "holes")
 
 
 def _fill_options(func):
@@ -84,7 +85,7 @@ def _option_kwargs(p: click.Option) -> dict:
 @_fill_options
 @click.option("--force", is_flag=True, help="Redo every case, replacing existing outputs.")
 @handle_errors
-def command(input, output_dir, jobs, pattern, scheduler, axis, method, correspondence, order, labels, rois, every,
+def command(input, output_dir, jobs, pattern, scheduler, fmt, axis, method, correspondence, order, labels, rois, every,
             ct_dir, spacing, holes, force):
     """Fill every case of INPUT into OUTPUT_DIR, in parallel; rerun to resume.
 
@@ -105,7 +106,7 @@ def command(input, output_dir, jobs, pattern, scheduler, axis, method, correspon
 
     selection = Selection.of(labels, rois)
     options = FillOptions(axis=axis, method=method, correspondence=correspondence, order=int(order),
-                          labels=selection.items or None, every=every, holes=holes, spacing=spacing)
+                          labels=selection.items or None, every=every, holes=holes, spacing=spacing, fmt=fmt)
     cases = discover_cases(input, output_dir, pattern=pattern, ct=ct_dir)
     progress = _Progress()
     try:

@@ -84,6 +84,8 @@ class FillOptions:
     order: int = 3
     #: RTSTRUCT cases without a CT: the plane spacing (mm).
     spacing: float | None = None
+    #: the kind of .dcm outputs ("rtstruct", "seg"; None: the input's kind)
+    fmt: str | None = None
 
     def __post_init__(self):
         from rotflow_cli.pipeline.images import parse_axis
@@ -139,6 +141,8 @@ class FillOptions:
             out["order"] = self.order
         if self.spacing is not None:
             out["spacing"] = self.spacing
+        if self.fmt is not None:
+            out["format"] = self.fmt
         return out
 
 

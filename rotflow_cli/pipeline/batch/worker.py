@@ -79,7 +79,7 @@ def run_case(
             correspondence=options.correspondence,
             labels=list(options.labels) if options.labels is not None else None,
             ct_dir=str(case.ct) if case.ct else None, rois=[], force=force, every=options.every,
-            order=options.order, spacing=options.spacing,
+            order=options.order, spacing=options.spacing, fmt=options.fmt,
             holes=options.holes if holes_apply(case.input) else None,
             **({"workers": threads} if threads else {}),
         )
