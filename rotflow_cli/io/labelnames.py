@@ -96,19 +96,40 @@ def read_names_file(path: Path | str) -> dict[int, str]:
 
 
 def read_label_names(image_path: Path | str) -> dict[int, str]:
-    """``{label: name}`` from the sidecar of ``image_path``; empty when there is none.
+    """``{label: name}`` from the sidecar of ``image_path``; empty when there is none. A 3D
+    Slicer segmentation (``.seg.nrrd``) names its segments itself (numbers 1..N in file order).
 
     Raises
     ------
     InputError
         The sidecar exists but is not a label-name file.
     """
+    if str(image_path).lower().endswith(".seg.nrrd") and Path(image_path).is_file():
+        return _segment_names(Path(image_path))
     side = sidecar_path(image_path)
     return read_names_file(side) if side.is_file() else {}
 
 
+def _segments(path: Path) -> list[dict]:
+    import slicerio
+
+    try:
+        seg = slicerio.read_segmentation(str(path), skip_voxels=True)
+    except Exception as exc:
+        raise InputError(f"{path}: cannot be read as a 3D Slicer segmentation: {' '.join(str(exc).split())[:200]}") from exc
+    return seg.get("segments", [])
+
+
+def _segment_names(path: Path) -> dict[int, str]:
+    return {n: str(s.get("name") or s.get("id") or f"Segment_{n}") for n, s in enumerate(_segments(path), start=1)}
+
+
 def read_label_colors(image_path: Path | str) -> dict[int, Color]:
-    """``{label: (r, g, b)}`` from the sidecar of ``image_path``; empty when it has none."""
+    """``{label: (r, g, b)}`` from the sidecar of ``image_path`` (a ``.seg.nrrd``: its
+    segments' colours); empty when it has none."""
+    if str(image_path).lower().endswith(".seg.nrrd") and Path(image_path).is_file():
+        return {n: tuple(int(round(float(v) * 255)) for v in s["color"])
+                for n, s in enumerate(_segments(Path(image_path)), start=1) if len(s.get("color") or ()) == 3}
     side = sidecar_path(image_path)
     return read_label_table(side)[1] if side.is_file() else {}
 

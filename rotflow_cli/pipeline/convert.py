@@ -214,7 +214,7 @@ def roi_plane_polygons(
             k = ct.slice_index(float(s.mean()), tol=tol)
             if k is None:
                 raise InputError(
-                    f"{rs.path}: ROI {roi.name!r} contour {n + 1} at {s.mean():.2f} mm lies between CT slices"
+                    f"{rs.path}: ROI {roi.name!r} contour {n + 1} at {s.mean():.2f} mm {ct.off_slices(float(s.mean()))}"
                 )
             planes.setdefault(k, []).append(ct.patient_to_index(c.points, k))
             if roi.drawn(c):
@@ -369,6 +369,11 @@ def masks_to_files(
                         "%s: %s %r keeps %d of its %d voxels in the label map (%s)", rs_path, one, n, kept, volumes[i],
                         f"none: it lies inside smaller {what}" if not kept else f"the rest went to smaller {what}",
                     )
+        if str(output).lower().endswith(".seg.nrrd"):  # a Slicer segmentation names its segments
+            shades = colors or {}
+            write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path], names=dict(zip(values, names)),
+                               colors={v: shades[n] for v, n in zip(values, names) if shades.get(n)})
+            return ConvertResult(rs_path, output, f"{what} to a 3D Slicer segmentation", len(names), [output])
         check_output(sidecar_path(output), [rs_path], force=force)
         write_volume_on_ct(output, labels, ct, force=force, inputs=[rs_path])
         try:
