@@ -85,13 +85,13 @@ def inputs(sets):
     }
 
 
-def check_exit(res, selects, out: Path | None = None):
+def check_exit(res, selects, out: Path | None = None, ok=(0,)):
     if selects is None:
         assert res.exit_code == 3, res.output
         assert "Nope" in res.stderr and "--labels/--roi" in res.stderr, res.stderr
         assert out is None or not out.exists()
         return False
-    assert res.exit_code == 0, res.output
+    assert res.exit_code in ok, res.output
     return True
 
 
@@ -189,7 +189,8 @@ def test_qa_check(sets, tmp_path, kind, selection):
     args, selects = SELECTIONS[selection]
     out = tmp_path / "c.json"
     res = run("qa", "check", src, *opts, "--json", out, "--fail-on", "error", *args)
-    if not check_exit(res, selects, out):
+    # (drawn on every other slice: the skipped slices where a structure goes on are errors, 6)
+    if not check_exit(res, selects, out, ok=(0, 6)):
         return
     assert _qa_structures(out) == selects
 
@@ -282,8 +283,8 @@ def test_compare_masks_takes_names():
 
 def test_qa_check_axis_auto_is_the_default(sets):
     """qa check had no --axis auto (default z) where fill and qa compare default to auto."""
-    res = run("qa", "check", sets["labels"], "--axis", "auto")
-    assert res.exit_code == 0, res.output
+    res = run("qa", "check", sets["labels_full"], "--axis", "auto")
+    assert res.exit_code == 0 and "3 structure(s)" in res.stderr, res.output
     assert "[default: auto]" in " ".join(run("qa", "check", "--help").output.split())
 
 
@@ -348,5 +349,7 @@ def test_qa_of_rtstructs_without_a_ct_is_on_their_planes(sets, tmp_path):
     for k in ALL:
         assert on_planes[k]["dice"] == pytest.approx(on_ct[k]["dice"], abs=0.03)
         assert on_planes[k]["hd95_mm"] == pytest.approx(on_ct[k]["hd95_mm"], abs=1.0)
+    res = run("qa", "check", sets["rtstruct"])  # on its planes, 4 mm apart: nothing skipped
+    assert res.exit_code == 0, res.output
     res = run("qa", "check", sets["rtstruct"], "--spacing", "2")  # planes every 2 mm: every other one skipped
-    assert res.exit_code == 0 and "empty slice" in res.output, res.output
+    assert res.exit_code == 6 and "empty slice" in res.output, res.output
