@@ -30,3 +30,4 @@ def selected_rois(rs, labels=None, rois: Sequence[str] | str = ()) -> list[str] 
     if sel.everything:
         return None
     return [s.name for s in roi_set(rs).select(sel)]
+
