@@ -35,8 +35,8 @@ from cases import sparsify as sparsify_labels  # noqa: E402
 from peers import METHODS  # noqa: E402
 from rt_scoring import dropped_plane_dice, sparsify  # noqa: E402
 
-from rotflow_cli.pipeline.convert import labels_to_rtstruct  # noqa: E402
-from rotflow_cli.pipeline.rtfill import fill_rtstruct_file  # noqa: E402
+from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct  # noqa: E402
+from rotflow_cli.pipeline.rtstruct.fill import fill_rtstruct_file  # noqa: E402
 
 ROOT = HERE.parent
 CONTOUR_METHODS = {  # name -> (method, correspondence, order) of fill_rtstruct_file

@@ -13,7 +13,7 @@ import pydicom
 import shapely
 
 from rotflow_cli.io.rtstruct import read_rtstruct
-from rotflow_cli.pipeline.rtfill import PlaneFrame, plane_geometries
+from rotflow_cli.pipeline.rtstruct.fill import PlaneFrame, plane_geometries
 
 
 def sparsify(src: Path, dst: Path, k: int = 3) -> dict[int, set[float]]:

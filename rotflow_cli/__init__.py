@@ -42,12 +42,12 @@ __version__ = "0.2.0"
 #: public name -> module that defines it (imported on first use)
 _LAZY = {
     "fill_labels": "rotflow_cli.pipeline.images",
-    "fill_rtstruct_file": "rotflow_cli.pipeline.rtfill",
+    "fill_rtstruct_file": "rotflow_cli.pipeline.rtstruct.fill",
     "compare_masks": "rotflow_cli.pipeline.qa.compare",
     "FillReport": "rotflow_cli.pipeline.fill",
     "LabelReport": "rotflow_cli.pipeline.fill",
-    "RTFillResult": "rotflow_cli.pipeline.rtfill",
-    "RoiFillReport": "rotflow_cli.pipeline.rtfill",
+    "RTFillResult": "rotflow_cli.pipeline.rtstruct.fill",
+    "RoiFillReport": "rotflow_cli.pipeline.rtstruct.fill",
     "Comparison": "rotflow_cli.pipeline.qa.compare",
     "StructureComparison": "rotflow_cli.pipeline.qa.compare",
     "SliceComparison": "rotflow_cli.pipeline.qa.compare",

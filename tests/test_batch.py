@@ -492,7 +492,7 @@ def test_worker_that_dies_after_its_output_is_in_place(cases_dir, tmp_path, monk
 
 def test_structures_filled_counts_rtstruct_rois(tmp_path):
     from rotflow_cli.pipeline.batch.worker import _structures_filled
-    from rotflow_cli.pipeline.rtfill import RoiFillReport, RTFillResult
+    from rotflow_cli.pipeline.rtstruct.fill import RoiFillReport, RTFillResult
 
     result = RTFillResult(tmp_path / "rs.dcm", tmp_path / "o.dcm", "contours", [
         RoiFillReport(1, "PTV", drawn_planes=5, filled_planes=8),
@@ -528,7 +528,7 @@ def test_outputs_written_into_the_ct_folder_do_not_make_resume_redo_cases(tmp_pa
     # CT fingerprint must leave out what the batch writes, or each run redoes a case.
     from rt_scoring import sparsify
 
-    from rotflow_cli.pipeline.convert import labels_to_rtstruct
+    from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
 
     ct = tmp_path / "ct"
     shutil.copytree(data_dir / "dicom" / "ts_ct_series", ct)
@@ -554,7 +554,7 @@ def test_holes_option_applies_to_rtstruct_rows_only(tmp_path, data_dir, sample_d
     import pydicom
     from rt_scoring import sparsify
 
-    from rotflow_cli.pipeline.convert import labels_to_rtstruct
+    from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
 
     ct = data_dir / "dicom" / "ts_ct_series"
     full = tmp_path / "full.dcm"

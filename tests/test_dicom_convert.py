@@ -17,7 +17,7 @@ from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series
 from rotflow_cli.io.images import read_label_image
 from rotflow_cli.io.rtstruct import NewContour, NewROI, read_rtstruct, write_new_rtstruct
-from rotflow_cli.pipeline.convert import (
+from rotflow_cli.pipeline.rtstruct.convert import (
     labels_to_rtstruct,
     rtstruct_to_mask_files,
     rtstruct_to_masks,

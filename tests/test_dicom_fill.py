@@ -15,8 +15,8 @@ from rotflow_cli.cli import main
 from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.io.dicom_ct import read_ct_series
 from rotflow_cli.io.rtstruct import GENERATED_CONTOUR_BASE, read_rtstruct
-from rotflow_cli.pipeline.convert import labels_to_rtstruct
-from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
+from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
+from rotflow_cli.pipeline.rtstruct.fill import fill_rtstruct_file
 
 
 @pytest.fixture(scope="module")
@@ -230,7 +230,7 @@ def test_fill_rtstruct_carries_a_moving_tube_and_a_twist_that_shape_based_loses(
     # overlap), and a 30 x 10 mm ellipse turning 15 degrees a slice. The truth on every
     # CT slice between is known exactly; shape-based interpolation loses both.
     from rotflow_cli.io.rtstruct import NewContour, NewROI, write_new_rtstruct
-    from rotflow_cli.pipeline.rtfill import PlaneFrame, plane_geometries
+    from rotflow_cli.pipeline.rtstruct.fill import PlaneFrame, plane_geometries
 
     ct_dir = data_dir / "dicom" / "ts_ct_series"
     ct = read_ct_series(ct_dir)

@@ -18,7 +18,7 @@ from click.testing import CliRunner
 from test_dicom_helpers import assert_valid_rtstruct, sparsify
 
 from rotflow_cli.cli import main
-from rotflow_cli.pipeline.convert import rtstruct_to_masks
+from rotflow_cli.pipeline.rtstruct.convert import rtstruct_to_masks
 
 
 def _plastimatch(rs, fixed, out):

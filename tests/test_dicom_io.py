@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from rotflow_cli.errors import InputError
 from rotflow_cli.io.dicom_ct import read_ct_series
 from rotflow_cli.io.rtstruct import format_ds, read_rtstruct
-from rotflow_cli.pipeline.rtfill import PlaneFrame, infer_plane_spacing, plane_geometries
+from rotflow_cli.pipeline.rtstruct.fill import PlaneFrame, infer_plane_spacing, plane_geometries
 
 
 @pytest.fixture(scope="module")

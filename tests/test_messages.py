@@ -12,7 +12,7 @@ from click.testing import CliRunner
 
 from rotflow_cli.cli import main
 from rotflow_cli.io.dicom_ct import read_ct_series
-from rotflow_cli.pipeline.convert import labels_to_rtstruct
+from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
 
 
 def run(*args):

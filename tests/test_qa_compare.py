@@ -329,7 +329,7 @@ def test_rtstruct_and_image_mixed_is_an_error(data_dir, pair):
 @pytest.fixture(scope="module")
 def rtstructs(data_dir, tmp_path_factory):
     """Two RTSTRUCTs on the real CT series: reference, and one ROI eroded / one shifted."""
-    from rotflow_cli.pipeline.convert import labels_to_rtstruct
+    from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
 
     tmp = tmp_path_factory.mktemp("qa_rt")
     ct = data_dir / "dicom" / "ts_ct_series"
@@ -479,8 +479,8 @@ def test_drawn_with_rtstructs_matches_the_exact_polygon_scoring(data_dir, tmp_pa
     Dice of the DICOM tests (per ROI within 0.03; the truth contours lie on voxel edges)."""
     from test_dicom_helpers import dropped_plane_dice, sparsify
 
-    from rotflow_cli.pipeline.convert import labels_to_rtstruct
-    from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
+    from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
+    from rotflow_cli.pipeline.rtstruct.fill import fill_rtstruct_file
 
     ct = data_dir / "dicom" / "ts_ct_series"
     full, sparse, filled = tmp_path / "full.dcm", tmp_path / "sparse.dcm", tmp_path / "filled.dcm"

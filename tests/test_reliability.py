@@ -469,7 +469,7 @@ def test_usage_errors_are_one_line(argv, match):
 
 def test_rtstruct_masks_over_the_memory_limit(data_dir, tmp_path, monkeypatch):
     # 31 ROIs x 20x512x512 bool masks = 155 MiB held at once by convert and qa compare.
-    from rotflow_cli.pipeline.convert import labels_to_rtstruct
+    from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
 
     ct = data_dir / "dicom" / "ts_ct_series"
     rs = tmp_path / "rs.dcm"

@@ -297,7 +297,7 @@ def test_what_both_drawn_planes_have_stays_inside_between_them(data_dir, order):
 
     from rotflow_cli import fill_labels
     from rotflow_cli.geometry.interpolate import regions_mm
-    from rotflow_cli.pipeline.rtfill import fill_geometry, regions_geometry
+    from rotflow_cli.pipeline.rtstruct.fill import fill_geometry, regions_geometry
 
     img = sitk.ReadImage(str(data_dir / "dicom" / "ts_ct_seg.nii.gz"))
     rib = sitk.GetArrayFromImage(img)[:, 240:320, 90:160] == 110

@@ -1,5 +1,5 @@
-"""``rotflow convert``: label image, RTSTRUCT and SEG into one another (thin; see pipeline.convert
-and pipeline.segconvert)."""
+"""``rotflow convert``: label image, RTSTRUCT and SEG into one another (thin; see
+pipeline.dispatch.convert_any)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The one stack engine: drawn planes' regions (mm) -> what lies at the planes between them.
 
 Every input format is an adapter around this module: label images
-(:mod:`rotflow_cli.pipeline.fill`) and RTSTRUCTs (:mod:`rotflow_cli.pipeline.rtfill`)
+(:mod:`rotflow_cli.pipeline.fill`) and RTSTRUCTs (:mod:`rotflow_cli.pipeline.rtstruct.fill`)
 turn one structure's drawn planes into :class:`Plane` objects (position along the
 slice normal, regions in in-plane mm ``(x, y)``), call :func:`interpolate_stack`, and
 turn the :class:`PlaneFill` of each target plane back into voxels or contours. Gap

@@ -159,11 +159,11 @@ def _fill_same(src, path, output, *, ct_dir, axis, holes, spacing, force, worker
     from rotflow_cli.structures.kinds import Kind
 
     if src is Kind.SEG:
-        from rotflow_cli.pipeline.segfill import fill_seg_file
+        from rotflow_cli.pipeline.seg.fill import fill_seg_file
 
         return fill_seg_file(path, output, ct_dir=ct_dir, force=force, workers=workers, **options)
     if src is Kind.RTSTRUCT:
-        from rotflow_cli.pipeline.rtfill import fill_rtstruct_file
+        from rotflow_cli.pipeline.rtstruct.fill import fill_rtstruct_file
 
         return fill_rtstruct_file(path, output, ct_dir=ct_dir, force=force, holes=holes or "xor", spacing=spacing,
                                   **options)
@@ -176,8 +176,8 @@ def _fill_same(src, path, output, *, ct_dir, axis, holes, spacing, force, worker
 
 def _convert_filled(src, dst, filled: Path, output: Path, *, ct_dir, holes, force):
     """A filled file of the input's kind, written as ``dst`` (every structure)."""
-    from rotflow_cli.pipeline import convert as conv
-    from rotflow_cli.pipeline import segconvert as segc
+    from rotflow_cli.pipeline.rtstruct import convert as conv
+    from rotflow_cli.pipeline.seg import convert as segc
     from rotflow_cli.structures.kinds import Kind
 
     if src is Kind.LABELMAP:
@@ -237,8 +237,8 @@ def convert_any(
     if into is not None:
         return _written_into(into, replace, output, force, lambda out: convert_any(
             path, out, ct_dir=ct_dir, fmt=fmt, names=names, labels=labels, rois=rois, holes=holes, overlap=overlap))
-    from rotflow_cli.pipeline import convert as conv
-    from rotflow_cli.pipeline import segconvert as segc
+    from rotflow_cli.pipeline.rtstruct import convert as conv
+    from rotflow_cli.pipeline.seg import convert as segc
 
     sel = dict(labels=labels, rois=rois)
     if src is Kind.SEG and dst is Kind.RTSTRUCT:

@@ -623,7 +623,7 @@ def check_files(
             return CheckResult(str(path), 0, checks)
         from rotflow_cli.io.dicom_ct import read_ct_series
         from rotflow_cli.io.rtstruct import read_rtstruct
-        from rotflow_cli.pipeline.convert import roi_plane_polygons
+        from rotflow_cli.pipeline.rtstruct.convert import roi_plane_polygons
 
         geometry = read_ct_series(ct) if ct else grid
         drawn_planes: dict[str, set[int]] = {}

@@ -142,7 +142,7 @@ def contour_grid(rs_list: Sequence, *, spacing: float | None = None, where: str 
 
     The planes are those ``rotflow fill`` infers without a CT: the contours' common normal,
     the drawn planes' positions at the largest step of which every gap between them is a
-    multiple (:func:`~rotflow_cli.pipeline.rtfill.infer_plane_spacing`), or every
+    multiple (:func:`~rotflow_cli.pipeline.rtstruct.fill.infer_plane_spacing`), or every
     ``spacing`` mm. In the plane: the contours' bounding box plus a margin, in pixels of
     :data:`CONTOUR_PIXEL_MM` (more when the box is large).
 
@@ -153,7 +153,7 @@ def contour_grid(rs_list: Sequence, *, spacing: float | None = None, where: str 
         one lattice of planes (pass ``spacing``).
     """
     from rotflow_cli.io.dicom_ct import SliceGeometry
-    from rotflow_cli.pipeline.rtfill import PLANE_MERGE_MM, infer_frame, infer_plane_spacing
+    from rotflow_cli.pipeline.rtstruct.fill import PLANE_MERGE_MM, infer_frame, infer_plane_spacing
 
     closed = [c.points for rs in rs_list for r in rs.rois for c in r.contours
               if c.geometric_type == "CLOSED_PLANAR" and len(c.points) >= 3]
@@ -204,7 +204,7 @@ def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbe
     try:
         from rotflow_cli.io.dicom_ct import read_ct_series
         from rotflow_cli.io.rtstruct import read_rtstruct
-        from rotflow_cli.pipeline.convert import rtstruct_to_masks
+        from rotflow_cli.pipeline.rtstruct.convert import rtstruct_to_masks
     except ImportError as exc:
         raise InputError(f"{path}: RTSTRUCT support needs the DICOM module") from exc
     rs = read_rtstruct(path)
@@ -227,8 +227,8 @@ def _seg_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: d
     ``numbers`` gets each label's value. Returns ``(masks, spacing, positions)``."""
     from rotflow_cli.errors import TooLargeError
     from rotflow_cli.io.images import max_memory
-    from rotflow_cli.pipeline.segconvert import segment_masks
-    from rotflow_cli.pipeline.segfill import read_seg_grid
+    from rotflow_cli.pipeline.seg.convert import segment_masks
+    from rotflow_cli.pipeline.seg.fill import read_seg_grid
 
     image, ct = read_seg_grid(path, ct_dir)
     voxels = int(np.prod(image.shape))

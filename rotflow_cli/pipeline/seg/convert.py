@@ -21,7 +21,7 @@ from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series
 from rotflow_cli.io.images import read_label_image
 from rotflow_cli.io.rtstruct import check_rtstruct_output, read_rtstruct, write_new_rtstruct
 from rotflow_cli.io.seg import SegImage, grid_of, new_segments, write_seg
-from rotflow_cli.pipeline.convert import (
+from rotflow_cli.pipeline.rtstruct.convert import (
     ConvertResult,
     masks_to_files,
     masks_to_rois,
@@ -29,7 +29,7 @@ from rotflow_cli.pipeline.convert import (
     parse_names,
     rtstruct_to_masks,
 )
-from rotflow_cli.pipeline.segfill import read_seg_grid
+from rotflow_cli.pipeline.seg.fill import read_seg_grid
 from rotflow_cli.structures.labelmap import selected_labels
 from rotflow_cli.structures.rtstruct import selected_rois
 from rotflow_cli.structures.seg import selected_segments
