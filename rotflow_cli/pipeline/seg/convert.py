@@ -21,7 +21,7 @@ from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series
 from rotflow_cli.io.images import WRITE_SUFFIXES, read_label_image
 from rotflow_cli.io.rtstruct import check_rtstruct_output, read_rtstruct, write_new_rtstruct
 from rotflow_cli.io.seg import SegImage, grid_of, new_segments, write_seg
-from rotflow_cli.pipeline.convert import (
+from rotflow_cli.pipeline.rtstruct.convert import (
     ConvertResult,
     disjoint_label_map,
     masks_to_files,
@@ -32,7 +32,7 @@ from rotflow_cli.pipeline.convert import (
     rtstruct_to_masks,
     write_label_map,
 )
-from rotflow_cli.pipeline.segfill import read_seg_grid
+from rotflow_cli.pipeline.seg.fill import read_seg_grid
 from rotflow_cli.structures.labelmap import selected_labels
 from rotflow_cli.structures.rtstruct import selected_rois
 from rotflow_cli.structures.seg import selected_segments
