@@ -213,3 +213,24 @@ def test_batch_fills_a_folder_of_segmentations(filled, tmp_path):
     assert np.array_equal(read_label_image(out).array, read_label_image(filled["tmp"] / "filled.seg.nrrd").array)
     assert [s["name"] for s in slicerio.read_segmentation(str(out), skip_voxels=True)["segments"]][:2] == [
         "ribs", "cervical vertebral column"]
+
+
+def test_convert_to_and_from_a_label_map(tmp_path):
+    nifti = tmp_path / "chest.nii.gz"
+    res = run("convert", ONE_LAYER, "-o", nifti)
+    assert res.exit_code == 0, res.output
+    side = json.loads((tmp_path / "chest.labels.json").read_text())
+    src = slicerio.read_segmentation(str(ONE_LAYER), skip_voxels=True)["segments"]
+    assert [side[str(n)]["name"] for n in range(1, 8)] == [s["name"] for s in src]
+    assert side["5"]["color"] == [round(c * 255) for c in src[4]["color"]]
+    assert np.array_equal(sitk.GetArrayFromImage(sitk.ReadImage(str(nifti))), read_seg_nrrd(ONE_LAYER).layers[0])
+    back = tmp_path / "lungs.seg.nrrd"
+    res = run("convert", nifti, "-o", back, "--labels", "RIGHT LUNG,left lung")
+    assert res.exit_code == 0, res.output
+    seg = slicerio.read_segmentation(str(back))
+    assert [(s["name"], [round(c * 255) for c in s["color"]]) for s in seg["segments"]] == [
+        (s["name"], [round(c * 255) for c in s["color"]]) for s in src[4:6]]
+    assert np.array_equal(slicerio.segment_mask(seg, seg["segments"][0]["id"]),
+                          slicerio.segment_mask(slicerio.read_segmentation(str(ONE_LAYER)), "Segment_5"))
+    res = run("convert", LAYERS, "-o", tmp_path / "flat.nii.gz")
+    assert res.exit_code == 3 and "overlap" in res.output

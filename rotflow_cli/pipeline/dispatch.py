@@ -222,6 +222,17 @@ def convert_any(
         raise OutputError(f"{output}: output is the same file as the input; choose another path")
     default = {Kind.RTSTRUCT: Kind.SEG, Kind.SEG: Kind.RTSTRUCT}.get(src, Kind.RTSTRUCT)
     dst = output_kind(output, fmt, folders=src is not Kind.LABELMAP, default_dicom=default)
+    from rotflow_cli.io.slicerseg import is_seg_nrrd
+
+    if src is dst is Kind.LABELMAP and is_seg_nrrd(path) != is_seg_nrrd(output):
+        # a label image <-> a 3D Slicer segmentation, on the same grid
+        _refuse(path, "a label image to or from a DICOM object", " (a .seg.nrrd is on the label image's grid)",
+                ct=ct_dir, names=names, overlap=overlap)
+        if into is not None:
+            raise InputError(f"{output}: --into applies to an RTSTRUCT output")
+        from rotflow_cli.pipeline import convert as conv
+
+        return conv.label_image_to_image(path, output, force=force, labels=labels, rois=rois)
     if dst is src:
         raise OutputError(f"{output}: {src.what} converts to another kind, not to {dst.what}: give an output "
                           "extension (or --format) of another kind")
