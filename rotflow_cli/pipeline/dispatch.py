@@ -169,6 +169,12 @@ def _fill_same(src, path, output, *, ct_dir, axis, holes, spacing, force, worker
                                   **options)
     # Imported here: SimpleITK (label images) costs ~0.1 s of start-up that a SEG or an
     # RTSTRUCT fill does not need.
+    from rotflow_cli.io.slicerseg import is_seg_nrrd
+
+    if is_seg_nrrd(path):  # a 3D Slicer segmentation: by layers when its segments overlap
+        from rotflow_cli.pipeline.slicer import fill_segmentation_file
+
+        return fill_segmentation_file(path, output, axis=axis, force=force, workers=workers, **options)
     from rotflow_cli.pipeline.images import fill_image_file
 
     return fill_image_file(path, output, axis=axis, force=force, workers=workers, **options)
@@ -230,9 +236,9 @@ def convert_any(
                 ct=ct_dir, names=names, overlap=overlap)
         if into is not None:
             raise InputError(f"{output}: --into applies to an RTSTRUCT output")
-        from rotflow_cli.pipeline import convert as conv
+        from rotflow_cli.pipeline.slicer import label_image_to_image
 
-        return conv.label_image_to_image(path, output, force=force, labels=labels, rois=rois)
+        return label_image_to_image(path, output, force=force, labels=labels, rois=rois)
     if dst is src:
         raise OutputError(f"{output}: {src.what} converts to another kind, not to {dst.what}: give an output "
                           "extension (or --format) of another kind")

@@ -227,16 +227,6 @@ def fill_image_file(
     """
     input, output = Path(input), Path(output)
     check_label_header(input)  # the input first: a wrong input is named before the output
-    if is_seg_nrrd(input):
-        from rotflow_cli.io.slicerseg import read_seg_nrrd
-
-        seg = read_seg_nrrd(input)
-        if seg.overlapping:  # layers: each filled on its own
-            from rotflow_cli.pipeline.slicerfill import fill_layers
-
-            return fill_layers(seg, output, axis_index=parse_axis(axis), force=force, labels=labels, rois=rois,
-                               method=method, correspondence=correspondence, workers=workers, every=every,
-                               order=order, inplace=True)
     check_output(output, [input], force=force)
     check_write_suffix(output)
     names = read_label_names(input)  # the sidecar's names (and colours) go with the output

@@ -74,42 +74,6 @@ class ConvertResult:
         return f"rotflow: converted {self.count} {self.what} -> {self.output}"
 
 
-def label_image_to_image(
-    path: Path | str, output: Path | str, *, force: bool = False, labels=None, rois=(),
-) -> ConvertResult:
-    """A label image <-> a 3D Slicer segmentation (``.seg.nrrd``) on the same grid, no CT
-    needed: the labels ``labels``/``rois`` select, with their names and colours (the
-    sidecar's, or the segments'). A segmentation whose segments overlap cannot be a label map
-    (exit 3, from the reader)."""
-    from rotflow_cli.io.images import write_label_image
-    from rotflow_cli.io.slicerseg import is_seg_nrrd
-
-    path, output = Path(path), Path(output)
-    check_label_header(path)
-    check_output(output, [path], force=force)
-    img = read_label_image(path)
-    names, colors = read_label_names(path), read_label_colors(path)
-    values = [int(v) for v in np.unique(img.array) if v]
-    chosen = selected_labels(values, names, labels, rois, where=str(path))
-    array = img.array
-    if len(chosen) < len(values):
-        array = np.where(np.isin(array, chosen), array, 0).astype(array.dtype)
-    names = {v: names.get(v, f"label_{v}") for v in chosen}
-    colors = {v: c for v, c in colors.items() if v in names}
-    if img.segments is not None:  # a segmentation to a label image: no segment descriptions
-        img.segments, img.segmentation_header = None, None
-    files = [output]
-    if is_seg_nrrd(output):
-        write_label_image(output, array, img, force=force, names=names, colors=colors)
-        what = "labels to a 3D Slicer segmentation"
-    else:
-        check_output(sidecar_path(output), [path], force=force)
-        write_label_image(output, array, img, force=force)
-        files.append(write_label_names(output, names, colors))
-        what = "segments to a label map"
-    return ConvertResult(path, output, what, len(chosen), files)
-
-
 def drop_collinear(points: np.ndarray, *, tol: float = 1e-9) -> np.ndarray:
     """Remove the vertices of a closed polygon that lie on the straight line of their neighbours.
 

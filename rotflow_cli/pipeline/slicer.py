@@ -1,0 +1,133 @@
+"""What ``fill`` and ``convert`` do with a 3D Slicer segmentation (``.seg.nrrd``).
+
+A segmentation whose segments do not overlap is a label image to the rest of rotflow
+(:func:`~rotflow_cli.io.images.read_label_image` reads it, segment numbers as labels) and is
+filled by :func:`~rotflow_cli.pipeline.images.fill_image_file` like any other. One whose
+segments overlap (layers) is filled layer by layer (:func:`fill_layers`): each layer is a
+label volume of segment numbers, filled on its own, along one axis for all. Either way the
+output keeps every segment's name, colour, ID and terminology. :func:`label_image_to_image`
+converts between a label image and a segmentation on the same grid.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from rotflow_cli.errors import OutputError
+from rotflow_cli.io.atomic import check_output
+from rotflow_cli.io.images import AXIS_NAMES, check_label_header, read_label_image
+from rotflow_cli.io.labelnames import (
+    read_label_colors,
+    read_label_names,
+    sidecar_path,
+    write_label_names,
+)
+from rotflow_cli.io.slicerseg import SlicerSegmentation, is_seg_nrrd, segment_names, write_seg_nrrd
+from rotflow_cli.pipeline.axis import choose_axis, resolve_labels
+from rotflow_cli.pipeline.fill import FillReport
+from rotflow_cli.pipeline.rtstruct.convert import ConvertResult
+from rotflow_cli.structures.labelmap import selected_labels
+
+__all__ = ["fill_segmentation_file", "fill_layers", "label_image_to_image"]
+
+log = logging.getLogger(__name__)
+
+
+def fill_segmentation_file(input: Path | str, output: Path | str, *, axis: str = "auto", force: bool = False,
+                           labels=None, rois=(), **fill_options):
+    """``rotflow fill x.seg.nrrd -o OUT``: by layers when segments overlap, else as a label image."""
+    from rotflow_cli.io.slicerseg import read_seg_nrrd
+    from rotflow_cli.pipeline.images import fill_image_file, parse_axis
+
+    seg = read_seg_nrrd(input)
+    if seg.overlapping:
+        return fill_layers(seg, output, axis_index=parse_axis(axis), force=force, labels=labels, rois=rois,
+                           inplace=True, **fill_options)
+    return fill_image_file(input, output, axis=axis, force=force, labels=labels, rois=rois, **fill_options)
+
+
+def fill_layers(seg: SlicerSegmentation, output: Path, *, axis_index: int | None, force: bool, labels=None,
+                rois=(), **fill_options):
+    """Fill every layer of ``seg`` (segments selected by ``labels``/``rois``) into ``output``.
+
+    ``axis_index`` is the array axis to fill along (None: ``--axis auto`` over all layers);
+    ``fill_options`` go to :func:`~rotflow_cli.pipeline.images.fill_labels`.
+    """
+    from rotflow_cli.pipeline.images import FillResult, _why_nothing, fill_labels
+
+    output = Path(output)
+    check_output(output, [seg.path], force=force)
+    if not is_seg_nrrd(output):
+        raise OutputError(
+            f"{output}: the segments of {seg.path} overlap ({seg.layers.shape[0]} layers), which a "
+            "label map cannot hold; write a .seg.nrrd (or convert it to an RTSTRUCT or a SEG)"
+        )
+    names = segment_names(seg)
+    present = np.array(sorted({int(v) for layer in seg.layers for v in np.unique(layer) if v}), np.uint16)
+    chosen = resolve_labels(labels, present, names, where=str(seg.path), rois=rois)
+    flat = seg.layers.max(axis=0)  # for the choice of axis only (gaps along each axis)
+    auto = None
+    if axis_index is None:
+        auto = choose_axis(flat, seg.spacing, chosen)
+        axis_index = auto.axis
+    report = FillReport(axis=axis_index)
+    filled = seg.layers.copy()
+    for k, layer in enumerate(seg.layers):
+        here = [int(v) for v in np.unique(layer) if v and (chosen is None or int(v) in chosen)]
+        if not here:
+            continue
+        filled[k], part = fill_labels(layer, seg.spacing, axis=axis_index, labels=here, **fill_options)
+        report.labels.extend(part.labels)
+        report.conflicts += part.conflicts
+    report.labels.sort(key=lambda r: r.label)
+    segments = {n: s for n, s in enumerate(seg.segments, start=1)}
+    write_seg_nrrd(output, filled, seg.affine, segments, header=seg.header)
+    axis_names = {v: k for k, v in AXIS_NAMES.items()}
+    nothing = ""
+    if not report.filled_slices:
+        gapless = auto is not None and not auto.gaps[axis_index]
+        nothing = (auto.nothing_to_fill(seg.spacing) if gapless
+                   else _why_nothing(report, axis_names[axis_index], names))
+    log.info("filled %d slices of %d layer(s) along %s", report.filled_slices, seg.layers.shape[0],
+             axis_names[axis_index])
+    return FillResult(input=seg.path, output=output, axis=axis_names[axis_index], report=report, nothing=nothing,
+                      names=names)
+
+
+def label_image_to_image(
+    path: Path | str, output: Path | str, *, force: bool = False, labels=None, rois=(),
+) -> ConvertResult:
+    """A label image <-> a 3D Slicer segmentation (``.seg.nrrd``) on the same grid, no CT
+    needed: the labels ``labels``/``rois`` select, with their names and colours (the
+    sidecar's, or the segments'). A segmentation whose segments overlap cannot be a label map
+    (exit 3, from the reader)."""
+    from rotflow_cli.io.images import write_label_image
+    from rotflow_cli.io.slicerseg import is_seg_nrrd
+
+    path, output = Path(path), Path(output)
+    check_label_header(path)
+    check_output(output, [path], force=force)
+    img = read_label_image(path)
+    names, colors = read_label_names(path), read_label_colors(path)
+    values = [int(v) for v in np.unique(img.array) if v]
+    chosen = selected_labels(values, names, labels, rois, where=str(path))
+    array = img.array
+    if len(chosen) < len(values):
+        array = np.where(np.isin(array, chosen), array, 0).astype(array.dtype)
+    names = {v: names.get(v, f"label_{v}") for v in chosen}
+    colors = {v: c for v, c in colors.items() if v in names}
+    if img.segments is not None:  # a segmentation to a label image: no segment descriptions
+        img.segments, img.segmentation_header = None, None
+    files = [output]
+    if is_seg_nrrd(output):
+        write_label_image(output, array, img, force=force, names=names, colors=colors)
+        what = "labels to a 3D Slicer segmentation"
+    else:
+        check_output(sidecar_path(output), [path], force=force)
+        write_label_image(output, array, img, force=force)
+        files.append(write_label_names(output, names, colors))
+        what = "segments to a label map"
+    return ConvertResult(path, output, what, len(chosen), files)
