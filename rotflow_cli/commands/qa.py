@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from rotflow_cli.commands.common import handle_errors
-from rotflow_cli.commands.options import axis_option, selection_options
+from rotflow_cli.commands.options import axis_option, selection_options, spacing_option
 from rotflow_cli.errors import ExitCode, OutputError
 from rotflow_cli.io.atomic import atomic_path, check_output
 
@@ -72,6 +72,32 @@ def _write_text(path: Path, text: str) -> None:
         raise OutputError(f"{path}: cannot be written: {exc.strerror or exc}") from exc
 
 
+def _progress_bar(what: str, unit: str):
+    """A ``progress(done, total)`` that draws a bar on a terminal's stderr once the work has
+    taken more than 2 s (nothing when stderr is not a terminal)."""
+    import sys
+    import time
+
+    start = time.monotonic()
+    shown = [False]
+
+    def progress(done: int, total: int) -> None:
+        if not sys.stderr.isatty() or total <= 1:
+            return
+        if not shown[0] and time.monotonic() - start < 2.0:
+            return
+        shown[0] = True
+        width = 30
+        fill = int(width * done / total)
+        end = "\n" if done == total else ""
+        click.echo(f"\rrotflow: {what} [{'#' * fill}{'.' * (width - fill)}] {done}/{total} {unit}(s)",
+                   nl=False, err=True)
+        if end:
+            click.echo("", err=True)
+
+    return progress
+
+
 def _json_text(data: dict) -> str:
     return json.dumps(data, indent=2, allow_nan=False) + "\n"
 
@@ -86,8 +112,8 @@ def command() -> None:
 
 
 @command.command("compare")
-@click.argument("reference", type=click.Path(path_type=Path))
-@click.argument("test", type=click.Path(path_type=Path))
+@click.argument("reference", type=click.Path(path_type=Path), required=False)
+@click.argument("test", type=click.Path(path_type=Path), required=False)
 @click.option("--json", "json_out", type=click.Path(path_type=Path), help="Write the metrics as JSON ('-': to standard output, the table then goes to stderr).")
 @click.option("--csv", "csv_out", type=click.Path(path_type=Path), help="Write one row per structure as CSV ('-': to standard output, the table then goes to stderr).")
 @click.option("--report", "report_out", type=click.Path(path_type=Path), help="Write a visual report (.png or .html).")
@@ -99,45 +125,115 @@ def command() -> None:
 @click.option("--every", type=click.IntRange(min=2), default=None, help="With --drawn: the fill's --every; the empty slices of that series were drawn empty and are not scored.")
 @_labels
 @axis_option
+@click.option("--thresholds", type=click.Path(path_type=Path), help="Acceptance criteria (CSV: structure, and any of dice_min, surface_dice_min, hd95_mm_max, msd_mm_max, apl_mm_max): each structure passes or fails; exit status 6 when one fails.")
+@click.option("--manifest", type=click.Path(path_type=Path), help="A cohort: CSV with columns reference,test (optional ct, drawn, case), one pair a row, instead of REFERENCE TEST; --csv writes one row per case and structure.")
+@click.option("--jobs", type=click.IntRange(min=1), default=None, help="With --manifest: worker processes (default: the usable cores).")
+@spacing_option
 @_force
 @handle_errors
-def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, rois, axis, force):
+def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, rois, axis, spacing, force, thresholds, manifest, jobs):
     """Compare TEST with REFERENCE, structure by structure.
 
     Both are label images on the same grid (every non-zero label is a structure, named
     from <stem>.labels.json), or both RTSTRUCTs of the CT series given with --ct.
     Prints a table; --json/--csv/--report write the metrics and the visual report.
     """
+    from rotflow_cli.pipeline.qa.acceptance import judge, read_thresholds
     from rotflow_cli.pipeline.qa.compare import compare_files
-    from rotflow_cli.pipeline.report import check_report_suffix, write_report
     from rotflow_cli.structures.model import Selection
 
+    if manifest is not None:
+        return _cohort(manifest, reference, test, csv_out, json_out, report_out, force, jobs,
+                       dict(tolerance_mm=tolerance, surface=surface, resample=resample, every=every,
+                            labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), spacing=spacing),
+                       ct=ct, drawn=drawn)
+    if reference is None or test is None:
+        raise click.UsageError("give REFERENCE and TEST, or --manifest")
     if every and drawn is None:
         raise click.UsageError("--every applies with --drawn")
     inputs = [reference, test] + [p for p in (ct, drawn) if p]
-    _check_inputs([reference, test, drawn], ct)
-    if report_out is not None:
+    _check_inputs([reference, test, drawn, thresholds], ct)
+    criteria = read_thresholds(thresholds) if thresholds is not None else None
+    if report_out is not None:  # matplotlib is imported only for a report
+        from rotflow_cli.pipeline.report import check_report_suffix, write_report
+
         check_report_suffix(report_out)
     _prepare_outputs([json_out, csv_out, report_out], inputs, force)
     result = compare_files(
         reference, test, tolerance_mm=tolerance, surface=surface, ct=ct, resample=resample,
-        labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), drawn=drawn, every=every,
+        labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), drawn=drawn, every=every, spacing=spacing,
     )
+    if criteria is not None:
+        judge(result, criteria)
     table_err = _to_stdout(json_out) or _to_stdout(csv_out)
     for line in result.summary_lines():
         click.echo(line, err=table_err)
     if json_out is not None:
         _write_text(json_out, _json_text(result.to_dict()))
     if csv_out is not None:
-        from rotflow_cli.pipeline.qa.compare import CSV_FIELDS
-
         buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=list(CSV_FIELDS), lineterminator="\n")
+        writer = csv.DictWriter(buf, fieldnames=list(result.csv_fields()), lineterminator="\n")
         writer.writeheader()
         writer.writerows(result.csv_rows())
         _write_text(csv_out, buf.getvalue())
     if report_out is not None:
         write_report(result, report_out, more_in=[n for o, n in ((json_out, "JSON"), (csv_out, "CSV")) if o])
+    if result.fails:
+        click.get_current_context().exit(int(ExitCode.FINDINGS))
+
+
+def _cohort(manifest, reference, test, csv_out, json_out, report_out, force, jobs, options, *, ct, drawn):
+    """``qa compare --manifest``: the cases of the manifest, in worker processes, resumable."""
+    import os
+
+    from rotflow_cli.pipeline.qa.cohort import (
+        COHORT_FIELDS,
+        cohort_dict,
+        read_pairs,
+        run_cohort,
+        state_path,
+        summarise,
+        summary_lines,
+    )
+    from rotflow_cli.pipeline.report import check_report_suffix, write_cohort_report
+
+    if reference is not None or test is not None:
+        raise click.UsageError("--manifest takes the pairs from the manifest: give no REFERENCE or TEST")
+    if ct is not None or drawn is not None:
+        raise click.UsageError("with --manifest, --ct and --drawn are columns of the manifest")
+    if csv_out is None or _to_stdout(csv_out):
+        raise click.UsageError("--manifest needs --csv FILE (the cohort's rows; its resume state is kept beside it)")
+    _check_inputs([manifest])
+    cases = read_pairs(manifest)
+    if report_out is not None:
+        check_report_suffix(report_out)
+    state = state_path(csv_out)
+    if force and state.exists():
+        state.unlink()
+    resuming = state.exists()
+    _prepare_outputs([json_out, report_out] + ([] if resuming else [csv_out]), [manifest], force or resuming)
+
+    progress = _progress_bar("qa compare", "case")
+    workers = jobs or max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+    rows, failed = run_cohort(cases, state, jobs=workers, options=options, progress=progress)
+    summary = summarise(rows)
+    table_err = _to_stdout(json_out)
+    for line in summary_lines(summary):
+        click.echo(line, err=table_err)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(COHORT_FIELDS), lineterminator="\n", extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    _write_text(csv_out, buf.getvalue())
+    if json_out is not None:
+        _write_text(json_out, _json_text(cohort_dict(rows, summary, failed)))
+    if report_out is not None:
+        write_cohort_report(rows, summary, report_out, tolerance_mm=options["tolerance_mm"])
+    for case, why in failed:
+        click.echo(f"rotflow: error: case {case}: {why}", err=True)
+    if failed:
+        click.echo(f"rotflow: qa compare: {len(failed)} of {len(cases)} case(s) failed; rerun to retry them", err=True)
+        click.get_current_context().exit(int(ExitCode.PARTIAL))
 
 
 @command.command("check")
@@ -148,9 +244,10 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
 @click.option("--every", type=click.IntRange(min=2), default=None, help="The structures were drawn on every K-th slice (CT slice for an RTSTRUCT) from each one's first: the slices between are not skipped ones; an empty slice of that series is.")
 @_labels
 @axis_option
+@spacing_option
 @_force
 @handle_errors
-def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, force):
+def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, spacing, force):
     """Look for drawing errors in INPUT (a label image, or an RTSTRUCT with --ct).
 
     Per structure: empty slices inside its extent, invalid polygons, tiny fragments,
@@ -163,7 +260,8 @@ def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, force):
 
     _check_inputs([input], ct_dir)
     _prepare_outputs([json_out], [input] + ([ct_dir] if ct_dir else []), force)
-    result = check_files(input, ct=ct_dir, labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), every=every)
+    result = check_files(input, progress=_progress_bar("qa check", "structure"), ct=ct_dir,
+                         labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), every=every, spacing=spacing)
     for f in result.findings:
         click.echo(f.line(), err=_to_stdout(json_out))
     n_err, n_warn = result.count(Severity.ERROR), result.count(Severity.WARNING)

@@ -26,9 +26,9 @@ from matplotlib.figure import Figure  # noqa: E402
 from rotflow_cli.errors import OutputError  # noqa: E402
 from rotflow_cli.geometry.contours import extract_contours  # noqa: E402
 from rotflow_cli.io.atomic import atomic_path, compound_suffix  # noqa: E402
-from rotflow_cli.pipeline.qa.compare import Comparison, StructureComparison  # noqa: E402
+from rotflow_cli.pipeline.qa.comparison import Comparison, StructureComparison  # noqa: E402
 
-__all__ = ["REPORT_SUFFIXES", "check_report_suffix", "render_comparison", "write_report"]
+__all__ = ["REPORT_SUFFIXES", "check_report_suffix", "render_comparison", "write_report", "write_cohort_report"]
 
 REPORT_SUFFIXES = (".png", ".html")
 #: Rows of the table drawn in the figure (worst Dice first); the rest are in JSON/CSV.
@@ -57,17 +57,75 @@ def _fmt(x: float, digits: int = 3) -> str:
     return "n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}g}"
 
 
-def _table_rows(structures: list[StructureComparison]) -> list[list[str]]:
-    return [
-        [
-            str(s.label), s.name[:24], _fmt(s.dice), _fmt(s.hd95_mm), _fmt(s.msd_mm),
-            _fmt(s.surface_dice), _fmt(s.apl_mm, 4), _fmt(s.volume_ref_ml), _fmt(s.volume_test_ml),
-        ]
+def _ml(x: float) -> str:
+    """A volume in ml with digits that mean something: 2281, 45.3, 3.14, 0.052."""
+    if x is None or not math.isfinite(x):
+        return "n/a"
+    for bound, spec in ((100, ".0f"), (10, ".1f"), (0.1, ".2f")):
+        if abs(x) >= bound:
+            return format(x, spec)
+    return format(x, ".3f")
+
+
+def _verdict(s: StructureComparison) -> str:
+    return {True: "pass", False: "FAIL: " + "; ".join(s.failed), None: "no criteria"}[s.passed]
+
+
+def _scored(structures) -> bool:
+    return bool(structures) and structures[0].scored_slices is not None
+
+
+def _table_rows(structures: list[StructureComparison], judged: bool = False, *, mean: bool = True) -> list[list[str]]:
+    """One row per structure, then the mean over them (undefined values left out)."""
+    scored = _scored(structures)
+    rows = [
+        [str(s.label), s.name[:24]] + ([str(s.scored_slices)] if scored else []) + [
+            _fmt(s.dice), _fmt(s.hd95_mm), _fmt(s.msd_mm),
+            _fmt(s.surface_dice), _fmt(s.apl_mm, 4), _ml(s.volume_ref_ml), _ml(s.volume_test_ml),
+        ] + ([_verdict(s)[:40]] if judged else [])
         for s in structures
     ]
+    if mean and len(structures) > 1:
+        def m(attr):
+            v = [getattr(s, attr) for s in structures if math.isfinite(getattr(s, attr))]
+            return float(np.mean(v)) if v else math.nan
+
+        rows.append(["", f"mean of {len(structures)}"] + ([str(sum(s.scored_slices for s in structures))] if scored else [])
+                    + [_fmt(m("dice")), _fmt(m("hd95_mm")), _fmt(m("msd_mm")), _fmt(m("surface_dice")),
+                       _fmt(m("apl_mm"), 4), _ml(m("volume_ref_ml")), _ml(m("volume_test_ml"))]
+                    + ([f"{sum(s.passed is True for s in structures)} pass"] if judged else []))
+    return rows
 
 
 _HEADER = ["label", "name", "Dice", "HD95 mm", "MSD mm", "sDice", "APL mm", "V ref ml", "V test ml"]
+
+
+def _header(comp: Comparison) -> list[str]:
+    head = list(_HEADER)
+    if _scored(comp.structures):
+        head.insert(2, "slices scored")
+    return head + (["thresholds"] if comp.judged else [])
+
+
+def _legend(comp: Comparison) -> list[str]:
+    """What each column means, for the reader of the report."""
+    t = f"{comp.tolerance_mm:g}"
+    out = [
+        "Dice: overlap 2|R∩T| / (|R| + |T|), 1 is perfect.",
+        "HD95: 95th percentile of the distances between the two contours (the larger direction), mm.",
+        "MSD: mean distance between the two contours, both directions, mm.",
+        f"sDice: surface Dice, the share of both contours within {t} mm of the other.",
+        f"APL: added path length, the length of reference contour farther than {t} mm from the test: what would be redrawn, mm.",
+        "V ref / V test: volumes of the whole structures, ml.",
+    ]
+    if _scored(comp.structures):
+        out.append("slices scored: the slices the fill made (between drawn slices, not drawn); Dice and "
+                   "the distances are measured on those slices only, each slice's contours in-plane.")
+    else:
+        out.append("Every slice of each structure is scored; distances on the 3-D surfaces.")
+    if comp.judged:
+        out.append("thresholds: pass or FAIL against --thresholds, with the failed criteria.")
+    return out
 
 
 def _by_dice(comp: Comparison) -> list[StructureComparison]:
@@ -89,8 +147,9 @@ def _overlay(ax, comp: Comparison, s: StructureComparison, index: int) -> None:
     r0, r1 = max(rows.min() - margin, 0), min(rows.max() + margin + 1, r.shape[0])
     c0, c1 = max(cols.min() - margin, 0), min(cols.max() + margin + 1, r.shape[1])
     extent = (c0 * sp[1] - sp[1] / 2, (c1 - 0.5) * sp[1], (r1 - 0.5) * sp[0], r0 * sp[0] - sp[0] / 2)
-    if comp.ct is not None:
-        img = _slice_of(comp.ct, comp.axis, index)[r0:r1, c0:c1]
+    ct = comp.ct_image()
+    if ct is not None:
+        img = _slice_of(ct, comp.axis, index)[r0:r1, c0:c1]
         ax.imshow(img, cmap="gray", vmin=CT_WINDOW[0], vmax=CT_WINDOW[1], extent=extent,
                   interpolation="nearest")
     else:
@@ -101,7 +160,7 @@ def _overlay(ax, comp: Comparison, s: StructureComparison, index: int) -> None:
             ax.plot((c[:, 1] + c0) * sp[1], (c[:, 0] + r0) * sp[0], style, color=colour, lw=1.6)
     sl = next(x for x in s.slices if x.index == index)
     ax.set_title(
-        f"{s.label} {s.name[:20]} — slice {index}\nDice {_fmt(sl.dice)}, HD "
+        f"{s.label} {s.name[:20]} — {comp.slice_name(index)}\nDice {_fmt(sl.dice)}, HD "
         + ("n/a" if not math.isfinite(sl.hd_mm) else f"{sl.hd_mm:.3g} mm")
         + f", {sl.area_ref_mm2:.0f} / {sl.area_test_mm2:.0f} mm²",
         fontsize=9,
@@ -122,14 +181,18 @@ def render_comparison(comp: Comparison, *, more_in: Sequence[str] = ()) -> Figur
         if worst and worst[0].dice < 1.0:
             overlays.append((s, worst[0].index))
     n_over_rows = math.ceil(len(overlays) / 3)
-    table_h = 0.4 + 0.25 * (len(table_structs) + 1)
+    n_rows = len(table_structs) + (len(table_structs) > 1) + 1  # structures, mean, header
+    table_h = 0.3 + 0.21 * n_rows
     heights = [table_h, 3.4] + [3.6] * n_over_rows
-    total_h = sum(heights) + 1.4
+    legend = _legend(comp)
+    legend_h = 0.17 * len(legend) + 0.3
+    total_h = sum(heights) + 1.4 + legend_h
     fig = plt.figure(figsize=(13, total_h))
     gs = fig.add_gridspec(
         len(heights), 3, height_ratios=heights, hspace=0.4, wspace=0.25,
-        top=1 - 0.8 / total_h, bottom=0.6 / total_h, left=0.06, right=0.98,
+        top=1 - 0.8 / total_h, bottom=(0.6 + legend_h) / total_h, left=0.06, right=0.98,
     )
+    fig.text(0.06, (legend_h - 0.1) / total_h, "\n".join(legend), fontsize=7.5, va="top", ha="left")
     fig.suptitle(
         f"rotflow qa compare — reference {Path(comp.reference).name} vs test {Path(comp.test).name}"
         f" (tolerance {comp.tolerance_mm:g} mm)",
@@ -138,7 +201,7 @@ def render_comparison(comp: Comparison, *, more_in: Sequence[str] = ()) -> Figur
 
     ax = fig.add_subplot(gs[0, :])
     ax.axis("off")
-    tab = ax.table(cellText=_table_rows(table_structs), colLabels=_HEADER, loc="upper center",
+    tab = ax.table(cellText=_table_rows(table_structs, comp.judged), colLabels=_header(comp), loc="upper center",
                    cellLoc="center", colLoc="center")
     tab.auto_set_font_size(False)
     tab.set_fontsize(8.5)
@@ -156,10 +219,13 @@ def render_comparison(comp: Comparison, *, more_in: Sequence[str] = ()) -> Figur
     ax = fig.add_subplot(gs[1, :])
     for s in ordered[:MAX_PLOT_LINES]:
         idx = [x.index for x in s.slices]
+        if comp.slice_positions is not None:
+            idx = [float(comp.slice_positions[i]) for i in idx]
         ax.plot(idx, [x.dice for x in s.slices], marker=".", ms=4, lw=1, label=f"{s.label} {s.name[:18]}")
     ax.set_ylim(-0.02, 1.02)
     ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
-    ax.set_xlabel(f"slice index (array axis {'zyx'[comp.axis]})")
+    ax.set_xlabel("slice position (mm, patient)" if comp.slice_positions is not None
+                  else f"slice index (array axis {'zyx'[comp.axis]})")
     ax.set_ylabel("Dice")
     ax.grid(alpha=0.3)
     shown = min(len(ordered), MAX_PLOT_LINES)
@@ -199,9 +265,9 @@ _SURFACE_TEXT = {
 def _html(comp: Comparison, png: bytes) -> str:
     rows = "\n".join(
         "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
-        for row in _table_rows(_by_dice(comp))
+        for row in _table_rows(_by_dice(comp), comp.judged)
     )
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in _HEADER)
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in _header(comp))
     b64 = base64.b64encode(png).decode("ascii")
     title = f"rotflow qa compare: {Path(comp.reference).name} vs {Path(comp.test).name}"
     return f"""<!DOCTYPE html>
@@ -216,6 +282,7 @@ Surface: {_SURFACE_TEXT[comp.surface.value]}.</p>
 <table><thead><tr>{head}</tr></thead><tbody>
 {rows}
 </tbody></table>
+<ul style="font-size:90%">{"".join(f"<li>{html.escape(x)}</li>" for x in _legend(comp))}</ul>
 <p><img alt="per-slice Dice and worst-slice overlays" src="data:image/png;base64,{b64}"></p>
 </body></html>
 """
@@ -235,6 +302,80 @@ def write_report(comp: Comparison, path: Path | str, *, more_in: Sequence[str] =
     finally:
         plt.close(fig)
     data = png if compound_suffix(path) == ".png" else _html(comp, png).encode("utf-8")
+    try:
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(data)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot be written: {exc.strerror or exc}") from exc
+
+
+#: The metrics of the cohort report's box plots, with their axis labels.
+_COHORT_PANELS = (("dice", "Dice"), ("surface_dice", "surface Dice"), ("hd95_mm", "HD95 (mm)"),
+                  ("msd_mm", "MSD (mm)"), ("apl_mm", "APL (mm)"))
+
+
+def _number(x) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def write_cohort_report(rows: Sequence[dict], summary: dict, path: Path | str, *, tolerance_mm: float) -> None:
+    """Box plots of a cohort (``qa compare --manifest``): one box per structure and metric
+    over the cases (median, quartiles, whiskers at 1.5 IQR, outliers as points); ``.png`` or
+    ``.html`` (the PNG embedded, with the per-structure summary as a table)."""
+    path = Path(path)
+    check_report_suffix(path)
+    names = list(summary)
+    n_cases = len({r["case"] for r in rows})
+    fig, axes = plt.subplots(len(_COHORT_PANELS), 1, figsize=(max(6.0, 0.6 * len(names) + 2.5),
+                                                              2.3 * len(_COHORT_PANELS) + 0.8), squeeze=False)
+    fig.suptitle(f"rotflow qa compare: cohort of {n_cases} case(s), {len(names)} structure(s)", fontsize=11)
+    for ax, (metric, label) in zip(axes[:, 0], _COHORT_PANELS):
+        data = []
+        for name in names:
+            v = np.array([_number(r.get(metric)) for r in rows if str(r["name"]) == name])
+            data.append(v[np.isfinite(v)])
+        ax.boxplot([d if d.size else [np.nan] for d in data], showfliers=True)
+        ax.set_xticks(range(1, len(names) + 1))
+        ax.set_xticklabels([f"{n[:18]}\n(n={d.size})" for n, d in zip(names, data)], fontsize=7)
+        ax.set_ylabel(label + (f" @ {tolerance_mm:g} mm" if metric in ("surface_dice", "apl_mm") else ""), fontsize=8)
+        ax.tick_params(axis="y", labelsize=7)
+        ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    try:
+        png = _png_bytes(fig)
+    finally:
+        plt.close(fig)
+    if compound_suffix(path) == ".png":
+        data = png
+    else:
+        head = "".join(f"<th>{h}</th>" for h in ("structure", "cases", *(lbl for _, lbl in _COHORT_PANELS)))
+        body = []
+        for name, ms in summary.items():
+            cells = [html.escape(name), str(max(ms[m]["n"] for m in ms))]
+            for metric, _ in _COHORT_PANELS:
+                s = ms[metric]
+                cells.append("n/a" if not s["n"] else
+                             f"{s['mean']:.3g} / {s['median']:.3g} [{s['q1']:.3g}–{s['q3']:.3g}]")
+            body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+        b64 = base64.b64encode(png).decode("ascii")
+        data = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>rotflow qa compare: cohort</title>
+<style>body{{font-family:sans-serif;margin:1.5em}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #bbb;padding:2px 8px;text-align:right}}th{{background:#ddd}}</style>
+</head><body>
+<h1>rotflow qa compare: cohort of {n_cases} case(s)</h1>
+<p>Per structure over the cases: mean / median [first–third quartile]. Surface Dice and
+added path length (APL) at {tolerance_mm:g} mm. Box plots: the box spans the quartiles, the line
+is the median, whiskers reach 1.5 IQR, points beyond are single cases.</p>
+<table><thead><tr>{head}</tr></thead><tbody>
+{chr(10).join(body)}
+</tbody></table>
+<p><img alt="box plots per structure and metric" src="data:image/png;base64,{b64}"></p>
+</body></html>
+""".encode()
     try:
         with atomic_path(path) as tmp:
             tmp.write_bytes(data)

@@ -35,6 +35,7 @@ from rotflow_cli.pipeline.qa.structures import (
     _dicom_masks,
     _image_structures,
     _numbered,
+    qa_grid,
     select_dicom,
 )
 
@@ -200,8 +201,11 @@ def compare_files(
     drawn: Path | str | None = None,
     every: int | None = None,
     surface: metrics.Surface | str = metrics.Surface.SURFELS,
+    spacing: float | None = None,
 ) -> Comparison:
-    """Compare two label images on one grid, two RTSTRUCTs or SEGs on the CT series ``ct``, or a
+    """Compare two label images on one grid, two RTSTRUCTs or SEGs on the CT series ``ct`` (two
+    RTSTRUCTs without it: on the planes their contours lie on, ``spacing`` where the planes
+    cannot tell it; :func:`~rotflow_cli.pipeline.qa.structures.qa_grid`), or a
     label image and an RTSTRUCT (either order) on ``ct``
     (:func:`~rotflow_cli.pipeline.qa.mixed.compare_image_rtstruct`).
 
@@ -238,7 +242,7 @@ def compare_files(
             raise InputError(f"{drawn}: --drawn must be an RTSTRUCT or a SEG, like REFERENCE and TEST")
         return _compare_rtstructs(
             reference, test, ct, tolerance_mm=tolerance_mm, drawn=drawn, every=every, surface=surface,
-            labels=labels,
+            labels=labels, grid=qa_grid([reference, test, drawn], ct, spacing=spacing),
         )
     if drawn is not None and is_dicom(Path(drawn)):
         raise InputError(f"{drawn}: --drawn must be a label image, like REFERENCE and TEST")
@@ -270,8 +274,12 @@ def compare_files(
     if axis is None:  # --axis auto, as fill decides it
         from rotflow_cli.pipeline.axis import acquisition_axis, choose_axis
 
-        axis = (choose_axis(drawn_img.array, drawn_img.spacing).axis if drawn_img is not None
-                else acquisition_axis(ref_img.spacing))
+        filled = filled_axis(drawn_img.array, test_img.array) if drawn_img is not None else None
+        if filled is not None:  # the axis the fill of DRAWN made TEST's new slices along
+            axis = filled
+        else:
+            axis = (choose_axis(drawn_img.array, drawn_img.spacing).axis if drawn_img is not None
+                    else acquisition_axis(ref_img.spacing))
         axis = 0 if axis is None else axis
     if drawn is not None:
         check_same_grid(ref_img, drawn_img, hint="--drawn must be on the grid of REFERENCE")
@@ -282,20 +290,71 @@ def compare_files(
         labels=labels, tolerance_mm=tolerance_mm, axis=axis, drawn=drawn_array, every=every,
         surface=surface, names_of=(str(reference), str(test), str(drawn)),
     )
-    result.ct = read_ct_on_grid(ct, ref_img.image) if ct else None
+    result.ct = (lambda: read_ct_on_grid(ct, ref_img.image)) if ct else None  # read for a report only
+    result.slice_positions = _positions(ref_img.image, axis)
     return result
+
+
+def filled_axis(drawn: np.ndarray, test: np.ndarray) -> int | None:
+    """The array axis along which ``test`` holds a label on slices where ``drawn`` has none
+    of it, inside the label's drawn extent: the axis a fill of ``drawn`` filled along (None
+    when no axis has such slices, or two have as many).
+
+    Examples
+    --------
+    >>> d = np.zeros((4, 4, 9), np.uint8); d[1:3, 1:3, [0, 4, 8]] = 1
+    >>> t = d.copy(); t[1:3, 1:3, :] = 1
+    >>> filled_axis(d, t)  # filled along x, the third array axis
+    2
+    """
+    if drawn.shape != test.shape:
+        return None
+    counts = np.zeros(3, int)
+    for lab in (int(v) for v in np.unique(drawn) if v):
+        d, t = drawn == lab, test == lab
+        for ax in range(3):
+            others = tuple(a for a in range(3) if a != ax)
+            on_d, on_t = d.any(axis=others), t.any(axis=others)
+            idx = np.flatnonzero(on_d)
+            inside = np.zeros_like(on_d)
+            inside[idx[0]: idx[-1] + 1] = True
+            counts[ax] += int((on_t & ~on_d & inside).sum())
+    best = int(np.argmax(counts))
+    if not counts[best] or (counts == counts[best]).sum() > 1:
+        return None
+    return best
+
+
+def _positions(image, axis: int) -> np.ndarray:
+    """Patient position (mm) of each slice of a SimpleITK image along array ``axis``: its
+    centre projected on the slice normal."""
+    dim = image.GetDimension() - 1 - axis  # array (z, y, x) -> image index (x, y, z)
+    normal = np.asarray(image.GetDirection(), float).reshape(image.GetDimension(), -1)[:, dim]
+    idx = [0] * image.GetDimension()
+    out = []
+    for k in range(image.GetSize()[dim]):
+        idx[dim] = k
+        out.append(float(np.dot(image.TransformIndexToPhysicalPoint(idx), normal)))
+    return np.asarray(out)
+
+
+def is_seg_path(path) -> bool:
+    from rotflow_cli.io.seg import is_seg
+
+    return is_seg(Path(path))
 
 
 def _compare_rtstructs(
     reference: Path, test: Path, ct, *, tolerance_mm: float, drawn=None, every=None, surface=metrics.Surface.SURFELS,
-    labels=None,
+    labels=None, grid=None,
 ) -> Comparison:
     share = 3 if drawn is not None else 2  # sets of masks held at once
+    grid = ct if grid is None else grid  # the CT, or the planes of the contours
     only = select_dicom([reference, test], labels)  # what is not selected is not read
     ref_numbers: dict[str, int] = {}
     test_numbers: dict[str, int] = {}
-    ref_masks, spacing, ref_pos = _dicom_masks(reference, ct, share, ref_numbers, only)
-    test_masks, spacing_t, test_pos = _dicom_masks(test, ct, share, test_numbers, only)
+    ref_masks, spacing, ref_pos = _dicom_masks(reference, grid, share, ref_numbers, only)
+    test_masks, spacing_t, test_pos = _dicom_masks(test, grid, share, test_numbers, only)
     _check_same_slices(reference, test, ref_masks, test_masks, ref_pos, test_pos, spacing, spacing_t)
     names = list(ref_masks) + [n for n in test_masks if n not in ref_masks]
     if not names:
@@ -308,7 +367,7 @@ def _compare_rtstructs(
             log.warning("ROI %r is only in %s", s.name, reference if s.name in ref_masks else test)
     drawn_of = None
     if drawn is not None:
-        drawn_masks, spacing_d, drawn_pos = _dicom_masks(Path(drawn), ct, share, None, only)
+        drawn_masks, spacing_d, drawn_pos = _dicom_masks(Path(drawn), grid, share, None, only)
         _check_same_slices(reference, Path(drawn), ref_masks, drawn_masks, ref_pos, drawn_pos, spacing, spacing_d)
         drawn_of = lambda s: (drawn_masks[s.name], 0) if s.name in drawn_masks else None  # noqa: E731
     results = _scored(
@@ -327,10 +386,21 @@ def _compare_rtstructs(
         n = by_label[label]
         return ref_masks.get(n, empty), test_masks.get(n, empty)
 
-    ct_array = ct_under_report(ct, shape) if ct else None
+    ct_array = (lambda: ct_under_report(ct, shape)) if ct else None  # read for a report only
+
+    def numbers():
+        from rotflow_cli.io.dicom_ct import read_ct_series
+
+        try:
+            return read_ct_series(ct).instance_numbers
+        except (InputError, OSError):
+            return None
+
     return Comparison(
         reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=0,
         spacing=spacing, structures=results, mask_pair=mask_pair, ct=ct_array,
+        slice_positions=None if ref_pos is None else np.asarray(ref_pos, float),
+        instance_numbers=numbers if ct and not is_seg_path(reference) else None,
     )
 
 
