@@ -456,7 +456,7 @@ def test_huge_header_in_batch_fails_that_case_only(tmp_path):
         (["fill", "x.nii.gz", "-o", "y.nii.gz", "--axis", "q"], "Invalid value for '--axis'"),
         (["filll"], "No such command"),
         (["--bogus"], "No such option"),
-        (["qa", "compare", "a.nii.gz"], "Missing argument"),
+        (["qa", "compare", "a.nii.gz"], "give REFERENCE and TEST"),  # REFERENCE TEST or --manifest (issue 23)
     ],
 )
 def test_usage_errors_are_one_line(argv, match):
