@@ -1,0 +1,64 @@
+"""convert holds what it needs and no more (issue 24, item 7): on the real 512x512x20 CT
+with its four largest structures, the peak of Python-tracked memory (numpy's arrays
+included) per CT voxel of each conversion, measured with tracemalloc after a first run
+(highdicom loads its tables of the standard once per process).
+
+Before the change, the same measure gave RTSTRUCT -> SEG 10.5, RTSTRUCT -> label map 8.3,
+SEG -> label map 10.3 and label map -> SEG 5.5 bytes a voxel (a boolean volume per structure
+held at once, 2-byte label maps and counts); now 3.8, 2.5, 4.7 and 3.5. The whole-process
+peaks on a 134-slice series are in benchmarks/RESULTS.md (bench_convert_memory.py)."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from rotflow_cli.cli import main
+from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series, write_volume_on_ct
+from rotflow_cli.io.images import read_label_image
+
+
+def run(*args):
+    res = CliRunner().invoke(main, [str(a) for a in args])
+    assert res.exit_code == 0, res.output
+
+
+@pytest.fixture(scope="module")
+def case(data_dir, tmp_path_factory):
+    d = data_dir / "dicom"
+    tmp = tmp_path_factory.mktemp("memory")
+    ct = read_ct_series(d / "ts_ct_series")
+    img = read_label_image(d / "ts_ct_seg.nii.gz")
+    vol = align_to_ct(img.array, img.affine, ct)
+    values, counts = np.unique(vol[vol > 0], return_counts=True)
+    four = np.zeros(vol.shape, np.uint8)
+    for n, v in enumerate(values[np.argsort(-counts)[:4]], start=1):
+        four[vol == v] = n
+    write_volume_on_ct(tmp / "four.nii.gz", four, ct, force=True)
+    run("convert", tmp / "four.nii.gz", "--ct", d / "ts_ct_series", "-o", tmp / "rs.dcm")
+    run("convert", tmp / "four.nii.gz", "--ct", d / "ts_ct_series", "-o", tmp / "seg.dcm", "--format", "seg")
+    return {"tmp": tmp, "ct": d / "ts_ct_series", "voxels": four.size}
+
+
+@pytest.mark.parametrize("job, limit", [
+    (("rs.dcm", "out.dcm", "--format", "seg"), 6.0),
+    (("rs.dcm", "out.nii.gz"), 4.5),
+    (("seg.dcm", "out2.nii.gz", "--no-ct"), 6.5),
+    (("four.nii.gz", "out3.dcm", "--format", "seg"), 4.5),
+], ids=["rtstruct-to-seg", "rtstruct-to-labels", "seg-to-labels", "labels-to-seg"])
+def test_peak_bytes_per_voxel(case, job, limit):
+    src, out, *extra = job
+    ct = [] if "--no-ct" in extra else ["--ct", case["ct"]]
+    extra = [e for e in extra if e != "--no-ct"]
+    args = ("convert", case["tmp"] / src, *ct, "-o", case["tmp"] / out, *extra, "--force")
+    run(*args)  # warm
+    tracemalloc.start()
+    try:
+        run(*args)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak / case["voxels"] <= limit, f"{peak / 2**20:.1f} MB = {peak / case['voxels']:.2f} bytes a voxel"
