@@ -234,3 +234,37 @@ def test_convert_to_and_from_a_label_map(tmp_path):
                           slicerio.segment_mask(slicerio.read_segmentation(str(ONE_LAYER)), "Segment_5"))
     res = run("convert", LAYERS, "-o", tmp_path / "flat.nii.gz")
     assert res.exit_code == 3 and "overlap" in res.output
+
+
+def test_overlapping_segments_to_rtstruct_and_seg_stay_whole(data_dir, tmp_path):
+    """A segmentation on the real CT with a segment overlapping two others (a second layer):
+    to an RTSTRUCT and to a SEG, each segment from its own mask."""
+    from rotflow_cli.io.dicom_ct import read_ct_series
+    from rotflow_cli.io.seg import place_on_ct, read_seg
+
+    d = data_dir / "dicom"
+    rs = tmp_path / "rs.dcm"
+    assert run("convert", d / "ts_ct_seg.nii.gz", "--ct", d / "ts_ct_series", "-o", rs, "--labels", "1,5,6").exit_code == 0
+    flat = tmp_path / "three.seg.nrrd"
+    assert run("convert", rs, "--ct", d / "ts_ct_series", "-o", flat).exit_code == 0
+    seg = slicerio.read_segmentation(str(flat))
+    union = np.zeros(seg["voxels"].shape[-3:], bool)
+    for s in seg["segments"]:
+        union |= slicerio.segment_mask(seg, s["id"])
+    slicerio.add_segment(seg, union, {"id": "all", "name": "Everything", "color": [0.5, 0.5, 1.0]})
+    layered = tmp_path / "layered.seg.nrrd"
+    slicerio.write_segmentation(str(layered), seg)
+    assert read_seg_nrrd(layered).overlapping
+    out_rs, out_seg = tmp_path / "out_rs.dcm", tmp_path / "out_seg.dcm"
+    res = run("convert", layered, "--ct", d / "ts_ct_series", "-o", out_rs)
+    assert res.exit_code == 0, res.output
+    assert dciodvfy_errors(out_rs) == []
+    assert [r.ROIName for r in pydicom.dcmread(out_rs).StructureSetROISequence] == [
+        "label_1", "label_5", "label_6", "Everything"]
+    res = run("convert", layered, "--ct", d / "ts_ct_series", "-o", out_seg, "--format", "seg")
+    assert res.exit_code == 0, res.output
+    assert dciodvfy_errors(out_seg) == []
+    got = place_on_ct(read_seg(out_seg), read_ct_series(d / "ts_ct_series"))
+    masks = {s.label: got.mask(s.number) for s in got.segments}
+    assert np.array_equal(masks["Everything"], masks["label_1"] | masks["label_5"] | masks["label_6"])
+    assert masks["label_5"].any() and (masks["Everything"] & masks["label_5"]).sum() == masks["label_5"].sum()

@@ -258,6 +258,14 @@ def convert_any(
     from rotflow_cli.pipeline.seg import convert as segc
 
     sel = dict(labels=labels, rois=rois)
+    if src is Kind.LABELMAP and dst in (Kind.RTSTRUCT, Kind.SEG) and is_seg_nrrd(path):
+        from rotflow_cli.io.slicerseg import read_seg_nrrd
+
+        if read_seg_nrrd(path).overlapping:  # each segment from its own mask: overlaps stay whole
+            from rotflow_cli.pipeline.slicer import segmentation_to_dicom
+
+            return segmentation_to_dicom(path, ct_dir, output, kind=dst.value, force=force, holes=holes or "xor",
+                                         **sel)
     if src is Kind.SEG and dst is Kind.RTSTRUCT:
         return segc.seg_to_rtstruct(path, ct_dir, output, force=force, holes=holes or "xor", **sel)
     if src is Kind.SEG:

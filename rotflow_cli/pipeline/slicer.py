@@ -131,3 +131,44 @@ def label_image_to_image(
         files.append(write_label_names(output, names, colors))
         what = "segments to a label map"
     return ConvertResult(path, output, what, len(chosen), files)
+
+
+def segmentation_to_dicom(
+    path: Path | str, ct_dir: Path | str, output: Path | str, *, kind: str, force: bool = False,
+    holes: str = "xor", labels=None, rois=(),
+) -> ConvertResult:
+    """A segmentation whose segments overlap (layers) -> an RTSTRUCT (``kind="rtstruct"``) or a
+    SEG (``kind="seg"``) on the CT series: one ROI / segment per segment selected, each from its
+    own mask, so overlapping segments stay whole. (One without overlaps takes the label-image
+    way, :func:`~rotflow_cli.pipeline.rtstruct.convert.labels_to_rtstruct` and its SEG twin.)"""
+    from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series
+    from rotflow_cli.io.rtstruct import check_rtstruct_output, write_new_rtstruct
+    from rotflow_cli.io.slicerseg import read_seg_nrrd, segment_colors
+    from rotflow_cli.pipeline.rtstruct.convert import masks_to_rois
+    from rotflow_cli.pipeline.seg.convert import _write_segments
+
+    path, output = Path(path), Path(output)
+    seg = read_seg_nrrd(path)
+    ct = read_ct_series(ct_dir)
+    check_output(output, [path], force=force)
+    if kind == "rtstruct":
+        check_rtstruct_output(output)
+    names, colors = segment_names(seg), segment_colors(seg)
+    present = sorted({int(v) for layer in seg.layers for v in np.unique(layer) if v})
+    chosen = selected_labels(present, names, labels, rois, where=str(path))
+    layer_of = {n: int(s.get("layer", 0)) for n, s in enumerate(seg.segments, start=1)}
+
+    def items():  # one mask at a time, on the CT grid
+        for n in chosen:
+            mask = (seg.layers[layer_of[n]] == n).astype(np.uint8)
+            yield n, names[n], align_to_ct(mask, seg.affine, ct, name=str(path)) > 0
+
+    description = f"rotflow convert of {path.name}"
+    if kind == "rtstruct":
+        made = [r for r in masks_to_rois(items(), ct, holes=holes, description=description, colors=colors)
+                if r.contours]
+        write_new_rtstruct(output, ct, made)
+        return ConvertResult(path, output, "segments to RTSTRUCT ROIs", len(made))
+    made = _write_segments(output, list(items()), ct, description=description, force=force, inputs=[path],
+                           colors=colors)
+    return ConvertResult(path, output, "segments to SEG segments", len(made))
