@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from rotflow_cli.errors import InputError
+from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.io.atomic import check_output, compound_suffix
 from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series
 from rotflow_cli.io.images import WRITE_SUFFIXES, read_label_image
@@ -29,7 +30,6 @@ from rotflow_cli.pipeline.rtstruct.convert import (
     parse_colors,
     parse_names,
     roi_plane_polygons,
-    rtstruct_to_masks,
     write_label_map,
 )
 from rotflow_cli.pipeline.seg.fill import read_seg_grid
@@ -229,11 +229,20 @@ def rtstruct_to_seg(
                   force=force, inputs=[rs_path])
         return ConvertResult(rs_path, output, "ROIs to SEG segments", len(segments))
     del labels
-    masks, ct = rtstruct_to_masks(rs_path, ct_dir, rois=chosen, numbers=numbers, read=(rs, ct))
-    items = [(numbers[n], n, m) for n, m in masks.items() if m.any()]
-    if not items:
+    # ROIs that overlap: each rasterised straight into its channel of the (Z, Y, X, S) bytes
+    # highdicom takes, a plane at a time (no boolean volume per ROI beside it)
+    pixels = np.zeros((*ct.shape, len(drawn)), np.uint8)
+    for i, (_, _, planes) in enumerate(drawn):
+        for k, polys in planes.items():
+            pixels[k, :, :, i] = rasterize(polys, ct.shape[1:], rule="evenodd")
+    keep = [i for i in range(len(drawn)) if pixels[..., i].any()]
+    if not keep:
         raise InputError(f"{rs_path}: has no ROI with contours to convert")
-    _write_segments(output, items, ct, description=description, force=force,
-                    inputs=[rs_path], colors={numbers[n]: c for n, c in ((r.name, r.color) for r in rs.rois)
-                                              if c and n in numbers})
-    return ConvertResult(rs_path, output, "ROIs to SEG segments", len(items))
+    if len(keep) < len(drawn):
+        pixels = np.ascontiguousarray(pixels[..., keep])
+    kept = [drawn[i] for i in keep]
+    segments = new_segments([(v, n) for v, n, _ in kept], description=description,
+                            colors={v: colors[v] for v, _, _ in kept if v in colors})
+    write_seg(output, segments=segments, stack_zyxs=pixels, ct=ct, description=description, force=force,
+              inputs=[rs_path])
+    return ConvertResult(rs_path, output, "ROIs to SEG segments", len(segments))
