@@ -502,6 +502,7 @@ def test_drawn_with_rtstructs_matches_the_exact_polygon_scoring(data_dir, tmp_pa
     assert comp.slice_name(k) == (f"plane {comp.slice_positions[k]:.1f} mm (CT image {geo.instance_numbers[k]}), "
                                   f"slice {k}")
     assert np.allclose(np.diff(comp.slice_positions), np.diff(comp.slice_positions)[0])  # evenly spaced planes
+    assert np.allclose(comp.to_patient(np.array([[k, 2.0, 5.0]])), geo.index_to_patient(np.array([[2.0, 5.0]]), k))
 
 
 def test_drawn_with_every_scores_what_the_benchmark_scores(data_dir, tmp_path):
@@ -535,6 +536,18 @@ def test_drawn_with_every_scores_what_the_benchmark_scores(data_dir, tmp_path):
 
 
 # ---------------------------------------------------------------- --thresholds: acceptance
+
+
+def test_label_images_name_slices_in_patient_mm(pair):
+    from rotflow_cli.pipeline.qa.compare import compare_files
+
+    comp = compare_files(pair["ref"], pair["ref"], labels=[SAME], axis=0)
+    img = pair["image"]
+    idx = np.array([[3, 4, 5]])  # array (z, y, x)
+    assert np.allclose(comp.to_patient(idx), [img.TransformIndexToPhysicalPoint((5, 4, 3))])
+    assert comp.slice_positions[3] == pytest.approx(np.dot(img.TransformIndexToPhysicalPoint((0, 0, 3)),
+                                                           np.reshape(img.GetDirection(), (3, 3))[:, 2]))
+    assert comp.slice_name(3).startswith(f"plane {comp.slice_positions[3]:.1f} mm")
 
 
 def test_thresholds_pass_fail_per_structure(pair, tmp_path):

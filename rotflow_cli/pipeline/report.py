@@ -165,8 +165,36 @@ def _overlay(ax, comp: Comparison, s: StructureComparison, index: int) -> None:
         + f", {sl.area_ref_mm2:.0f} / {sl.area_test_mm2:.0f} mm²",
         fontsize=9,
     )
-    ax.set_xlabel("mm", fontsize=7)
+    if not _patient_axes(ax, comp, index, sp):
+        ax.set_xlabel("mm from the image's first column", fontsize=7)
     ax.tick_params(labelsize=7)
+
+
+def _patient_axes(ax, comp: Comparison, index: int, sp: np.ndarray) -> bool:
+    """Label an overlay's axes in patient mm (the patient axis along each image axis), when
+    the slice's rows and columns each run along one patient axis; False otherwise."""
+    if comp.to_patient is None:
+        return False
+    base = [0.0, 0.0, 0.0]
+    base[comp.axis] = float(index)
+    inplane = [a for a in range(3) if a != comp.axis]  # (row axis, col axis)
+    pts = [list(base) for _ in range(3)]
+    pts[1][inplane[0]] += 1.0
+    pts[2][inplane[1]] += 1.0
+    try:
+        p0, prow, pcol = comp.to_patient(np.array(pts))
+    except Exception:  # noqa: BLE001 - a report without patient axes rather than none
+        return False
+    names = "xyz"
+    for step, axis_set, mm in ((pcol - p0, ax.xaxis, sp[1]), (prow - p0, ax.yaxis, sp[0])):
+        j = int(np.argmax(np.abs(step)))
+        if abs(abs(step[j]) - np.linalg.norm(step)) > 1e-3 * np.linalg.norm(step):
+            return False  # oblique: no single patient axis
+        start, per_mm = float(p0[j]), float(step[j]) / mm
+        axis_set.set_major_formatter(matplotlib.ticker.FuncFormatter(
+            lambda v, _pos, s0=start, k=per_mm: f"{s0 + k * v:.0f}"))
+        axis_set.set_label_text(f"{names[j]} (mm, patient)", fontsize=7)
+    return True
 
 
 def render_comparison(comp: Comparison, *, more_in: Sequence[str] = ()) -> Figure:

@@ -284,6 +284,13 @@ def compare_files(
     )
     result.ct = (lambda: read_ct_on_grid(ct, ref_img.image)) if ct else None  # read for a report only
     result.slice_positions = _positions(ref_img.image, axis)
+    image = ref_img.image
+
+    def to_patient(idx: np.ndarray) -> np.ndarray:  # array (z, y, x) -> image index (x, y, z)
+        return np.array([image.TransformContinuousIndexToPhysicalPoint([float(v) for v in i[::-1]])
+                         for i in np.asarray(idx, float)])
+
+    result.to_patient = to_patient
     return result
 
 
@@ -349,19 +356,33 @@ def _compare_rtstructs(
 
     ct_array = (lambda: ct_under_report(ct, shape)) if ct else None  # read for a report only
 
-    def numbers():
+    series = []
+
+    def geometry():
         from rotflow_cli.io.dicom_ct import read_ct_series
 
-        try:
-            return read_ct_series(ct).instance_numbers
-        except (InputError, OSError):
-            return None
+        if not series:
+            try:
+                series.append(read_ct_series(ct))
+            except (InputError, OSError):
+                series.append(None)
+        return series[0]
+
+    def numbers():
+        g = geometry()
+        return None if g is None else g.instance_numbers
+
+    def to_patient(idx: np.ndarray) -> np.ndarray:  # (slice, row, col) of the CT
+        g = geometry()
+        idx = np.asarray(idx, float)
+        return np.vstack([g.index_to_patient(i[None, 1:], int(round(i[0]))) for i in idx])
 
     return Comparison(
         reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=0,
         spacing=spacing, structures=results, mask_pair=mask_pair, ct=ct_array,
         slice_positions=None if ref_pos is None else np.asarray(ref_pos, float),
         instance_numbers=numbers if ct and not is_seg_path(reference) else None,
+        to_patient=to_patient if ct and not is_seg_path(reference) else None,
     )
 
 

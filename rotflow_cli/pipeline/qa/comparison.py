@@ -135,6 +135,9 @@ class Comparison:
     #: The CT's Instance Number of each slice, or a function that reads them (RTSTRUCT inputs).
     instance_numbers: Sequence | Callable[[], Sequence] | None = None
 
+    #: Array indices ``(N, 3)`` (of the masks' arrays) -> patient points ``(N, 3)`` mm, when known.
+    to_patient: Callable[[np.ndarray], np.ndarray] | None = None
+
     def slice_name(self, index: int) -> str:
         """How the report names a slice: ``plane -123.0 mm (CT image 13)``, else ``slice 13``."""
         if callable(self.instance_numbers):
