@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from rotflow_cli.commands.common import handle_errors
-from rotflow_cli.commands.options import axis_option, selection_options
+from rotflow_cli.commands.options import axis_option, selection_options, spacing_option
 from rotflow_cli.errors import ExitCode, OutputError
 from rotflow_cli.io.atomic import atomic_path, check_output
 
@@ -128,9 +128,10 @@ def command() -> None:
 @click.option("--thresholds", type=click.Path(path_type=Path), help="Acceptance criteria (CSV: structure, and any of dice_min, surface_dice_min, hd95_mm_max, msd_mm_max, apl_mm_max): each structure passes or fails; exit status 6 when one fails.")
 @click.option("--manifest", type=click.Path(path_type=Path), help="A cohort: CSV with columns reference,test (optional ct, drawn, case), one pair a row, instead of REFERENCE TEST; --csv writes one row per case and structure.")
 @click.option("--jobs", type=click.IntRange(min=1), default=None, help="With --manifest: worker processes (default: the usable cores).")
+@spacing_option
 @_force
 @handle_errors
-def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, rois, axis, force, thresholds, manifest, jobs):
+def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, rois, axis, spacing, force, thresholds, manifest, jobs):
     """Compare TEST with REFERENCE, structure by structure.
 
     Both are label images on the same grid (every non-zero label is a structure, named
@@ -144,7 +145,7 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     if manifest is not None:
         return _cohort(manifest, reference, test, csv_out, json_out, report_out, force, jobs,
                        dict(tolerance_mm=tolerance, surface=surface, resample=resample, every=every,
-                            labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower())),
+                            labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), spacing=spacing),
                        ct=ct, drawn=drawn)
     if reference is None or test is None:
         raise click.UsageError("give REFERENCE and TEST, or --manifest")
@@ -160,7 +161,7 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     _prepare_outputs([json_out, csv_out, report_out], inputs, force)
     result = compare_files(
         reference, test, tolerance_mm=tolerance, surface=surface, ct=ct, resample=resample,
-        labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), drawn=drawn, every=every,
+        labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), drawn=drawn, every=every, spacing=spacing,
     )
     if criteria is not None:
         judge(result, criteria)
@@ -243,9 +244,10 @@ def _cohort(manifest, reference, test, csv_out, json_out, report_out, force, job
 @click.option("--every", type=click.IntRange(min=2), default=None, help="The structures were drawn on every K-th slice (CT slice for an RTSTRUCT) from each one's first: the slices between are not skipped ones; an empty slice of that series is.")
 @_labels
 @axis_option
+@spacing_option
 @_force
 @handle_errors
-def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, force):
+def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, spacing, force):
     """Look for drawing errors in INPUT (a label image, or an RTSTRUCT with --ct).
 
     Per structure: empty slices inside its extent, invalid polygons, tiny fragments,
@@ -258,7 +260,8 @@ def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, force):
 
     _check_inputs([input], ct_dir)
     _prepare_outputs([json_out], [input] + ([ct_dir] if ct_dir else []), force)
-    result = check_files(input, progress=_progress_bar("qa check", "structure"), ct=ct_dir, labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), every=every)
+    result = check_files(input, progress=_progress_bar("qa check", "structure"), ct=ct_dir,
+                         labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), every=every, spacing=spacing)
     for f in result.findings:
         click.echo(f.line(), err=_to_stdout(json_out))
     n_err, n_warn = result.count(Severity.ERROR), result.count(Severity.WARNING)
