@@ -639,3 +639,5 @@ def test_manifest_cohort_rows_summary_report_and_resume(pair, tmp_path):
     assert res.exit_code == ExitCode.BAD_INPUT and "reference,test" in res.output
     res = CliRunner().invoke(main, ["qa", "compare", str(pair["ref"]), "--manifest", str(manifest), "--csv", str(cohort)])
     assert res.exit_code == 2
+    res = CliRunner().invoke(main, args + ["--thresholds", str(manifest)])
+    assert res.exit_code == 2 and "--thresholds" in res.output

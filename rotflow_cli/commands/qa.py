@@ -143,6 +143,8 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     from rotflow_cli.structures.model import Selection
 
     if manifest is not None:
+        if thresholds is not None:
+            raise click.UsageError("--thresholds judges one pair; with --manifest, judge the cohort's CSV")
         return _cohort(manifest, reference, test, csv_out, json_out, report_out, force, jobs,
                        dict(tolerance_mm=tolerance, surface=surface, resample=resample, every=every,
                             labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), spacing=spacing),
