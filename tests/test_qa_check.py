@@ -223,3 +223,31 @@ def test_keyholes_are_not_drawing_errors_but_crossings_are():
     }
     for name, pts in bad.items():
         assert polygon_problems([np.array(pts, float)]), name
+
+
+def test_contour_copied_onto_its_neighbour_is_a_duplicate(phantom):
+    """Two identical consecutive slices of a real bladder are an error; a structure that
+    repeats slices throughout (resampled along z) is not."""
+    bladder = phantom["labels"] == BLADDER
+    sp = (2.5, 1.0, 1.0)
+    zs = np.flatnonzero(bladder.any(axis=(1, 2)))
+    # a slice unlike both its neighbours' neighbours (slices 32 and 34 of this bladder are
+    # identical: a copy of 32 onto 33 makes a run of three, reported as one)
+    k = next(int(z) for z in zs[2:-2] if not np.array_equal(bladder[z], bladder[z + 2])
+             and not np.array_equal(bladder[z - 1], bladder[z]))
+    copied = bladder.copy()
+    copied[k + 1] = bladder[k]
+    found = check_structure(Structure(1, "Bladder"), copied, sp).findings
+    dup = [f for f in found if f.kind is FindingKind.DUPLICATE_SLICE]
+    assert [(f.slices, f.severity.value) for f in dup] == [([k, k + 1], "error")]
+    assert "identical" in dup[0].message
+    copied[33] = bladder[32]  # 32 = 34 already: 32-34 identical, one run
+    copied[k + 1] = bladder[k + 1]
+    dup = [f for f in check_structure(Structure(1, "Bladder"), copied, sp).findings
+           if f.kind is FindingKind.DUPLICATE_SLICE]
+    assert [f.slices for f in dup] == [[32, 33, 34]]
+    assert not [f for f in check_structure(Structure(1, "Bladder"), bladder, sp).findings
+                if f.kind is FindingKind.DUPLICATE_SLICE]
+    doubled = np.repeat(bladder[zs[0]: zs[-1] + 1], 2, axis=0)  # every slice twice
+    assert not [f for f in check_structure(Structure(1, "Bladder"), doubled, (1.25, 1.0, 1.0)).findings
+                if f.kind is FindingKind.DUPLICATE_SLICE]

@@ -73,6 +73,7 @@ class FindingKind(str, Enum):
     AREA_JUMP = "area_jump"
     CENTROID_JUMP = "centroid_jump"
     INCONSISTENT_SLICE = "inconsistent_slice"
+    DUPLICATE_SLICE = "duplicate_slice"
 
 
 #: Severity of each kind of finding.
@@ -85,6 +86,7 @@ SEVERITY = {
     FindingKind.AREA_JUMP: Severity.WARNING,
     FindingKind.CENTROID_JUMP: Severity.WARNING,
     FindingKind.INCONSISTENT_SLICE: Severity.ERROR,
+    FindingKind.DUPLICATE_SLICE: Severity.ERROR,
 }
 
 
@@ -137,6 +139,12 @@ class CheckThresholds:
         neighbours is flagged (a mis-drawn slice spoils its neighbours' predictions too).
     min_predicted : int
         Fewer predictable slices than this: no interpolation-consistency check.
+    duplicate_px : int
+        Consecutive drawn slices with identical masks of at least this many voxels are a
+        duplicate (an error: a contour copied onto its neighbour) when they are the
+        structure's only run of identical slices (a structure with several, as one
+        resampled along its slice axis, repeats slices by construction). Smaller masks
+        coincide by chance.
     """
 
     fragment_mm2: float = 10.0
@@ -157,6 +165,7 @@ class CheckThresholds:
     radius_mm: float = 1.0
     radius_z: float = 3.0
     min_predicted: int = 4
+    duplicate_px: int = 30
 
 
 @dataclass
@@ -514,6 +523,16 @@ def check_structure(
                 add(FindingKind.CENTROID_JUMP, [a, b],
                     f"centroid moves {shifts[(a, b)]:.1f} mm from {at.one(a)} to {at.one(b)} "
                     f"(limit {limit:.1f} mm)", shifts[(a, b)])
+
+    # 3b. a contour copied onto the next drawn slice: the structure's only run of identical ones
+    same = [i for i, (a, b) in enumerate(zip(drawn, drawn[1:])) if not across(a, b)
+            and m[a].sum() >= th.duplicate_px and np.array_equal(m[a], m[b])]
+    runs = _consecutive_runs(same)
+    if len(runs) == 1:
+        ks = drawn[runs[0][0]: runs[0][-1] + 2]
+        add(FindingKind.DUPLICATE_SLICE, ks,
+            f"{at.many(ks)} are identical ({areas[ks[0]]:.0f} mm²), the structure's only "
+            f"identical consecutive slices: a contour copied onto its neighbour?", len(ks))
 
     # 4. interpolation consistency: predict each drawn slice from its drawn neighbours
     result.scores = _consistency(m, drawn, pos, sp2, th, add, at, across)
