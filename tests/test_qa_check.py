@@ -251,3 +251,18 @@ def test_contour_copied_onto_its_neighbour_is_a_duplicate(phantom):
     doubled = np.repeat(bladder[zs[0]: zs[-1] + 1], 2, axis=0)  # every slice twice
     assert not [f for f in check_structure(Structure(1, "Bladder"), doubled, (1.25, 1.0, 1.0)).findings
                 if f.kind is FindingKind.DUPLICATE_SLICE]
+
+
+def test_contour_copied_from_a_slice_further_away_is_a_duplicate(phantom):
+    """A rectum slice replaced by the one 4 slices away: the two are identical while the
+    slices between differ."""
+    rectum = phantom["labels"] == RECTUM
+    zs = np.flatnonzero(rectum.any(axis=(1, 2)))
+    k = int(zs[len(zs) // 2])
+    copied = rectum.copy()
+    copied[k] = rectum[k + 4]
+    found = check_structure(Structure(2, "Rectum"), copied, (2.5, 1.0, 1.0)).findings
+    assert [(f.slices, f.severity.value) for f in found if f.kind is FindingKind.DUPLICATE_SLICE] \
+        == [([k, k + 4], "error")]
+    assert not [f for f in check_structure(Structure(2, "Rectum"), rectum, (2.5, 1.0, 1.0)).findings
+                if f.kind is FindingKind.DUPLICATE_SLICE]

@@ -144,7 +144,9 @@ class CheckThresholds:
         duplicate (an error: a contour copied onto its neighbour) when they are the
         structure's only run of identical slices (a structure with several, as one
         resampled along its slice axis, repeats slices by construction). Smaller masks
-        coincide by chance.
+        coincide by chance. Likewise a drawn slice identical to one 2-4 drawn slices away, at
+        least 10 % of its voxels differing on the slice after it, when that is the only
+        such pair: a contour copied from another slice.
     """
 
     fragment_mm2: float = 10.0
@@ -533,6 +535,16 @@ def check_structure(
         add(FindingKind.DUPLICATE_SLICE, ks,
             f"{at.many(ks)} are identical ({areas[ks[0]]:.0f} mm²), the structure's only "
             f"identical consecutive slices: a contour copied onto its neighbour?", len(ks))
+    # ... or onto a slice 2-4 drawn slices away, the slice after it unlike it (10 % of its voxels
+    # differ): the only such pair
+    far = [(a, c) for i, a in enumerate(drawn) if m[a].sum() >= th.duplicate_px
+           and (m[a] ^ m[drawn[min(i + 1, len(drawn) - 1)]]).sum() >= 0.1 * m[a].sum()
+           for c in drawn[i + 2: i + 5] if not across(a, c) and np.array_equal(m[a], m[c])]
+    if len(far) == 1:
+        a, c = far[0]
+        add(FindingKind.DUPLICATE_SLICE, [a, c],
+            f"{at.one(a)} and {at.one(c)} are identical ({areas[a]:.0f} mm²) while the slices "
+            f"between differ: a contour copied from another slice?", 2)
 
     # 4. interpolation consistency: predict each drawn slice from its drawn neighbours
     result.scores = _consistency(m, drawn, pos, sp2, th, add, at, across)
