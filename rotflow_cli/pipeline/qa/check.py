@@ -73,6 +73,7 @@ class FindingKind(str, Enum):
     AREA_JUMP = "area_jump"
     CENTROID_JUMP = "centroid_jump"
     INCONSISTENT_SLICE = "inconsistent_slice"
+    DUPLICATE_SLICE = "duplicate_slice"
 
 
 #: Severity of each kind of finding.
@@ -85,6 +86,7 @@ SEVERITY = {
     FindingKind.AREA_JUMP: Severity.WARNING,
     FindingKind.CENTROID_JUMP: Severity.WARNING,
     FindingKind.INCONSISTENT_SLICE: Severity.ERROR,
+    FindingKind.DUPLICATE_SLICE: Severity.ERROR,
 }
 
 
@@ -137,6 +139,14 @@ class CheckThresholds:
         neighbours is flagged (a mis-drawn slice spoils its neighbours' predictions too).
     min_predicted : int
         Fewer predictable slices than this: no interpolation-consistency check.
+    duplicate_px : int
+        Consecutive drawn slices with identical masks of at least this many voxels are a
+        duplicate (an error: a contour copied onto its neighbour) when they are the
+        structure's only run of identical slices (a structure with several, as one
+        resampled along its slice axis, repeats slices by construction). Smaller masks
+        coincide by chance. Likewise a drawn slice identical to one 2-4 drawn slices away, at
+        least 10 % of its voxels differing on the slice after it, when that is the only
+        such pair: a contour copied from another slice.
     """
 
     fragment_mm2: float = 10.0
@@ -157,6 +167,7 @@ class CheckThresholds:
     radius_mm: float = 1.0
     radius_z: float = 3.0
     min_predicted: int = 4
+    duplicate_px: int = 30
 
 
 @dataclass
@@ -514,6 +525,26 @@ def check_structure(
                 add(FindingKind.CENTROID_JUMP, [a, b],
                     f"centroid moves {shifts[(a, b)]:.1f} mm from {at.one(a)} to {at.one(b)} "
                     f"(limit {limit:.1f} mm)", shifts[(a, b)])
+
+    # 3b. a contour copied onto the next drawn slice: the structure's only run of identical ones
+    same = [i for i, (a, b) in enumerate(zip(drawn, drawn[1:])) if not across(a, b)
+            and m[a].sum() >= th.duplicate_px and np.array_equal(m[a], m[b])]
+    runs = _consecutive_runs(same)
+    if len(runs) == 1:
+        ks = drawn[runs[0][0]: runs[0][-1] + 2]
+        add(FindingKind.DUPLICATE_SLICE, ks,
+            f"{at.many(ks)} are identical ({areas[ks[0]]:.0f} mm²), the structure's only "
+            f"identical consecutive slices: a contour copied onto its neighbour?", len(ks))
+    # ... or onto a slice 2-4 drawn slices away, the slice after it unlike it (10 % of its voxels
+    # differ): the only such pair
+    far = [(a, c) for i, a in enumerate(drawn) if m[a].sum() >= th.duplicate_px
+           and (m[a] ^ m[drawn[min(i + 1, len(drawn) - 1)]]).sum() >= 0.1 * m[a].sum()
+           for c in drawn[i + 2: i + 5] if not across(a, c) and np.array_equal(m[a], m[c])]
+    if len(far) == 1:
+        a, c = far[0]
+        add(FindingKind.DUPLICATE_SLICE, [a, c],
+            f"{at.one(a)} and {at.one(c)} are identical ({areas[a]:.0f} mm²) while the slices "
+            f"between differ: a contour copied from another slice?", 2)
 
     # 4. interpolation consistency: predict each drawn slice from its drawn neighbours
     result.scores = _consistency(m, drawn, pos, sp2, th, add, at, across)
