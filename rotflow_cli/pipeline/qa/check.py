@@ -530,8 +530,10 @@ def check_structure(
     same = [i for i, (a, b) in enumerate(zip(drawn, drawn[1:])) if not across(a, b)
             and m[a].sum() >= th.duplicate_px and np.array_equal(m[a], m[b])]
     runs = _consecutive_runs(same)
-    if len(runs) == 1:
-        ks = drawn[runs[0][0]: runs[0][-1] + 2]
+    ks = drawn[runs[0][0]: runs[0][-1] + 2] if len(runs) == 1 else []
+    # a copy makes two identical slices (three beside one already so); a structure whose
+    # slices are all, or mostly, one shape (a prism, a bolus) was drawn so: not a copy
+    if ks and len(ks) <= 3 and len(drawn) - len(ks) >= 2:
         add(FindingKind.DUPLICATE_SLICE, ks,
             f"{at.many(ks)} are identical ({areas[ks[0]]:.0f} mm²), the structure's only "
             f"identical consecutive slices: a contour copied onto its neighbour?", len(ks))
