@@ -1,5 +1,6 @@
 """Peak memory and time of every ``convert`` between label map, RTSTRUCT and SEG on a
-512x512x134 CT with 4 structures (issue 24, item 7: at most 500 MB each).
+512x512x134 CT with 4 structures, and with a fifth over two of them (issue 24, item 7: at
+most 500 MB each).
 
 tests/data has a 20-slice CT series; the case is that series' real slices laid out as a
 134-slice series (slices 1..20, 20..1, 1..20, ... at 2 mm, new UIDs), and the four largest
@@ -71,6 +72,9 @@ def build_case(out: Path) -> tuple[Path, Path]:
         big[vol[order] == v] = n
     labels = out / "labels.nii.gz"
     write_volume_on_ct(labels, big, read_ct_series(ct_dir), force=True)
+    # a fifth structure drawn over the first two (added to the RTSTRUCT with --into)
+    write_volume_on_ct(out / "over.nii.gz", np.isin(big, (1, 2)).astype(np.uint8), read_ct_series(ct_dir), force=True)
+    (out / "over.labels.json").write_text('{"1": "Over"}')
     return ct_dir, labels
 
 
@@ -103,8 +107,14 @@ def main(argv=None) -> int:
         ("SEG -> RTSTRUCT", ["convert", o / "seg.dcm", "--ct", ct, "-o", o / "seg_rs.dcm", "--format", "rtstruct",
                              "--force"]),
         ("SEG -> label map", ["convert", o / "seg.dcm", "-o", o / "seg.nii.gz", "--force"]),
+        ("+ overlapping ROI", ["convert", o / "over.nii.gz", "--ct", ct, "--into", o / "rs.dcm", "-o", o / "rs5.dcm",
+                               "--force"]),
+        ("overlap RTSTRUCT -> SEG", ["convert", o / "rs5.dcm", "--ct", ct, "-o", o / "rs5_seg.dcm", "--format", "seg",
+                                     "--force"]),
+        ("overlap SEG -> RTSTRUCT", ["convert", o / "rs5_seg.dcm", "--ct", ct, "-o", o / "rs5_seg_rs.dcm",
+                                     "--format", "rtstruct", "--force"]),
     ]
-    print(f"512x512x{SLICES} CT, 4 structures; limit {LIMIT_MB} MB")
+    print(f"512x512x{SLICES} CT, 4 structures (+ one over two of them); limit {LIMIT_MB} MB")
     print(f"{'convert':24s} {'peak MB':>8s} {'s':>6s}")
     over = 0
     for name, job in jobs:

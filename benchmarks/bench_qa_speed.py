@@ -28,7 +28,7 @@ from rt_scoring import sparsify  # noqa: E402
 
 
 def build(out: Path, labels: str, data: Path) -> tuple[Path, Path, Path]:
-    from rotflow_cli.pipeline.convert import labels_to_rtstruct
+    from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
     from rotflow_cli.structures.model import Selection
 
     ct = data / "dicom" / "ts_ct_series"

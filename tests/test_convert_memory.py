@@ -20,6 +20,8 @@ from rotflow_cli.cli import main
 from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series, write_volume_on_ct
 from rotflow_cli.io.images import read_label_image
 
+LIMIT_OVERLAP = 9.0  # highdicom's own overlap check: 14.8 bytes a voxel
+
 
 def run(*args):
     res = CliRunner().invoke(main, [str(a) for a in args])
@@ -40,6 +42,10 @@ def case(data_dir, tmp_path_factory):
     write_volume_on_ct(tmp / "four.nii.gz", four, ct, force=True)
     run("convert", tmp / "four.nii.gz", "--ct", d / "ts_ct_series", "-o", tmp / "rs.dcm")
     run("convert", tmp / "four.nii.gz", "--ct", d / "ts_ct_series", "-o", tmp / "seg.dcm", "--format", "seg")
+    # a fifth ROI drawn over two of the others: the segments of the SEG overlap
+    write_volume_on_ct(tmp / "over.nii.gz", np.isin(four, (1, 2)).astype(np.uint8), ct, force=True)
+    (tmp / "over.labels.json").write_text('{"1": "Over"}')
+    run("convert", tmp / "over.nii.gz", "--ct", d / "ts_ct_series", "--into", tmp / "rs.dcm", "-o", tmp / "rs5.dcm")
     return {"tmp": tmp, "ct": d / "ts_ct_series", "voxels": four.size}
 
 
@@ -48,7 +54,8 @@ def case(data_dir, tmp_path_factory):
     (("rs.dcm", "out.nii.gz"), 4.5),
     (("seg.dcm", "out2.nii.gz", "--no-ct"), 6.5),
     (("four.nii.gz", "out3.dcm", "--format", "seg"), 4.5),
-], ids=["rtstruct-to-seg", "rtstruct-to-labels", "seg-to-labels", "labels-to-seg"])
+    (("rs5.dcm", "out4.dcm", "--format", "seg"), LIMIT_OVERLAP),
+], ids=["rtstruct-to-seg", "rtstruct-to-labels", "seg-to-labels", "labels-to-seg", "overlapping-rtstruct-to-seg"])
 def test_peak_bytes_per_voxel(case, job, limit):
     src, out, *extra = job
     ct = [] if "--no-ct" in extra else ["--ct", case["ct"]]

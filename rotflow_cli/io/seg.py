@@ -515,6 +515,8 @@ def write_seg(
     """
     import highdicom as hd
 
+    from rotflow_cli.io.seg_overlap import segmentation_class
+
     path = Path(path)
     check_output(path, list(inputs), force=force)
     if path.suffix.lower() != ".dcm":
@@ -549,7 +551,7 @@ def write_seg(
     try:
         with warnings.catch_warnings(record=True) as said:
             warnings.simplefilter("always")
-            seg = hd.seg.Segmentation(
+            seg = segmentation_class()(
                 source_images=source, pixel_array=pixels, segmentation_type="BINARY",
                 segment_descriptions=[s.description for s in segments],
                 series_instance_uid=hd.UID(), series_number=1, sop_instance_uid=hd.UID(),
