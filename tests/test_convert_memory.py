@@ -20,7 +20,7 @@ from rotflow_cli.cli import main
 from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series, write_volume_on_ct
 from rotflow_cli.io.images import read_label_image
 
-LIMIT_OVERLAP = 9.0  # highdicom's own overlap check: 14.8 bytes a voxel
+LIMIT_OVERLAP = 9.0  # before: 14.8 (RTSTRUCT -> SEG, highdicom's overlap check) and 19.9 (SEG -> RTSTRUCT)
 
 
 def run(*args):
@@ -46,6 +46,7 @@ def case(data_dir, tmp_path_factory):
     write_volume_on_ct(tmp / "over.nii.gz", np.isin(four, (1, 2)).astype(np.uint8), ct, force=True)
     (tmp / "over.labels.json").write_text('{"1": "Over"}')
     run("convert", tmp / "over.nii.gz", "--ct", d / "ts_ct_series", "--into", tmp / "rs.dcm", "-o", tmp / "rs5.dcm")
+    run("convert", tmp / "rs5.dcm", "--ct", d / "ts_ct_series", "-o", tmp / "seg5.dcm", "--format", "seg")
     return {"tmp": tmp, "ct": d / "ts_ct_series", "voxels": four.size}
 
 
@@ -55,7 +56,9 @@ def case(data_dir, tmp_path_factory):
     (("seg.dcm", "out2.nii.gz", "--no-ct"), 6.5),
     (("four.nii.gz", "out3.dcm", "--format", "seg"), 4.5),
     (("rs5.dcm", "out4.dcm", "--format", "seg"), LIMIT_OVERLAP),
-], ids=["rtstruct-to-seg", "rtstruct-to-labels", "seg-to-labels", "labels-to-seg", "overlapping-rtstruct-to-seg"])
+    (("seg5.dcm", "out5.dcm", "--format", "rtstruct"), LIMIT_OVERLAP),
+], ids=["rtstruct-to-seg", "rtstruct-to-labels", "seg-to-labels", "labels-to-seg", "overlapping-rtstruct-to-seg",
+        "overlapping-seg-to-rtstruct"])
 def test_peak_bytes_per_voxel(case, job, limit):
     src, out, *extra = job
     ct = [] if "--no-ct" in extra else ["--ct", case["ct"]]

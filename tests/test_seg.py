@@ -425,3 +425,29 @@ def test_batch_manifest_with_a_seg_row(ts, thinned, tmp_path):
         assert np.array_equal(got, want), name
     rows = json.loads((tmp_path / "out" / "batch_summary.json").read_text())["cases"]
     assert {r["status"] for r in rows} == {"done"} and all(r["filled_slices"] > 0 for r in rows)
+
+
+def test_the_slab_overlap_check_agrees_with_highdicoms():
+    """rotflow's Segmentation decides Segments Overlap a few slices at a time; on stacks with
+    and without a shared voxel (in the first slab, in the last) and on a non-binary one it
+    says what highdicom's own check says."""
+    from rotflow_cli.io.seg_overlap import segmentation_class
+
+    ours, theirs = segmentation_class(), hd.seg.Segmentation
+    numbers = np.array([1, 2, 3])
+    rng = np.random.default_rng(0)
+    for z in (None, 0, 19):
+        stack = np.zeros((20, 8, 8, 3), np.uint8)
+        stack[:, :3, :, 0] = 1
+        stack[:, 3:6, :, 1] = 1
+        stack[:, 6:, :, 2] = 1
+        if z is not None:
+            stack[z, 5, 5, 0] = 1  # segment 1 also on a voxel of segment 2
+        want = theirs._check_and_cast_pixel_array(stack, numbers, "BINARY", np.uint8)[1]
+        got = ours._check_and_cast_pixel_array(stack, numbers, "BINARY", np.uint8)[1]
+        assert got == want == (hd.seg.SegmentsOverlapValues.NO if z is None else hd.seg.SegmentsOverlapValues.YES)
+    bad = rng.integers(0, 2, (20, 8, 8, 3)).astype(np.uint8)
+    bad[17, 0, 0, 1] = 2
+    for cls in (ours, theirs):
+        with pytest.raises(ValueError, match="must be binary"):
+            cls._check_and_cast_pixel_array(bad, numbers, "BINARY", np.uint8)

@@ -9,10 +9,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import SimpleITK as sitk
 
 from rotflow_cli.errors import InputError
 from rotflow_cli.io.images import LabelImage, quiet_itk
+from rotflow_cli.io.lazy import lazy_module
+
+sitk = lazy_module("SimpleITK")
 
 __all__ = [
     "GRID_SPACING_TOL_MM",

@@ -18,10 +18,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import SimpleITK as sitk
 
 from rotflow_cli.errors import InputError, OutputError, TooLargeError
 from rotflow_cli.io.atomic import atomic_path, check_input_file, check_output, compound_suffix
+from rotflow_cli.io.lazy import lazy_module
+
+sitk = lazy_module("SimpleITK")  # imported at first use: a DICOM-only run never loads it
 
 __all__ = [
     "LabelImage",
@@ -261,10 +263,11 @@ def _itk_read(path: Path) -> sitk.Image:
         return sitk.ReadImage(str(path))
 
 
-_INTEGER_PIXELS = {
-    sitk.sitkUInt8, sitk.sitkInt8, sitk.sitkUInt16, sitk.sitkInt16,
-    sitk.sitkUInt32, sitk.sitkInt32, sitk.sitkUInt64, sitk.sitkInt64,
-}
+def _integer_pixels() -> set[int]:
+    return {
+        sitk.sitkUInt8, sitk.sitkInt8, sitk.sitkUInt16, sitk.sitkInt16,
+        sitk.sitkUInt32, sitk.sitkInt32, sitk.sitkUInt64, sitk.sitkInt64,
+    }
 
 
 def _check_label_kind(path: Path, reader_or_image) -> None:
@@ -279,7 +282,7 @@ def _check_label_kind(path: Path, reader_or_image) -> None:
     if any(s < 1 for s in reader_or_image.GetSize()):
         raise InputError(f"{path}: is empty")
     pixel = reader_or_image.GetPixelID()
-    if pixel not in _INTEGER_PIXELS:
+    if pixel not in _integer_pixels():
         raise InputError(
             f"{path}: voxels are {sitk.GetPixelIDValueAsString(pixel)}; a label image has "
             "integer voxels (uint8 or uint16)"

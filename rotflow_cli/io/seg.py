@@ -196,6 +196,33 @@ def _fail(path: Path, what: str, exc: Exception | None = None) -> InputError:
     return InputError(f"{path}: {what}{detail}")
 
 
+def _as_masks(array: np.ndarray, kind: str) -> np.ndarray:
+    """highdicom's ``(Z, Y, X, S)`` segment volume as booleans: a BINARY one (bytes 0/1)
+    in place, no second volume beside it; a FRACTIONAL one thresholded."""
+    if kind == "FRACTIONAL":
+        return array >= FRACTIONAL_THRESHOLD
+    if not array.flags.writeable or array.dtype != np.uint8:
+        array = array.astype(np.uint8)
+    np.minimum(array, 1, out=array)
+    return array.view(np.bool_)
+
+
+def _reverse_slices(stack: np.ndarray) -> None:
+    """Reverse the slice axis (1) of ``stack`` ``(S, Z, Y, X)`` in place."""
+    n = stack.shape[1]
+    for k in range(n // 2):
+        first = stack[:, k].copy()
+        stack[:, k] = stack[:, n - 1 - k]
+        stack[:, n - 1 - k] = first
+
+
+def _overlap(stack: np.ndarray) -> bool:
+    """Is a voxel in two of the masks ``stack`` ``(S, Z, Y, X)``? (Counted a slice at a time,
+    not as numpy's 8-byte sum of the volume.)"""
+    count = np.uint8 if stack.shape[0] < 256 else np.uint16
+    return any(bool((stack[:, k].sum(axis=0, dtype=count) > 1).any()) for k in range(stack.shape[1]))
+
+
 @_collector_paused()
 def read_seg(path: Path | str) -> SegImage:
     """Read a DICOM SEG onto its voxel grid.
@@ -239,13 +266,13 @@ def read_seg(path: Path | str) -> SegImage:
             labels, stack = vol.array, None
         else:
             vol = seg.get_volume(combine_segments=False, dtype=np.float32 if kind == "FRACTIONAL" else np.uint8)
-            stack = np.moveaxis(vol.array >= (FRACTIONAL_THRESHOLD if kind == "FRACTIONAL" else 1), 3, 0)
+            stack = np.moveaxis(_as_masks(vol.array, kind), 3, 0)
             labels = None
     except Exception as exc:
         raise _fail(path, "its frames cannot be read as a volume", exc) from exc
     if kind == "FRACTIONAL":
         log.warning("%s: FRACTIONAL segmentation, thresholded at %.1f", path, FRACTIONAL_THRESHOLD)
-    if stack is not None and not (stack.sum(axis=0) > 1).any():  # no voxel in two segments
+    if stack is not None and not _overlap(stack):  # no voxel in two segments
         labels = np.zeros(stack.shape[1:], np.uint16)
         for s, m in zip(numbers, stack):
             labels[m] = s
@@ -257,7 +284,8 @@ def read_seg(path: Path | str) -> SegImage:
         flip[0, 0], flip[0, 3] = -1, vol.array.shape[0] - 1
         affine = affine @ flip
         labels = labels[::-1].copy() if labels is not None else None
-        stack = stack[:, ::-1].copy() if stack is not None else None
+        if stack is not None:  # in place, a slice at a time: no second stack beside it
+            _reverse_slices(stack)
     del seg.PixelData  # the voxels are in the arrays now; the header stays for writing
     return SegImage(
         labels=labels, stack=stack, affine=affine, segments=segments,
@@ -289,8 +317,7 @@ def place_on_ct(image: SegImage, ct: SliceGeometry) -> SegImage:
         or image.shape[1:] != tuple(ct.shape[1:])
     ):
         raise InputError(f"{name}: the SEG's frames are not on the pixel grid of the CT series")
-    out_labels = np.zeros(ct.shape, np.uint16) if image.labels is not None else None
-    out_stack = np.zeros((len(image.segments), *ct.shape), bool) if image.stack is not None else None
+    slices = []
     for k in range(image.shape[0]):
         origin = a[:3, :3] @ np.array([k, 0, 0]) + a[:3, 3]
         j = ct.slice_index(float(origin @ ct.normal), tol=ct.slice_tolerance)
@@ -298,10 +325,17 @@ def place_on_ct(image: SegImage, ct: SliceGeometry) -> SegImage:
             raise InputError(f"{name}: SEG slice at {origin @ ct.normal:.2f} mm {ct.off_slices(float(origin @ ct.normal))}")
         if np.abs(ct.patient_to_index(origin[None], j)[0]).max() > PLANE_TOL_PX * 10:
             raise InputError(f"{name}: the SEG's frames are offset from the CT's pixel grid")
-        if out_labels is not None:
-            out_labels[j] = image.labels[k]
-        else:
-            out_stack[:, j] = image.stack[:, k]
+        slices.append(j)
+    if slices == list(range(ct.shape[0])):  # the SEG's slices are the CT's: no copy
+        out_labels, out_stack = image.labels, image.stack
+    else:
+        out_labels = np.zeros(ct.shape, np.uint16) if image.labels is not None else None
+        out_stack = np.zeros((len(image.segments), *ct.shape), bool) if image.stack is not None else None
+        for k, j in enumerate(slices):
+            if out_labels is not None:
+                out_labels[j] = image.labels[k]
+            else:
+                out_stack[:, j] = image.stack[:, k]
     affine = np.eye(4)
     affine[:3, 0] = (ct.origins[-1] - ct.origins[0]) / max(ct.shape[0] - 1, 1)
     affine[:3, 1] = ct.col_dir * ct.spacing[0]

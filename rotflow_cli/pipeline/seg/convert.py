@@ -192,6 +192,7 @@ def seg_to_rtstruct(
     rois = [r for r in rois if r.contours]
     if not rois:
         raise InputError(f"{seg_path}: every segment is empty")
+    del image, items  # the masks are contours now: the RTSTRUCT is not built beside them
     write_new_rtstruct(output, ct, rois)
     return ConvertResult(seg_path, output, "segments to RTSTRUCT ROIs", len(rois))
 
@@ -240,9 +241,9 @@ def rtstruct_to_seg(
         raise InputError(f"{rs_path}: has no ROI with contours to convert")
     if len(keep) < len(drawn):
         pixels = np.ascontiguousarray(pixels[..., keep])
-    kept = [drawn[i] for i in keep]
-    segments = new_segments([(v, n) for v, n, _ in kept], description=description,
-                            colors={v: colors[v] for v, _, _ in kept if v in colors})
+    kept = [drawn[i][:2] for i in keep]
+    del rs, polygons, drawn  # the contours are voxels now: the SEG is not built beside them
+    segments = new_segments(kept, description=description, colors={v: colors[v] for v, _ in kept if v in colors})
     write_seg(output, segments=segments, stack_zyxs=pixels, ct=ct, description=description, force=force,
               inputs=[rs_path])
     return ConvertResult(rs_path, output, "ROIs to SEG segments", len(segments))
