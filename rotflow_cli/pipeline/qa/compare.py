@@ -372,16 +372,26 @@ def _compare_rtstructs(
     for s in structures:
         if s.name not in ref_masks or s.name not in test_masks:
             log.warning("ROI %r is only in %s", s.name, reference if s.name in ref_masks else test)
+    exact = ct is None and grid is not None and not is_seg_path(reference)  # contours on their own planes
+    areas_of = lambda s: None  # noqa: E731
+    if exact:  # Dice and volumes from the polygons (docs/qa.md)
+        from rotflow_cli.pipeline.qa.overlap import plane_areas, rtstruct_regions
+
+        ref_regions, test_regions = rtstruct_regions(reference, grid, only=only), rtstruct_regions(test, grid, only=only)
+        areas_of = lambda s: plane_areas(ref_regions.get(s.name), test_regions.get(s.name), shape[0], spacing)  # noqa: E731
     drawn_of = None
     if drawn is not None:
         drawn_masks, spacing_d, drawn_pos = _dicom_masks(Path(drawn), grid, share, None, only)
         _check_same_slices(reference, Path(drawn), ref_masks, drawn_masks, ref_pos, drawn_pos, spacing, spacing_d)
         drawn_of = lambda s: (drawn_masks[s.name], 0) if s.name in drawn_masks else None  # noqa: E731
+        if exact:  # the planes drawn are those with a contour, however small
+            drawn_regions = rtstruct_regions(Path(drawn), grid, only=only)
+            drawn_of = lambda s: (_on_planes(drawn_regions[s.name], shape[0]), 0) if s.name in drawn_regions else None  # noqa: E731
     results = _scored(
         structures,
         lambda s, on: compare_structure(
             s, ref_masks.get(s.name, empty), test_masks.get(s.name, empty), spacing,
-            tolerance_mm=tolerance_mm, axis=0, on=on, surface=surface,
+            tolerance_mm=tolerance_mm, axis=0, on=on, surface=surface, areas=areas_of(s),
         ),
         drawn_of, str(drawn), every,
     )
@@ -419,10 +429,19 @@ def _compare_rtstructs(
     return Comparison(
         reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=0,
         spacing=spacing, structures=results, mask_pair=mask_pair, ct=ct_array,
+        overlap="polygons" if exact else "voxels",
         slice_positions=None if ref_pos is None else np.asarray(ref_pos, float),
         instance_numbers=numbers if ct and not is_seg_path(reference) else None,
         to_patient=to_patient if ct and not is_seg_path(reference) else None,
     )
+
+
+def _on_planes(regions: dict, planes: int) -> np.ndarray:
+    """``(planes, 1, 1)`` bool: the planes where ``regions`` (``{plane: region}``) has an area."""
+    out = np.zeros((planes, 1, 1), bool)
+    for k, g in regions.items():
+        out[k] = g.area > 0
+    return out
 
 
 def _check_same_slices(a: Path, b: Path, masks_a, masks_b, pos_a, pos_b, sp_a, sp_b) -> None:

@@ -12,12 +12,16 @@ import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from rotflow_cli.errors import InputError
 from rotflow_cli.geometry import metrics
 from rotflow_cli.pipeline.qa.structures import Structure, _bbox, json_number
+
+if TYPE_CHECKING:
+    from rotflow_cli.pipeline.qa.overlap import PlaneAreas
 
 __all__ = [
     "SliceComparison",
@@ -137,6 +141,9 @@ class Comparison:
 
     #: Array indices ``(N, 3)`` (of the masks' arrays) -> patient points ``(N, 3)`` mm, when known.
     to_patient: Callable[[np.ndarray], np.ndarray] | None = None
+    #: What Dice and volumes are measured on: ``"voxels"`` (the masks) or ``"polygons"`` (the
+    #: contours' exact areas on each plane: RTSTRUCTs without a CT, :mod:`.overlap`).
+    overlap: str = "voxels"
 
     def slice_name(self, index: int) -> str:
         """How the report names a slice: ``plane -123.0 mm (CT image 13)``, else ``slice 13``."""
@@ -169,6 +176,7 @@ class Comparison:
             "test": self.test,
             "tolerance_mm": float(self.tolerance_mm),
             "surface": metrics.Surface(self.surface).value,
+            "overlap": self.overlap,
             "slice_axis": "zyx"[self.axis],
             "spacing_mm": [float(s) for s in self.spacing],
             "structures": [self._structure_dict(s) for s in self.structures],
@@ -242,6 +250,7 @@ def compare_structure(
     axis: int = 0,
     on: np.ndarray | None = None,
     surface: metrics.Surface | str = metrics.Surface.SURFELS,
+    areas: PlaneAreas | None = None,
 ) -> StructureComparison:
     """All metrics of one structure; ``ref`` and ``test`` are boolean volumes on one grid.
 
@@ -263,12 +272,18 @@ def compare_structure(
     surface : Surface or str
         Surface model of the distance metrics: surfels with their areas (DeepMind's
         surface-distance, the default) or surface voxels counted once.
+    areas : PlaneAreas, optional
+        Exact areas of the two structures on each slice (contours without a CT,
+        :mod:`.overlap`): Dice, volumes and the per-slice Dice and areas come from them;
+        the distances stay those of the masks.
     """
     surface = metrics.Surface.coerce(surface)
     ref = np.moveaxis(np.asarray(ref, bool), axis, 0)
     test = np.moveaxis(np.asarray(test, bool), axis, 0)
     sp = np.asarray(spacing, float)
     sp = np.concatenate([[sp[axis]], np.delete(sp, axis)])
+    if areas is not None:
+        return _with_areas(structure, ref, test, sp, areas, tolerance_mm=tolerance_mm, on=on, surface=surface)
     box = _bbox(ref | test, 1)
     if box is None:  # both empty
         ref = test = np.zeros((1, 1, 1), bool)
@@ -308,6 +323,28 @@ def compare_structure(
         slices=slices,
         scored_slices=None if on is None else int(np.count_nonzero(on)),
     )
+
+
+def _with_areas(structure, ref, test, spacing, areas: PlaneAreas, *, tolerance_mm, on, surface) -> StructureComparison:
+    """:func:`compare_structure` along axis 0 with Dice, volumes and the per-slice Dice and
+    areas from ``areas``; the slices listed are those either contour covers."""
+    out = compare_structure(structure, ref, test, spacing, tolerance_mm=tolerance_mm, axis=0, on=on, surface=surface)
+    sel = np.ones(ref.shape[0], bool) if on is None else np.asarray(on, bool)
+    box = _bbox(ref | test, 1)
+    box = box[1:] if box is not None else (slice(0, 1), slice(0, 1))
+    hd = {s.index: s.hd_mm for s in out.slices}
+    plane_dice = areas.plane_dice()
+    slices = []
+    for k in np.flatnonzero((areas.ref + areas.test > 0) & sel):
+        k = int(k)
+        if k not in hd:  # a contour too small to cover a pixel centre
+            hd[k] = metrics.hausdorff(ref[k][box], test[k][box], np.asarray(spacing, float)[1:], surface=surface)
+        slices.append(SliceComparison(index=k, dice=float(plane_dice[k]), hd_mm=hd[k],
+                                      area_ref_mm2=float(areas.ref[k]), area_test_mm2=float(areas.test[k])))
+    out.dice = areas.dice(sel)
+    out.volume_ref_ml, out.volume_test_ml = areas.volumes_ml()
+    out.slices = slices
+    return out
 
 
 def filled_slices(drawn: np.ndarray, axis: int = 0, every: int | None = None) -> np.ndarray | None:
