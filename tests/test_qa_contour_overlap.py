@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import json
+from pathlib import Path
 
 import numpy as np
 import pydicom
@@ -77,21 +78,28 @@ def test_evenodd_region_is_what_the_raster_fills(name):
 # ------------------------------------------------------------ a real RTSTRUCT, one contour moved
 
 
-def test_one_contour_moved_gives_the_dice_by_hand(phantom, tmp_path):
-    """The real RTSTRUCT against a copy with one Bladder contour moved by (6, 3) mm: on that
-    plane the overlap is the polygon's intersection with its translate (shapely, from the
-    file's points); the other planes agree. Dice, volumes and the moved plane's row in the
-    JSON are those numbers, to 1e-6."""
+@pytest.fixture(scope="module")
+def moved(phantom, tmp_path_factory):
+    """A copy of the real RTSTRUCT with its middle Bladder contour moved by (6, 3) mm; the
+    Bladder's polygons as shapely reads them from the file, which one moved, and where to."""
     ds = copy.deepcopy(phantom)
     items = _contours(ds, "Bladder")
     polys = [shapely.Polygon(_xy(c)) for c in items]
     k = len(items) // 2
-    moved = shapely.affinity.translate(polys[k], 6.0, 3.0)
     _set_xy(items[k], _xy(items[k]) + [6.0, 3.0])
-    test = tmp_path / "moved.dcm"
-    ds.save_as(test)
+    path = tmp_path_factory.mktemp("moved") / "moved.dcm"
+    ds.save_as(path)
+    return path, polys, k, shapely.affinity.translate(polys[k], 6.0, 3.0)
+
+
+def test_one_contour_moved_gives_the_dice_by_hand(phantom, moved, tmp_path):
+    """The real RTSTRUCT against a copy with one Bladder contour moved by (6, 3) mm: on that
+    plane the overlap is the polygon's intersection with its translate (shapely, from the
+    file's points); the other planes agree. Dice, volumes and the moved plane's row in the
+    JSON are those numbers, to 1e-6."""
+    test, polys, k, moved_poly = moved
     total = sum(p.area for p in polys)
-    inter = polys[k].intersection(moved).area
+    inter = polys[k].intersection(moved_poly).area
     dice = (total - polys[k].area + inter) / total
     assert inter / polys[k].area < 0.9 and dice < 0.999  # a real change
 
@@ -136,3 +144,25 @@ def test_a_thin_contour_is_scored_exactly_where_the_raster_cannot(phantom, tmp_p
     # what the 0.5 mm raster of the same contours gives: far from the exact value
     ref, test = cmp.mask_pair(s.label)
     assert abs(metrics.dice(ref, test) - 0.75) >= 0.25
+
+
+def test_drawn_scores_the_planes_without_a_drawn_contour(phantom, moved, tmp_path):
+    """--drawn in contour space: DRAWN keeps every 3rd plane of each ROI (and its last); the
+    Bladder's Dice is pooled over the other planes of its extent, by hand from the areas."""
+    from rt_scoring import sparsify
+
+    test, polys, k, moved_poly = moved
+    drawn = tmp_path / "thin.dcm"
+    sparsify(Path(phantom.filename), drawn, 3)
+    zs = [float(c.ContourData[2]) for c in _contours(phantom, "Bladder")]
+    order = np.argsort(zs)
+    assert np.allclose(np.diff(np.sort(zs)), PLANE_MM)  # one contour on each plane of its extent
+    scored = [int(order[i]) for i in range(len(zs)) if i % 3 and i != len(zs) - 1]  # not kept
+    assert k in scored
+    on = sum(polys[i].area for i in scored)
+    dice = (on - polys[k].area + polys[k].intersection(moved_poly).area) / on
+    cmp = compare_files(Path(phantom.filename), test, labels=["Bladder"], drawn=drawn)
+    (s,) = cmp.structures
+    assert s.scored_slices == len(scored)
+    assert s.dice == pytest.approx(dice, abs=1e-6)
+    assert len(s.slices) == len(scored)

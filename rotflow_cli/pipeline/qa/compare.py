@@ -205,7 +205,8 @@ def compare_files(
 ) -> Comparison:
     """Compare two label images on one grid, two RTSTRUCTs or SEGs on the CT series ``ct`` (two
     RTSTRUCTs without it: on the planes their contours lie on, ``spacing`` where the planes
-    cannot tell it; :func:`~rotflow_cli.pipeline.qa.structures.qa_grid`), or a
+    cannot tell it; :func:`~rotflow_cli.pipeline.qa.structures.qa_grid`; Dice and volumes
+    then from the contours' exact areas, :mod:`.overlap`), or a
     label image and an RTSTRUCT (either order) on ``ct``
     (:func:`~rotflow_cli.pipeline.qa.mixed.compare_image_rtstruct`).
 
