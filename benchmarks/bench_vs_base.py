@@ -5,7 +5,7 @@ every 5th slice), and the RTSTRUCT fill, without a CT (the SlicerRT planning-sys
 kept on every 3rd plane) and with one (the 31-label TotalSegmentator map of the CT in
 tests/data as an RTSTRUCT, every 3rd plane). Each job runs as its own process with each
 checkout's ``rotflow`` on the same input files; rounds alternate base / this, so machine noise
-hits both alike. Prints each job's runs and the min and median of the per-round ratios
+hits both alike. Prints each job's runs (wall and CPU seconds) and the min and median of the per-round ratios
 (this / base), and those of the fastest and the median runs. Run under ``flock /work/bench.lock`` on a shared machine:
 
     python benchmarks/bench_vs_base.py --base /path/to/base/worktree --rounds 3
@@ -14,15 +14,29 @@ hits both alike. Prints each job's runs and the min and median of the per-round 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
-from bench_speed import timed, write_case  # noqa: E402
+from bench_speed import write_case  # noqa: E402
 from rt_scoring import sparsify  # noqa: E402
+
+
+def timed(cmd) -> tuple[float, float]:
+    """Wall and CPU (user + system) seconds of one process."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t0
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise RuntimeError(f"{cmd} failed: {p.stderr.read().decode()[-500:]}")
+    return wall, usage.ru_utime + usage.ru_stime
 
 
 def jobs(out: Path, data: Path) -> dict[str, list[str]]:
@@ -60,18 +74,19 @@ def main(argv=None):
     for r in range(a.rounds):
         for j, args in todo.items():
             for w in ("base", "this") if r % 2 == 0 else ("this", "base"):  # alternate who goes first
-                secs, _ = timed([exe[w], *(x.format(who=w) for x in args)])
-                runs[j, w].append(secs)
+                runs[j, w].append(timed([exe[w], *(x.format(who=w) for x in args)]))
     print(f"{a.rounds} rounds; ratios this / base: of the fastest runs, of the medians, and the median "
           "of the per-round ratios")
-    print("| job | base s (runs) | this s (runs) | min ratio | median ratio | per-round ratios (median) |")
-    print("|---|---|---|---|---|---|")
+    print("| job | clock | base s (runs) | this s (runs) | min ratio | median ratio | per-round ratios (median) |")
+    print("|---|---|---|---|---|---|---|")
     for j in todo:
-        b, t = runs[j, "base"], runs[j, "this"]
-        ratios = [x / y for x, y in zip(t, b)]
-        print(f"| {j} | {' '.join(f'{x:.2f}' for x in b)} | {' '.join(f'{x:.2f}' for x in t)} | "
-              f"{min(t) / min(b):.3f} | {statistics.median(t) / statistics.median(b):.3f} | "
-              f"{' '.join(f'{x:.3f}' for x in ratios)} ({statistics.median(ratios):.3f}) |")
+        for c, clock in enumerate(("wall", "CPU")):
+            b = [r[c] for r in runs[j, "base"]]
+            t = [r[c] for r in runs[j, "this"]]
+            ratios = [x / y for x, y in zip(t, b)]
+            print(f"| {j} | {clock} | {' '.join(f'{x:.2f}' for x in b)} | {' '.join(f'{x:.2f}' for x in t)} | "
+                  f"{min(t) / min(b):.3f} | {statistics.median(t) / statistics.median(b):.3f} | "
+                  f"{' '.join(f'{x:.3f}' for x in ratios)} ({statistics.median(ratios):.3f}) |")
 
 
 if __name__ == "__main__":
