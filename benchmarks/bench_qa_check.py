@@ -48,6 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import rotflow_cli.pipeline.qa.check as qa_check  # noqa: E402
+import rotflow_cli.pipeline.qa.consistency as qa_consistency  # noqa: E402
 from rotflow_cli.geometry import metrics  # noqa: E402
 from rotflow_cli.pipeline.qa.check import CheckThresholds, Severity  # noqa: E402
 from rotflow_cli.pipeline.qa.structures import Structure  # noqa: E402
@@ -166,7 +167,7 @@ def inject(kind, name, structures, k, sp):
     return {name: m}, [k]
 
 
-_interpolate = qa_check.interpolate_pair
+_interpolate = qa_consistency.interpolate_pair
 _memo: dict = {}
 
 
@@ -291,7 +292,7 @@ def main(argv=None):
     global THRESHOLDS
     THRESHOLDS = CheckThresholds(**{k: type(getattr(CheckThresholds(), k))(v)
                                     for k, v in (kv.split("=") for kv in a.set)})
-    qa_check.interpolate_pair = _memo_interpolate
+    qa_consistency.interpolate_pair = _memo_interpolate
     t0 = time.perf_counter()
     rows, clean = run(load(a.data), a.part, a.material, a.kinds)
     secs = time.perf_counter() - t0

@@ -3,8 +3,11 @@
 
 Modules: :mod:`.structures` (structures and masks from label images or RTSTRUCTs, shared
 by both), :mod:`.comparison` (a comparison and its metrics), :mod:`.compare` and
-:mod:`.mixed` (reading the inputs of ``qa compare``), :mod:`.check` (the checks),
-:mod:`.polygons` (validity of contours as drawn). The visual report of a comparison is
+:mod:`.mixed` (reading the inputs of ``qa compare``), :mod:`.check` (``qa check``: one
+structure, one file), with :mod:`.findings` (what it reports), :mod:`.thresholds`,
+:mod:`.rules` (empty slices, fragments, isolated pieces, jumps), :mod:`.duplicates` (copied
+contours) and :mod:`.consistency` (each slice against its prediction), :mod:`.polygons`
+(validity of contours as drawn). The visual report of a comparison is
 :mod:`rotflow_cli.pipeline.report`. The public names are re-exported here.
 """
 

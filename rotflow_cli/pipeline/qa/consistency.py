@@ -1,0 +1,84 @@
+"""Interpolation consistency: each inner drawn slice against its rotational-flow prediction
+from the drawn slices before and after it, judged by limits that adapt to how much the
+structure's own slices disagree (robust z-scores) and to how much the two neighbours differ."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rotflow_cli.geometry import metrics
+from rotflow_cli.geometry.stack import interpolate_pair
+from rotflow_cli.pipeline.qa.findings import FindingKind, SliceNames, SliceScore
+from rotflow_cli.pipeline.qa.thresholds import CheckThresholds
+
+
+def _robust_limit(values: np.ndarray, z: float, floor: float) -> float:
+    """``max(floor, median + z * 1.4826 * MAD)`` of the finite ``values``."""
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return floor
+    med = float(np.median(v))
+    return max(floor, med + z * 1.4826 * float(np.median(np.abs(v - med))))
+
+
+def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
+                 across=lambda a, b: False) -> list[SliceScore]:
+    """Predict every inner drawn slice from the drawn slices before and after it (not across
+    the empty slices between separate parts: ``across(a, b)``)."""
+    if len(drawn) < th.min_predicted + 2:
+        return []
+    px_mm2 = float(sp2[0] * sp2[1])
+    scores = []
+    for prev, k, nxt in zip(drawn, drawn[1:], drawn[2:]):
+        if across(prev, nxt):
+            continue
+        t = float((pos[k] - pos[prev]) / (pos[nxt] - pos[prev]))
+        pred = interpolate_pair(m[prev], m[nxt], [t], spacing=sp2)[0]
+        if not pred.any():  # the flows found no way between them: the nearer neighbour
+            pred = m[prev] if t <= 0.5 else m[nxt]
+        area = [float(x.sum()) * px_mm2 for x in (m[k], pred, m[prev], m[nxt])]
+        r = [math.sqrt(a / math.pi) for a in area]
+        area[1] = math.pi * ((1 - t) * r[2] + t * r[3]) ** 2  # what the neighbours' sizes predict
+        scores.append(
+            SliceScore(
+                index=k,
+                msd_mm=metrics.mean_surface_distance(pred, m[k], sp2),
+                dice=metrics.dice(pred, m[k]),
+                neighbours=(prev, nxt),
+                neighbour_msd_mm=metrics.mean_surface_distance(m[prev], m[nxt], sp2),
+                area_mm2=area[0],
+                predicted_area_mm2=area[1],
+                radius_excess=abs(r[0] - ((1 - t) * r[2] + t * r[3])),
+                neighbour_radius_mm=abs(r[2] - r[3]),
+            )
+        )
+    floor_d = max(th.inconsistency_px * float(np.max(sp2)), th.inconsistency_mm)
+    floor_r = max(th.radius_px * float(np.max(sp2)), th.radius_mm)
+    d = np.array([s.msd_mm for s in scores])
+    dr = np.array([s.radius_excess for s in scores])
+    lim_d = _robust_limit(d, th.inconsistency_z, floor_d)
+    lim_r = _robust_limit(dr, th.radius_z, floor_r)
+    excess = d - th.inconsistency_ratio * np.array([s.neighbour_msd_mm for s in scores])  # > floor
+    # how far past its limit each slice is (> 1: flagged), on the worse of the two terms
+    excess_r = dr - th.inconsistency_ratio * np.array([s.neighbour_radius_mm for s in scores])
+    badness = np.maximum(np.minimum(d / lim_d, excess / floor_d), np.minimum(dr / lim_r, excess_r / floor_r))
+    for i, s in enumerate(scores):
+        local_max = all(badness[i] >= badness[j] for j in (i - 1, i + 1) if 0 <= j < len(badness))
+        if badness[i] > 1.0 and local_max:
+            why = []
+            if d[i] > lim_d and excess[i] > floor_d:
+                why.append(f"mean surface distance {s.msd_mm:.1f} mm (limit {lim_d:.1f} mm; the two "
+                           f"neighbours differ by {s.neighbour_msd_mm:.1f} mm)")
+            if dr[i] > lim_r and excess_r[i] > floor_r:
+                r = s.area_mm2 / s.predicted_area_mm2
+                why.append(f"area {s.area_mm2:.0f} mm², {max(r, 1 / r):.2f}x "
+                           f"{'larger' if r > 1 else 'smaller'} than its neighbours' "
+                           f"({s.predicted_area_mm2:.0f} mm²; equivalent radius {dr[i]:.1f} mm off, "
+                           f"limit {lim_r:.1f} mm)")
+            add(FindingKind.INCONSISTENT_SLICE, [s.index],
+                f"{at.one(s.index)} disagrees with its rotational-flow prediction from "
+                f"{at.one(s.neighbours[0])} and {at.one(s.neighbours[1])}: {'; '.join(why)}; "
+                f"Dice {s.dice:.2f}", s.msd_mm)
+    return scores

@@ -1,0 +1,87 @@
+"""The thresholds of ``qa check``, in one table (documented in docs/qa.md)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["CheckThresholds"]
+
+
+@dataclass(frozen=True)
+class CheckThresholds:
+    """The thresholds of ``qa check`` (all documented in docs/qa.md).
+
+    Attributes
+    ----------
+    fragment_mm2 : float
+        A 2-D region smaller than this on a slice that has a larger region is a fragment.
+    fragment_ml : float
+        A 3-D connected piece (26-connectivity) smaller than this, beside a larger one,
+        is a fragment.
+    area_ratio : float
+        Consecutive drawn slices whose areas differ by more than this factor ...
+    area_min_fraction : float
+        ... while the smaller is at least this fraction of the largest slice area of the
+        structure (so that the tapering ends of a structure are not flagged).
+    centroid_mm : float
+        Consecutive drawn slices (same number of regions) whose centroids are farther
+        apart than ``max(centroid_mm, centroid_radius_factor * r_eq,
+        centroid_median_factor * median shift)``, ``r_eq`` the equivalent radius of the
+        smaller slice.
+    gap_overlap : float
+        A single empty slice inside the extent is an error, a gap, when the slices on
+        either side overlap by at least this fraction of the smaller one (the structure
+        goes on through it: a slice left out); other empty slices are a warning
+        (separate parts, as vertebrae; several empty slices in a row, as a disc).
+    isolated_px, isolated_mm2 : float
+        A region (at least ``isolated_mm2``) of an inner drawn slice with nothing of the
+        structure within this many pixels on the drawn slices before and after it is an
+        isolated piece (an error): a stray blob, a slice drawn on the wrong structure.
+    inconsistency_px, inconsistency_mm, inconsistency_z, inconsistency_ratio : float
+        Each inner drawn slice is predicted from the drawn slices before and after it
+        (rotational flows); ``d`` is the in-plane mean surface distance between the slice
+        and its prediction, ``n`` the distance between the two neighbours themselves. A
+        slice is inconsistent when ``d`` exceeds ``max(floor, median + inconsistency_z *
+        1.4826 MAD)`` of ``d`` over the structure's own slices (a robust z-score: the
+        limit adapts to how much that structure's slices normally disagree) and
+        ``d - inconsistency_ratio * n`` exceeds the floor too (a shape that really
+        changes fast is hard to predict, a mis-drawn slice between two that agree is
+        not); ``floor = max(inconsistency_px * pixel, inconsistency_mm)``. Or ...
+    radius_px, radius_mm, radius_z : float
+        ... when its size excess ``|r - ((1 - t) r_prev + t r_next)|`` (``r`` the
+        equivalent radius ``sqrt(area / pi)``, ``t`` the slice's position between its
+        neighbours, so a slice drawn 5 mm too wide has an excess of about 5 mm) exceeds ``max(radius_px * pixel, radius_mm, median +
+        radius_z * 1.4826 MAD)`` and, less ``inconsistency_ratio`` times the neighbours'
+        own difference of ``r``, that floor. Either way, only the worst of a slice and its two
+        neighbours is flagged (a mis-drawn slice spoils its neighbours' predictions too).
+    min_predicted : int
+        Fewer predictable slices than this: no interpolation-consistency check.
+    duplicate_px : int
+        Consecutive drawn slices with identical masks of at least this many voxels are a
+        duplicate (an error: a contour copied onto its neighbour) when they are the
+        structure's only run of identical slices (a structure with several, as one
+        resampled along its slice axis, repeats slices by construction). Smaller masks
+        coincide by chance. Likewise a drawn slice identical to one 2-4 drawn slices away, at
+        least 10 % of its voxels differing on the slice after it, when that is the only
+        such pair: a contour copied from another slice.
+    """
+
+    fragment_mm2: float = 10.0
+    fragment_ml: float = 0.05
+    area_ratio: float = 2.0
+    area_min_fraction: float = 0.25
+    centroid_mm: float = 5.0
+    centroid_radius_factor: float = 0.5
+    centroid_median_factor: float = 4.0
+    gap_overlap: float = 0.25
+    isolated_px: float = 1.0
+    isolated_mm2: float = 25.0
+    inconsistency_px: float = 0.3
+    inconsistency_mm: float = 1.0
+    inconsistency_z: float = 3.0
+    inconsistency_ratio: float = 1.5
+    radius_px: float = 0.5
+    radius_mm: float = 1.0
+    radius_z: float = 3.0
+    min_predicted: int = 4
+    duplicate_px: int = 30
