@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import SimpleITK as sitk
 from click.testing import CliRunner
+from scipy import ndimage
 
 from rotflow_cli.cli import main
 from rotflow_cli.errors import ExitCode
@@ -266,3 +267,44 @@ def test_contour_copied_from_a_slice_further_away_is_a_duplicate(phantom):
         == [([k, k + 4], "error")]
     assert not [f for f in check_structure(Structure(2, "Rectum"), rectum, (2.5, 1.0, 1.0)).findings
                 if f.kind is FindingKind.DUPLICATE_SLICE]
+
+
+def _label(data_dir, file, value):
+    img = sitk.ReadImage(str(data_dir / "volumes" / file))
+    return sitk.GetArrayFromImage(img) == value, img.GetSpacing()[::-1]
+
+
+def _inconsistent(mask, sp, **th):
+    from rotflow_cli.pipeline.qa.check import CheckThresholds
+
+    found = check_structure(Structure(1, "s"), mask, sp, thresholds=CheckThresholds(**th)).findings
+    return [f.slices for f in found if f.kind is FindingKind.INCONSISTENT_SLICE]
+
+
+def test_a_lobe_the_flows_add_is_not_held_against_the_slice(data_dir):
+    """Slice 1 of a real CT organ (TotalSegmentator on the 0.98 mm grid) is as its neighbours
+    are, but the flows between them add a lobe neither has (MSD 2.3 mm against 0.9 mm between
+    the neighbours): the slice is judged against the prediction within a pixel of them. The
+    same slice grown by 5 mm or shrunk by 4 mm is still an error."""
+    m, sp = _label(data_dir, "ts_ct_total_1mm_dicomgrid.nii.gz", 5)
+    assert _inconsistent(m, sp) == []
+    assert _inconsistent(m, sp, prediction_clip_px=0) == [[1]]  # the flows' prediction alone
+    grown, shrunk = m.copy(), m.copy()
+    grown[1] = ndimage.distance_transform_edt(~m[1], sampling=sp[1:]) <= 5.5
+    shrunk[1] = ndimage.distance_transform_edt(m[1], sampling=sp[1:]) > 4.5
+    assert _inconsistent(grown, sp) == [[1]] and _inconsistent(shrunk, sp) == [[1]]
+
+
+def test_too_few_predicted_slices_are_not_judged(data_dir):
+    """A real MR structure drawn in three parts (slices 0-2, 9-12, 18-19): three predicted
+    slices, too few to know how much its slices disagree; slice 10 (1.7x its neighbours'
+    area) was an error from a limit set by three values."""
+    m, sp = _label(data_dir, "ts_mr_total_3mm.nii.gz", 20)
+    assert _inconsistent(m, sp) == []
+    assert _inconsistent(m, sp, min_predicted=3) == [[10]]
+    whole = m.copy()
+    whole[3:9] = whole[2]  # one part: 18 predicted slices; slice 10 grown by 5 mm is found
+    whole[13:18] = whole[12]
+    whole[10] = ndimage.distance_transform_edt(~m[10], sampling=sp[1:]) <= 6.5
+    assert [10] in _inconsistent(whole, sp)
+

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import ndimage
 
 from rotflow_cli.geometry import metrics
 from rotflow_cli.geometry.stack import interpolate_pair
@@ -21,6 +22,21 @@ def _robust_limit(values: np.ndarray, z: float, floor: float) -> float:
         return floor
     med = float(np.median(v))
     return max(floor, med + z * 1.4826 * float(np.median(np.abs(v - med))))
+
+
+def _closer(pred, sl, prev, nxt, sp2, px: int):
+    """The flows' prediction, or the part of it within ``px`` pixels of what either neighbour
+    has (plus what both have) when the slice is closer to that: the flows can add a lobe that
+    neither neighbour has (two similar slices of a large organ), and a slice drawn as its
+    neighbours are is not to be judged against that lobe. A mis-drawn slice is far from both."""
+    if px <= 0:
+        return pred
+    near = ndimage.binary_dilation(prev | nxt, np.ones((3, 3), bool), iterations=px)
+    clipped = (pred & near) | (prev & nxt)
+    if not clipped.any() or np.array_equal(clipped, pred):
+        return pred
+    d = metrics.mean_surface_distance(pred, sl, sp2)
+    return clipped if metrics.mean_surface_distance(clipped, sl, sp2) < d else pred
 
 
 def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
@@ -38,6 +54,7 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
         pred = interpolate_pair(m[prev], m[nxt], [t], spacing=sp2)[0]
         if not pred.any():  # the flows found no way between them: the nearer neighbour
             pred = m[prev] if t <= 0.5 else m[nxt]
+        pred = _closer(pred, m[k], m[prev], m[nxt], sp2, th.prediction_clip_px)
         area = [float(x.sum()) * px_mm2 for x in (m[k], pred, m[prev], m[nxt])]
         r = [math.sqrt(a / math.pi) for a in area]
         area[1] = math.pi * ((1 - t) * r[2] + t * r[3]) ** 2  # what the neighbours' sizes predict
@@ -54,6 +71,8 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
                 neighbour_radius_mm=abs(r[2] - r[3]),
             )
         )
+    if len(scores) < th.min_predicted:  # too few to know how much this structure's slices disagree
+        return scores
     floor_d = max(th.inconsistency_px * float(np.max(sp2)), th.inconsistency_mm)
     floor_r = max(th.radius_px * float(np.max(sp2)), th.radius_mm)
     d = np.array([s.msd_mm for s in scores])

@@ -54,8 +54,12 @@ class CheckThresholds:
         radius_z * 1.4826 MAD)`` and, less ``inconsistency_ratio`` times the neighbours'
         own difference of ``r``, that floor. Either way, only the worst of a slice and its two
         neighbours is flagged (a mis-drawn slice spoils its neighbours' predictions too).
+        A slice is judged against the flows' prediction, or against the part of it within
+        ``prediction_clip_px`` pixels of either neighbour (and what both neighbours have)
+        when that is closer to it (0: the flows' prediction only).
     min_predicted : int
-        Fewer predictable slices than this: no interpolation-consistency check.
+        Fewer predictable slices than this (inner drawn slices, none predicted across the
+        empty slices between separate parts): no interpolation-consistency check.
     duplicate_px : int
         Consecutive drawn slices with identical masks of at least this many voxels are a
         duplicate (an error: a contour copied onto its neighbour) when they are the
@@ -83,5 +87,6 @@ class CheckThresholds:
     radius_px: float = 0.5
     radius_mm: float = 1.0
     radius_z: float = 3.0
+    prediction_clip_px: int = 1
     min_predicted: int = 4
     duplicate_px: int = 30
