@@ -4,7 +4,10 @@
 Modules: :mod:`.structures` (structures and masks from label images or RTSTRUCTs, shared
 by both), :mod:`.comparison` (a comparison and its metrics), :mod:`.compare` and
 :mod:`.mixed` (reading the inputs of ``qa compare``), :mod:`.overlap` (exact per-plane
-areas of contours compared without a CT), :mod:`.check` (the checks), :mod:`.polygons`
+areas of contours compared without a CT), :mod:`.check` (``qa check``: one structure, one
+file), with :mod:`.findings` (what it reports), :mod:`.thresholds`, :mod:`.rules` (empty
+slices, fragments, isolated pieces, jumps), :mod:`.duplicates` (copied contours) and
+:mod:`.consistency` (each slice against its prediction), :mod:`.polygons`
 (validity of contours as drawn). The visual report of a comparison is
 :mod:`rotflow_cli.pipeline.report`. The public names are re-exported here.
 """
