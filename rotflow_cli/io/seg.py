@@ -196,33 +196,6 @@ def _fail(path: Path, what: str, exc: Exception | None = None) -> InputError:
     return InputError(f"{path}: {what}{detail}")
 
 
-def _as_masks(array: np.ndarray, kind: str) -> np.ndarray:
-    """highdicom's ``(Z, Y, X, S)`` segment volume as booleans: a BINARY one (bytes 0/1)
-    in place, no second volume beside it; a FRACTIONAL one thresholded."""
-    if kind == "FRACTIONAL":
-        return array >= FRACTIONAL_THRESHOLD
-    if not array.flags.writeable or array.dtype != np.uint8:
-        array = array.astype(np.uint8)
-    np.minimum(array, 1, out=array)
-    return array.view(np.bool_)
-
-
-def _reverse_slices(stack: np.ndarray) -> None:
-    """Reverse the slice axis (1) of ``stack`` ``(S, Z, Y, X)`` in place."""
-    n = stack.shape[1]
-    for k in range(n // 2):
-        first = stack[:, k].copy()
-        stack[:, k] = stack[:, n - 1 - k]
-        stack[:, n - 1 - k] = first
-
-
-def _overlap(stack: np.ndarray) -> bool:
-    """Is a voxel in two of the masks ``stack`` ``(S, Z, Y, X)``? (Counted a slice at a time,
-    not as numpy's 8-byte sum of the volume.)"""
-    count = np.uint8 if stack.shape[0] < 256 else np.uint16
-    return any(bool((stack[:, k].sum(axis=0, dtype=count) > 1).any()) for k in range(stack.shape[1]))
-
-
 @_collector_paused()
 def read_seg(path: Path | str) -> SegImage:
     """Read a DICOM SEG onto its voxel grid.
@@ -234,6 +207,8 @@ def read_seg(path: Path | str) -> SegImage:
         are not a regular stack of parallel planes.
     """
     import highdicom as hd
+
+    from rotflow_cli.io.seg_overlap import any_overlap, as_masks, reverse_slices
 
     path = Path(path)
     check_input_file(path, expected="a DICOM SEG")
@@ -266,13 +241,13 @@ def read_seg(path: Path | str) -> SegImage:
             labels, stack = vol.array, None
         else:
             vol = seg.get_volume(combine_segments=False, dtype=np.float32 if kind == "FRACTIONAL" else np.uint8)
-            stack = np.moveaxis(_as_masks(vol.array, kind), 3, 0)
+            stack = np.moveaxis(as_masks(vol.array, kind, FRACTIONAL_THRESHOLD), 3, 0)
             labels = None
     except Exception as exc:
         raise _fail(path, "its frames cannot be read as a volume", exc) from exc
     if kind == "FRACTIONAL":
         log.warning("%s: FRACTIONAL segmentation, thresholded at %.1f", path, FRACTIONAL_THRESHOLD)
-    if stack is not None and not _overlap(stack):  # no voxel in two segments
+    if stack is not None and not any_overlap(stack):  # no voxel in two segments
         labels = np.zeros(stack.shape[1:], np.uint16)
         for s, m in zip(numbers, stack):
             labels[m] = s
@@ -285,7 +260,7 @@ def read_seg(path: Path | str) -> SegImage:
         affine = affine @ flip
         labels = labels[::-1].copy() if labels is not None else None
         if stack is not None:  # in place, a slice at a time: no second stack beside it
-            _reverse_slices(stack)
+            reverse_slices(stack)
     del seg.PixelData  # the voxels are in the arrays now; the header stays for writing
     return SegImage(
         labels=labels, stack=stack, affine=affine, segments=segments,

@@ -1,4 +1,6 @@
-"""highdicom's SEG writer with its overlap check of a stack of segments done in slabs."""
+"""Stacks of segments that may overlap, read and written without volume-sized temporaries:
+highdicom's SEG writer with its overlap check done in slabs, and the in-place steps of
+reading one."""
 
 from __future__ import annotations
 
@@ -6,7 +8,7 @@ import functools
 
 import numpy as np
 
-__all__ = ["segmentation_class"]
+__all__ = ["segmentation_class", "as_masks", "any_overlap", "reverse_slices"]
 
 _SLAB = 8  # slices a time in the overlap check of a stack of segments
 
@@ -44,3 +46,30 @@ def segmentation_class():
             return pixel_array, SegmentsOverlapValues.YES if overlap else SegmentsOverlapValues.NO
 
     return Segmentation
+
+
+def as_masks(array: np.ndarray, kind: str, threshold: float = 0.5) -> np.ndarray:
+    """highdicom's ``(Z, Y, X, S)`` segment volume as booleans: a BINARY one (bytes 0/1)
+    in place, no second volume beside it; a FRACTIONAL one thresholded."""
+    if kind == "FRACTIONAL":
+        return array >= threshold
+    if not array.flags.writeable or array.dtype != np.uint8:
+        array = array.astype(np.uint8)
+    np.minimum(array, 1, out=array)
+    return array.view(np.bool_)
+
+
+def reverse_slices(stack: np.ndarray) -> None:
+    """Reverse the slice axis (1) of ``stack`` ``(S, Z, Y, X)`` in place."""
+    n = stack.shape[1]
+    for k in range(n // 2):
+        first = stack[:, k].copy()
+        stack[:, k] = stack[:, n - 1 - k]
+        stack[:, n - 1 - k] = first
+
+
+def any_overlap(stack: np.ndarray) -> bool:
+    """Is a voxel in two of the masks ``stack`` ``(S, Z, Y, X)``? (Counted a slice at a time,
+    not as numpy's 8-byte sum of the volume.)"""
+    count = np.uint8 if stack.shape[0] < 256 else np.uint16
+    return any(bool((stack[:, k].sum(axis=0, dtype=count) > 1).any()) for k in range(stack.shape[1]))
