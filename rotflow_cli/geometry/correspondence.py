@@ -20,10 +20,10 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
 from rotflow_cli import tolerances as tol
 from rotflow_cli.geometry.flows import as_complex
+from rotflow_cli.geometry.smoothing import gaussian_wrap
 
 __all__ = [
     "Correspondence",
@@ -89,7 +89,7 @@ def tangents(points: np.ndarray, *, smooth: float) -> np.ndarray:
     """
     pts = np.asarray(points, dtype=float)
     if smooth > 0:
-        pts = gaussian_filter1d(pts, smooth, axis=0, mode="wrap")
+        pts = gaussian_wrap(pts, smooth, axis=0)
     d = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0)
     norm = np.hypot(d[:, 0], d[:, 1])
     norm[norm == 0] = 1.0

@@ -11,13 +11,12 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-from scipy import ndimage
-from scipy.ndimage import gaussian_filter1d
 
 from rotflow_cli import tolerances as tol
 from rotflow_cli.geometry.contours import Region, extract_regions
 from rotflow_cli.geometry.correspondence import Correspondence, correspond
 from rotflow_cli.geometry.flows import flow_points, rotation_angle
+from rotflow_cli.geometry.smoothing import gaussian_wrap
 from rotflow_cli.geometry.topology import match_regions
 
 __all__ = [
@@ -49,6 +48,9 @@ def signed_distance(mask: np.ndarray, spacing: Sequence[float]) -> np.ndarray:
     >>> signed_distance(m, (1.0, 1.0)).tolist()
     [[2.0, 1.0, -1.0, 1.0, 2.0]]
     """
+    # not at the top: a fill by flows alone does not import scipy.ndimage (0.5 s)
+    from scipy import ndimage
+
     mask = np.asarray(mask, dtype=bool)
     if not mask.any():
         return np.full(mask.shape, np.inf)
@@ -78,6 +80,8 @@ def vanish(mask: np.ndarray, ts: Sequence[float], *, spacing: Sequence[float]) -
     >>> [round(float(m.sum() / ring.sum()), 2) for m in vanish(ring, [1 / 3, 2 / 3], spacing=(1, 1))]
     [0.67, 0.33]
     """
+    from scipy import ndimage  # (see signed_distance)
+
     mask = np.asarray(mask, dtype=bool)
     if not mask.any():
         return [np.zeros(mask.shape, dtype=bool) for _ in ts]
@@ -158,7 +162,7 @@ def regularise_angles(theta: np.ndarray, *, step: float) -> np.ndarray:
     if sigma <= 0 or len(theta) < 4:
         return theta
     w = np.exp(1j * theta)
-    w = gaussian_filter1d(w.real, sigma, mode="wrap") + 1j * gaussian_filter1d(w.imag, sigma, mode="wrap")
+    w = gaussian_wrap(w.real, sigma) + 1j * gaussian_wrap(w.imag, sigma)
     return np.where(np.abs(w) > 1e-12, np.angle(w), theta)
 
 

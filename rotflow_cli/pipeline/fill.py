@@ -12,12 +12,12 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
 
 from rotflow_cli.errors import AxisError, InputError
 from rotflow_cli.geometry import cadence as cad
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method, regions_mm
+from rotflow_cli.geometry.pieces import bounding_boxes, slice_pieces
 from rotflow_cli.geometry.stack import Grid, Plane, StackReport, interpolate_stack
 
 __all__ = ["FillReport", "LabelReport", "gap_counts", "detect_axis", "fill_volume"]
@@ -79,27 +79,6 @@ class FillReport:
         return lines
 
 
-def _bboxes(array: np.ndarray) -> dict[int, tuple[slice, ...]]:
-    """Bounding box of every positive label: ``{label: (slice, slice, slice)}``."""
-    top = int(array.max()) if array.size else 0
-    if top <= 65535:
-        boxes = ndimage.find_objects(array)
-        return {i + 1: b for i, b in enumerate(boxes) if b is not None}
-    # find_objects makes a list as long as the largest label (4e9 for a uint32 label):
-    # number the labels 1..K first.
-    values, compact = np.unique(array, return_inverse=True)
-    compact = compact.reshape(array.shape)
-    if values[0] > 0:
-        compact += 1
-    boxes = ndimage.find_objects(compact)
-    shift = 0 if values[0] <= 0 else 1
-    return {
-        int(values[i + 1 - shift]): b
-        for i, b in enumerate(boxes)
-        if b is not None and values[i + 1 - shift] > 0
-    }
-
-
 def _gap_slices(present: np.ndarray) -> int:
     idx = np.flatnonzero(present)
     if idx.size < 2:
@@ -115,7 +94,7 @@ def gap_counts(array: np.ndarray, labels: Sequence[int] | None = None) -> dict[i
     counts : dict
         ``{array_axis: n}`` summed over labels.
     """
-    boxes = _bboxes(array)
+    boxes = bounding_boxes(array)
     if labels is not None:
         boxes = {k: v for k, v in boxes.items() if k in set(labels)}
     counts = {0: 0, 1: 0, 2: 0}
@@ -266,7 +245,7 @@ def fill_volume(
         raise InputError("slice positions must increase strictly, one per slice")
     claimed = np.zeros(src.shape, dtype=bool)  # voxels set by a fill
     report = FillReport(axis=axis)
-    boxes = _bboxes(src)
+    boxes = bounding_boxes(src)
     wanted = set(boxes) if labels is None else {int(v) for v in labels}
     for lab in sorted(wanted - set(boxes)):
         log.warning("label %d is not in the image", lab)
@@ -393,25 +372,11 @@ def _label_fills(crop, lab, positions, plane_spacing, method, correspondence, ev
 FRAGMENT_MM2 = 10.0
 
 
-#: 4-connectivity within each slice of a stack, none across slices.
-_IN_PLANE = np.zeros((3, 3, 3), dtype=bool)
-_IN_PLANE[1] = ndimage.generate_binary_structure(2, 1)
-
-
-def _pieces(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The 4-connected pieces of each slice of ``stack``: their labels (0: none), sizes
-    (pixels, by label) and slices (by label)."""
-    lab, n = ndimage.label(stack, structure=_IN_PLANE)
-    size = np.bincount(lab.ravel(), minlength=n + 1)
-    where = np.array([o[0].start if o is not None else 0 for o in ndimage.find_objects(lab)] or [0], dtype=int)
-    return lab, size[1:], where[:n]
-
-
 def _smallest_regions(stack: np.ndarray) -> np.ndarray:
     """Pixels of the smallest 4-connected piece of each slice of ``stack`` (inf when empty)."""
-    _, size, where = _pieces(stack)
+    pieces = slice_pieces(stack)
     out = np.full(stack.shape[0], np.inf)
-    np.minimum.at(out, where, size.astype(float))
+    np.minimum.at(out, pieces.slice, pieces.size.astype(float))
     return out
 
 
@@ -422,14 +387,14 @@ def _fragments(stack: np.ndarray, least: np.ndarray) -> np.ndarray:
     elsewhere, a sliver left by another label). 4-connected as the contours of
     :mod:`rotflow_cli.geometry.contours` (and ``qa check``) see them: two pixels that touch at
     a corner are two regions."""
-    lab, size, where = _pieces(stack)
+    pieces = slice_pieces(stack)
+    size, where = pieces.size, pieces.slice
     if size.size < 2:
         return np.zeros(stack.shape, dtype=bool)
     lim = np.asarray(least, dtype=float)[where]
     big = np.zeros(stack.shape[0], dtype=bool)
     big[where[size >= lim]] = True
-    bad = np.concatenate([[False], (size < lim) & big[where]])
-    return bad[lab]
+    return pieces.mask((size < lim) & big[where])
 
 
 def _without_fragments(fill: np.ndarray, least: float) -> np.ndarray:
