@@ -90,7 +90,18 @@ def tangents(points: np.ndarray, *, smooth: float) -> np.ndarray:
     pts = np.asarray(points, dtype=float)
     if smooth > 0:
         pts = gaussian_wrap(pts, smooth, axis=0)
-    d = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0)
+    return _unit_differences(pts)
+
+
+def _unit_differences(pts: np.ndarray) -> np.ndarray:
+    """Central differences ``pts[i + 1] - pts[i - 1]`` round a closed curve, made unit length."""
+    if len(pts) < 3:
+        d = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0)
+    else:  # the same differences without np.roll's overhead
+        d = np.empty_like(pts)
+        np.subtract(pts[2:], pts[:-2], out=d[1:-1])
+        d[0] = pts[1] - pts[-1]
+        d[-1] = pts[0] - pts[-2]
     norm = np.hypot(d[:, 0], d[:, 1])
     norm[norm == 0] = 1.0
     return d / norm[:, None]
@@ -203,8 +214,9 @@ def correspond(
     z1 = np.roll(z1, -s)
     ds = max(perimeter(p0), perimeter(p1)) / n
     smooth = max(tol.TANGENT_SMOOTH_MM / ds, 1.0)
-    e0 = tangents(r0, smooth=smooth)
-    e1 = tangents(r1, smooth=smooth)
+    # tangents(r0), tangents(r1), smoothed in one call
+    both = gaussian_wrap(np.concatenate([r0, r1], axis=1), smooth, axis=0)
+    e0, e1 = _unit_differences(both[:, :2]), _unit_differences(both[:, 2:])
     if method is Correspondence.SHIFT:
         return Matched(r0, r1, e0, e1)
     # DP on the similarity-aligned contours: distance and tangent-angle agreement.

@@ -162,7 +162,8 @@ def regularise_angles(theta: np.ndarray, *, step: float) -> np.ndarray:
     if sigma <= 0 or len(theta) < 4:
         return theta
     w = np.exp(1j * theta)
-    w = gaussian_wrap(w.real, sigma) + 1j * gaussian_wrap(w.imag, sigma)
+    smooth = gaussian_wrap(np.stack([w.real, w.imag], axis=1), sigma)  # both parts in one call
+    w = smooth[:, 0] + 1j * smooth[:, 1]
     return np.where(np.abs(w) > 1e-12, np.angle(w), theta)
 
 

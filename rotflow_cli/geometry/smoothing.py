@@ -11,7 +11,6 @@ against scipy.
 from __future__ import annotations
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 __all__ = ["gaussian_wrap"]
 
@@ -38,26 +37,32 @@ def gaussian_wrap(values: np.ndarray, sigma: float, *, axis: int = 0, truncate: 
 
     Returns
     -------
-    ndarray of float64, the shape of ``values``
+    ndarray of float64, the shape of ``values``. Each column along ``axis`` is smoothed
+    on its own: several curves of as many points go in one call (a call costs about as
+    much as scipy's for every column at once, so stack them).
 
     Examples
     --------
     >>> gaussian_wrap(np.array([0.0, 0.0, 3.0, 0.0]), 1.0).round(3).tolist()
     [0.363, 0.742, 1.533, 0.742]
     """
-    x = np.moveaxis(np.asarray(values, dtype=np.float64), axis, -1)
-    n = x.shape[-1]
+    x = np.moveaxis(np.asarray(values, dtype=np.float64), axis, 0)
+    n = x.shape[0]
     sd = float(sigma)
     radius = int(truncate * sd + 0.5)
     if radius < 0:
         raise ValueError(f"sigma must be >= 0, not {sigma!r}")
     w = _kernel(sd, radius)[::-1]  # correlation: scipy reverses the (symmetric) kernel
+    out = x * w[radius]
     if n == 0 or radius == 0:
-        return np.moveaxis(x * w[0], -1, axis) if radius == 0 else np.moveaxis(x.copy(), -1, axis)
-    ext = x[..., np.arange(-radius, n + radius) % n]  # periodic extension
-    taps = sliding_window_view(ext, n, axis=-1)  # (..., 2 radius + 1, n): tap j is ext[j : j + n]
-    # terms in scipy's order: x * w[centre], then (left + right) * w for offsets radius .. 1,
-    # added one after another: a running sum (np.add.reduce may sum pairwise instead)
-    pairs = (taps[..., :radius, :] + taps[..., : radius : -1, :]) * w[:radius, None]
-    terms = np.concatenate([(x * w[radius])[..., None, :], pairs], axis=-2)
-    return np.moveaxis(np.add.accumulate(terms, axis=-2)[..., -1, :], -1, axis)
+        return np.moveaxis(out, 0, axis)
+    ext = x[np.arange(-radius, n + radius) % n]  # periodic extension: ext[radius + i] is x[i]
+    # scipy's order: the centre tap, then (left + right) tap pairs from the outermost in,
+    # one after another (a numpy reduction could sum them pairwise, and a running-sum
+    # ufunc over the taps is slower than this loop)
+    tmp = np.empty_like(out)
+    for i in range(radius):
+        np.add(ext[i : i + n], ext[2 * radius - i : 2 * radius - i + n], out=tmp)
+        tmp *= w[i]
+        out += tmp
+    return np.moveaxis(out, 0, axis)
