@@ -51,11 +51,12 @@ def command(input, output, fmt, axis, method, correspondence, order, labels, eve
     options are listed once, with the commands that take each, in docs/options.md.
     """
     from rotflow_cli.pipeline.dispatch import fill_any
+    from rotflow_cli.pipeline.parallel import default_workers
 
     result = fill_any(
         input, output, axis=axis, method=method, correspondence=correspondence, order=int(order),
         labels=labels, ct_dir=ct_dir, rois=list(rois), force=force, holes=holes,
-        every=every, spacing=spacing, fmt=fmt, into=into, replace=list(replace),
+        every=every, spacing=spacing, fmt=fmt, into=into, replace=list(replace), workers=default_workers(),
     )
     click.echo(result.summary(), err=True)
     verbose = bool(click.get_current_context().find_root().params.get("verbose"))

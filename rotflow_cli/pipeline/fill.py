@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +18,7 @@ from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method, regions_mm
 from rotflow_cli.geometry.pieces import bounding_boxes, slice_pieces
 from rotflow_cli.geometry.stack import Grid, Plane, StackReport, interpolate_stack
+from rotflow_cli.pipeline.parallel import run_shared
 
 __all__ = ["FillReport", "LabelReport", "gap_counts", "detect_axis", "fill_volume"]
 
@@ -26,6 +26,10 @@ log = logging.getLogger(__name__)
 
 #: In-plane margin (pixels) around a label's bounding box, room for flows that bulge.
 _MARGIN = 8
+#: Labels are shared among processes (``workers``) only in shares of at least this cost
+#: (slices x (rows + columns) of their boxes; about 3.6 us each on the speed reference case,
+#: so 20000 is some 70 ms of work: a forked process costs 10-40 ms).
+MIN_SHARE_COST = 20_000
 #: A long gap (geometry.cadence) whose two sides overlap in-plane is bridged all the same.
 OVERLAP_BRIDGES = True
 
@@ -173,10 +177,9 @@ def fill_volume(
         Physical position (mm) of every slice along ``axis``; default
         ``index * spacing[axis]``. The flow parameter t comes from these.
     workers : int, optional
-        Threads interpolating labels in parallel; default 1. The result is the same
-        for any number. Measured on the 512x512x200, 12-structure reference case on
-        2 cores: 0.8 s with 1 thread, 1.6-1.9 s with 2 (the work is many small numpy
-        calls that hold the GIL), so threads are off unless asked for.
+        Processes interpolating labels in parallel (this one and ``workers - 1`` forked,
+        :mod:`rotflow_cli.pipeline.parallel`); default 1. The result is the same for any
+        number. ``rotflow fill`` uses 2 on 2 cores or more (benchmarks/RESULTS.md).
     inplace : bool
         Fill ``array`` itself instead of a copy (saves one volume of memory and the
         time to copy it; every interpolation is computed before the first write).
@@ -256,18 +259,14 @@ def fill_volume(
     fallback = None if every else cad.image_cadence([c[2] for c in crops.values()])
 
     def job(lab):
-        return _label_fills(
-            crops.pop(lab), lab, positions, plane_spacing, method, correspondence, every, order, check, fallback
-        )
+        crop = crops.pop(lab) if lab in crops else _crop(src, lab, boxes[lab])  # (again: a failed share)
+        return _label_fills(crop, lab, positions, plane_spacing, method, correspondence, every, order, check, fallback)
 
-    # Labels may be interpolated in parallel threads; their fills are applied in label
-    # order, so the result does not depend on the number of workers.
-    workers = max(1, min(int(workers or 1), len(todo) or 1))
-    if workers > 1:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            results = list(pool.map(job, todo))
-    else:
-        results = [job(lab) for lab in todo]
+    # Labels may be filled in parallel processes; their fills are applied in label order,
+    # so the result does not depend on the number of workers.
+    costs = [(b[0].stop - b[0].start) * (b[1].stop - b[1].start + b[2].stop - b[2].start)
+             for b in (boxes[lab] for lab in todo)]  # slices x (rows + columns): measured as a fair guide
+    results = run_shared(job, todo, costs, max(1, int(workers or 1)), min_share=MIN_SHARE_COST)
     gaps: dict[tuple[int, int], float] = {}  # (slice, label) -> length of the gap filled there
     floors: dict[tuple[int, int], tuple] = {}  # (slice, label) -> (region, drawn on both sides of its gap)
     pieces = []  # (region, label, fewest pixels a piece of it keeps) of each filled slice

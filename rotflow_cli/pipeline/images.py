@@ -138,7 +138,8 @@ def fill_labels(
         (``--every``): an empty slice of that series was drawn empty, so the structure
         ends there instead of being bridged.
     workers : int, optional
-        Threads filling labels in parallel (same result for any number; default 1).
+        Processes filling labels in parallel (forked; the same result for any number;
+        default 1).
     inplace : bool
         Fill ``volume`` itself rather than a copy.
     order : {3, 1}
