@@ -54,7 +54,11 @@ class Matched:
 
 def perimeter(points: np.ndarray) -> float:
     """Length of the closed polygon ``points``."""
-    return float(np.sum(np.hypot(*(np.roll(points, -1, axis=0) - points).T)))
+    pts = np.asarray(points)
+    d = np.empty_like(pts)  # np.roll(pts, -1) - pts, without np.roll's overhead
+    np.subtract(pts[1:], pts[:-1], out=d[:-1])
+    d[-1:] = pts[:1] - pts[-1:]
+    return float(np.sum(np.hypot(d[:, 0], d[:, 1])))
 
 
 def resample_closed(points: np.ndarray, n: int) -> np.ndarray:

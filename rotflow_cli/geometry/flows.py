@@ -28,6 +28,8 @@ def as_complex(points: np.ndarray) -> np.ndarray:
 def from_complex(z: np.ndarray) -> np.ndarray:
     """Inverse of :func:`as_complex`."""
     z = np.asarray(z)
+    if z.dtype == np.complex128:  # the same numbers, (real, imag) pairs as they lie in memory
+        return np.ascontiguousarray(z).view(np.float64).reshape(z.shape + (2,))
     return np.stack([z.real, z.imag], axis=-1)
 
 
@@ -75,7 +77,18 @@ def rotation_centres(x0: np.ndarray, x1: np.ndarray, theta: np.ndarray) -> np.nd
 def _chord_ratio(theta: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``sin(t theta/2) / sin(theta/2)``, evaluated stably (it tends to ``t`` at 0)."""
     half = np.asarray(theta) / (2.0 * np.pi)
-    return t * np.sinc(t * half) / np.sinc(half)
+    return t * _sinc(t * half) / _sinc(half)
+
+
+def _sinc(x: np.ndarray) -> np.ndarray:
+    """``np.sinc`` of a float64 array, the same numbers without its overhead (at 0 numpy 1
+    takes 1e-20 for eps: sin(y) / y is 1.0 for both)."""
+    y = np.pi * np.asarray(x, dtype=np.float64)
+    y = np.where(y, y, _EPS)
+    return np.sin(y) / y
+
+
+_EPS = np.finfo(np.float64).eps
 
 
 def flow_points(x0: np.ndarray, x1: np.ndarray, theta: np.ndarray, t) -> np.ndarray:

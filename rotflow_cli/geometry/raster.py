@@ -54,14 +54,18 @@ def rasterize(
     if not polys or rows == 0 or cols == 0:
         return mask
     p = np.concatenate(polys)
-    q = np.concatenate([np.roll(poly, -1, axis=0) for poly in polys])
+    # each vertex's successor round its polygon (np.roll(poly, -1) of each, by one index)
+    nxt = np.arange(1, len(p) + 1)
+    ends = np.cumsum([len(poly) for poly in polys])
+    nxt[ends - 1] = ends - np.array([len(poly) for poly in polys])
+    q = p[nxt]
     y0, x0, y1, x1 = p[:, 0], p[:, 1], q[:, 0], q[:, 1]
     keep = y0 != y1
     y0, x0, y1, x1 = y0[keep], x0[keep], y1[keep], x1[keep]
     ylo, yhi = np.minimum(y0, y1), np.maximum(y0, y1)
     # Half-open rule: an edge covers the pixel-centre rows r with ylo <= r < yhi.
-    r_first = np.clip(np.ceil(ylo), 0, rows).astype(np.int64)
-    r_end = np.clip(np.ceil(yhi), 0, rows).astype(np.int64)
+    r_first = np.minimum(np.maximum(np.ceil(ylo), 0), rows).astype(np.int64)  # np.clip, without its overhead
+    r_end = np.minimum(np.maximum(np.ceil(yhi), 0), rows).astype(np.int64)
     counts = np.maximum(r_end - r_first, 0)
     total = int(counts.sum())
     if total == 0:
@@ -71,7 +75,7 @@ def rasterize(
     r = r_first[edge] + (np.arange(total) - starts[edge])
     x = x0[edge] + (r - y0[edge]) * (x1[edge] - x0[edge]) / (y1[edge] - y0[edge])
     # A crossing at x toggles every pixel centre strictly to its right.
-    col = np.clip(np.floor(x).astype(np.int64) + 1, 0, cols)
+    col = np.minimum(np.maximum(np.floor(x).astype(np.int64) + 1, 0), cols)
     toggles = np.zeros((rows, cols + 1), dtype=np.int32)
     if rule == "evenodd":
         np.add.at(toggles, (r, col), 1)
