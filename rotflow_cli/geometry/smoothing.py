@@ -44,7 +44,7 @@ def gaussian_wrap(values: np.ndarray, sigma: float, *, axis: int = 0, truncate: 
     Examples
     --------
     >>> gaussian_wrap(np.array([0.0, 0.0, 3.0, 0.0]), 1.0).round(3).tolist()
-    [0.363, 0.742, 1.533, 0.742]
+    [0.324, 0.739, 1.198, 0.739]
     """
     x = np.moveaxis(np.asarray(values, dtype=np.float64), axis, 0)
     n = x.shape[0]
