@@ -260,7 +260,9 @@ def fill_volume(
 
     def job(lab):
         crop = crops.pop(lab) if lab in crops else _crop(src, lab, boxes[lab])  # (again: a failed share)
-        return _label_fills(crop, lab, positions, plane_spacing, method, correspondence, every, order, check, fallback)
+        rep, fills = _label_fills(crop, lab, positions, plane_spacing, method, correspondence, every, order, check,
+                                  fallback)
+        return rep, _as_bits(fills)
 
     # Labels may be filled in parallel processes; their fills are applied in label order,
     # so the result does not depend on the number of workers.
@@ -272,7 +274,12 @@ def fill_volume(
     pieces = []  # (region, label, fewest pixels a piece of it keeps) of each filled slice
     for lab, (rep, fills) in zip(todo, results):
         report.labels.append(rep)
+        unpacked: dict[int, np.ndarray] = {}  # a gap's drawn-on-both mask, shared by its fills
         for region, fill, gap, both, least in fills:
+            fill = fill.unpack()
+            if id(both) not in unpacked:
+                unpacked[id(both)] = both.unpack()
+            both = unpacked[id(both)]
             # background in the input: still 0, or set by an earlier label's fill
             fill = fill & ((out[region] == 0) | claimed[region])
             if not fill.any():
@@ -281,8 +288,8 @@ def fill_volume(
             gaps[(region[0], lab)] = gap
             floors[(region[0], lab)] = (region, both)
             taken = fill & claimed[region]
-            mine = both & fill
             if taken.any():
+                mine = both & fill
                 report.conflicts += int(taken.sum())
                 fill = _resolve(fill, taken, out[region], lab, {v: gaps.get((region[0], v)) for v in np.unique(out[region][taken])}, gap)
                 if not fill.any():  # lost every voxel: it keeps those it has on both drawn slices
@@ -304,6 +311,32 @@ def fill_volume(
             sub[drop] = 0
             out[ks, rs, cs] = sub
     return out_full, report
+
+
+class _Bits:
+    """A boolean mask held as bits (np.packbits): a label's fills take 8x less memory
+    while they wait to be applied, and 8x less to send back from a fill process."""
+
+    __slots__ = ("shape", "bits")
+
+    def __init__(self, mask: np.ndarray):
+        self.shape = mask.shape
+        self.bits = np.packbits(mask, axis=None)
+
+    def unpack(self) -> np.ndarray:
+        return np.unpackbits(self.bits, count=int(np.prod(self.shape))).reshape(self.shape).view(bool)
+
+
+def _as_bits(fills):
+    """:func:`_label_fills`' fills with their masks as :class:`_Bits` (a gap's drawn-on-both
+    mask once for all its fills)."""
+    same: dict[int, _Bits] = {}
+    out = []
+    for region, fill, h, both, least in fills:
+        if id(both) not in same:
+            same[id(both)] = _Bits(both)
+        out.append((region, _Bits(fill), h, same[id(both)], least))
+    return out
 
 
 def _crop(src, lab, box):
