@@ -1,4 +1,4 @@
-"""Contours of a binary slice (scikit-image marching squares) and the regions they bound."""
+"""Contours of a binary slice (marching squares, as scikit-image's) and the regions they bound."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
-from skimage import measure
 
+from rotflow_cli.geometry.marching import closed_contours
 from rotflow_cli.tolerances import MIN_CONTOUR_AREA_PX
 
 log = logging.getLogger(__name__)
@@ -88,11 +88,11 @@ def extract_contours(mask: np.ndarray) -> list[np.ndarray]:
     # marching squares over the mask's bounding box only (the same contours: the rows and
     # columns left out have no edge; coordinates are k + 0.5, exact after the shift back)
     r0, c0 = int(rows[0]), int(cols[0])
-    padded = np.pad(mask[r0 : rows[-1] + 1, c0 : cols[-1] + 1], 1).astype(np.float32)
+    padded = np.pad(mask[r0 : rows[-1] + 1, c0 : cols[-1] + 1], 1)
     shift = np.array([r0 - 1.0, c0 - 1.0])
     out = []
-    for c in measure.find_contours(padded, 0.5):
-        c = c[:-1] + shift if np.allclose(c[0], c[-1]) else c + shift
+    for c in closed_contours(padded):  # skimage's find_contours, 2x faster (geometry.marching)
+        c = c + shift
         if len(c) < 3 or abs(signed_area(c[:, ::-1])) < MIN_CONTOUR_AREA_PX:
             continue
         out.append(c)
