@@ -20,8 +20,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
-from rotflow_cli.geometry.raster import rasterize
+from rotflow_cli.geometry.raster import rasterize, rasterize_layers
 
 RULES = ("evenodd", "positive")
 
@@ -238,3 +241,28 @@ def test_vertex_dtype_does_not_matter(dtype):
             assert (got == _brute(polys, shape, rule)).all()
     lists = [[[1, 1], [1, 6], [5, 6], [5, 1]]]
     assert (rasterize(lists, (7, 8)) == rasterize([np.array(lists[0], float)], (7, 8))).all()
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(
+        st.lists(arrays(np.float64, st.tuples(st.integers(1, 8), st.just(2)), elements=st.floats(-3, 20)), max_size=3),
+        min_size=1, max_size=5,
+    ),
+    st.integers(0, 17), st.integers(0, 17), st.sampled_from(["evenodd", "positive"]),
+)
+def test_rasterize_layers_is_rasterize_of_each_layer(layers, rows, cols, rule):
+    masks = rasterize_layers(layers, (rows, cols), rule=rule)
+    assert masks.shape == (len(layers), rows, cols)
+    for layer, mask in zip(layers, masks):
+        np.testing.assert_array_equal(mask, rasterize(layer, (rows, cols), rule=rule))
+
+
+def test_rasterize_layers_in_chunks(monkeypatch):
+    import rotflow_cli.geometry.raster as raster
+
+    layers = [[np.array([[0.5, 0.5], [0.5, 1.5 + k], [1.5 + k, 1.5 + k], [1.5 + k, 0.5]])] for k in range(7)]
+    whole = rasterize_layers(layers, (9, 9))
+    assert [int(m.sum()) for m in whole] == [(k + 1) ** 2 for k in range(7)]  # a square of side k + 1 each
+    monkeypatch.setattr(raster, "LAYER_CHUNK_PX", 2 * 9 * 10)  # two layers at a time
+    np.testing.assert_array_equal(rasterize_layers(layers, (9, 9)), whole)

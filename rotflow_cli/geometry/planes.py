@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rotflow_cli.geometry.contours import Region, extract_regions, region_polygons
-from rotflow_cli.geometry.raster import rasterize
+from rotflow_cli.geometry.raster import rasterize, rasterize_layers
 
-__all__ = ["Grid", "Plane", "PlaneFill", "StackReport", "LOCAL_MAX_PX"]
+__all__ = ["Grid", "Plane", "PlaneFill", "StackReport", "LOCAL_MAX_PX", "masks_of"]
 
 #: Local grids (``grid=None``): the largest side in pixels.
 LOCAL_MAX_PX = 1500
@@ -158,6 +158,23 @@ class PlaneFill:
         if p.mask is not None and q.mask is not None and p.mask.shape == grid.shape:
             return p.mask & q.mask
         return grid.rasterize(p.regions) & grid.rasterize(q.regions)
+
+
+def masks_of(fills: Sequence[PlaneFill], grid: Grid) -> list[np.ndarray]:
+    """``[fill.to_mask(grid) for fill in fills]``, the flowed boundaries of all of them
+    rasterised in one pass (:func:`~rotflow_cli.geometry.raster.rasterize_layers`)."""
+    owner = [i for i, fill in enumerate(fills) for _ in fill.flowed]
+    layers = [[grid.to_pixels(p) for p in polys] for fill in fills for polys in fill.flowed]
+    flowed = rasterize_layers(layers, grid.shape, rule="positive")
+    out = [np.zeros(grid.shape, dtype=bool) for _ in fills]
+    for i, m in zip(owner, flowed):
+        out[i] |= m
+    for fill, mask in zip(fills, out):
+        for _, m in fill.shaped:
+            mask |= m
+        if fill.common is not None:
+            mask |= fill.common_mask(grid)
+    return out
 
 
 @dataclass

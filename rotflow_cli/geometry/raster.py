@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["rasterize"]
+__all__ = ["rasterize", "rasterize_layers"]
 
 
 def rasterize(
@@ -48,20 +48,53 @@ def rasterize(
            [0, 1, 1, 0],
            [0, 0, 0, 0]])
     """
+    return rasterize_layers([polygons], shape, rule=rule)[0]
+
+
+#: :func:`rasterize_layers` works on this many pixels (layers x rows x columns) at a time.
+LAYER_CHUNK_PX = 1 << 22
+
+
+def rasterize_layers(
+    layers: Sequence[Sequence[np.ndarray]], shape: tuple[int, int], *, rule: str = "evenodd"
+) -> np.ndarray:
+    """:func:`rasterize` of each of ``layers`` (a sequence of polygons each), in one pass:
+    the same masks, without the per-call cost of many small rasterisations.
+
+    Returns
+    -------
+    masks : ndarray of bool, shape ``(len(layers), rows, cols)``
+    """
+    if rule not in ("evenodd", "positive"):
+        raise ValueError(f"rule must be 'evenodd' or 'positive', not {rule!r}")
     rows, cols = int(shape[0]), int(shape[1])
-    mask = np.zeros((rows, cols), dtype=bool)
-    polys = [np.asarray(p, dtype=float) for p in polygons if len(p) >= 3]
+    out = np.zeros((len(layers), rows, cols), dtype=bool)
+    step = max(1, LAYER_CHUNK_PX // max(rows * (cols + 1), 1))
+    for lo in range(0, len(layers), step):
+        _fill_layers(layers[lo : lo + step], out[lo : lo + step], rule)
+    return out
+
+
+def _fill_layers(layers, out: np.ndarray, rule: str) -> None:
+    n, rows, cols = out.shape
+    polys, owner = [], []
+    for i, layer in enumerate(layers):
+        for poly in layer:
+            if len(poly) >= 3:
+                polys.append(np.asarray(poly, dtype=float))
+                owner.append(i)
     if not polys or rows == 0 or cols == 0:
-        return mask
+        return
+    lengths = np.array([len(poly) for poly in polys])
     p = np.concatenate(polys)
-    # each vertex's successor round its polygon (np.roll(poly, -1) of each, by one index)
-    nxt = np.arange(1, len(p) + 1)
-    ends = np.cumsum([len(poly) for poly in polys])
-    nxt[ends - 1] = ends - np.array([len(poly) for poly in polys])
+    ends = np.cumsum(lengths)
+    nxt = np.arange(1, len(p) + 1)  # each vertex's successor round its polygon
+    nxt[ends - 1] = ends - lengths
     q = p[nxt]
+    layer = np.repeat(np.array(owner), lengths)
     y0, x0, y1, x1 = p[:, 0], p[:, 1], q[:, 0], q[:, 1]
     keep = y0 != y1
-    y0, x0, y1, x1 = y0[keep], x0[keep], y1[keep], x1[keep]
+    y0, x0, y1, x1, layer = y0[keep], x0[keep], y1[keep], x1[keep], layer[keep]
     ylo, yhi = np.minimum(y0, y1), np.maximum(y0, y1)
     # Half-open rule: an edge covers the pixel-centre rows r with ylo <= r < yhi.
     r_first = np.minimum(np.maximum(np.ceil(ylo), 0), rows).astype(np.int64)  # np.clip, without its overhead
@@ -69,22 +102,19 @@ def rasterize(
     counts = np.maximum(r_end - r_first, 0)
     total = int(counts.sum())
     if total == 0:
-        return mask
+        return
     edge = np.repeat(np.arange(counts.size), counts)
     starts = np.cumsum(counts) - counts
     r = r_first[edge] + (np.arange(total) - starts[edge])
     x = x0[edge] + (r - y0[edge]) * (x1[edge] - x0[edge]) / (y1[edge] - y0[edge])
     # A crossing at x toggles every pixel centre strictly to its right.
     col = np.minimum(np.maximum(np.floor(x).astype(np.int64) + 1, 0), cols)
-    toggles = np.zeros((rows, cols + 1), dtype=np.int32)
+    toggles = np.zeros((n, rows, cols + 1), dtype=np.int32)
     if rule == "evenodd":
-        np.add.at(toggles, (r, col), 1)
-        mask[:] = (np.cumsum(toggles[:, :cols], axis=1) & 1).astype(bool)
-    elif rule == "positive":
+        np.add.at(toggles, (layer[edge], r, col), 1)
+        out[:] = (np.cumsum(toggles[:, :, :cols], axis=2) & 1).astype(bool)
+    else:
         # Left edges of a counter-clockwise (x, y) polygon run towards smaller y.
         sign = np.where(y1[edge] < y0[edge], 1, -1).astype(np.int32)
-        np.add.at(toggles, (r, col), sign)
-        mask[:] = np.cumsum(toggles[:, :cols], axis=1) > 0
-    else:
-        raise ValueError(f"rule must be 'evenodd' or 'positive', not {rule!r}")
-    return mask
+        np.add.at(toggles, (layer[edge], r, col), sign)
+        out[:] = np.cumsum(toggles[:, :, :cols], axis=2) > 0

@@ -17,6 +17,7 @@ from rotflow_cli.geometry import cadence as cad
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method, regions_mm
 from rotflow_cli.geometry.pieces import bounding_boxes, slice_pieces
+from rotflow_cli.geometry.planes import masks_of
 from rotflow_cli.geometry.stack import Grid, Plane, StackReport, interpolate_stack
 from rotflow_cli.pipeline.parallel import run_shared
 
@@ -395,8 +396,9 @@ def _label_fills(crop, lab, positions, plane_spacing, method, correspondence, ev
         h = float(positions[zs.start + j] - positions[zs.start + i])
         both = mask[i] & mask[j]  # drawn on both sides of the gap
         least = min(limit, smallest[i], smallest[j])  # a fill's pieces smaller than this are fragments
-        fills.extend(((k, rs, cs), f.to_mask(grid), h, both, least) for k, f in enumerate(gap, start=zs.start + i + 1))
-    return rep, fills
+        fills.extend(((k, rs, cs), f, h, both, least) for k, f in enumerate(gap, start=zs.start + i + 1))
+    masks = masks_of([f for _, f, _, _, _ in fills], grid)  # all the label's fills in one pass
+    return rep, [(region, m, h, both, least) for (region, _, h, both, least), m in zip(fills, masks)]
 
 
 #: A piece of a filled slice smaller than this (mm²), beside a larger one, that no drawn slice
