@@ -113,8 +113,12 @@ def _unit_differences(pts: np.ndarray) -> np.ndarray:
 
 def point_count(p0: np.ndarray, p1: np.ndarray, step: float) -> int:
     """Common number of resampled points for two contours at about ``step`` spacing."""
-    n = int(np.ceil(max(perimeter(p0), perimeter(p1)) / max(step, 1e-9)))
-    return int(np.clip(n, tol.RESAMPLE_MIN_POINTS, tol.RESAMPLE_MAX_POINTS))
+    return _count(max(perimeter(p0), perimeter(p1)), step)
+
+
+def _count(length: float, step: float) -> int:
+    n = int(np.ceil(length / max(step, 1e-9)))
+    return min(max(n, tol.RESAMPLE_MIN_POINTS), tol.RESAMPLE_MAX_POINTS)
 
 
 def best_shift(z0: np.ndarray, z1: np.ndarray) -> tuple[int, complex]:
@@ -209,14 +213,15 @@ def correspond(
         The paired points with their unit tangents, in order along the contours.
     """
     method = Correspondence(method)
-    n = point_count(p0, p1, step)
+    longer = max(perimeter(p0), perimeter(p1))
+    n = _count(longer, step)  # point_count(p0, p1, step)
     r0 = resample_closed(p0, n)
     r1 = resample_closed(p1, n)
     z0, z1 = as_complex(r0), as_complex(r1)
     s, a = best_shift(z0, z1)
     r1 = np.roll(r1, -s, axis=0)
     z1 = np.roll(z1, -s)
-    ds = max(perimeter(p0), perimeter(p1)) / n
+    ds = longer / n
     smooth = max(tol.TANGENT_SMOOTH_MM / ds, 1.0)
     # tangents(r0), tangents(r1), smoothed in one call
     both = gaussian_wrap(np.concatenate([r0, r1], axis=1), smooth, axis=0)

@@ -16,6 +16,7 @@ __all__ = [
     "rotation_centres",
     "flow_points",
     "flow_frames",
+    "sinc",
 ]
 
 
@@ -77,11 +78,11 @@ def rotation_centres(x0: np.ndarray, x1: np.ndarray, theta: np.ndarray) -> np.nd
 def _chord_ratio(theta: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``sin(t theta/2) / sin(theta/2)``, evaluated stably (it tends to ``t`` at 0)."""
     half = np.asarray(theta) / (2.0 * np.pi)
-    return t * _sinc(t * half) / _sinc(half)
+    return t * sinc(t * half) / sinc(half)
 
 
-def _sinc(x: np.ndarray) -> np.ndarray:
-    """``np.sinc`` of a float64 array, the same numbers without its overhead (at 0 numpy 1
+def sinc(x: np.ndarray) -> np.ndarray:
+    """``np.sinc`` of float64 values, the same numbers without its overhead (at 0 numpy 1
     takes 1e-20 for eps: sin(y) / y is 1.0 for both)."""
     y = np.pi * np.asarray(x, dtype=np.float64)
     y = np.where(y, y, _EPS)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rotflow_cli.geometry.flows import as_complex
+from rotflow_cli.geometry.flows import as_complex, sinc
 
 __all__ = ["partner", "velocities", "affine_field", "expansion", "rates", "shift_rates", "similarity_part"]
 
@@ -37,7 +37,7 @@ def partner(arcs, key, side):
 def velocities(arc, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Complex velocities (mm per mm of plane position) leaving ``x0`` and reaching ``x1``."""
     dz = as_complex(arc.x1) - as_complex(arc.x0)
-    ratio = 1.0 / np.sinc(arc.theta / (2 * np.pi)) / h
+    ratio = 1.0 / sinc(arc.theta / (2 * np.pi)) / h
     return dz * np.exp(-0.5j * arc.theta) * ratio, dz * np.exp(0.5j * arc.theta) * ratio
 
 
