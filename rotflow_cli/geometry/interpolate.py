@@ -135,6 +135,12 @@ class Arc:
     def at(self, t: float) -> np.ndarray:
         return flow_points(self.x0, self.x1, self.theta, t)
 
+    def at_each(self, ts: Sequence[float]) -> list[np.ndarray]:
+        """``[self.at(t) for t in ts]`` in one pass (the same numbers)."""
+        if not len(ts):
+            return []
+        return list(flow_points(self.x0, self.x1, self.theta, np.asarray(ts, dtype=float)[:, None]))
+
 
 def contour_arc(p0: np.ndarray, p1: np.ndarray, *, correspondence, step, key=("outer",)) -> Arc:
     """Correspondence and regularised rotation angles of closed contours ``p0``, ``p1``."""
@@ -200,7 +206,8 @@ def flow_region(
     arcs = region_arcs(r0, r1, correspondence=correspondence, step=step)
     if arcs is None:
         return None
-    return [[arc.at(t) for arc in arcs] for t in ts]
+    per_arc = [arc.at_each(ts) for arc in arcs]
+    return [[points[k] for points in per_arc] for k in range(len(ts))]
 
 
 def regions_mm(mask: np.ndarray, spacing: Sequence[float]) -> list[Region]:

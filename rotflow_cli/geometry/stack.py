@@ -305,7 +305,8 @@ class _Stack:
                     if ra is not None:
                         key = (grp.first[0], grp.second[0])
                         gf.arcs[key] = ra
-                        gf.flowed[key] = [[arc.at(t) for arc in ra] for t in ts]
+                        per_arc = [arc.at_each(ts) for arc in ra]
+                        gf.flowed[key] = [[points[k] for points in per_arc] for k in range(len(ts))]
                         gf.plausible[key] = _areas_plausible(gf.flowed[key], a, b, ts)
         self._flows[gap] = gf
         if self.sweep:
