@@ -50,9 +50,9 @@ def run_case(
 ) -> dict:
     """Fill one case; never raises for a bad case. Runs in a worker process.
 
-    ``threads`` caps the threads the fill of one label image uses (labels in parallel;
-    the result does not depend on it), so that parallel cases do not oversubscribe the
-    cores.
+    ``threads`` caps the processes the fill of one label image uses (its labels in
+    parallel, ``workers`` of :func:`~rotflow_cli.pipeline.fill.fill_volume`; the result does
+    not depend on it), so that parallel cases do not oversubscribe the cores.
 
     Returns
     -------
