@@ -20,10 +20,10 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
 from rotflow_cli import tolerances as tol
 from rotflow_cli.geometry.flows import as_complex
+from rotflow_cli.geometry.smoothing import gaussian_wrap
 
 __all__ = [
     "Correspondence",
@@ -54,7 +54,11 @@ class Matched:
 
 def perimeter(points: np.ndarray) -> float:
     """Length of the closed polygon ``points``."""
-    return float(np.sum(np.hypot(*(np.roll(points, -1, axis=0) - points).T)))
+    pts = np.asarray(points)
+    d = np.empty_like(pts)  # np.roll(pts, -1) - pts, without np.roll's overhead
+    np.subtract(pts[1:], pts[:-1], out=d[:-1])
+    d[-1:] = pts[:1] - pts[-1:]
+    return float(np.sum(np.hypot(d[:, 0], d[:, 1])))
 
 
 def resample_closed(points: np.ndarray, n: int) -> np.ndarray:
@@ -89,8 +93,19 @@ def tangents(points: np.ndarray, *, smooth: float) -> np.ndarray:
     """
     pts = np.asarray(points, dtype=float)
     if smooth > 0:
-        pts = gaussian_filter1d(pts, smooth, axis=0, mode="wrap")
-    d = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0)
+        pts = gaussian_wrap(pts, smooth, axis=0)
+    return _unit_differences(pts)
+
+
+def _unit_differences(pts: np.ndarray) -> np.ndarray:
+    """Central differences ``pts[i + 1] - pts[i - 1]`` round a closed curve, made unit length."""
+    if len(pts) < 3:
+        d = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0)
+    else:  # the same differences without np.roll's overhead
+        d = np.empty_like(pts)
+        np.subtract(pts[2:], pts[:-2], out=d[1:-1])
+        d[0] = pts[1] - pts[-1]
+        d[-1] = pts[0] - pts[-2]
     norm = np.hypot(d[:, 0], d[:, 1])
     norm[norm == 0] = 1.0
     return d / norm[:, None]
@@ -98,8 +113,12 @@ def tangents(points: np.ndarray, *, smooth: float) -> np.ndarray:
 
 def point_count(p0: np.ndarray, p1: np.ndarray, step: float) -> int:
     """Common number of resampled points for two contours at about ``step`` spacing."""
-    n = int(np.ceil(max(perimeter(p0), perimeter(p1)) / max(step, 1e-9)))
-    return int(np.clip(n, tol.RESAMPLE_MIN_POINTS, tol.RESAMPLE_MAX_POINTS))
+    return _count(max(perimeter(p0), perimeter(p1)), step)
+
+
+def _count(length: float, step: float) -> int:
+    n = int(np.ceil(length / max(step, 1e-9)))
+    return min(max(n, tol.RESAMPLE_MIN_POINTS), tol.RESAMPLE_MAX_POINTS)
 
 
 def best_shift(z0: np.ndarray, z1: np.ndarray) -> tuple[int, complex]:
@@ -194,17 +213,19 @@ def correspond(
         The paired points with their unit tangents, in order along the contours.
     """
     method = Correspondence(method)
-    n = point_count(p0, p1, step)
+    longer = max(perimeter(p0), perimeter(p1))
+    n = _count(longer, step)  # point_count(p0, p1, step)
     r0 = resample_closed(p0, n)
     r1 = resample_closed(p1, n)
     z0, z1 = as_complex(r0), as_complex(r1)
     s, a = best_shift(z0, z1)
     r1 = np.roll(r1, -s, axis=0)
     z1 = np.roll(z1, -s)
-    ds = max(perimeter(p0), perimeter(p1)) / n
+    ds = longer / n
     smooth = max(tol.TANGENT_SMOOTH_MM / ds, 1.0)
-    e0 = tangents(r0, smooth=smooth)
-    e1 = tangents(r1, smooth=smooth)
+    # tangents(r0), tangents(r1), smoothed in one call
+    both = gaussian_wrap(np.concatenate([r0, r1], axis=1), smooth, axis=0)
+    e0, e1 = _unit_differences(both[:, :2]), _unit_differences(both[:, 2:])
     if method is Correspondence.SHIFT:
         return Matched(r0, r1, e0, e1)
     # DP on the similarity-aligned contours: distance and tangent-angle agreement.

@@ -8,17 +8,18 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
 
 from rotflow_cli.errors import AxisError, InputError
 from rotflow_cli.geometry import cadence as cad
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method, regions_mm
+from rotflow_cli.geometry.pieces import bounding_boxes, slice_pieces
+from rotflow_cli.geometry.planes import masks_of
 from rotflow_cli.geometry.stack import Grid, Plane, StackReport, interpolate_stack
+from rotflow_cli.pipeline.parallel import run_shared
 
 __all__ = ["FillReport", "LabelReport", "gap_counts", "detect_axis", "fill_volume"]
 
@@ -26,6 +27,10 @@ log = logging.getLogger(__name__)
 
 #: In-plane margin (pixels) around a label's bounding box, room for flows that bulge.
 _MARGIN = 8
+#: Labels are shared among processes (``workers``) only in shares of at least this cost
+#: (slices x (rows + columns) of their boxes; about 3.6 us each on the speed reference case,
+#: so 20000 is some 70 ms of work: a forked process costs 10-40 ms).
+MIN_SHARE_COST = 20_000
 #: A long gap (geometry.cadence) whose two sides overlap in-plane is bridged all the same.
 OVERLAP_BRIDGES = True
 
@@ -79,27 +84,6 @@ class FillReport:
         return lines
 
 
-def _bboxes(array: np.ndarray) -> dict[int, tuple[slice, ...]]:
-    """Bounding box of every positive label: ``{label: (slice, slice, slice)}``."""
-    top = int(array.max()) if array.size else 0
-    if top <= 65535:
-        boxes = ndimage.find_objects(array)
-        return {i + 1: b for i, b in enumerate(boxes) if b is not None}
-    # find_objects makes a list as long as the largest label (4e9 for a uint32 label):
-    # number the labels 1..K first.
-    values, compact = np.unique(array, return_inverse=True)
-    compact = compact.reshape(array.shape)
-    if values[0] > 0:
-        compact += 1
-    boxes = ndimage.find_objects(compact)
-    shift = 0 if values[0] <= 0 else 1
-    return {
-        int(values[i + 1 - shift]): b
-        for i, b in enumerate(boxes)
-        if b is not None and values[i + 1 - shift] > 0
-    }
-
-
 def _gap_slices(present: np.ndarray) -> int:
     idx = np.flatnonzero(present)
     if idx.size < 2:
@@ -115,7 +99,7 @@ def gap_counts(array: np.ndarray, labels: Sequence[int] | None = None) -> dict[i
     counts : dict
         ``{array_axis: n}`` summed over labels.
     """
-    boxes = _bboxes(array)
+    boxes = bounding_boxes(array)
     if labels is not None:
         boxes = {k: v for k, v in boxes.items() if k in set(labels)}
     counts = {0: 0, 1: 0, 2: 0}
@@ -194,10 +178,9 @@ def fill_volume(
         Physical position (mm) of every slice along ``axis``; default
         ``index * spacing[axis]``. The flow parameter t comes from these.
     workers : int, optional
-        Threads interpolating labels in parallel; default 1. The result is the same
-        for any number. Measured on the 512x512x200, 12-structure reference case on
-        2 cores: 0.8 s with 1 thread, 1.6-1.9 s with 2 (the work is many small numpy
-        calls that hold the GIL), so threads are off unless asked for.
+        Processes interpolating labels in parallel (this one and ``workers - 1`` forked,
+        :mod:`rotflow_cli.pipeline.parallel`); default 1. The result is the same for any
+        number. ``rotflow fill`` uses 2 on 2 cores or more (benchmarks/RESULTS.md).
     inplace : bool
         Fill ``array`` itself instead of a copy (saves one volume of memory and the
         time to copy it; every interpolation is computed before the first write).
@@ -266,7 +249,7 @@ def fill_volume(
         raise InputError("slice positions must increase strictly, one per slice")
     claimed = np.zeros(src.shape, dtype=bool)  # voxels set by a fill
     report = FillReport(axis=axis)
-    boxes = _bboxes(src)
+    boxes = bounding_boxes(src)
     wanted = set(boxes) if labels is None else {int(v) for v in labels}
     for lab in sorted(wanted - set(boxes)):
         log.warning("label %d is not in the image", lab)
@@ -277,24 +260,27 @@ def fill_volume(
     fallback = None if every else cad.image_cadence([c[2] for c in crops.values()])
 
     def job(lab):
-        return _label_fills(
-            crops.pop(lab), lab, positions, plane_spacing, method, correspondence, every, order, check, fallback
-        )
+        crop = crops.pop(lab) if lab in crops else _crop(src, lab, boxes[lab])  # (again: a failed share)
+        rep, fills = _label_fills(crop, lab, positions, plane_spacing, method, correspondence, every, order, check,
+                                  fallback)
+        return rep, _as_bits(fills)
 
-    # Labels may be interpolated in parallel threads; their fills are applied in label
-    # order, so the result does not depend on the number of workers.
-    workers = max(1, min(int(workers or 1), len(todo) or 1))
-    if workers > 1:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            results = list(pool.map(job, todo))
-    else:
-        results = [job(lab) for lab in todo]
+    # Labels may be filled in parallel processes; their fills are applied in label order,
+    # so the result does not depend on the number of workers.
+    costs = [(b[0].stop - b[0].start) * (b[1].stop - b[1].start + b[2].stop - b[2].start)
+             for b in (boxes[lab] for lab in todo)]  # slices x (rows + columns): measured as a fair guide
+    results = run_shared(job, todo, costs, max(1, int(workers or 1)), min_share=MIN_SHARE_COST)
     gaps: dict[tuple[int, int], float] = {}  # (slice, label) -> length of the gap filled there
     floors: dict[tuple[int, int], tuple] = {}  # (slice, label) -> (region, drawn on both sides of its gap)
     pieces = []  # (region, label, fewest pixels a piece of it keeps) of each filled slice
     for lab, (rep, fills) in zip(todo, results):
         report.labels.append(rep)
+        unpacked: dict[int, np.ndarray] = {}  # a gap's drawn-on-both mask, shared by its fills
         for region, fill, gap, both, least in fills:
+            fill = fill.unpack()
+            if id(both) not in unpacked:
+                unpacked[id(both)] = both.unpack()
+            both = unpacked[id(both)]
             # background in the input: still 0, or set by an earlier label's fill
             fill = fill & ((out[region] == 0) | claimed[region])
             if not fill.any():
@@ -303,8 +289,8 @@ def fill_volume(
             gaps[(region[0], lab)] = gap
             floors[(region[0], lab)] = (region, both)
             taken = fill & claimed[region]
-            mine = both & fill
             if taken.any():
+                mine = both & fill
                 report.conflicts += int(taken.sum())
                 fill = _resolve(fill, taken, out[region], lab, {v: gaps.get((region[0], v)) for v in np.unique(out[region][taken])}, gap)
                 if not fill.any():  # lost every voxel: it keeps those it has on both drawn slices
@@ -326,6 +312,32 @@ def fill_volume(
             sub[drop] = 0
             out[ks, rs, cs] = sub
     return out_full, report
+
+
+class _Bits:
+    """A boolean mask held as bits (np.packbits): a label's fills take 8x less memory
+    while they wait to be applied, and 8x less to send back from a fill process."""
+
+    __slots__ = ("shape", "bits")
+
+    def __init__(self, mask: np.ndarray):
+        self.shape = mask.shape
+        self.bits = np.packbits(mask, axis=None)
+
+    def unpack(self) -> np.ndarray:
+        return np.unpackbits(self.bits, count=int(np.prod(self.shape))).reshape(self.shape).view(bool)
+
+
+def _as_bits(fills):
+    """:func:`_label_fills`' fills with their masks as :class:`_Bits` (a gap's drawn-on-both
+    mask once for all its fills)."""
+    same: dict[int, _Bits] = {}
+    out = []
+    for region, fill, h, both, least in fills:
+        if id(both) not in same:
+            same[id(both)] = _Bits(both)
+        out.append((region, _Bits(fill), h, same[id(both)], least))
+    return out
 
 
 def _crop(src, lab, box):
@@ -384,8 +396,9 @@ def _label_fills(crop, lab, positions, plane_spacing, method, correspondence, ev
         h = float(positions[zs.start + j] - positions[zs.start + i])
         both = mask[i] & mask[j]  # drawn on both sides of the gap
         least = min(limit, smallest[i], smallest[j])  # a fill's pieces smaller than this are fragments
-        fills.extend(((k, rs, cs), f.to_mask(grid), h, both, least) for k, f in enumerate(gap, start=zs.start + i + 1))
-    return rep, fills
+        fills.extend(((k, rs, cs), f, h, both, least) for k, f in enumerate(gap, start=zs.start + i + 1))
+    masks = masks_of([f for _, f, _, _, _ in fills], grid)  # all the label's fills in one pass
+    return rep, [(region, m, h, both, least) for (region, _, h, both, least), m in zip(fills, masks)]
 
 
 #: A piece of a filled slice smaller than this (mm²), beside a larger one, that no drawn slice
@@ -393,25 +406,11 @@ def _label_fills(crop, lab, positions, plane_spacing, method, correspondence, ev
 FRAGMENT_MM2 = 10.0
 
 
-#: 4-connectivity within each slice of a stack, none across slices.
-_IN_PLANE = np.zeros((3, 3, 3), dtype=bool)
-_IN_PLANE[1] = ndimage.generate_binary_structure(2, 1)
-
-
-def _pieces(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The 4-connected pieces of each slice of ``stack``: their labels (0: none), sizes
-    (pixels, by label) and slices (by label)."""
-    lab, n = ndimage.label(stack, structure=_IN_PLANE)
-    size = np.bincount(lab.ravel(), minlength=n + 1)
-    where = np.array([o[0].start if o is not None else 0 for o in ndimage.find_objects(lab)] or [0], dtype=int)
-    return lab, size[1:], where[:n]
-
-
 def _smallest_regions(stack: np.ndarray) -> np.ndarray:
     """Pixels of the smallest 4-connected piece of each slice of ``stack`` (inf when empty)."""
-    _, size, where = _pieces(stack)
+    pieces = slice_pieces(stack)
     out = np.full(stack.shape[0], np.inf)
-    np.minimum.at(out, where, size.astype(float))
+    np.minimum.at(out, pieces.slice, pieces.size.astype(float))
     return out
 
 
@@ -422,14 +421,14 @@ def _fragments(stack: np.ndarray, least: np.ndarray) -> np.ndarray:
     elsewhere, a sliver left by another label). 4-connected as the contours of
     :mod:`rotflow_cli.geometry.contours` (and ``qa check``) see them: two pixels that touch at
     a corner are two regions."""
-    lab, size, where = _pieces(stack)
+    pieces = slice_pieces(stack)
+    size, where = pieces.size, pieces.slice
     if size.size < 2:
         return np.zeros(stack.shape, dtype=bool)
     lim = np.asarray(least, dtype=float)[where]
     big = np.zeros(stack.shape[0], dtype=bool)
     big[where[size >= lim]] = True
-    bad = np.concatenate([[False], (size < lim) & big[where]])
-    return bad[lab]
+    return pieces.mask((size < lim) & big[where])
 
 
 def _without_fragments(fill: np.ndarray, least: float) -> np.ndarray:
