@@ -22,16 +22,15 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+from bench_speed import run_process  # noqa: E402
 from cases import sparsify  # noqa: E402
 
 DATA = HERE.parent / "tests" / "data" / "dicom"
@@ -86,13 +85,8 @@ def jobs(p: dict[str, Path], out: Path) -> dict[str, list[str]]:
 
 def timed(cmd) -> tuple[float, float]:
     """Wall and CPU (user + system) seconds of one process."""
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(p.pid, 0)
-    secs = time.perf_counter() - t0
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise RuntimeError(f"{cmd} failed: {p.stderr.read().decode()[-500:]}")
-    return secs, usage.ru_utime + usage.ru_stime
+    wall, cpu, _ = run_process(cmd)
+    return wall, cpu
 
 
 RATIOS = [("fill SEG", "fill NIfTI"), ("fill SEG --ct", "fill NIfTI"), ("SEG -> RTSTRUCT", "NIfTI -> RTSTRUCT"),

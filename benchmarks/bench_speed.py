@@ -34,16 +34,22 @@ def write_case(path: Path, n_slices=200, n_labels=12):
     return path
 
 
+def run_process(cmd, *, env=None, cwd=None) -> tuple[float, float, float]:
+    """Wall seconds, CPU seconds (user + system) and peak RSS (MB) of one process; its
+    failure raises with the end of its stderr."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t0
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise RuntimeError(f"{cmd} failed: {p.stderr.read().decode()[-500:]}")
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0
+
+
 def timed(cmd) -> tuple[float, float]:
     """Wall seconds and peak RSS (MB) of one process."""
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(p.pid, 0)
-    secs = time.perf_counter() - t0
-    p.returncode = os.waitstatus_to_exitcode(status)
-    if p.returncode != 0:
-        raise RuntimeError(f"{cmd} failed: {p.stderr.read().decode()[-500:]}")
-    return secs, usage.ru_maxrss / 1024.0
+    wall, _, rss = run_process(cmd)
+    return wall, rss
 
 
 def commands(src: Path, out_dir: Path):

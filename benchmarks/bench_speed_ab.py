@@ -14,14 +14,12 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from bench_speed import write_case  # noqa: E402
+from bench_speed import run_process, write_case  # noqa: E402
 
 ONE_PROCESS = (
     "import sys; import rotflow_cli.pipeline.parallel as p; p.default_workers = lambda: 1; "
@@ -30,13 +28,7 @@ ONE_PROCESS = (
 
 
 def run(cmd, env) -> tuple[float, float, float]:
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd="/")
-    _, status, usage = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t0
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise RuntimeError(f"{cmd} failed: {p.stderr.read().decode()[-500:]}")
-    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0
+    return run_process(cmd, env=env, cwd="/")
 
 
 def main(argv=None):

@@ -14,29 +14,21 @@ hits both alike. Prints each job's runs (wall and CPU seconds) and the min and m
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
-from bench_speed import write_case  # noqa: E402
+from bench_speed import run_process, write_case  # noqa: E402
 from rt_scoring import sparsify  # noqa: E402
 
 
 def timed(cmd) -> tuple[float, float]:
     """Wall and CPU (user + system) seconds of one process."""
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t0
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise RuntimeError(f"{cmd} failed: {p.stderr.read().decode()[-500:]}")
-    return wall, usage.ru_utime + usage.ru_stime
+    wall, cpu, _ = run_process(cmd)
+    return wall, cpu
 
 
 def jobs(out: Path, data: Path) -> dict[str, list[str]]:
