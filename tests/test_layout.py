@@ -7,6 +7,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+from import_graph import find_cycle
+
 PACKAGE = Path(__file__).resolve().parents[1] / "rotflow_cli"
 MAX_LINES = 600
 
@@ -34,29 +36,6 @@ def _imports(path: Path, modules: set[str]) -> set[str]:
     return out
 
 
-def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
-    state: dict[str, int] = {}
-
-    def visit(m, path):
-        state[m] = 1
-        for d in sorted(graph.get(m, ())):
-            if state.get(d) == 1:
-                return path[path.index(d):] + [d] if d in path else [m, d]
-            if d not in state:
-                found = visit(d, path + [d])
-                if found:
-                    return found
-        state[m] = 2
-        return None
-
-    for m in sorted(graph):
-        if m not in state:
-            found = visit(m, [m])
-            if found:
-                return found
-    return None
-
-
 def test_no_module_is_over_600_lines():
     long = {name: n for name, p in _modules().items() if (n := len(p.read_text().splitlines())) > MAX_LINES}
     assert not long, long
@@ -65,9 +44,5 @@ def test_no_module_is_over_600_lines():
 def test_no_import_cycle_in_the_package():
     modules = _modules()
     graph = {m: _imports(p, set(modules)) - {m} for m, p in modules.items()}
-    assert _cycle(graph) is None, " -> ".join(_cycle(graph))
+    assert find_cycle(graph) is None, " -> ".join(find_cycle(graph))
 
-
-def test_the_cycle_finder_finds_one():
-    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
-    assert _cycle({"a": {"b"}, "b": set()}) is None
