@@ -56,6 +56,15 @@ def _fill_geometry(fill: PlaneFill):
 GRID = Grid(np.array([-20.0, -20.0]), np.array([0.5, 0.5]), (121, 141))  # x -20..50, y -20..40
 
 
+@pytest.fixture
+def blend_merges(monkeypatch):
+    """Splits and merges to the shape-based fallback, as before issue 25.2's merge flows
+    (:mod:`rotflow_cli.geometry.merge`): the tests below use a split to reach the blend."""
+    from rotflow_cli.geometry import merge
+
+    monkeypatch.setattr(merge, "MODE", None)
+
+
 def _on_grid(position, regions, grid=GRID):
     return Plane(position, regions, grid.rasterize(regions))
 
@@ -91,7 +100,7 @@ def test_targets_need_one_entry_per_gap_and_order_is_1_or_3():
         assert [len(f) for f in interpolate_stack(planes, [[1.0], [3.0, 3.5]], order=order)] == [1, 2]
 
 
-def test_defaults_are_the_documented_ones():
+def test_defaults_are_the_documented_ones(blend_merges):
     """step 0.5 (the local grids' pixel), order 3, rotational, SHIFT correspondence."""
     a = [_disc(0, 0, 4)]
     b = [_disc(-3, 0, 3), _disc(5, 1, 3)]  # a split: shape-based on a local grid
@@ -108,7 +117,7 @@ def test_defaults_are_the_documented_ones():
 
 
 # ------------------------------------------------------------------ reports
-def test_report_counts_gaps_flow_and_fallback_groups_on_a_known_stack():
+def test_report_counts_gaps_flow_and_fallback_groups_on_a_known_stack(blend_merges):
     """Gap 0: two discs, each flows (2 flow groups). Gap 1: the left disc splits in two
     (1 fallback group), the right one flows (1 flow group). Gap 2: the structure ends at a
     plane drawn empty (a gap, no groups). Gap 3: empty to empty (nothing). Gap 4: no
@@ -296,7 +305,7 @@ def test_fixed_grid_and_polygon_paths_agree_up_to_rasterisation(order):
                 assert _dice(ref[box], got[box]) > 0.9
 
 
-def test_fixed_grid_fallback_is_the_whole_planes_blend_inside_the_groups_boxes():
+def test_fixed_grid_fallback_is_the_whole_planes_blend_inside_the_groups_boxes(blend_merges):
     """Two shape-based groups on a fixed grid: each fill is the whole planes' SDF blend
     (scipy distance transforms as the oracle, order 1), kept inside the boxes round each
     group's regions; a flowing group beside them adds its flow."""
@@ -591,7 +600,7 @@ def test_a_region_that_starts_or_ends_between_the_planes_grows_from_its_medial_a
 
 
 @pytest.mark.parametrize("order", [1, 3])
-def test_a_shape_based_group_takes_nothing_from_a_region_beside_it(order):
+def test_a_shape_based_group_takes_nothing_from_a_region_beside_it(order, blend_merges):
     """A structure that splits and merges again (shape-based on its local grid) 3 mm from
     a disc that flows: the group's blend lies within its own regions on the two planes (a
     linear signed-distance blend, and the cubic one limited to the two planes' range,
@@ -621,7 +630,7 @@ def _rect(x0, y0, x1, y1):
 
 
 @pytest.mark.parametrize("shapes", ["rects", "discs"])
-def test_local_grid_fallback_is_the_fixed_grids_on_the_same_lattice(shapes):
+def test_local_grid_fallback_is_the_fixed_grids_on_the_same_lattice(shapes, blend_merges):
     """A split (shape-based) structure whose region corners lie on the fixed grid's
     lattice: the polygon path's local grid (pixel ``step``, a margin round the group) has
     the same pixel centres, and its blend is the label path's, pixel for pixel (the
@@ -671,7 +680,7 @@ def test_flows_use_the_given_correspondence_and_step():
     assert same == [[True, False, False], [False, True, False], [False, False, True]]
 
 
-def test_the_cubic_terms_of_a_group_come_from_the_regions_chained_with_it():
+def test_the_cubic_terms_of_a_group_come_from_the_regions_chained_with_it(blend_merges):
     """Order 3, local grids: a disc that splits (gap 1) after a plane where a small disc R
     ends, beside the disc's predecessor (gap 0), R's projection under the split's right
     part. The split's cubic term at plane 1 comes from the region matched with it on

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rotflow_cli.geometry import merge
 from rotflow_cli.geometry import tangents as tg
 from rotflow_cli.geometry.contours import Region, signed_area
 from rotflow_cli.geometry.correspondence import Correspondence
@@ -253,13 +254,23 @@ class _Stack:
                     curved = self._curved(g, grp, arcs, ts, flowed)
                     if curved is not None and _areas_plausible(curved, a, b, ts):
                         flowed = curved
-            if flowed is None:
+            parts = None
+            if flowed is None and method is Method.ROTATIONAL and not grp.one_to_one:
+                parts = merge.carry(grp, reg0, reg1, ts, self.grid, self.step, self.corr,
+                                    lambda f, a, b: _areas_plausible(f, a, b, ts))
+            if parts is not None and merge.MODE in ("union", "step", "step+"):
+                fallback.append(grp)
+            elif flowed is None and parts is None:
                 fallback.append(grp)
                 self.report.fallback_groups += 1
                 continue
             self.report.flow_groups += 1
-            for fill, polys in zip(fills, flowed):
-                fill.flowed.append(polys)
+            for k, fill in enumerate(fills):
+                if parts is None:
+                    fill.flowed.append(flowed[k])
+                else:
+                    fill.flowed.extend(parts[0][k])
+                    fill.shaped.extend(parts[1][k])
                 fill.common = (p, q)
         if not fallback:
             return
