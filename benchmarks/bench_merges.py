@@ -10,7 +10,7 @@ dropped slices of its merge gaps alone). Usage (from the project root):
     python benchmarks/bench_merges.py --k 3 5 --methods rotflow rotflow-sdf itk-mci nearest
 
 ``--set NAME=VALUE`` sets a module attribute of rotflow_cli.geometry before the run
-(``merge.MODE=blend``), so designs can be measured in turn; ``--variant`` names extra
+(``merge.FLOWS=False``), so designs can be measured in turn; ``--variant`` names extra
 rotflow columns, each ``label:NAME=VALUE[,NAME=VALUE]``, run side by side in one run.
 """
 
@@ -51,7 +51,8 @@ def merge_gaps(mask: np.ndarray, kept: np.ndarray, spacing) -> list[tuple[int, i
 
 
 def subset(cases, ks):
-    """``(name, label, k, crop, spacing, gaps)`` for every structure with a merge gap at k."""
+    """``(name, label, k, crop, spacing, gaps, box)`` for every structure with a merge gap at
+    k (``box``: the crop's place in the case's volume)."""
     out = []
     for name, _, arr, sp in cases:
         for lab in np.unique(arr)[1:]:
@@ -68,7 +69,7 @@ def subset(cases, ks):
                 kept = np.flatnonzero(sparse.any(axis=(1, 2)))
                 gaps = merge_gaps(sparse > 0, kept, sp)
                 if gaps:
-                    out.append((name, int(lab), k, crop, sp, gaps))
+                    out.append((name, int(lab), k, crop, sp, gaps, box))
     return out
 
 
@@ -86,11 +87,25 @@ def _setter(assignments):
 
 #: Peers whose code this work does not touch: their fills are kept in ``--cache`` between runs.
 CACHED = {"rotflow-sdf", "rotflow-sdf3", "itk-mci", "nearest"}
+#: Peers run once per case and k on the whole volume (as bench_accuracy.py runs them), not on
+#: each structure alone: ITK MCI's process start (importing itk) is most of its time on a crop.
+WHOLE = {"itk-mci"}
 
 
-def run(items, methods, variants, cache=None):
+def _whole(meth, name, k, volumes, cache):
+    hit = None if cache is None else cache / f"{name}_whole_{k}_{meth}.npy"
+    if hit is not None and hit.exists():
+        return np.load(hit)
+    arr, sp = volumes[name]
+    out = METHODS[meth](sparsify(arr, k)[0], sp)
+    if hit is not None:
+        np.save(hit, out)
+    return out
+
+
+def run(items, methods, variants, cache=None, volumes=None):
     rows = []
-    for name, lab, k, crop, sp, gaps in items:
+    for name, lab, k, crop, sp, gaps, box in items:
         sparse, dropped = sparsify(crop, k)
         dz = dropped[1]
         in_gap = np.array([z for z in dz if any(i < z < j for i, j in gaps)], dtype=int)
@@ -101,7 +116,9 @@ def run(items, methods, variants, cache=None):
             t0 = time.process_time()
             hit = None if cache is None or meth not in CACHED else cache / f"{name}_{lab}_{k}_{meth}.npy"
             try:
-                if hit is not None and hit.exists():
+                if meth in WHOLE and volumes is not None:
+                    out = (_whole(meth, name, k, volumes, cache)[box] == lab).astype(np.uint8)
+                elif hit is not None and hit.exists():
                     out = np.load(hit)
                 else:
                     out = METHODS[meth](sparse, sp)
@@ -158,7 +175,7 @@ def main(argv=None):
     print(f"{len(items)} structure x k with merges or splits", file=sys.stderr)
     if a.cache is not None:
         a.cache.mkdir(parents=True, exist_ok=True)
-    rows = run(items, a.methods, a.variant, a.cache)
+    rows = run(items, a.methods, a.variant, a.cache, {n: (arr, sp) for n, _, arr, sp in cases})
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "merge_rows.json").write_text(json.dumps(rows))
     cols = list(a.methods) + [v.split(":", 1)[0] for v in a.variant]

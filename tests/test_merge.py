@@ -73,7 +73,7 @@ def test_only_the_merge_gap_changes(mandible, monkeypatch):
     arr, spacing = mandible
     sparse, (i, j) = _merge_gap(arr, spacing)
     new, _ = fill_labels(sparse.copy(), spacing, axis=0)
-    monkeypatch.setattr(merge, "MODE", None)
+    monkeypatch.setattr(merge, "FLOWS", False)
     old, _ = fill_labels(sparse.copy(), spacing, axis=0)
     outside = np.ones(arr.shape[0], bool)
     outside[i + 1 : j] = False
@@ -90,4 +90,4 @@ def test_contours_merge_by_flows_too(mandible):
     ts = [spacing[0] * z for z in range(i + 1, j)]
     (fills,) = interpolate_stack([Plane(spacing[0] * i, regs[0]), Plane(spacing[0] * j, regs[1])], [ts])
     for fill in fills:
-        assert len(fill.flowed) == 2 and not fill.shaped or merge.MODE == "union"
+        assert len(fill.flowed) == 2  # each ramus's flow into its part of the arch

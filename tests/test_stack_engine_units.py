@@ -62,7 +62,7 @@ def blend_merges(monkeypatch):
     (:mod:`rotflow_cli.geometry.merge`): the tests below use a split to reach the blend."""
     from rotflow_cli.geometry import merge
 
-    monkeypatch.setattr(merge, "MODE", None)
+    monkeypatch.setattr(merge, "FLOWS", False)
 
 
 def _on_grid(position, regions, grid=GRID):

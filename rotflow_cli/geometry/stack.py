@@ -258,19 +258,17 @@ class _Stack:
             if flowed is None and method is Method.ROTATIONAL and not grp.one_to_one:
                 parts = merge.carry(grp, reg0, reg1, ts, self.grid, self.step, self.corr,
                                     lambda f, a, b: _areas_plausible(f, a, b, ts))
-            if parts is not None and merge.MODE in ("union", "step", "step+"):
-                fallback.append(grp)
-            elif flowed is None and parts is None:
-                fallback.append(grp)
-                self.report.fallback_groups += 1
-                continue
+            if flowed is None:
+                fallback.append(grp)  # a merge or split carried by its parts' flows keeps its blend too
+                if parts is None:
+                    self.report.fallback_groups += 1
+                    continue
             self.report.flow_groups += 1
             for k, fill in enumerate(fills):
                 if parts is None:
                     fill.flowed.append(flowed[k])
                 else:
-                    fill.flowed.extend(parts[0][k])
-                    fill.shaped.extend(parts[1][k])
+                    fill.flowed.extend(parts[k])
                 fill.common = (p, q)
         if not fallback:
             return
