@@ -51,6 +51,7 @@ import rotflow_cli.pipeline.qa.check as qa_check  # noqa: E402
 import rotflow_cli.pipeline.qa.consistency as qa_consistency  # noqa: E402
 from rotflow_cli.geometry import metrics  # noqa: E402
 from rotflow_cli.pipeline.qa.check import CheckThresholds, Severity  # noqa: E402
+from rotflow_cli.pipeline.qa.duplicates import pair_repeats, repeated_pairs  # noqa: E402
 from rotflow_cli.pipeline.qa.structures import Structure  # noqa: E402
 
 KINDS = ["shift", "delete", "grow", "shrink", "replace", "stray", "lr_swap", "label_swap", "one_off"]
@@ -183,8 +184,19 @@ def _memo_interpolate(a, b, ts, *, spacing, **kw):
     return [x.copy() for x in _memo[key]]
 
 
-def check_structure(structure, mask, spacing):
-    return qa_check.check_structure(structure, mask, spacing, thresholds=THRESHOLDS)
+def check_structure(structure, mask, spacing, repeats=frozenset()):
+    return qa_check.check_structure(structure, mask, spacing, thresholds=THRESHOLDS, repeats=repeats)
+
+
+def _repeats(flags, edited=None):
+    """The image's pattern of repeated slices as ``qa check`` finds it in a label image
+    (:func:`~rotflow_cli.pipeline.qa.duplicates.repeated_pairs`), the edited structures' masks
+    in place of theirs."""
+    if len(flags) < THRESHOLDS.repeat_structures:
+        return frozenset()
+    edited = edited or {}
+    return repeated_pairs((pair_repeats(edited[n]) if n in edited else f for n, f in flags.items()),
+                          THRESHOLDS)
 
 
 THRESHOLDS = CheckThresholds()
@@ -213,11 +225,13 @@ def run(cases, part, material_mm, kinds=KINDS):
         if part == "tune" and not tune or part == "held-out" and tune:
             continue
         checks0 = {}
+        flags = {name: pair_repeats(m) for name, m in structures.items()}
+        repeats0 = _repeats(flags)
         for name, m in structures.items():
             zs = _slices(m)
             if len(zs) < MIN_SLICES:
                 continue
-            c0 = check_structure(Structure(1, name), m, sp)
+            c0 = check_structure(Structure(1, name), m, sp, repeats0)
             checks0[name] = c0
             clean.append(dict(case=case, structure=name, tune=tune,
                               errors=sum(f.severity is Severity.ERROR for f in c0.findings),
@@ -234,15 +248,18 @@ def run(cases, part, material_mm, kinds=KINDS):
                 if edit is None:
                     continue
                 masks, slices = edit
+                if all(np.array_equal(mm, structures[who]) for who, mm in masks.items()):
+                    continue  # the edit changes no voxel (a slice copied onto an identical one): no error
                 j = slices[0]
                 change = metrics.mean_surface_distance(structures[name][j], masks[name][j], sp2) \
                     if masks[name][j].any() and structures[name][j].any() else np.inf
                 hit = {Severity.ERROR: False, Severity.WARNING: False}
+                repeats = _repeats(flags, masks)
                 for who, mm in masks.items():
                     if kind == "label_swap" and who != name:
                         continue
                     before = _keys(checks0[who]) if who in checks0 else set()
-                    h = _counted(check_structure(Structure(1, who), mm, sp), before, slices)
+                    h = _counted(check_structure(Structure(1, who), mm, sp, repeats), before, slices)
                     hit = {s: hit[s] or h[s] for s in hit}
                 rows.append(dict(case=case, structure=name, tune=tune, kind=kind, slice=k,
                                  change_mm=float(change), material=bool(change >= material_mm),

@@ -18,7 +18,7 @@ import numpy as np
 from rotflow_cli.errors import InputError
 from rotflow_cli.io.atomic import is_dicom
 from rotflow_cli.pipeline.qa.consistency import _consistency
-from rotflow_cli.pipeline.qa.duplicates import duplicates
+from rotflow_cli.pipeline.qa.duplicates import duplicates, pair_repeats, repeated_pairs
 from rotflow_cli.pipeline.qa.findings import (
     SEVERITY,
     CheckResult,
@@ -77,6 +77,7 @@ def check_structure(
     drawn_slices: Sequence[int] | None = None,
     every: int | None = None,
     names: SliceNames | None = None,
+    repeats: frozenset[int] = frozenset(),
 ) -> StructureCheck:
     """Look for drawing errors in one structure's mask.
 
@@ -104,6 +105,10 @@ def check_structure(
         slices between are intended, not skipped; an empty slice of that series is.
     names : SliceNames, optional
         How the findings name slices (default: by index).
+    repeats : frozenset of int
+        The slices ``z`` (along ``axis``) that the image's structures mostly repeat on ``z + 1``
+        (:func:`~rotflow_cli.pipeline.qa.duplicates.repeated_pairs`): a resampled segmentation's
+        pattern, not a copy.
     """
     th = thresholds
     mask = np.moveaxis(np.asarray(mask, bool), axis, 0)
@@ -121,7 +126,7 @@ def check_structure(
         drawn = sorted(set(with_voxels) & {int(k) for k in drawn_slices}) or with_voxels
     result.drawn_slices = drawn
     s = StructureSlices(structure.label, structure.name, m, drawn, with_voxels, sp, pos, th,
-                        names or SliceNames(), result.findings)
+                        names or SliceNames(), result.findings, repeats=frozenset(repeats))
     empty_slices(s, every)  # 1. gaps and separate parts
     centroids, nregions = regions(s, polygons)  # 2. validity and fragments
     isolated_pieces(s)  # 2b. a stray piece
@@ -222,8 +227,12 @@ def check_files(
         axis = choose_axis(img.array, img.spacing, [s.label for s in structures]).axis
     if not structures:
         raise InputError(f"{path}: no structure (non-zero label) in the image")
+    # the pattern of repeated slices a resampling leaves, from the image's structures
+    repeats = repeated_pairs((pair_repeats(np.moveaxis(img.array == s.label, axis, 0)) for s in structures),
+                             thresholds) if len(structures) >= thresholds.repeat_structures else frozenset()
     checks = [
-        check_structure(s, img.array == s.label, img.spacing, axis=axis, thresholds=thresholds, every=every)
+        check_structure(s, img.array == s.label, img.spacing, axis=axis, thresholds=thresholds, every=every,
+                        repeats=repeats)
         for s in _tick(structures, progress)
     ]
     return CheckResult(str(path), axis, checks)

@@ -1,31 +1,116 @@
 """Copied contours: a drawn slice identical to its neighbour, or to a slice a few drawn
-slices away, when that is the only such case of the structure (a structure resampled along
-its slice axis, or drawn as one shape on every slice, repeats slices by construction)."""
+slices away, when that is unlikely by chance in that structure (a structure resampled along
+its slice axis, or drawn as one shape on every slice, repeats slices by construction; a small
+mask whose slices differ by a voxel or two repeats by chance)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 
-from rotflow_cli.pipeline.qa.findings import FindingKind, _consecutive_runs
+from rotflow_cli.pipeline.qa.findings import FindingKind
 from rotflow_cli.pipeline.qa.rules import StructureSlices
+from rotflow_cli.pipeline.qa.thresholds import CheckThresholds
+
+
+def pair_repeats(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each pair of consecutive slices ``(z, z + 1)`` of a ``(Z, Y, X)`` mask: whether
+    both have voxels, and whether they are identical."""
+    present = mask.any(axis=(1, 2))
+    same = ~(mask[1:] ^ mask[:-1]).any(axis=(1, 2))
+    return present[1:] & present[:-1], same
+
+
+def repeated_pairs(pairs: Iterable[tuple[np.ndarray, np.ndarray]],
+                   th: CheckThresholds = CheckThresholds()) -> frozenset[int]:
+    """The slices ``z`` whose next slice repeats them in most structures of an image (those with
+    voxels on both): the pattern of a segmentation resampled along its slice axis (from 3 mm
+    to 2 mm, every third pair identical). ``pairs``: :func:`pair_repeats` of each structure."""
+    total = same = None
+    for both, eq in pairs:
+        total = both.astype(int) if total is None else total + both
+        same = (both & eq).astype(int) if same is None else same + (both & eq)
+    if total is None:
+        return frozenset()
+    hit = (total >= th.repeat_structures) & (same >= th.repeat_fraction * np.maximum(total, 1))
+    return frozenset(int(z) for z in np.flatnonzero(hit))
 
 
 def duplicates(s: StructureSlices) -> None:
-    """A contour copied onto the next drawn slice (the structure's only run of identical
-    ones) or onto one 2-4 drawn slices away (the only such pair)."""
+    """A contour copied onto the next drawn slice, or onto one 2-4 drawn slices away."""
+    _neighbour_copy(s)
+    _far_copy(s)
+
+
+def _neighbour_copy(s: StructureSlices) -> None:
+    """Identical consecutive drawn slices that chance does not explain: (1) beside a pair the
+    image's other structures repeat (a resampled segmentation) that this one does not, the
+    pattern's repeat moved by a slice; else (2) the structure's only run of identical slices,
+    outside the image's pattern, of at least ``duplicate_px`` voxels, or (3) of at least
+    ``duplicate_small_px`` on inner slices when its other slices rarely come that close (at most
+    ``duplicate_chance_fraction`` of them within ``duplicate_chance_px`` voxels) and a slice beside
+    the run differs from it by at least the structure's usual step (the copy took a step away,
+    so the next step is about twice the usual one)."""
     th, at, m, drawn, areas = s.th, s.at, s.m, s.drawn, s.areas
-    same = [i for i, (a, b) in enumerate(zip(drawn, drawn[1:])) if not s.across(a, b)
-            and m[a].sum() >= th.duplicate_px and np.array_equal(m[a], m[b])]
-    runs = _consecutive_runs(same)
-    ks = drawn[runs[0][0]: runs[0][-1] + 2] if len(runs) == 1 else []
-    # a copy makes two identical slices (three beside one already so); a structure whose
-    # slices are all, or mostly, one shape (a prism, a bolus) was drawn so: not a copy
-    if ks and len(ks) <= 3 and len(drawn) - len(ks) >= 2:
+    pairs = [(a, b) for a, b in zip(drawn, drawn[1:]) if not s.across(a, b)]
+    if not pairs:
+        return
+    vox = np.array([int(m[a].sum()) for a, _ in pairs])
+    diff = np.array([int((m[a] ^ m[b]).sum()) for a, b in pairs])
+    pattern = np.array([b == a + 1 and a in s.repeats for a, b in pairs], bool)
+    zero = (diff == 0) & (vox >= th.duplicate_small_px)
+
+    def beside(i, j):  # pairs i and j share a slice
+        return 0 <= j < len(pairs) and (pairs[i][1] == pairs[j][0] or pairs[j][1] == pairs[i][0])
+
+    moved = [i for i in np.flatnonzero(zero & ~pattern)
+             if any(beside(i, j) and pattern[j] and diff[j] > 0 for j in (i - 1, i + 1))]
+    if len(moved) == 1:
+        a, b = pairs[moved[0]]
+        s.add(FindingKind.DUPLICATE_SLICE, [a, b],
+              f"{at.many([a, b])} are identical ({areas[a]:.0f} mm²) where the image's other "
+              f"structures repeat a slice beside them, as a segmentation resampled along its slice "
+              f"axis does, and this one does not: a contour copied onto its neighbour?", 2)
+        return
+    runs: list[list[int]] = []
+    for i in np.flatnonzero(zero):
+        if runs and runs[-1][-1] == i - 1 and beside(i, i - 1):
+            runs[-1].append(int(i))
+        else:
+            runs.append([int(i)])
+    runs = [r for r in runs if not pattern[r].any()]  # a run with the image's repeat is its pattern
+    if len(runs) != 1 or len(runs[0]) > 2:
+        return
+    run = runs[0]
+    ks = [pairs[run[0]][0]] + [pairs[i][1] for i in run]
+    # a structure whose slices are all, or mostly, one shape (a prism, a bolus) was drawn so
+    if len(drawn) - len(ks) < 2:
+        return
+    if vox[run[0]] >= th.duplicate_px:
         s.add(FindingKind.DUPLICATE_SLICE, ks,
               f"{at.many(ks)} are identical ({areas[ks[0]]:.0f} mm²), the structure's only "
               f"identical consecutive slices: a contour copied onto its neighbour?", len(ks))
-    # ... or onto a slice 2-4 drawn slices away, the slice after it unlike it (10 % of its voxels
-    # differ): the only such pair
+        return
+    i0, i1 = run[0], run[-1]
+    if not (beside(i0, i0 - 1) and beside(i1, i1 + 1)):  # a structure's ends taper and repeat
+        return
+    others = diff[[i for i in range(len(pairs)) if i not in run and not pattern[i]]]
+    close = float(np.mean(others <= th.duplicate_chance_px)) if others.size else 1.0
+    step = max(diff[i0 - 1], diff[i1 + 1])
+    if close <= th.duplicate_chance_fraction and others.size and step >= np.median(others):
+        s.add(FindingKind.DUPLICATE_SLICE, ks,
+              f"{at.many(ks)} are identical ({vox[i0]} voxels, {areas[ks[0]]:.0f} mm²), the "
+              f"structure's only identical consecutive slices, while {close:.0%} of its other "
+              f"consecutive slices come within {th.duplicate_chance_px} voxels of each other and "
+              f"the slice beside them differs by {step} voxels (usually {np.median(others):.0f}): "
+              f"a contour copied onto its neighbour?", len(ks))
+
+
+def _far_copy(s: StructureSlices) -> None:
+    """A drawn slice identical to one 2-4 drawn slices away, the slice after it unlike it (10 %
+    of its voxels differ): the structure's only such pair."""
+    th, at, m, drawn, areas = s.th, s.at, s.m, s.drawn, s.areas
     far = [(a, c) for i, a in enumerate(drawn) if m[a].sum() >= th.duplicate_px
            and (m[a] ^ m[drawn[min(i + 1, len(drawn) - 1)]]).sum() >= 0.1 * m[a].sum()
            for c in drawn[i + 2: i + 5] if not s.across(a, c) and np.array_equal(m[a], m[c])]

@@ -38,6 +38,9 @@ class StructureSlices:
     breaks : ndarray of int
         The empty slices between separate parts (set by :func:`empty_slices`): no slice is
         predicted or judged across them.
+    repeats : frozenset of int
+        The slices ``z`` that the image's structures mostly repeat on ``z + 1`` (a segmentation
+        resampled along its slice axis; :func:`~rotflow_cli.pipeline.qa.duplicates.repeated_pairs`).
     """
 
     label: int
@@ -52,6 +55,7 @@ class StructureSlices:
     findings: list[Finding] = field(default_factory=list)
     breaks: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     areas: dict[int, float] = field(default_factory=dict)
+    repeats: frozenset[int] = frozenset()
 
     @property
     def sp2(self) -> np.ndarray:

@@ -68,6 +68,18 @@ class CheckThresholds:
         coincide by chance. Likewise a drawn slice identical to one 2-4 drawn slices away, at
         least 10 % of its voxels differing on the slice after it, when that is the only
         such pair: a contour copied from another slice.
+    duplicate_small_px, duplicate_chance_px, duplicate_chance_fraction : int, int, float
+        A smaller run of identical inner slices (at least ``duplicate_small_px`` voxels) is a
+        duplicate too when a copy explains it better than chance: at most
+        ``duplicate_chance_fraction`` of the structure's other consecutive slices differ by at
+        most ``duplicate_chance_px`` voxels, and a slice beside the run differs from it by at
+        least the median of those differences (the copy took a step away: the next is doubled).
+    repeat_structures, repeat_fraction : int, float
+        Slices ``z, z + 1`` identical in at least ``repeat_fraction`` of the image's structures
+        that have voxels on both (and at least ``repeat_structures`` of them) are the image's
+        pattern of repeats (a segmentation resampled along its slice axis): not a duplicate; a
+        structure's identical pair beside such a pair that it does not repeat is one (the
+        pattern broken by a copy onto the neighbour).
     """
 
     fragment_mm2: float = 10.0
@@ -90,3 +102,8 @@ class CheckThresholds:
     prediction_clip_px: int = 1
     min_predicted: int = 4
     duplicate_px: int = 30
+    duplicate_small_px: int = 8
+    duplicate_chance_px: int = 2
+    duplicate_chance_fraction: float = 0.12
+    repeat_structures: int = 5
+    repeat_fraction: float = 0.8
