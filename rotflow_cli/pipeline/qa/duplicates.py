@@ -108,8 +108,12 @@ def _neighbour_copy(s: StructureSlices) -> None:
 
 
 def _far_copy(s: StructureSlices) -> None:
-    """A drawn slice identical to one 2-4 drawn slices away, the slice after it unlike it (10 %
-    of its voxels differ): the structure's only such pair."""
+    """A drawn slice identical to one 2-4 drawn slices away: (1) of at least ``duplicate_px``
+    voxels, the slice after it unlike it (10 % of its voxels differ), the structure's only such
+    pair; or (2) of at least ``duplicate_small_px``, the only such pair, one of the two out of
+    place (it differs from both its neighbours by at least the structure's usual step), in a
+    structure whose slices rarely come within ``duplicate_chance_px`` voxels of each other (at
+    most ``far_chance_fraction`` of its consecutive pairs outside the image's pattern of repeats)."""
     th, at, m, drawn, areas = s.th, s.at, s.m, s.drawn, s.areas
     far = [(a, c) for i, a in enumerate(drawn) if m[a].sum() >= th.duplicate_px
            and (m[a] ^ m[drawn[min(i + 1, len(drawn) - 1)]]).sum() >= 0.1 * m[a].sum()
@@ -119,3 +123,21 @@ def _far_copy(s: StructureSlices) -> None:
         s.add(FindingKind.DUPLICATE_SLICE, [a, c],
               f"{at.one(a)} and {at.one(c)} are identical ({areas[a]:.0f} mm²) while the slices "
               f"between differ: a contour copied from another slice?", 2)
+        return
+    far_i = [(i, j) for i, a in enumerate(drawn) if m[a].sum() >= th.duplicate_small_px
+             for j in range(i + 2, min(i + 5, len(drawn)))
+             if not s.across(a, drawn[j]) and np.array_equal(m[a], m[drawn[j]])]
+    if len(far_i) != 1:
+        return
+    step = np.array([int((m[a] ^ m[b]).sum()) for a, b in zip(drawn, drawn[1:])])
+    usual = step[[i for i, a in enumerate(drawn[:-1]) if a not in s.repeats]]
+    if not usual.size or float(np.mean(usual <= th.duplicate_chance_px)) > th.far_chance_fraction:
+        return
+    med = max(float(np.median(usual)), 1.0)
+    i, j = far_i[0]
+    if any(0 < x < len(drawn) - 1 and min(step[x - 1], step[x]) >= med for x in (i, j)):
+        a, c = drawn[i], drawn[j]
+        s.add(FindingKind.DUPLICATE_SLICE, [a, c],
+              f"{at.one(a)} and {at.one(c)} are identical ({int(m[a].sum())} voxels, {areas[a]:.0f} mm²), "
+              f"one of them as far from its neighbours as the structure's usual step or farther "
+              f"({med:.0f} voxels): a contour copied from another slice?", 2)

@@ -74,6 +74,12 @@ class CheckThresholds:
         ``duplicate_chance_fraction`` of the structure's other consecutive slices differ by at
         most ``duplicate_chance_px`` voxels, and a slice beside the run differs from it by at
         least the median of those differences (the copy took a step away: the next is doubled).
+    far_chance_fraction : float
+        A smaller drawn slice (at least ``duplicate_small_px``) identical to one 2-4 drawn slices
+        away is a copy when it is the only such pair, one of the two differs from both its
+        neighbours by at least the structure's median step, and at most this fraction of the
+        structure's consecutive slices (outside the image's pattern of repeats) differ by at most
+        ``duplicate_chance_px`` voxels.
     repeat_structures, repeat_fraction : int, float
         Slices ``z, z + 1`` identical in at least ``repeat_fraction`` of the image's structures
         that have voxels on both (and at least ``repeat_structures`` of them) are the image's
@@ -105,5 +111,6 @@ class CheckThresholds:
     duplicate_small_px: int = 8
     duplicate_chance_px: int = 2
     duplicate_chance_fraction: float = 0.12
+    far_chance_fraction: float = 0.3
     repeat_structures: int = 5
     repeat_fraction: float = 0.8
