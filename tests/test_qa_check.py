@@ -269,6 +269,62 @@ def test_contour_copied_from_a_slice_further_away_is_a_duplicate(phantom):
                 if f.kind is FindingKind.DUPLICATE_SLICE]
 
 
+def _duplicates(mask, sp, **kw):
+    from rotflow_cli.pipeline.qa.check import CheckThresholds
+
+    th = CheckThresholds(min_predicted=10**6)  # the duplicate rules alone
+    return [f.slices for f in check_structure(Structure(1, "s"), mask, sp, thresholds=th, **kw).findings
+            if f.kind is FindingKind.DUPLICATE_SLICE]
+
+
+def test_small_contour_copied_onto_its_neighbour_or_from_further_is_a_duplicate(data_dir):
+    """A real CT structure of 14 voxels a slice (TotalSegmentator at 3 mm), whose slices never
+    come within 2 voxels of each other: a slice copied onto its neighbour (the step after it
+    doubles) and a slice replaced by the one 4 slices away are copies, not chance; the
+    structure as it is has neither."""
+    m, sp = _label(data_dir, "ts_ct_total_3mm.nii.gz", 9)
+    assert int(m[100].sum()) < 30  # under the size a copy needs in any structure
+    assert _duplicates(m, sp) == []
+    copied = m.copy()
+    copied[101] = m[100]
+    assert _duplicates(copied, sp) == [[100, 101]]
+    replaced = m.copy()
+    replaced[100] = m[104]
+    assert _duplicates(replaced, sp) == [[100, 104]]
+    # a spinal cord of 4-11 voxels a slice repeats slices by chance throughout: never a copy
+    cord, csp = _label(data_dir, "openkbp__pt_21__SpinalCord.nii.gz", 1)
+    assert _duplicates(cord, csp) == []
+
+
+def test_a_copy_that_breaks_a_resampled_images_pattern_of_repeats_is_a_duplicate(data_dir, tmp_path):
+    """TotalSegmentator resampled to a CT's slices repeats every structure's slices 1-2, 4-5,
+    6-7, ... (the image's pattern): no structure is flagged for them. Label 1's slice 11 copied
+    onto 12 moves its repeat of 12-13 to 11-12: a copy, found from the image's pattern."""
+    from rotflow_cli.pipeline.qa.check import check_files
+    from rotflow_cli.pipeline.qa.duplicates import label_repeats, pair_repeats, repeated_pairs
+
+    img = sitk.ReadImage(str(data_dir / "volumes" / "ts_ct_total_1mm_dicomgrid.nii.gz"))
+    a = sitk.GetArrayFromImage(img)
+    repeats = label_repeats(a)
+    assert sorted(repeats) == [1, 4, 6, 9, 12, 14, 17]
+    assert repeats == repeated_pairs(pair_repeats(a == v) for v in np.unique(a)[1:])
+    sp = img.GetSpacing()[::-1]
+    for v in np.unique(a)[1:]:  # the clean image: no structure has a copy
+        assert _duplicates(a == v, sp, repeats=repeats) == [], v
+    m = a == 1
+    copied = m.copy()
+    copied[12] = m[11]
+    assert _duplicates(copied, sp) == []  # without the pattern, the repeats are the structure's own
+    assert _duplicates(copied, sp, repeats=repeats) == [[11, 12]]
+    edited = a.copy()
+    edited[12][m[12] & ~m[11]] = 0
+    edited[12][m[11]] = 1
+    _write(edited, img, tmp_path / "edited.nii.gz")
+    found = check_files(tmp_path / "edited.nii.gz", labels=[1]).structures[0].findings
+    assert [(f.slices, f.severity.value) for f in found if f.kind is FindingKind.DUPLICATE_SLICE] \
+        == [([11, 12], "error")]
+
+
 def _label(data_dir, file, value):
     img = sitk.ReadImage(str(data_dir / "volumes" / file))
     return sitk.GetArrayFromImage(img) == value, img.GetSpacing()[::-1]

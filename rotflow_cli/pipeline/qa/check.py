@@ -18,7 +18,12 @@ import numpy as np
 from rotflow_cli.errors import InputError
 from rotflow_cli.io.atomic import is_dicom
 from rotflow_cli.pipeline.qa.consistency import _consistency
-from rotflow_cli.pipeline.qa.duplicates import duplicates, pair_repeats, repeated_pairs
+from rotflow_cli.pipeline.qa.duplicates import (
+    duplicates,
+    label_repeats,
+    pair_repeats,
+    repeated_pairs,
+)
 from rotflow_cli.pipeline.qa.findings import (
     SEVERITY,
     CheckResult,
@@ -185,11 +190,13 @@ def check_files(
         only = select_dicom([path], labels)  # what is not selected is not read nor checked
         grid = qa_grid([path], ct, spacing=spacing)  # the CT, or the contours' planes
         masks, spacing, positions = _dicom_masks(path, grid, numbers=numbers, only=only)
+        # the pattern of repeated slices a resampling leaves, from the structures read
+        repeats = repeated_pairs((pair_repeats(np.asarray(m, bool)) for m in masks.values()), thresholds)
         if is_seg(path):
             structures = _numbered(list(masks), numbers)
             checks = [
                 check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
-                                thresholds=thresholds, every=every,
+                                thresholds=thresholds, every=every, repeats=repeats,
                                 names=SliceNames(np.asarray(positions, float)))
                 for s in _tick(structures, progress)
             ]
@@ -210,7 +217,7 @@ def check_files(
             check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
                             polygons={k: p for k, p in drawn.get(s.name, {}).items() if k in drawn_planes.get(s.name, ())},
                             thresholds=thresholds, drawn_slices=sorted(drawn_planes.get(s.name, ())),
-                            every=every, names=names)
+                            every=every, names=names, repeats=repeats)
             for s in _tick(structures, progress)
         ]
         return CheckResult(str(path), 0, checks)
@@ -227,9 +234,7 @@ def check_files(
         axis = choose_axis(img.array, img.spacing, [s.label for s in structures]).axis
     if not structures:
         raise InputError(f"{path}: no structure (non-zero label) in the image")
-    # the pattern of repeated slices a resampling leaves, from the image's structures
-    repeats = repeated_pairs((pair_repeats(np.moveaxis(img.array == s.label, axis, 0)) for s in structures),
-                             thresholds) if len(structures) >= thresholds.repeat_structures else frozenset()
+    repeats = label_repeats(img.array, axis, thresholds)  # the image's pattern of repeated slices
     checks = [
         check_structure(s, img.array == s.label, img.spacing, axis=axis, thresholds=thresholds, every=every,
                         repeats=repeats)

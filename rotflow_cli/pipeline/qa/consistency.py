@@ -11,7 +11,7 @@ from scipy import ndimage
 
 from rotflow_cli.geometry import metrics
 from rotflow_cli.geometry.stack import interpolate_pair
-from rotflow_cli.pipeline.qa.findings import FindingKind, SliceNames, SliceScore
+from rotflow_cli.pipeline.qa.findings import FindingKind, Severity, SliceNames, SliceScore
 from rotflow_cli.pipeline.qa.thresholds import CheckThresholds
 
 
@@ -96,8 +96,11 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
                            f"{'larger' if r > 1 else 'smaller'} than its neighbours' "
                            f"({s.predicted_area_mm2:.0f} mm²; equivalent radius {dr[i]:.1f} mm off, "
                            f"limit {lim_r:.1f} mm)")
+            # only just past its limit (within what the structure's own slices show): a warning
+            near = badness[i] <= th.error_margin
             add(FindingKind.INCONSISTENT_SLICE, [s.index],
                 f"{at.one(s.index)} disagrees with its rotational-flow prediction from "
                 f"{at.one(s.neighbours[0])} and {at.one(s.neighbours[1])}: {'; '.join(why)}; "
-                f"Dice {s.dice:.2f}", s.msd_mm)
+                f"Dice {s.dice:.2f}" + (f" (only {badness[i]:.2f}x its limit)" if near else ""),
+                s.msd_mm, Severity.WARNING if near else None)
     return scores

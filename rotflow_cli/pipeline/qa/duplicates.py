@@ -33,6 +33,36 @@ def repeated_pairs(pairs: Iterable[tuple[np.ndarray, np.ndarray]],
         same = (both & eq).astype(int) if same is None else same + (both & eq)
     if total is None:
         return frozenset()
+    return _pattern(total, same, th)
+
+
+def label_repeats(labels: np.ndarray, axis: int = 0,
+                  th: CheckThresholds = CheckThresholds()) -> frozenset[int]:
+    """:func:`repeated_pairs` of every non-zero label of a label image (slices along ``axis``),
+    in one pass over the image: a label is repeated on ``z, z + 1`` when no voxel where either
+    slice has it differs."""
+    a = np.moveaxis(np.asarray(labels), axis, 0)
+    if a.shape[0] < 2 or a.size == 0:
+        return frozenset()
+    small = a.dtype.kind in "iub" and int(a.min()) >= 0 and int(a.max()) < 1 << 20
+
+    def present(sl):
+        v = np.flatnonzero(np.bincount(sl.ravel().astype(np.intp))) if small else np.unique(sl)
+        return set(v.tolist()) - {0}
+
+    total, same = np.zeros(a.shape[0] - 1, int), np.zeros(a.shape[0] - 1, int)
+    prev = present(a[0])
+    for z in range(a.shape[0] - 1):
+        nxt = present(a[z + 1])
+        d = a[z] != a[z + 1]
+        both = prev & nxt
+        total[z] = len(both)
+        same[z] = len(both - set(np.unique(np.concatenate([a[z][d], a[z + 1][d]])).tolist()))
+        prev = nxt
+    return _pattern(total, same, th)
+
+
+def _pattern(total: np.ndarray, same: np.ndarray, th: CheckThresholds) -> frozenset[int]:
     hit = (total >= th.repeat_structures) & (same >= th.repeat_fraction * np.maximum(total, 1))
     return frozenset(int(z) for z in np.flatnonzero(hit))
 

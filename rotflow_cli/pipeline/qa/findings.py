@@ -69,10 +69,12 @@ class Finding:
     slices: list[int]
     message: str
     value: float | None = None
+    #: the severity when it is not its kind's (:data:`SEVERITY`): a slice only just past its limit
+    level: Severity | None = None
 
     @property
     def severity(self) -> Severity:
-        return SEVERITY[self.kind]
+        return self.level or SEVERITY[self.kind]
 
     def to_dict(self) -> dict:
         return {

@@ -15,7 +15,13 @@ import shapely
 from scipy import ndimage
 
 from rotflow_cli.geometry.contours import extract_regions
-from rotflow_cli.pipeline.qa.findings import Finding, FindingKind, SliceNames, _consecutive_runs
+from rotflow_cli.pipeline.qa.findings import (
+    Finding,
+    FindingKind,
+    Severity,
+    SliceNames,
+    _consecutive_runs,
+)
 from rotflow_cli.pipeline.qa.polygons import polygon_problems
 from rotflow_cli.pipeline.qa.thresholds import CheckThresholds
 
@@ -65,8 +71,9 @@ class StructureSlices:
     def px_mm2(self) -> float:
         return float(self.sp[1] * self.sp[2])
 
-    def add(self, kind: FindingKind, slices, message: str, value: float | None = None) -> None:
-        self.findings.append(Finding(self.label, self.name, kind, list(slices), message, value))
+    def add(self, kind: FindingKind, slices, message: str, value: float | None = None,
+            level: Severity | None = None) -> None:
+        self.findings.append(Finding(self.label, self.name, kind, list(slices), message, value, level))
 
     def across(self, a: int, b: int) -> bool:
         """True when the empty slices between separate parts lie between slices ``a`` and ``b``."""
