@@ -296,6 +296,16 @@ def test_small_contour_copied_onto_its_neighbour_or_from_further_is_a_duplicate(
     assert _duplicates(cord, csp) == []
 
 
+def test_three_identical_slices_where_the_structure_hardly_changes_are_not_a_copy(data_dir):
+    """A real MR structure (TotalSegmentator, 40 voxels a slice) has slices 16-18 identical, and
+    a quarter of its other consecutive slices differ by at most 2 voxels: a plateau, not a copy
+    (three identical slices of the phantom bladder, whose slices differ by tens of voxels, are
+    one: test_contour_copied_onto_its_neighbour_is_a_duplicate)."""
+    m, sp = _label(data_dir, "ts_mr_total_3mm.nii.gz", 23)
+    assert all(np.array_equal(m[16], m[z]) for z in (17, 18)) and int(m[16].sum()) >= 30
+    assert _duplicates(m, sp) == []
+
+
 def test_a_copy_that_breaks_a_resampled_images_pattern_of_repeats_is_a_duplicate(data_dir, tmp_path):
     """TotalSegmentator resampled to a CT's slices repeats every structure's slices 1-2, 4-5,
     6-7, ... (the image's pattern): no structure is flagged for them. Label 1's slice 11 copied

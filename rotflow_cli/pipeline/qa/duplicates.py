@@ -117,7 +117,11 @@ def _neighbour_copy(s: StructureSlices) -> None:
     # a structure whose slices are all, or mostly, one shape (a prism, a bolus) was drawn so
     if len(drawn) - len(ks) < 2:
         return
-    if vox[run[0]] >= th.duplicate_px:
+    others = diff[[i for i in range(len(pairs)) if i not in run and not pattern[i]]]
+    close = float(np.mean(others <= th.duplicate_chance_px)) if others.size else 1.0
+    # three identical slices where the structure's slices often come within a voxel or two of
+    # each other: it hardly changes there (a copy makes three only beside a chance repeat)
+    if vox[run[0]] >= th.duplicate_px and (len(ks) == 2 or close <= th.duplicate_chance_fraction):
         s.add(FindingKind.DUPLICATE_SLICE, ks,
               f"{at.many(ks)} are identical ({areas[ks[0]]:.0f} mm²), the structure's only "
               f"identical consecutive slices: a contour copied onto its neighbour?", len(ks))
@@ -125,8 +129,8 @@ def _neighbour_copy(s: StructureSlices) -> None:
     i0, i1 = run[0], run[-1]
     if not (beside(i0, i0 - 1) and beside(i1, i1 + 1)):  # a structure's ends taper and repeat
         return
-    others = diff[[i for i in range(len(pairs)) if i not in run and not pattern[i]]]
-    close = float(np.mean(others <= th.duplicate_chance_px)) if others.size else 1.0
+    if vox[run[0]] >= th.duplicate_px:
+        return
     step = max(diff[i0 - 1], diff[i1 + 1])
     if close <= th.duplicate_chance_fraction and others.size and step >= np.median(others):
         s.add(FindingKind.DUPLICATE_SLICE, ks,
