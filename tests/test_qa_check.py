@@ -309,7 +309,8 @@ def test_three_identical_slices_where_the_structure_hardly_changes_are_not_a_cop
 def test_a_copy_that_breaks_a_resampled_images_pattern_of_repeats_is_a_duplicate(data_dir, tmp_path):
     """TotalSegmentator resampled to a CT's slices repeats every structure's slices 1-2, 4-5,
     6-7, ... (the image's pattern): no structure is flagged for them. Label 1's slice 11 copied
-    onto 12 moves its repeat of 12-13 to 11-12: a copy, found from the image's pattern."""
+    onto 12 moves its repeat of 12-13 to 11-12: a copy, found from the image's pattern; so is
+    slice 8 replaced by slice 12."""
     from rotflow_cli.pipeline.qa.check import check_files
     from rotflow_cli.pipeline.qa.duplicates import label_repeats, pair_repeats, repeated_pairs
 
@@ -326,6 +327,10 @@ def test_a_copy_that_breaks_a_resampled_images_pattern_of_repeats_is_a_duplicate
     copied[12] = m[11]
     assert _duplicates(copied, sp) == []  # without the pattern, the repeats are the structure's own
     assert _duplicates(copied, sp, repeats=repeats) == [[11, 12]]
+    replaced = m.copy()  # slice 8 replaced by 12 (= 13 by the pattern): one copy, not two
+    replaced[8] = m[12]
+    assert _duplicates(replaced, sp) == []
+    assert _duplicates(replaced, sp, repeats=repeats) == [[8, 12]]
     edited = a.copy()
     edited[12][m[12] & ~m[11]] = 0
     edited[12][m[11]] = 1

@@ -96,11 +96,13 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
                            f"{'larger' if r > 1 else 'smaller'} than its neighbours' "
                            f"({s.predicted_area_mm2:.0f} mm²; equivalent radius {dr[i]:.1f} mm off, "
                            f"limit {lim_r:.1f} mm)")
-            # only just past its limit (within what the structure's own slices show): a warning
-            near = badness[i] <= th.error_margin
+            # only just past its limit (by less than error_margin_px pixel, or error_margin times
+            # it; on the worse term): a warning
+            past = max(min(d[i] - lim_d, excess[i] - floor_d), min(dr[i] - lim_r, excess_r[i] - floor_r))
+            near = badness[i] <= th.error_margin or past < th.error_margin_px * float(np.max(sp2))
             add(FindingKind.INCONSISTENT_SLICE, [s.index],
                 f"{at.one(s.index)} disagrees with its rotational-flow prediction from "
                 f"{at.one(s.neighbours[0])} and {at.one(s.neighbours[1])}: {'; '.join(why)}; "
-                f"Dice {s.dice:.2f}" + (f" (only {badness[i]:.2f}x its limit)" if near else ""),
+                f"Dice {s.dice:.2f}" + (f" (only {past:.2f} mm past its limit)" if near else ""),
                 s.msd_mm, Severity.WARNING if near else None)
     return scores

@@ -158,9 +158,12 @@ def _far_copy(s: StructureSlices) -> None:
               f"{at.one(a)} and {at.one(c)} are identical ({areas[a]:.0f} mm²) while the slices "
               f"between differ: a contour copied from another slice?", 2)
         return
+    # slices the image's pattern repeats, and this structure too, count as one
+    same_as_prev = [i > 0 and drawn[i] - 1 == drawn[i - 1] and drawn[i - 1] in s.repeats
+                    and np.array_equal(m[drawn[i - 1]], m[drawn[i]]) for i in range(len(drawn))]
     far_i = [(i, j) for i, a in enumerate(drawn) if m[a].sum() >= th.duplicate_small_px
-             for j in range(i + 2, min(i + 5, len(drawn)))
-             if not s.across(a, drawn[j]) and np.array_equal(m[a], m[drawn[j]])]
+             and not same_as_prev[i] for j in range(i + 2, min(i + 5, len(drawn)))
+             if not same_as_prev[j] and not s.across(a, drawn[j]) and np.array_equal(m[a], m[drawn[j]])]
     if len(far_i) != 1:
         return
     step = np.array([int((m[a] ^ m[b]).sum()) for a, b in zip(drawn, drawn[1:])])

@@ -57,9 +57,10 @@ class CheckThresholds:
         A slice is judged against the flows' prediction, or against the part of it within
         ``prediction_clip_px`` pixels of either neighbour (and what both neighbours have)
         when that is closer to it (0: the flows' prediction only).
-    error_margin : float
-        An inconsistent slice is an error when it is more than this factor past its limit (on the
-        worse of the two terms); up to it, a warning (1: every inconsistent slice an error).
+    error_margin, error_margin_px : float
+        An inconsistent slice is an error when it is more than ``error_margin`` times its limit
+        and at least ``error_margin_px`` pixels past it (on the worse of the two terms, both of
+        its conditions); closer, a warning (1 and 0: every inconsistent slice an error).
     min_predicted : int
         Fewer predictable slices than this (inner drawn slices, none predicted across the
         empty slices between separate parts): no interpolation-consistency check.
@@ -110,6 +111,7 @@ class CheckThresholds:
     radius_z: float = 3.0
     prediction_clip_px: int = 1
     error_margin: float = 1.0
+    error_margin_px: float = 0.0
     min_predicted: int = 4
     duplicate_px: int = 30
     duplicate_small_px: int = 8
