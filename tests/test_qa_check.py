@@ -379,3 +379,22 @@ def test_too_few_predicted_slices_are_not_judged(data_dir):
     whole[10] = ndimage.distance_transform_edt(~m[10], sampling=sp[1:]) <= 6.5
     assert [10] in _inconsistent(whole, sp)
 
+
+
+def _inconsistent_levels(mask, sp, **th):
+    from rotflow_cli.pipeline.qa.check import CheckThresholds
+
+    found = check_structure(Structure(1, "s"), mask, sp, thresholds=CheckThresholds(**th)).findings
+    return [(f.slices, f.severity.value) for f in found if f.kind is FindingKind.INCONSISTENT_SLICE]
+
+
+def test_a_slice_only_just_past_its_limit_is_a_warning(data_dir):
+    """Slice 61 of a real spinal cord (OpenKBP, 3.9 mm pixels) is 14 voxels between neighbours
+    of 8: its equivalent radius is 0.06 mm past its limit, far under a pixel: a warning, not an
+    error. The same slice grown by 5 mm is an error."""
+    m, sp = _label(data_dir, "openkbp__pt_29__SpinalCord.nii.gz", 1)
+    assert _inconsistent_levels(m, sp) == [([61], "warning")]
+    assert _inconsistent_levels(m, sp, error_margin_px=0.0) == [([61], "error")]
+    grown = m.copy()
+    grown[61] = ndimage.distance_transform_edt(~m[61], sampling=sp[1:]) <= 5.0 + 0.5 * sp[1]
+    assert ([61], "error") in _inconsistent_levels(grown, sp)

@@ -111,7 +111,7 @@ class CheckThresholds:
     radius_z: float = 3.0
     prediction_clip_px: int = 1
     error_margin: float = 1.0
-    error_margin_px: float = 0.0
+    error_margin_px: float = 0.1
     min_predicted: int = 4
     duplicate_px: int = 30
     duplicate_small_px: int = 8
