@@ -547,7 +547,7 @@ def test_qa_check_says_a_prediction_is_empty_not_inf(data_dir):
     m[3, 5:15, 5:15] = m[5, 5:15, 5:15] = True
     lines = []
     _consistency(m, list(range(9)), np.arange(9) * 2.0, np.array([1.0, 1.0]), CheckThresholds(),
-                 lambda kind, ks, msg, v=None: lines.append(msg), SliceNames())
+                 lambda kind, ks, msg, v=None, level=None: lines.append(msg), SliceNames())
     assert lines and all("inf mm" not in ln for ln in lines)
 
 
