@@ -17,9 +17,12 @@ disc of radius 6 mm whose centre is 30 mm beyond the structure along x), ``lr_sw
 slice exchanged with the paired organ's: parotids, femoral heads, kidneys, adrenals),
 ``label_swap`` (the nearest other structure's region on that slice drawn on this structure
 instead of its own: added here, removed there; only this structure's findings count),
-``one_off`` (the slice's contour duplicated onto the next slice, replacing it).
+``one_off`` (the slice's contour duplicated onto the next slice, replacing it). ``qa check``
+gets the case's pattern of repeated slices as it finds it in a label image (from all the
+case's structures, the edited ones as edited).
 
-An edit that changes the slice by less than ``--material`` mm of symmetric mean surface
+An edit that changes no voxel (a slice copied onto a neighbour it already equals, as in a
+structure resampled along z) is not counted: it is no error. An edit that changes the slice by less than ``--material`` mm of symmetric mean surface
 distance (the replaced slice of a spinal cord that hardly changes) is reported apart: recall
 is given over all injections and over the material ones.
 
