@@ -57,6 +57,10 @@ class CheckThresholds:
         A slice is judged against the flows' prediction, or against the part of it within
         ``prediction_clip_px`` pixels of either neighbour (and what both neighbours have)
         when that is closer to it (0: the flows' prediction only).
+    error_margin, error_margin_px : float
+        An inconsistent slice is an error when it is more than ``error_margin`` times its limit
+        and at least ``error_margin_px`` pixels past it (on the worse of the two terms, both of
+        its conditions); closer, a warning (1 and 0: every inconsistent slice an error).
     min_predicted : int
         Fewer predictable slices than this (inner drawn slices, none predicted across the
         empty slices between separate parts): no interpolation-consistency check.
@@ -68,6 +72,24 @@ class CheckThresholds:
         coincide by chance. Likewise a drawn slice identical to one 2-4 drawn slices away, at
         least 10 % of its voxels differing on the slice after it, when that is the only
         such pair: a contour copied from another slice.
+    duplicate_small_px, duplicate_chance_px, duplicate_chance_fraction : int, int, float
+        A smaller run of identical inner slices (at least ``duplicate_small_px`` voxels) is a
+        duplicate too when a copy explains it better than chance: at most
+        ``duplicate_chance_fraction`` of the structure's other consecutive slices differ by at
+        most ``duplicate_chance_px`` voxels, and a slice beside the run differs from it by at
+        least the median of those differences (the copy took a step away: the next is doubled).
+    far_chance_fraction : float
+        A smaller drawn slice (at least ``duplicate_small_px``) identical to one 2-4 drawn slices
+        away is a copy when it is the only such pair, one of the two differs from both its
+        neighbours by at least the structure's median step, and at most this fraction of the
+        structure's consecutive slices (outside the image's pattern of repeats) differ by at most
+        ``duplicate_chance_px`` voxels.
+    repeat_structures, repeat_fraction : int, float
+        Slices ``z, z + 1`` identical in at least ``repeat_fraction`` of the image's structures
+        that have voxels on both (and at least ``repeat_structures`` of them) are the image's
+        pattern of repeats (a segmentation resampled along its slice axis): not a duplicate; a
+        structure's identical pair beside such a pair that it does not repeat is one (the
+        pattern broken by a copy onto the neighbour).
     """
 
     fragment_mm2: float = 10.0
@@ -88,5 +110,13 @@ class CheckThresholds:
     radius_mm: float = 1.0
     radius_z: float = 3.0
     prediction_clip_px: int = 1
+    error_margin: float = 1.0
+    error_margin_px: float = 0.1
     min_predicted: int = 4
     duplicate_px: int = 30
+    duplicate_small_px: int = 8
+    duplicate_chance_px: int = 2
+    duplicate_chance_fraction: float = 0.12
+    far_chance_fraction: float = 0.3
+    repeat_structures: int = 5
+    repeat_fraction: float = 0.8
