@@ -11,7 +11,7 @@ import sys
 
 import click
 
-from rotflow_cli import __version__
+from rotflow_cli import __version__, threads  # noqa: F401  (threads: before numpy loads)
 from rotflow_cli.commands import batch, convert, fill, qa
 from rotflow_cli.commands.common import MAX_ERROR_CHARS, handle_errors, one_line
 

@@ -182,6 +182,9 @@ class _GapFlows:
     arcs: dict  # (i0, i1) -> list of Arc, for the one-to-one groups
     flowed: dict = field(default_factory=dict)  # (i0, i1) -> the arcs at the gap's t values
     plausible: dict = field(default_factory=dict)  # (i0, i1) -> their areas are plausible
+    #: id of an arc -> its ends as tangents.Centred and its end velocities (order 3), once
+    #: per arc: they serve its own gap and, through the chain, both neighbouring gaps
+    terms: dict = field(default_factory=dict)
 
 
 class _Stack:
@@ -250,7 +253,7 @@ class _Stack:
                 a, b = reg0[grp.first[0]], reg1[grp.second[0]]
                 arcs, flowed = gf.arcs[key], gf.flowed[key]
                 if order > 1:
-                    curved = self._curved(g, grp, arcs, ts, flowed)
+                    curved = self._curved(g, gf, grp, arcs, ts, flowed)
                     if curved is not None and _areas_plausible(curved, a, b, ts):
                         flowed = curved
             if flowed is None:
@@ -325,10 +328,20 @@ class _Stack:
         gf = self.gap_flows(g)
         for (i0, i1), arcs in gf.arcs.items():
             if (i1 if side == 1 else i0) == region:
-                return arcs if gf.plausible[(i0, i1)] else None
+                return (arcs, gf) if gf.plausible[(i0, i1)] else None
         return None
 
-    def _curved(self, g, grp, arcs, ts, flowed):
+    @staticmethod
+    def _terms(gf: _GapFlows, arc, h: float):
+        """``(Centred x0, Centred x1, v leaving x0, v reaching x1)`` of an arc of the gap
+        ``gf`` (of length ``h``), computed once."""
+        terms = gf.terms.get(id(arc))
+        if terms is None:
+            terms = gf.terms[id(arc)] = (tg.Centred(as_complex(arc.x0)), tg.Centred(as_complex(arc.x1)),
+                                         *tg.velocities(arc, h))
+        return terms
+
+    def _curved(self, g, gf, grp, arcs, ts, flowed):
         """The gap's flows (``flowed``: the arcs at ``ts``) with the Hermite correction of
         each end that has a chain; None when neither has."""
         h = self.planes[g + 1].position - self.planes[g].position
@@ -340,21 +353,21 @@ class _Stack:
         hn = None if nxt is None else self.planes[g + 2].position - self.planes[g + 1].position
         out = [[] for _ in ts]
         for c, arc in enumerate(arcs):
-            z0 = as_complex(arc.x0)
-            vplus, vminus = tg.velocities(arc, h)
+            z0, z1, vplus, vminus = self._terms(gf, arc, h)
             dp = dq = None
             if prev is not None:
-                pa = tg.partner(prev, arc.key, 1)
+                pa = tg.partner(prev[0], arc.key, 1)
                 if pa is not None:
-                    vin = tg.affine_field(pa.x1, tg.velocities(pa, hp)[1], z0)
+                    _, end, _, reaching = self._terms(prev[1], pa, hp)
+                    vin = tg.affine_field(end, reaching, z0)
                     dp = h * (vin - vplus) / (hp + h)
                     dp = tg.similarity_part(dp, z0, tg.rates(tg.expansion(vin, z0), tg.expansion(vplus, z0), hp, h),
                                           tg.shift_rates(vin.mean(), vplus.mean(), hp, h))
             if nxt is not None:
-                na = tg.partner(nxt, arc.key, 0)
+                na = tg.partner(nxt[0], arc.key, 0)
                 if na is not None:
-                    z1 = as_complex(arc.x1)
-                    vout = tg.affine_field(na.x0, tg.velocities(na, hn)[0], z1)
+                    start, _, leaving, _ = self._terms(nxt[1], na, hn)
+                    vout = tg.affine_field(start, leaving, z1)
                     dq = h * (vout - vminus) / (h + hn)
                     dq = tg.similarity_part(dq, z1, tg.rates(tg.expansion(vminus, z1), tg.expansion(vout, z1), h, hn),
                                           tg.shift_rates(vminus.mean(), vout.mean(), h, hn))

@@ -17,7 +17,26 @@ import numpy as np
 
 from rotflow_cli.geometry.flows import as_complex, sinc
 
-__all__ = ["partner", "velocities", "affine_field", "expansion", "rates", "shift_rates", "similarity_part"]
+__all__ = ["Centred", "partner", "velocities", "affine_field", "expansion", "rates", "shift_rates", "similarity_part"]
+
+
+class Centred:
+    """Complex points ``z`` with their mean, ``w = z - mean`` and ``|w|^2`` (at least
+    1e-300): what each similarity fit at these points needs, computed once when several
+    fits share them (the engine fits three or four at each end of an arc). The functions
+    below take it wherever they take the points; the numbers are the same."""
+
+    __slots__ = ("z", "mean", "w", "norm")
+
+    def __init__(self, z: np.ndarray):
+        self.z = z
+        self.mean = z.mean()
+        self.w = z - self.mean
+        self.norm = max(np.vdot(self.w, self.w).real, 1e-300)
+
+
+def _centred(z) -> Centred:
+    return z if isinstance(z, Centred) else Centred(z)
 
 
 def partner(arcs, key, side):
@@ -45,18 +64,16 @@ def affine_field(points: np.ndarray, v: np.ndarray, query: np.ndarray) -> np.nda
     """The velocities ``v`` given at ``points`` (``(M, 2)``) as a similarity motion field
     ``a (z - mean) + b`` (least squares), evaluated at the complex points ``query``: the
     neighbouring gap's velocity at this gap's points, whatever the two samplings."""
-    z = as_complex(points)
-    zbar = z.mean()
-    w = z - zbar
-    a = np.vdot(w, v) / max(np.vdot(w, w).real, 1e-300)
-    return a * (query - zbar) + v.mean()
+    c = points if isinstance(points, Centred) else Centred(as_complex(points))
+    a = np.vdot(c.w, v) / c.norm
+    return a * ((query.z if isinstance(query, Centred) else query) - c.mean) + v.mean()
 
 
 def expansion(v: np.ndarray, z: np.ndarray) -> float:
     """The expansion rate ``Re a`` of the similarity field ``a (z - mean) + b`` fitted to
     the velocities ``v`` at the points ``z`` (per mm of plane position)."""
-    w = z - z.mean()
-    return float((np.vdot(w, v) / max(np.vdot(w, w).real, 1e-300)).real)
+    c = _centred(z)
+    return float((np.vdot(c.w, v) / c.norm).real)
 
 
 def rates(e0: float, e1: float, h0: float, h1: float) -> tuple[float, float]:
@@ -99,10 +116,10 @@ def similarity_part(d: np.ndarray, z0: np.ndarray, rates, shift_rates=None) -> n
     between two drawn planes (zero where the size stops growing or turns back); the
     translation likewise with ``shift_rates`` (from :func:`shift_rates`).
     """
-    w = z0 - z0.mean()
-    a = np.vdot(w, d) / max(np.vdot(w, w).real, 1e-300)
+    c = _centred(z0)
+    a = np.vdot(c.w, d) / c.norm
     bessel, monotone = rates
     b = d.mean()
     if shift_rates is not None:  # the centroid's tangent limited as the size's
         b = b - (shift_rates[0] - shift_rates[1])
-    return (a - (bessel - monotone)) * w + b
+    return (a - (bessel - monotone)) * c.w + b

@@ -273,14 +273,9 @@ def fill_volume(
     gaps: dict[tuple[int, int], float] = {}  # (slice, label) -> length of the gap filled there
     floors: dict[tuple[int, int], tuple] = {}  # (slice, label) -> (region, drawn on both sides of its gap)
     pieces = []  # (region, label, fewest pixels a piece of it keeps) of each filled slice
-    for lab, (rep, fills) in zip(todo, results):
+    for lab, (rep, packed) in zip(todo, results):
         report.labels.append(rep)
-        unpacked: dict[int, np.ndarray] = {}  # a gap's drawn-on-both mask, shared by its fills
-        for region, fill, gap, both, least in fills:
-            fill = fill.unpack()
-            if id(both) not in unpacked:
-                unpacked[id(both)] = both.unpack()
-            both = unpacked[id(both)]
+        for region, fill, gap, both, least in _unpacked(packed):
             # background in the input: still 0, or set by an earlier label's fill
             fill = fill & ((out[region] == 0) | claimed[region])
             if not fill.any():
@@ -292,7 +287,7 @@ def fill_volume(
             if taken.any():
                 mine = both & fill
                 report.conflicts += int(taken.sum())
-                fill = _resolve(fill, taken, out[region], lab, {v: gaps.get((region[0], v)) for v in np.unique(out[region][taken])}, gap)
+                fill = _resolve(fill, taken, out[region], lab, {v: gaps.get((region[0], v)) for v in _values(out[region][taken])}, gap)
                 if not fill.any():  # lost every voxel: it keeps those it has on both drawn slices
                     fill = mine & ~_held(mine, out[region], region, floors)
             out[region][fill] = lab
@@ -315,7 +310,7 @@ def fill_volume(
 
 
 class _Bits:
-    """A boolean mask held as bits (np.packbits): a label's fills take 8x less memory
+    """A boolean array held as bits (np.packbits): a label's fills take 8x less memory
     while they wait to be applied, and 8x less to send back from a fill process."""
 
     __slots__ = ("shape", "bits")
@@ -329,15 +324,32 @@ class _Bits:
 
 
 def _as_bits(fills):
-    """:func:`_label_fills`' fills with their masks as :class:`_Bits` (a gap's drawn-on-both
-    mask once for all its fills)."""
-    same: dict[int, _Bits] = {}
-    out = []
-    for region, fill, h, both, least in fills:
-        if id(both) not in same:
-            same[id(both)] = _Bits(both)
-        out.append((region, _Bits(fill), h, same[id(both)], least))
-    return out
+    """:func:`_label_fills`' fills (all on the label's box) as ``(entries, fill bits, both
+    bits)``: the fill masks stacked in one :class:`_Bits`, the gaps' drawn-on-both masks in
+    another (once per gap), ``entries`` ``(region, gap, index of its both mask, least)``.
+    One array each to pack, send back and unpack instead of two per fill (1200 on the
+    speed reference case)."""
+    if not fills:
+        return [], None, None
+    index: dict[int, int] = {}
+    boths, entries = [], []
+    for region, _, h, both, least in fills:
+        if id(both) not in index:
+            index[id(both)] = len(boths)
+            boths.append(both)
+        entries.append((region, h, index[id(both)], least))
+    return entries, _Bits(np.stack([f for _, f, _, _, _ in fills])), _Bits(np.stack(boths))
+
+
+def _unpacked(packed):
+    """:func:`_as_bits` undone: ``(region, fill, gap, both, least)`` per fill, the masks as
+    views of one array each."""
+    entries, fill_bits, both_bits = packed
+    if not entries:
+        return
+    fills, boths = fill_bits.unpack(), both_bits.unpack()
+    for (region, h, b, least), fill in zip(entries, fills):
+        yield region, fill, h, boths[b], least
 
 
 def _crop(src, lab, box):
@@ -364,7 +376,7 @@ def _label_fills(crop, lab, positions, plane_spacing, method, correspondence, ev
         problem = cad.series_problem(drawn + zs.start, int(every))
         if problem:
             raise InputError(f"label {lab}: {problem}")
-        drawn = np.union1d(drawn, np.arange(drawn[0], drawn[-1] + 1, int(every)))
+        drawn = _values(np.concatenate((drawn, np.arange(drawn[0], drawn[-1] + 1, int(every)))))
     else:  # a gap of several cadences whose two sides do not overlap was drawn empty
         empty = [k for g, c in cad.long_gaps(drawn, fallback=fallback)
                  if not (OVERLAP_BRIDGES and (mask[drawn[g]] & mask[drawn[g + 1]]).any())
@@ -373,7 +385,7 @@ def _label_fills(crop, lab, positions, plane_spacing, method, correspondence, ev
         if empty:
             log.debug("label %d: slices %s taken as drawn empty (gaps of several cadences)", lab,
                       ", ".join(str(k + zs.start) for k in empty))
-            drawn = np.union1d(drawn, empty)
+            drawn = _values(np.concatenate((drawn, empty)))
     grid = Grid(np.zeros(2), np.asarray(plane_spacing, dtype=float), mask.shape[1:])
     rot = Method(method) is Method.ROTATIONAL
     planes = [
@@ -441,13 +453,22 @@ def _without_fragments(fill: np.ndarray, least: float) -> np.ndarray:
 GAP_RATIO: float | None = 1.5
 
 
+def _values(a: np.ndarray) -> np.ndarray:
+    """The distinct values of ``a``, sorted: ``np.unique(a)``, which imports numpy.ma
+    (25 ms, in each fill process) to ask whether ``a`` is masked."""
+    a = np.sort(a, axis=None)
+    keep = np.ones(a.size, dtype=bool)
+    keep[1:] = a[1:] != a[:-1]
+    return a[keep]
+
+
 def _held(where, current, region, floors):
     """The voxels of ``where`` (in ``region``) whose label there (``current``) has them on
     both drawn slices of the gap it filled them across (``floors``: (slice, label) ->
     (that fill's region, its drawn-on-both mask))."""
     held = np.zeros_like(where)
     k, rs, cs = region
-    for v in np.unique(current[where]):
+    for v in _values(current[where]):
         entry = floors.get((k, int(v)))
         if entry is None:
             continue
@@ -466,7 +487,7 @@ def _resolve(fill, taken, current, lab, their_gaps=None, gap=None):
     the smaller structure on this slice."""
     mine = int(fill.sum())
     keep = fill & ~taken
-    for other in np.unique(current[taken]):
+    for other in _values(current[taken]):
         theirs = int((current == other).sum())
         h = None if their_gaps is None else their_gaps.get(other)
         if GAP_RATIO is not None and gap is not None and h is not None and max(h, gap) > GAP_RATIO * min(h, gap):
