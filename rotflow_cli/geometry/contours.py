@@ -88,7 +88,9 @@ def extract_contours(mask: np.ndarray) -> list[np.ndarray]:
     # marching squares over the mask's bounding box only (the same contours: the rows and
     # columns left out have no edge; coordinates are k + 0.5, exact after the shift back)
     r0, c0 = int(rows[0]), int(cols[0])
-    padded = np.pad(mask[r0 : rows[-1] + 1, c0 : cols[-1] + 1], 1)
+    box = mask[r0 : rows[-1] + 1, c0 : cols[-1] + 1]
+    padded = np.zeros((box.shape[0] + 2, box.shape[1] + 2), dtype=bool)  # np.pad(box, 1), without its overhead
+    padded[1:-1, 1:-1] = box
     shift = np.array([r0 - 1.0, c0 - 1.0])
     out = []
     for c in closed_contours(padded):  # skimage's find_contours, 2x faster (geometry.marching)

@@ -54,14 +54,18 @@ class Matched:
 
 def perimeter(points: np.ndarray) -> float:
     """Length of the closed polygon ``points``."""
-    pts = np.asarray(points)
+    return float(np.sum(_sides(np.asarray(points))))
+
+
+def _sides(pts: np.ndarray) -> np.ndarray:
+    """Lengths of the sides of the closed polygon ``pts``, the last one closing it."""
     d = np.empty_like(pts)  # np.roll(pts, -1) - pts, without np.roll's overhead
     np.subtract(pts[1:], pts[:-1], out=d[:-1])
     d[-1:] = pts[:1] - pts[-1:]
-    return float(np.sum(np.hypot(d[:, 0], d[:, 1])))
+    return np.hypot(d[:, 0], d[:, 1])
 
 
-def resample_closed(points: np.ndarray, n: int) -> np.ndarray:
+def resample_closed(points: np.ndarray, n: int, sides: np.ndarray | None = None) -> np.ndarray:
     """``n`` points at equal arc length along the closed polygon ``points``, from its first.
 
     Examples
@@ -72,7 +76,7 @@ def resample_closed(points: np.ndarray, n: int) -> np.ndarray:
     """
     pts = np.asarray(points, dtype=float)
     closed = np.vstack([pts, pts[:1]])
-    seg = np.hypot(*np.diff(closed, axis=0).T)
+    seg = _sides(pts) if sides is None else sides  # (sides: _sides(points), when known)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     if s[-1] <= 0:
         return np.repeat(pts[:1], n, axis=0)
@@ -213,10 +217,12 @@ def correspond(
         The paired points with their unit tangents, in order along the contours.
     """
     method = Correspondence(method)
-    longer = max(perimeter(p0), perimeter(p1))
+    p0, p1 = np.asarray(p0, dtype=float), np.asarray(p1, dtype=float)
+    s0, s1 = _sides(p0), _sides(p1)
+    longer = max(float(np.sum(s0)), float(np.sum(s1)))  # the perimeters
     n = _count(longer, step)  # point_count(p0, p1, step)
-    r0 = resample_closed(p0, n)
-    r1 = resample_closed(p1, n)
+    r0 = resample_closed(p0, n, s0)
+    r1 = resample_closed(p1, n, s1)
     z0, z1 = as_complex(r0), as_complex(r1)
     s, a = best_shift(z0, z1)
     r1 = np.roll(r1, -s, axis=0)

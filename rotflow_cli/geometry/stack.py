@@ -371,13 +371,15 @@ class _Stack:
                     dq = h * (vout - vminus) / (h + hn)
                     dq = tg.similarity_part(dq, z1, tg.rates(tg.expansion(vminus, z1), tg.expansion(vout, z1), h, hn),
                                           tg.shift_rates(vminus.mean(), vout.mean(), h, hn))
-            for k, t in enumerate(ts):
-                x = as_complex(flowed[k][c])
-                if dp is not None:
-                    x = x + h * (t**3 - 2 * t**2 + t) * dp
-                if dq is not None:
-                    x = x + h * (t**3 - t**2) * dq
-                out[k].append(from_complex(x))
+            # all t at once (the same numbers as one t at a time: each row's coefficient
+            # is the same scalar, only the calls are fewer)
+            x = as_complex(np.stack([flowed[k][c] for k in range(len(ts))]))
+            if dp is not None:
+                x = x + np.array([h * (t**3 - 2 * t**2 + t) for t in ts])[:, None] * dp
+            if dq is not None:
+                x = x + np.array([h * (t**3 - t**2) for t in ts])[:, None] * dq
+            for k, points in enumerate(from_complex(x)):
+                out[k].append(points)
         return out
 
     def _comparable(self, g: int, other: int) -> bool:
