@@ -45,17 +45,28 @@ def bounding_boxes(array: np.ndarray) -> dict[int, tuple[slice, slice, slice]]:
     flat = a.reshape(z * r, c)
     rows = np.flatnonzero(flat.any(axis=1))  # the rows that hold a label: few of the volume's
     sub = flat[rows]
-    nz = np.flatnonzero(sub > 0)
-    if not nz.size:
+    # A box's ends are those of the runs of one value along the rows: the run starts give
+    # the first columns (and every row and slice a label is on), the run ends the last
+    # columns; there are far fewer runs than voxels.
+    positive = sub > 0
+    change = sub[:, 1:] != sub[:, :-1]
+    first = np.empty_like(positive)
+    first[:, 0] = positive[:, 0]
+    np.logical_and(change, positive[:, 1:], out=first[:, 1:])
+    last = np.empty_like(positive)
+    last[:, -1] = positive[:, -1]
+    np.logical_and(change, positive[:, :-1], out=last[:, :-1])
+    start, stop = np.flatnonzero(first), np.flatnonzero(last)  # run by run, in the same order
+    if not start.size:
         return {}
-    values = sub.ravel()[nz]
+    values = sub.ravel()[start]
     order = np.argsort(values, kind="stable")
-    values = values[order]
-    row = rows[nz[order] // c]
+    values, start, stop = values[order], start[order], stop[order]
+    row = rows[start // c]
     starts = np.flatnonzero(np.r_[True, values[1:] != values[:-1]])
     bounds = []
-    for coord in (row // r, row % r, nz[order] % c):
-        bounds.append((np.minimum.reduceat(coord, starts), np.maximum.reduceat(coord, starts)))
+    for lo_coord, hi_coord in ((row // r, row // r), (row % r, row % r), (start % c, stop % c)):
+        bounds.append((np.minimum.reduceat(lo_coord, starts), np.maximum.reduceat(hi_coord, starts)))
     return {
         int(values[s]): tuple(slice(int(lo[i]), int(hi[i]) + 1) for lo, hi in bounds)
         for i, s in enumerate(starts)
