@@ -109,12 +109,16 @@ def _fill_layers(layers, out: np.ndarray, rule: str) -> None:
     x = x0[edge] + (r - y0[edge]) * (x1[edge] - x0[edge]) / (y1[edge] - y0[edge])
     # A crossing at x toggles every pixel centre strictly to its right.
     col = np.minimum(np.maximum(np.floor(x).astype(np.int64) + 1, 0), cols)
-    toggles = np.zeros((n, rows, cols + 1), dtype=np.int32)
+    # A running sum is at most the number of edges of its layer in magnitude: 16 bits
+    # hold it (half the memory of 32) unless a layer has 2**15 vertices or more.
+    small = np.bincount(owner, weights=lengths).max() < 2**15
+    dtype = np.int16 if small else np.int32
+    toggles = np.zeros((n, rows, cols + 1), dtype=dtype)
     if rule == "evenodd":
         np.add.at(toggles, (layer[edge], r, col), 1)
     else:
         # Left edges of a counter-clockwise (x, y) polygon run towards smaller y.
-        sign = np.where(y1[edge] < y0[edge], 1, -1).astype(np.int32)
+        sign = np.where(y1[edge] < y0[edge], 1, -1).astype(dtype)
         np.add.at(toggles, (layer[edge], r, col), sign)
     # the running sums in place (a new array of them took 45 % longer); the last column
     # holds the crossings right of every pixel centre and is not read
