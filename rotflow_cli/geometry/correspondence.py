@@ -22,7 +22,7 @@ from enum import Enum
 import numpy as np
 
 from rotflow_cli import tolerances as tol
-from rotflow_cli.geometry.flows import as_complex
+from rotflow_cli.geometry.flows import as_complex, mean
 from rotflow_cli.geometry.smoothing import gaussian_wrap
 
 __all__ = [
@@ -139,8 +139,8 @@ def best_shift(z0: np.ndarray, z1: np.ndarray) -> tuple[int, complex]:
     a : complex
         The rotation-and-scale of the best similarity ``z1 - m1 ~ a (z0 - m0)``.
     """
-    c0 = z0 - z0.mean()
-    c1 = z1 - z1.mean()
+    c0 = z0 - mean(z0)
+    c1 = z1 - mean(z1)
     n0 = np.vdot(c0, c0).real
     n1 = np.vdot(c1, c1).real
     if n0 <= 0 or n1 <= 0:

@@ -17,6 +17,7 @@ __all__ = [
     "flow_points",
     "flow_frames",
     "sinc",
+    "mean",
 ]
 
 
@@ -90,6 +91,13 @@ def sinc(x: np.ndarray) -> np.ndarray:
 
 
 _EPS = np.finfo(np.float64).eps
+
+
+def mean(z: np.ndarray):
+    """``z.mean()``, the same number (its sum over all axes divided by the count, as
+    numpy's does) without the Python wrapper: 3 us a call against 9 on this machine, and
+    the order-3 terms take some 3500 means a fill of the speed reference case."""
+    return np.add.reduce(z, axis=None) / z.size
 
 
 def flow_points(x0: np.ndarray, x1: np.ndarray, theta: np.ndarray, t) -> np.ndarray:

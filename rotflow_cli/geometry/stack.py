@@ -23,7 +23,7 @@ import numpy as np
 from rotflow_cli.geometry import tangents as tg
 from rotflow_cli.geometry.contours import Region, signed_area
 from rotflow_cli.geometry.correspondence import Correspondence
-from rotflow_cli.geometry.flows import as_complex, from_complex
+from rotflow_cli.geometry.flows import as_complex, from_complex, mean
 from rotflow_cli.geometry.interpolate import (
     Method,
     region_arcs,
@@ -362,7 +362,7 @@ class _Stack:
                     vin = tg.affine_field(end, reaching, z0)
                     dp = h * (vin - vplus) / (hp + h)
                     dp = tg.similarity_part(dp, z0, tg.rates(tg.expansion(vin, z0), tg.expansion(vplus, z0), hp, h),
-                                          tg.shift_rates(vin.mean(), vplus.mean(), hp, h))
+                                          tg.shift_rates(mean(vin), mean(vplus), hp, h))
             if nxt is not None:
                 na = tg.partner(nxt[0], arc.key, 0)
                 if na is not None:
@@ -370,7 +370,7 @@ class _Stack:
                     vout = tg.affine_field(start, leaving, z1)
                     dq = h * (vout - vminus) / (h + hn)
                     dq = tg.similarity_part(dq, z1, tg.rates(tg.expansion(vminus, z1), tg.expansion(vout, z1), h, hn),
-                                          tg.shift_rates(vminus.mean(), vout.mean(), h, hn))
+                                          tg.shift_rates(mean(vminus), mean(vout), h, hn))
             # all t at once (the same numbers as one t at a time: each row's coefficient
             # is the same scalar, only the calls are fewer)
             x = as_complex(np.stack([flowed[k][c] for k in range(len(ts))]))

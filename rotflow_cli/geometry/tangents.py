@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rotflow_cli.geometry.flows import as_complex, sinc
+from rotflow_cli.geometry.flows import as_complex, mean, sinc
 
 __all__ = ["Centred", "partner", "velocities", "affine_field", "expansion", "rates", "shift_rates", "similarity_part"]
 
@@ -30,7 +30,7 @@ class Centred:
 
     def __init__(self, z: np.ndarray):
         self.z = z
-        self.mean = z.mean()
+        self.mean = mean(z)
         self.w = z - self.mean
         self.norm = max(np.vdot(self.w, self.w).real, 1e-300)
 
@@ -66,7 +66,7 @@ def affine_field(points: np.ndarray, v: np.ndarray, query: np.ndarray) -> np.nda
     neighbouring gap's velocity at this gap's points, whatever the two samplings."""
     c = points if isinstance(points, Centred) else Centred(as_complex(points))
     a = np.vdot(c.w, v) / c.norm
-    return a * ((query.z if isinstance(query, Centred) else query) - c.mean) + v.mean()
+    return a * ((query.z if isinstance(query, Centred) else query) - c.mean) + mean(v)
 
 
 def expansion(v: np.ndarray, z: np.ndarray) -> float:
@@ -119,7 +119,7 @@ def similarity_part(d: np.ndarray, z0: np.ndarray, rates, shift_rates=None) -> n
     c = _centred(z0)
     a = np.vdot(c.w, d) / c.norm
     bessel, monotone = rates
-    b = d.mean()
+    b = mean(d)
     if shift_rates is not None:  # the centroid's tangent limited as the size's
         b = b - (shift_rates[0] - shift_rates[1])
     return (a - (bessel - monotone)) * c.w + b
