@@ -169,11 +169,15 @@ def masks_of(fills: Sequence[PlaneFill], grid: Grid) -> list[np.ndarray]:
     out = [np.zeros(grid.shape, dtype=bool) for _ in fills]
     for i, m in zip(owner, flowed):
         out[i] |= m
+    common: dict[tuple[int, int], np.ndarray] = {}  # a gap's common part, once for all its fills
     for fill, mask in zip(fills, out):
         for _, m in fill.shaped:
             mask |= m
         if fill.common is not None:
-            mask |= fill.common_mask(grid)
+            key = (id(fill.common[0]), id(fill.common[1]))
+            if key not in common:
+                common[key] = fill.common_mask(grid)
+            mask |= common[key]
     return out
 
 
