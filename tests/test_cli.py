@@ -223,3 +223,25 @@ def test_each_command_module_imports_on_its_own(module):
     code = f"import rotflow_cli.commands.{module} as m; print(m.__name__)"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads in /proc (Linux)")
+@pytest.mark.parametrize("user", [None, "2"])
+def test_the_command_runs_numpy_with_one_blas_thread_unless_the_user_chose(user):
+    """OpenBLAS's idle threads spin for a while after numpy loads: some 0.15 s of CPU on
+    another core per rotflow process (issue 25.3). The command asks for one thread; a
+    value the user set is kept; ``import rotflow_cli`` alone changes nothing."""
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    if user:
+        env["OPENBLAS_NUM_THREADS"] = user
+    code = ("import os, rotflow_cli.cli, numpy; "
+            "print(os.environ.get('OPENBLAS_NUM_THREADS'), len(os.listdir('/proc/self/task')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    value, threads = r.stdout.split()
+    assert value == (user or "1")
+    if not user:
+        assert threads == "1"  # numpy loaded, and no BLAS thread beside the main one
+    lib = subprocess.run([sys.executable, "-c", "import os, rotflow_cli, numpy; print(os.environ.get('OPENBLAS_NUM_THREADS'))"],
+                         capture_output=True, text=True, env=env)
+    assert lib.stdout.split() == [user or "None"]

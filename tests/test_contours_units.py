@@ -20,7 +20,9 @@ import shapely
 from rotflow_cli.geometry.contours import (
     Region,
     extract_contours,
+    extract_contours_stack,
     extract_regions,
+    extract_regions_stack,
     keyhole,
     region_polygons,
     region_rings,
@@ -431,3 +433,34 @@ def test_region_rings_counts_the_holes_left_unjoined(caplog):
     with caplog.at_level(logging.WARNING, logger="rotflow_cli.geometry.contours"):
         rings = region_rings(ok, holes="keyhole")
     assert len(rings) == 2 and caplog.records == []
+
+
+# --- a stack of slices in one pass (issue 25.3) -------------------------------------------
+def _same_regions(a, b):
+    assert len(a) == len(b)
+    for r, s in zip(a, b):
+        np.testing.assert_array_equal(r.outer, s.outer)
+        assert len(r.holes) == len(s.holes)
+        for h, g in zip(r.holes, s.holes):
+            np.testing.assert_array_equal(h, g)
+
+
+def test_regions_of_a_real_stack_in_one_pass_are_each_slices_own(data_dir, monkeypatch):
+    """extract_regions_stack (the fill's: a label's drawn slices at once) gives what
+    extract_regions gives slice by slice, which searches each slice's own bounding box;
+    also when the stack is worked in several chunks."""
+    import SimpleITK as sitk
+
+    from rotflow_cli.geometry import contours
+
+    vol = sitk.GetArrayFromImage(sitk.ReadImage(str(data_dir / "volumes" / "ts_ct_total_3mm.nii.gz")))
+    for chunk in (contours.STACK_CHUNK_PX, 1):
+        monkeypatch.setattr(contours, "STACK_CHUNK_PX", chunk)
+        for lab in np.unique(vol)[1::5]:
+            stack = vol == lab
+            got = extract_regions_stack(stack)
+            assert len(got) == len(stack)
+            for k, regs in enumerate(got):
+                _same_regions(regs, extract_regions(stack[k]))
+                assert [c.tolist() for c in extract_contours(stack[k])] == [
+                    c.tolist() for c in extract_contours_stack(stack[k : k + 1])[0]]

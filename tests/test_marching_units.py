@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from skimage import measure
 
-from rotflow_cli.geometry.marching import closed_contours
+from rotflow_cli.geometry.marching import closed_contours, closed_contours_stack
 
 
 def _skimage(mask):
@@ -58,3 +58,39 @@ def test_a_mask_set_on_its_border_is_refused():
         closed_contours(m)
     assert closed_contours(np.zeros((5, 5), bool)) == []
     assert closed_contours(np.zeros((1, 3), bool)) == []
+
+
+# ------------------------------------------------- a stack of slices in one pass (issue 25.3)
+def _per_slice(stack):
+    return [closed_contours(m) for m in stack]
+
+
+@settings(max_examples=200, deadline=None)
+@given(arrays(bool, st.tuples(st.integers(1, 5), st.integers(1, 16), st.integers(1, 16))))
+def test_a_stack_in_one_pass_is_each_slice_on_its_own(inner):
+    stack = np.pad(inner, ((0, 0), (1, 1), (1, 1)))
+    got = closed_contours_stack(stack)
+    assert len(got) == len(stack)
+    for a, b in zip(got, _per_slice(stack)):
+        _same(a, b)
+
+
+def test_a_real_stack_in_one_pass_is_each_slice_on_its_own(data_dir):
+    """Every label of a real CT segmentation, its whole extent at once (holes, islands,
+    several regions, empty slices in between)."""
+    import SimpleITK as sitk
+
+    vol = sitk.GetArrayFromImage(sitk.ReadImage(str(data_dir / "volumes" / "ts_ct_total_3mm.nii.gz")))
+    for lab in np.unique(vol)[1::4]:
+        stack = np.pad(vol == lab, ((0, 0), (1, 1), (1, 1)))
+        for a, b in zip(closed_contours_stack(stack), _per_slice(stack)):
+            _same(a, b)
+
+
+def test_a_stack_set_on_a_slice_border_is_refused():
+    s = np.zeros((2, 4, 4), bool)
+    s[1, 2, 3] = True
+    with pytest.raises(ValueError, match="border"):
+        closed_contours_stack(s)
+    with pytest.raises(ValueError, match="3-D"):
+        closed_contours_stack(np.zeros((4, 4), bool))

@@ -8,12 +8,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
-from rotflow_cli.geometry.marching import closed_contours
+from rotflow_cli.geometry.marching import closed_contours, closed_contours_stack
 from rotflow_cli.tolerances import MIN_CONTOUR_AREA_PX
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Region", "extract_contours", "extract_regions", "signed_area", "region_polygons", "keyhole", "region_rings"]
+__all__ = ["Region", "extract_contours", "extract_contours_stack", "extract_regions", "extract_regions_stack",
+           "signed_area", "region_polygons", "keyhole", "region_rings"]
 
 
 def signed_area(points: np.ndarray) -> float:
@@ -92,12 +93,40 @@ def extract_contours(mask: np.ndarray) -> list[np.ndarray]:
     padded = np.zeros((box.shape[0] + 2, box.shape[1] + 2), dtype=bool)  # np.pad(box, 1), without its overhead
     padded[1:-1, 1:-1] = box
     shift = np.array([r0 - 1.0, c0 - 1.0])
+    # skimage's find_contours, 2x faster (geometry.marching)
+    return _kept(closed_contours(padded), shift)
+
+
+def _kept(contours: list[np.ndarray], shift: np.ndarray) -> list[np.ndarray]:
+    """The contours moved by ``shift``, without those under ``MIN_CONTOUR_AREA_PX``."""
     out = []
-    for c in closed_contours(padded):  # skimage's find_contours, 2x faster (geometry.marching)
+    for c in contours:
         c = c + shift
         if len(c) < 3 or abs(signed_area(c[:, ::-1])) < MIN_CONTOUR_AREA_PX:
             continue
         out.append(c)
+    return out
+
+
+#: :func:`extract_contours_stack` works on this many pixels at a time.
+STACK_CHUNK_PX = 1 << 22
+
+
+def extract_contours_stack(stack: np.ndarray) -> list[list[np.ndarray]]:
+    """:func:`extract_contours` of each slice of a ``(K, R, C)`` stack, in one pass over
+    chunks of slices (:func:`~rotflow_cli.geometry.marching.closed_contours_stack`): the
+    same contours (their coordinates are exact half-pixels, whatever box they are found
+    in), without some 45 numpy calls a slice."""
+    stack = np.asarray(stack, dtype=bool)
+    n, rows, cols = stack.shape
+    step = max(1, STACK_CHUNK_PX // max((rows + 2) * (cols + 2), 1))
+    shift = np.array([-1.0, -1.0])
+    out: list[list[np.ndarray]] = []
+    for lo in range(0, n, step):
+        part = stack[lo : lo + step]
+        padded = np.zeros((part.shape[0], rows + 2, cols + 2), dtype=bool)
+        padded[:, 1:-1, 1:-1] = part
+        out.extend(_kept(cs, shift) for cs in closed_contours_stack(padded))
     return out
 
 
@@ -112,8 +141,19 @@ def extract_regions(mask: np.ndarray) -> list[Region]:
     -------
     regions : list of Region
     """
+    return _regions(extract_contours(mask))
+
+
+def extract_regions_stack(stack: np.ndarray) -> list[list[Region]]:
+    """:func:`extract_regions` of each slice of a ``(K, R, C)`` stack, the contours found
+    in one pass (:func:`extract_contours_stack`)."""
+    return [_regions(cs) for cs in extract_contours_stack(stack)]
+
+
+def _regions(contours: list[np.ndarray]) -> list[Region]:
+    """The regions bounded by one slice's contours (:func:`extract_regions`)."""
     outers, holes = [], []
-    for c in extract_contours(mask):
+    for c in contours:
         xy = c[:, ::-1].copy()
         (outers if signed_area(xy) > 0 else holes).append(xy)
     regions = [Region(o) for o in outers]

@@ -13,7 +13,7 @@ from enum import Enum
 import numpy as np
 
 from rotflow_cli import tolerances as tol
-from rotflow_cli.geometry.contours import Region, extract_regions
+from rotflow_cli.geometry.contours import Region, extract_regions, extract_regions_stack
 from rotflow_cli.geometry.correspondence import Correspondence, correspond
 from rotflow_cli.geometry.flows import flow_points, rotation_angle
 from rotflow_cli.geometry.smoothing import gaussian_wrap
@@ -29,6 +29,7 @@ __all__ = [
     "flow_contour",
     "flow_region",
     "regions_mm",
+    "regions_mm_stack",
     "vanish",
 ]
 
@@ -214,3 +215,10 @@ def regions_mm(mask: np.ndarray, spacing: Sequence[float]) -> list[Region]:
     """:func:`extract_regions` of a slice, in mm ``(x, y)`` for pixel size ``(row_mm, col_mm)``."""
     scale_xy = np.asarray(spacing, dtype=float)[::-1]  # (x, y) = (col, row)
     return [r.scaled(scale_xy) for r in extract_regions(mask)]
+
+
+def regions_mm_stack(stack: np.ndarray, spacing: Sequence[float]) -> list[list[Region]]:
+    """:func:`regions_mm` of each slice of a ``(K, R, C)`` stack, the contours found in one
+    pass (:func:`~rotflow_cli.geometry.contours.extract_regions_stack`)."""
+    scale_xy = np.asarray(spacing, dtype=float)[::-1]
+    return [[r.scaled(scale_xy) for r in regs] for regs in extract_regions_stack(stack)]

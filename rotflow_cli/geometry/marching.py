@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["closed_contours"]
+__all__ = ["closed_contours", "closed_contours_stack"]
 
 # Edges of a square by their midpoints' offsets on the doubled grid from (2 r, 2 c):
 # top (0, 1), bottom (2, 1), left (1, 0), right (1, 2).
@@ -51,17 +51,28 @@ def closed_contours(mask: np.ndarray) -> list[np.ndarray]:
     m = np.asarray(mask, dtype=bool)
     if m.ndim != 2:
         raise ValueError(f"mask must be 2-D, not {m.ndim}-D")
-    if m.size and (m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any()):
+    return closed_contours_stack(m[None])[0]
+
+
+def closed_contours_stack(stack: np.ndarray) -> list[list[np.ndarray]]:
+    """:func:`closed_contours` of each slice of a ``(K, R, C)`` boolean stack (whose slices'
+    border pixels are all unset), in one pass: the same contours, without the cost of
+    some 35 numpy calls a slice (the drawn slices of a label in one call)."""
+    m = np.asarray(stack, dtype=bool)
+    if m.ndim != 3:
+        raise ValueError(f"stack must be 3-D, not {m.ndim}-D")
+    if m.size and (m[:, 0].any() or m[:, -1].any() or m[:, :, 0].any() or m[:, :, -1].any()):
         raise ValueError("mask must have no pixel set on its border (pad it)")
-    rows, cols = m.shape
+    n, rows, cols = m.shape
+    out: list[list[np.ndarray]] = [[] for _ in range(n)]
     if rows < 2 or cols < 2:
-        return []
+        return out
     u = m.view(np.uint8)
-    case = u[:-1, :-1] | (u[:-1, 1:] << 1) | (u[1:, :-1] << 2) | (u[1:, 1:] << 3)
+    case = u[:, :-1, :-1] | (u[:, :-1, 1:] << 1) | (u[:, 1:, :-1] << 2) | (u[:, 1:, 1:] << 3)
     flat = case.ravel()
-    square = np.flatnonzero((flat > 0) & (flat < 15))  # row by row
+    square = np.flatnonzero((flat > 0) & (flat < 15))  # slice by slice, row by row
     if not square.size:
-        return []
+        return out
     kind = flat[square]
     two = _SECOND[kind, 0] >= 0
     count = 1 + two
@@ -72,17 +83,19 @@ def closed_contours(mask: np.ndarray) -> list[np.ndarray]:
     edges[first[two] + 1] = _SECOND[kind[two]]
     where[first] = square
     where[first[two] + 1] = square[two]
+    layer, where = np.divmod(where, (rows - 1) * (cols - 1))
     base = np.stack([where // (cols - 1), where % (cols - 1)], axis=1) * 2
     start = base + _OFFSET[edges[:, 0]]  # doubled-grid (row, col) of each segment's ends
     stop = base + _OFFSET[edges[:, 1]]
-    width = 2 * cols + 1
-    key_from, key_to = start[:, 0] * width + start[:, 1], stop[:, 0] * width + stop[:, 1]
+    width, height = 2 * cols + 1, 2 * rows + 1
+    key_from = (layer * height + start[:, 0]) * width + start[:, 1]
+    key_to = (layer * height + stop[:, 0]) * width + stop[:, 1]
     order = np.argsort(key_from)
     nxt = order[np.searchsorted(key_from[order], key_to)]  # the segment that goes on from each
     points = start / 2.0
     successor = nxt.tolist()
+    slice_of = layer.tolist()
     seen = bytearray(len(successor))
-    out = []
     for i in range(len(successor)):  # a cycle's first segment first: the order of the contours
         if seen[i]:
             continue
@@ -92,5 +105,5 @@ def closed_contours(mask: np.ndarray) -> list[np.ndarray]:
             cycle.append(j)
             j = successor[j]
         k = cycle.index(successor[max(cycle)])  # the path starts where the last segment ends
-        out.append(points[cycle[k:] + cycle[:k]])
+        out[slice_of[i]].append(points[cycle[k:] + cycle[:k]])
     return out

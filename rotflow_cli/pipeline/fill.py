@@ -15,7 +15,7 @@ import numpy as np
 from rotflow_cli.errors import AxisError, InputError
 from rotflow_cli.geometry import cadence as cad
 from rotflow_cli.geometry.correspondence import Correspondence
-from rotflow_cli.geometry.interpolate import Method, regions_mm
+from rotflow_cli.geometry.interpolate import Method, regions_mm, regions_mm_stack
 from rotflow_cli.geometry.pieces import bounding_boxes, slice_pieces
 from rotflow_cli.geometry.planes import masks_of
 from rotflow_cli.geometry.stack import Grid, Plane, StackReport, interpolate_stack
@@ -388,11 +388,18 @@ def _label_fills(crop, lab, positions, plane_spacing, method, correspondence, ev
             drawn = _values(np.concatenate((drawn, empty)))
     grid = Grid(np.zeros(2), np.asarray(plane_spacing, dtype=float), mask.shape[1:])
     rot = Method(method) is Method.ROTATIONAL
+    targets = [positions[zs.start + i + 1 : zs.start + j] for i, j in zip(drawn[:-1], drawn[1:])]
+    found = {}  # drawn slice -> its regions, found in one pass for the planes the engine will use
+    if rot:
+        reach = 1 if order > 1 else 0  # the gaps beside a gap (order 3) use the planes beyond it
+        near = {p for g, t in enumerate(targets) if len(t) for p in range(g - reach, g + 2 + reach)}
+        use = [int(drawn[p]) for p in sorted(near) if 0 <= p < len(drawn)]
+        found = dict(zip(use, regions_mm_stack(mask[use], plane_spacing))) if use else {}
     planes = [
-        Plane(positions[zs.start + i], (lambda m=mask[i]: regions_mm(m, plane_spacing)) if rot else [], mask[i])
+        Plane(positions[zs.start + i], (found[i] if i in found else (lambda m=mask[i]: regions_mm(m, plane_spacing)))
+              if rot else [], mask[i])
         for i in drawn
     ]
-    targets = [positions[zs.start + i + 1 : zs.start + j] for i, j in zip(drawn[:-1], drawn[1:])]
     stats = StackReport()
     gaps = interpolate_stack(
         planes, targets, method=method, correspondence=correspondence,
