@@ -45,6 +45,42 @@ class _Group(click.Group):
     def invoke(self, ctx):
         return self._one_line_usage(super().invoke, ctx)
 
+    def main(self, args=None, *more, **kwargs):
+        """The command line (``rotflow ...``, ``python -m rotflow_cli ...``): run, then leave
+        without the interpreter's teardown (:func:`_leave`). Called with ``args`` (a test's
+        CliRunner, a caller's code), click's own ending."""
+        if args is not None or not kwargs.get("standalone_mode", True):
+            return super().main(args, *more, **kwargs)
+        try:
+            super().main(args, *more, **kwargs)
+        except SystemExit as exc:
+            _leave(exc)
+        raise SystemExit(0)  # (click always ends a standalone run with SystemExit)
+
+
+def _leave(exc: SystemExit) -> None:
+    """End the process with ``exc``'s exit status at once, once the output is flushed: the
+    interpreter's teardown (freeing every module and object; SimpleITK's alone some 40 ms)
+    takes 0.1-0.15 s of CPU after a fill of the speed reference case (benchmarks/RESULTS.md,
+    "Speed (25.3), third pass"). When a process or a thread of ours is still running, or
+    the output cannot be flushed, the usual exit (``exc`` raised again) waits for them."""
+    import os
+    import threading
+
+    code = exc.code
+    if code is not None and not isinstance(code, int):
+        raise exc  # a message to print: Python's own exit prints it
+    mp = sys.modules.get("multiprocessing")
+    if threading.active_count() > 1 or (mp is not None and mp.active_children()):
+        raise exc
+    try:
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except Exception:  # a closed pipe, say: the usual exit reports it
+        raise exc from None
+    os._exit(code or 0)
+
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="rotflow")

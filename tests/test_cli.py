@@ -245,3 +245,25 @@ def test_the_command_runs_numpy_with_one_blas_thread_unless_the_user_chose(user)
     lib = subprocess.run([sys.executable, "-c", "import os, rotflow_cli, numpy; print(os.environ.get('OPENBLAS_NUM_THREADS'))"],
                          capture_output=True, text=True, env=env)
     assert lib.stdout.split() == [user or "None"]
+
+
+def test_the_command_line_leaves_without_the_interpreters_teardown(tmp_path):
+    """``rotflow`` (the command line, not a caller's ``main([...])``) ends with its exit
+    status and its output flushed, but without the interpreter's teardown (0.1-0.15 s of
+    CPU after a fill, issue 25.3): an exit handler of the process no longer runs. Called
+    with arguments (CliRunner, code), click's own ending stays."""
+    src = Path(__file__).resolve().parents[1] / "sample_data" / "twist_tube_sparse.nii.gz"
+    code = ("import atexit, sys; atexit.register(lambda: print('teardown', flush=True)); "
+            "from rotflow_cli.cli import main; sys.argv = ['rotflow'] + sys.argv[1:]; main()")
+    ok = subprocess.run([sys.executable, "-c", code, "fill", str(src), "-o", str(tmp_path / "o.nii.gz")],
+                        capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    assert "filled" in ok.stdout + ok.stderr and "teardown" not in ok.stdout
+    assert (tmp_path / "o.nii.gz").exists()
+    bad = subprocess.run([sys.executable, "-c", code, "fill", str(tmp_path / "missing.nii.gz"), "-o",
+                          str(tmp_path / "p.nii.gz")], capture_output=True, text=True)
+    assert bad.returncode == 3 and "no such file" in bad.stderr and "teardown" not in bad.stdout
+    usage = subprocess.run([sys.executable, "-c", code, "fill"], capture_output=True, text=True)
+    assert usage.returncode == 2 and "Missing argument" in usage.stderr
+    res = CliRunner().invoke(main, ["fill", str(src), "-o", str(tmp_path / "q.nii.gz")])
+    assert res.exit_code == 0, res.output  # (a CliRunner run returns to its caller)
