@@ -75,13 +75,16 @@ def resample_closed(points: np.ndarray, n: int, sides: np.ndarray | None = None)
     [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]
     """
     pts = np.asarray(points, dtype=float)
-    closed = np.vstack([pts, pts[:1]])
+    closed = np.concatenate((pts, pts[:1]))
     seg = _sides(pts) if sides is None else sides  # (sides: _sides(points), when known)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     if s[-1] <= 0:
         return np.repeat(pts[:1], n, axis=0)
     targets = np.arange(n) * (s[-1] / n)
-    return np.stack([np.interp(targets, s, closed[:, 0]), np.interp(targets, s, closed[:, 1])], axis=1)
+    out = np.empty((n, 2))  # np.stack of the two, without its overhead
+    out[:, 0] = np.interp(targets, s, closed[:, 0])
+    out[:, 1] = np.interp(targets, s, closed[:, 1])
+    return out
 
 
 def tangents(points: np.ndarray, *, smooth: float) -> np.ndarray:

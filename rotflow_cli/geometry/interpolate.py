@@ -136,11 +136,12 @@ class Arc:
     def at(self, t: float) -> np.ndarray:
         return flow_points(self.x0, self.x1, self.theta, t)
 
-    def at_each(self, ts: Sequence[float]) -> list[np.ndarray]:
-        """``[self.at(t) for t in ts]`` in one pass (the same numbers)."""
+    def at_each(self, ts: Sequence[float]) -> np.ndarray:
+        """``[self.at(t) for t in ts]`` in one pass (the same numbers), as one array
+        ``(len(ts), M, 2)``."""
         if not len(ts):
-            return []
-        return list(flow_points(self.x0, self.x1, self.theta, np.asarray(ts, dtype=float)[:, None]))
+            return np.empty((0, len(self.x0), 2))
+        return flow_points(self.x0, self.x1, self.theta, np.asarray(ts, dtype=float)[:, None])
 
 
 def contour_arc(p0: np.ndarray, p1: np.ndarray, *, correspondence, step, key=("outer",)) -> Arc:
@@ -169,7 +170,8 @@ def regularise_angles(theta: np.ndarray, *, step: float) -> np.ndarray:
     if sigma <= 0 or len(theta) < 4:
         return theta
     w = np.exp(1j * theta)
-    smooth = gaussian_wrap(np.stack([w.real, w.imag], axis=1), sigma)  # both parts in one call
+    # both parts in one call: (real, imag) columns, as they lie in memory
+    smooth = gaussian_wrap(w.view(np.float64).reshape(-1, 2), sigma)
     w = smooth[:, 0] + 1j * smooth[:, 1]
     return np.where(np.abs(w) > 1e-12, np.angle(w), theta)
 

@@ -181,6 +181,7 @@ class _GapFlows:
     groups: list
     arcs: dict  # (i0, i1) -> list of Arc, for the one-to-one groups
     flowed: dict = field(default_factory=dict)  # (i0, i1) -> the arcs at the gap's t values
+    per_arc: dict = field(default_factory=dict)  # (i0, i1) -> the same, one (t, point, 2) array per arc
     plausible: dict = field(default_factory=dict)  # (i0, i1) -> their areas are plausible
     #: id of an arc -> its ends as tangents.Centred and its end velocities (order 3), once
     #: per arc: they serve its own gap and, through the chain, both neighbouring gaps
@@ -309,6 +310,7 @@ class _Stack:
                         key = (grp.first[0], grp.second[0])
                         gf.arcs[key] = ra
                         per_arc = [arc.at_each(ts) for arc in ra]
+                        gf.per_arc[key] = per_arc
                         gf.flowed[key] = [[points[k] for points in per_arc] for k in range(len(ts))]
                         gf.plausible[key] = _areas_plausible(gf.flowed[key], a, b, ts)
         self._flows[gap] = gf
@@ -351,6 +353,7 @@ class _Stack:
             return None
         hp = None if prev is None else self.planes[g].position - self.planes[g - 1].position
         hn = None if nxt is None else self.planes[g + 2].position - self.planes[g + 1].position
+        per_arc = gf.per_arc[(grp.first[0], grp.second[0])]
         out = [[] for _ in ts]
         for c, arc in enumerate(arcs):
             z0, z1, vplus, vminus = self._terms(gf, arc, h)
@@ -373,7 +376,7 @@ class _Stack:
                                           tg.shift_rates(mean(vminus), mean(vout), h, hn))
             # all t at once (the same numbers as one t at a time: each row's coefficient
             # is the same scalar, only the calls are fewer)
-            x = as_complex(np.stack([flowed[k][c] for k in range(len(ts))]))
+            x = as_complex(per_arc[c][: len(ts)])  # the flowed points of this arc at every t
             if dp is not None:
                 x = x + np.array([h * (t**3 - 2 * t**2 + t) for t in ts])[:, None] * dp
             if dq is not None:
