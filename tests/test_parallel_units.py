@@ -66,3 +66,28 @@ def test_fill_in_two_processes_is_the_fill_in_one(data_dir, monkeypatch):
     assert rep1.filled_slices > 100
     np.testing.assert_array_equal(one, two)
     assert [(r.label, r.filled_slices, r.gaps) for r in rep1.labels] == [(r.label, r.filled_slices, r.gaps) for r in rep2.labels]
+
+
+def _big(i):
+    return np.full(300_000, i, dtype=np.float64)  # 2.4 MB each: far more than a pipe holds
+
+
+def test_large_answers_come_back_whole_through_the_pipe():
+    out = run_shared(_big, list(range(4)), [1] * 4, 2)
+    assert [int(a[0]) for a in out] == [0, 1, 2, 3] and all(a.size == 300_000 and (a == a[0]).all() for a in out)
+
+
+def test_a_fill_does_not_import_multiprocessing(tmp_path):
+    """Labels are shared by os.fork and a pipe: importing multiprocessing cost 30 ms of
+    CPU a fill (issue 25.3)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[1] / "sample_data" / "twist_tube_sparse.nii.gz"
+    code = ("import sys\nfrom rotflow_cli.cli import main\ntry:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'multiprocessing'))")
+    r = subprocess.run([sys.executable, "-c", code, "fill", str(src), "-o", str(tmp_path / "o.nii.gz")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]"

@@ -7,16 +7,20 @@ calls that hold the GIL: 0.8 s with one thread, 1.6-1.9 s with two on the speed
 reference case); processes do, on free cores (benchmarks/RESULTS.md).
 
 Processes are forked (they start with the caller's memory, copy-on-write, nothing to
-pickle but the results); where fork is not available the labels are filled in this
-process. A share that fails (an error in its labels, a process that dies) is filled
-again here, so the error raised is the one a fill in one process raises.
+pickle but the results, sent back through a pipe); where fork is not available the labels
+are filled in this process. A share that fails (an error in its labels, a process that
+dies) is filled again here, so the error raised is the one a fill in one process raises.
+``os.fork`` and a pipe, not :mod:`multiprocessing`: importing that costs 30 ms of CPU a
+``rotflow fill``, for what two system calls do here (benchmarks/RESULTS.md, "Speed
+(25.3), third pass").
 """
 
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import os
+import pickle
+import sys
 from collections.abc import Callable, Sequence
 
 __all__ = ["available_cores", "default_workers", "run_shared"]
@@ -54,17 +58,10 @@ def run_shared(job: Callable, items: Sequence, costs: Sequence[float], workers: 
     (this one and ``workers - 1`` forked ones) by ``costs``; fewer processes when a share
     would cost less than ``min_share`` (starting a process costs too)."""
     workers = min(int(workers), len(items), max(1, int(sum(costs) // min_share)) if min_share > 0 else len(items))
-    if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+    if workers <= 1 or not hasattr(os, "fork"):
         return [job(item) for item in items]
     mine, *theirs = shares(list(items), list(costs), workers)
-    ctx = multiprocessing.get_context("fork")
-    children = []
-    for share in theirs:
-        recv, send = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=_child, args=(job, share, send), daemon=True)
-        proc.start()
-        send.close()
-        children.append((proc, recv, share))
+    children = [(_fork(job, share), share) for share in theirs]
     results = {}
     try:
         for item in mine:
@@ -73,13 +70,8 @@ def run_shared(job: Callable, items: Sequence, costs: Sequence[float], workers: 
             except Exception:  # raised again below, in the order of items
                 break
     finally:
-        for proc, recv, share in children:
-            try:
-                status, value = recv.recv()
-            except EOFError:  # the process died (killed, out of memory)
-                status, value = "lost", None
-            recv.close()
-            proc.join()
+        for (pid, fd), share in children:
+            status, value = _collect(pid, fd)
             if status == "ok":
                 results.update(zip(share, value))
             else:
@@ -89,12 +81,44 @@ def run_shared(job: Callable, items: Sequence, costs: Sequence[float], workers: 
     return [results[item] if item in results else job(item) for item in items]
 
 
-def _child(job, share, conn) -> None:
+def _fork(job, share) -> tuple[int, int]:
+    """A process doing ``job`` on each of ``share``: its pid and the pipe it answers on."""
+    for stream in (sys.stdout, sys.stderr):  # what is buffered is written once, by us
+        try:
+            stream.flush()
+        except (AttributeError, OSError, ValueError):
+            pass
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns
+        os.close(r)
+        code = 0
+        try:
+            try:
+                out = ("ok", [job(item) for item in share])
+            except BaseException:  # raised again by the parent, which fills this share itself
+                out = ("error", None)
+            with os.fdopen(w, "wb") as pipe:
+                pipe.write(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
+        except BaseException:
+            code = 1
+        finally:
+            os._exit(code)  # no teardown, no exit handlers of the parent's, no buffers flushed twice
+    os.close(w)
+    return pid, r
+
+
+def _collect(pid: int, fd: int) -> tuple[str, object]:
+    """What the process ``pid`` answered on ``fd``: ``("ok", results)``, ``("error", None)``
+    or ``("lost", None)`` when it died before answering; the process is waited for."""
+    chunks = []
     try:
-        out = ("ok", [job(item) for item in share])
-    except BaseException:  # raised again by the parent, which fills this share itself
-        out = ("error", None)
-    try:
-        conn.send(out)
+        with os.fdopen(fd, "rb") as pipe:
+            while chunk := pipe.read(1 << 20):
+                chunks.append(chunk)
     finally:
-        conn.close()
+        os.waitpid(pid, 0)
+    try:
+        return pickle.loads(b"".join(chunks)) if chunks else ("lost", None)
+    except Exception:  # a partial answer: it died while writing
+        return "lost", None
