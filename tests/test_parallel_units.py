@@ -77,16 +77,17 @@ def test_large_answers_come_back_whole_through_the_pipe():
     assert [int(a[0]) for a in out] == [0, 1, 2, 3] and all(a.size == 300_000 and (a == a[0]).all() for a in out)
 
 
-def test_a_fill_does_not_import_multiprocessing(tmp_path):
+def test_a_fill_does_not_import_multiprocessing_nor_shapely_for_single_regions(tmp_path):
     """Labels are shared by os.fork and a pipe: importing multiprocessing cost 30 ms of
-    CPU a fill (issue 25.3)."""
+    CPU a fill; shapely (38 ms) is imported only for slices with several regions or holes,
+    which sample_data's tubes do not have; nor numpy.ma, which np.unique imports (issue 25.3)."""
     import subprocess
     import sys
     from pathlib import Path
 
     src = Path(__file__).resolve().parents[1] / "sample_data" / "twist_tube_sparse.nii.gz"
     code = ("import sys\nfrom rotflow_cli.cli import main\ntry:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
-            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'multiprocessing'))")
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('multiprocessing', 'shapely') or m == 'numpy.ma'))")
     r = subprocess.run([sys.executable, "-c", code, "fill", str(src), "-o", str(tmp_path / "o.nii.gz")],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr

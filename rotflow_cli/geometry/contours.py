@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import shapely
+
+if TYPE_CHECKING:
+    import shapely
 
 from rotflow_cli.geometry.marching import closed_contours, closed_contours_stack
 from rotflow_cli.tolerances import MIN_CONTOUR_AREA_PX
@@ -51,6 +54,8 @@ class Region:
 
     @property
     def centroid(self) -> np.ndarray:
+        import shapely
+
         return np.asarray(shapely.Polygon(self.outer).centroid.coords[0])
 
     def scaled(self, scale: np.ndarray) -> Region:
@@ -158,6 +163,10 @@ def _regions(contours: list[np.ndarray]) -> list[Region]:
         (outers if signed_area(xy) > 0 else holes).append(xy)
     regions = [Region(o) for o in outers]
     if holes and regions:
+        # imported here: a slice of one region without holes (most) needs no shapely, and
+        # a fill that meets none does not import it (38 ms)
+        import shapely
+
         polys = [shapely.Polygon(o) for o in outers]
         areas = np.array([p.area for p in polys])
         for h in holes:
@@ -188,11 +197,15 @@ KEYHOLE_EDGE_CANDIDATES = 2000
 
 
 def _closed(ring: np.ndarray) -> shapely.LineString:
+    import shapely
+
     return shapely.LineString(np.vstack([ring, ring[:1]]))
 
 
 def _channel_ok(p, q, region, current, hole_line) -> bool:
     """The segment p-q stays in the region and meets the ring only at p, the hole only at q."""
+    import shapely
+
     seg = shapely.LineString([p, q])
     return (
         region.covers(seg)
@@ -215,6 +228,8 @@ def _join(ring, hole, region):
     i, j = np.unravel_index(int(np.argmin(d)), d.shape)
     if d[i, j] <= 1e-18:
         return _splice(ring, i, hole, j, touching=True)
+    import shapely
+
     current, hole_line = _closed(ring), shapely.LinearRing(hole)
     # 2. A channel between two vertices, nearest pairs first.
     for f in np.argsort(d, axis=None)[:KEYHOLE_CANDIDATES]:
@@ -268,9 +283,12 @@ def keyhole(outer: np.ndarray, holes: list[np.ndarray]) -> tuple[np.ndarray, lis
     >>> ring, left = keyhole(sq(0, 10), [sq(4, 6)[::-1]])
     >>> len(ring), left
     (10, [])
+    >>> import shapely
     >>> shapely.make_valid(shapely.Polygon(ring)).area
     96.0
     """
+    import shapely
+
     ring = np.asarray(outer, dtype=float)
     holes = [np.asarray(h, dtype=float) for h in holes]
     region = shapely.Polygon(ring, holes)

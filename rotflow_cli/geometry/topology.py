@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import shapely
 
 from rotflow_cli import tolerances as tol
 from rotflow_cli.geometry.contours import Region
+
+if TYPE_CHECKING:
+    import shapely
 
 __all__ = ["Group", "match_regions", "to_polygon"]
 
@@ -27,6 +30,8 @@ class Group:
 
 def to_polygon(region: Region) -> shapely.Polygon:
     """The region as a valid shapely polygon (holes as interiors)."""
+    import shapely
+
     poly = shapely.Polygon(region.outer, region.holes)
     if not poly.is_valid:
         poly = shapely.make_valid(poly)
@@ -55,6 +60,9 @@ def match_regions(regions0: list[Region], regions1: list[Region]) -> list[Group]
     """
     if len(regions0) == 1 and len(regions1) == 1:
         return [Group([0], [0])]
+    # imported here: slices of one region each (most gaps) need no shapely (38 ms to import)
+    import shapely
+
     p0 = [to_polygon(r) for r in regions0]
     p1 = [to_polygon(r) for r in regions1]
     n0, n1 = len(p0), len(p1)
