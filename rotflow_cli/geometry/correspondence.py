@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
+import numpy.fft  # noqa: F401  (numpy loads it on first use: here, once before a fill forks, not in each process)
 
 from rotflow_cli import tolerances as tol
 from rotflow_cli.geometry.flows import as_complex, mean
