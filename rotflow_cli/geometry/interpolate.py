@@ -15,6 +15,7 @@ import numpy as np
 from rotflow_cli import tolerances as tol
 from rotflow_cli.geometry.contours import Region, extract_regions, extract_regions_stack
 from rotflow_cli.geometry.correspondence import Correspondence, correspond
+from rotflow_cli.geometry.edt import distance_transform_edt
 from rotflow_cli.geometry.flows import flow_points, rotation_angle
 from rotflow_cli.geometry.smoothing import gaussian_wrap
 from rotflow_cli.geometry.topology import match_regions
@@ -49,16 +50,14 @@ def signed_distance(mask: np.ndarray, spacing: Sequence[float]) -> np.ndarray:
     >>> signed_distance(m, (1.0, 1.0)).tolist()
     [[2.0, 1.0, -1.0, 1.0, 2.0]]
     """
-    # not at the top: a fill by flows alone does not import scipy.ndimage (0.5 s)
-    from scipy import ndimage
-
+    # scipy's transform without importing scipy.ndimage (0.6 s of CPU): geometry.edt
     mask = np.asarray(mask, dtype=bool)
     if not mask.any():
         return np.full(mask.shape, np.inf)
-    outside = ndimage.distance_transform_edt(~mask, sampling=spacing)
+    outside = distance_transform_edt(~mask, sampling=spacing)
     if mask.all():
         return -np.full(mask.shape, np.inf)
-    inside = ndimage.distance_transform_edt(mask, sampling=spacing)
+    inside = distance_transform_edt(mask, sampling=spacing)
     return outside - inside
 
 
