@@ -20,9 +20,10 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
+import numpy.fft  # noqa: F401  (numpy loads it on first use: here, once before a fill forks, not in each process)
 
 from rotflow_cli import tolerances as tol
-from rotflow_cli.geometry.flows import as_complex
+from rotflow_cli.geometry.flows import as_complex, mean
 from rotflow_cli.geometry.smoothing import gaussian_wrap
 
 __all__ = [
@@ -54,14 +55,18 @@ class Matched:
 
 def perimeter(points: np.ndarray) -> float:
     """Length of the closed polygon ``points``."""
-    pts = np.asarray(points)
+    return float(np.sum(_sides(np.asarray(points))))
+
+
+def _sides(pts: np.ndarray) -> np.ndarray:
+    """Lengths of the sides of the closed polygon ``pts``, the last one closing it."""
     d = np.empty_like(pts)  # np.roll(pts, -1) - pts, without np.roll's overhead
     np.subtract(pts[1:], pts[:-1], out=d[:-1])
     d[-1:] = pts[:1] - pts[-1:]
-    return float(np.sum(np.hypot(d[:, 0], d[:, 1])))
+    return np.hypot(d[:, 0], d[:, 1])
 
 
-def resample_closed(points: np.ndarray, n: int) -> np.ndarray:
+def resample_closed(points: np.ndarray, n: int, sides: np.ndarray | None = None) -> np.ndarray:
     """``n`` points at equal arc length along the closed polygon ``points``, from its first.
 
     Examples
@@ -71,13 +76,16 @@ def resample_closed(points: np.ndarray, n: int) -> np.ndarray:
     [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]
     """
     pts = np.asarray(points, dtype=float)
-    closed = np.vstack([pts, pts[:1]])
-    seg = np.hypot(*np.diff(closed, axis=0).T)
+    closed = np.concatenate((pts, pts[:1]))
+    seg = _sides(pts) if sides is None else sides  # (sides: _sides(points), when known)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     if s[-1] <= 0:
         return np.repeat(pts[:1], n, axis=0)
     targets = np.arange(n) * (s[-1] / n)
-    return np.stack([np.interp(targets, s, closed[:, 0]), np.interp(targets, s, closed[:, 1])], axis=1)
+    out = np.empty((n, 2))  # np.stack of the two, without its overhead
+    out[:, 0] = np.interp(targets, s, closed[:, 0])
+    out[:, 1] = np.interp(targets, s, closed[:, 1])
+    return out
 
 
 def tangents(points: np.ndarray, *, smooth: float) -> np.ndarray:
@@ -135,8 +143,8 @@ def best_shift(z0: np.ndarray, z1: np.ndarray) -> tuple[int, complex]:
     a : complex
         The rotation-and-scale of the best similarity ``z1 - m1 ~ a (z0 - m0)``.
     """
-    c0 = z0 - z0.mean()
-    c1 = z1 - z1.mean()
+    c0 = z0 - mean(z0)
+    c1 = z1 - mean(z1)
     n0 = np.vdot(c0, c0).real
     n1 = np.vdot(c1, c1).real
     if n0 <= 0 or n1 <= 0:
@@ -213,10 +221,12 @@ def correspond(
         The paired points with their unit tangents, in order along the contours.
     """
     method = Correspondence(method)
-    longer = max(perimeter(p0), perimeter(p1))
+    p0, p1 = np.asarray(p0, dtype=float), np.asarray(p1, dtype=float)
+    s0, s1 = _sides(p0), _sides(p1)
+    longer = max(float(np.sum(s0)), float(np.sum(s1)))  # the perimeters
     n = _count(longer, step)  # point_count(p0, p1, step)
-    r0 = resample_closed(p0, n)
-    r1 = resample_closed(p1, n)
+    r0 = resample_closed(p0, n, s0)
+    r1 = resample_closed(p1, n, s1)
     z0, z1 = as_complex(r0), as_complex(r1)
     s, a = best_shift(z0, z1)
     r1 = np.roll(r1, -s, axis=0)

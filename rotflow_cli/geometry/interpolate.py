@@ -13,8 +13,9 @@ from enum import Enum
 import numpy as np
 
 from rotflow_cli import tolerances as tol
-from rotflow_cli.geometry.contours import Region, extract_regions
+from rotflow_cli.geometry.contours import Region, extract_regions, extract_regions_stack
 from rotflow_cli.geometry.correspondence import Correspondence, correspond
+from rotflow_cli.geometry.edt import distance_transform_edt
 from rotflow_cli.geometry.flows import flow_points, rotation_angle
 from rotflow_cli.geometry.smoothing import gaussian_wrap
 from rotflow_cli.geometry.topology import match_regions
@@ -29,6 +30,7 @@ __all__ = [
     "flow_contour",
     "flow_region",
     "regions_mm",
+    "regions_mm_stack",
     "vanish",
 ]
 
@@ -48,16 +50,14 @@ def signed_distance(mask: np.ndarray, spacing: Sequence[float]) -> np.ndarray:
     >>> signed_distance(m, (1.0, 1.0)).tolist()
     [[2.0, 1.0, -1.0, 1.0, 2.0]]
     """
-    # not at the top: a fill by flows alone does not import scipy.ndimage (0.5 s)
-    from scipy import ndimage
-
+    # scipy's transform without importing scipy.ndimage (0.6 s of CPU): geometry.edt
     mask = np.asarray(mask, dtype=bool)
     if not mask.any():
         return np.full(mask.shape, np.inf)
-    outside = ndimage.distance_transform_edt(~mask, sampling=spacing)
+    outside = distance_transform_edt(~mask, sampling=spacing)
     if mask.all():
         return -np.full(mask.shape, np.inf)
-    inside = ndimage.distance_transform_edt(mask, sampling=spacing)
+    inside = distance_transform_edt(mask, sampling=spacing)
     return outside - inside
 
 
@@ -135,11 +135,12 @@ class Arc:
     def at(self, t: float) -> np.ndarray:
         return flow_points(self.x0, self.x1, self.theta, t)
 
-    def at_each(self, ts: Sequence[float]) -> list[np.ndarray]:
-        """``[self.at(t) for t in ts]`` in one pass (the same numbers)."""
+    def at_each(self, ts: Sequence[float]) -> np.ndarray:
+        """``[self.at(t) for t in ts]`` in one pass (the same numbers), as one array
+        ``(len(ts), M, 2)``."""
         if not len(ts):
-            return []
-        return list(flow_points(self.x0, self.x1, self.theta, np.asarray(ts, dtype=float)[:, None]))
+            return np.empty((0, len(self.x0), 2))
+        return flow_points(self.x0, self.x1, self.theta, np.asarray(ts, dtype=float)[:, None])
 
 
 def contour_arc(p0: np.ndarray, p1: np.ndarray, *, correspondence, step, key=("outer",)) -> Arc:
@@ -168,7 +169,8 @@ def regularise_angles(theta: np.ndarray, *, step: float) -> np.ndarray:
     if sigma <= 0 or len(theta) < 4:
         return theta
     w = np.exp(1j * theta)
-    smooth = gaussian_wrap(np.stack([w.real, w.imag], axis=1), sigma)  # both parts in one call
+    # both parts in one call: (real, imag) columns, as they lie in memory
+    smooth = gaussian_wrap(w.view(np.float64).reshape(-1, 2), sigma)
     w = smooth[:, 0] + 1j * smooth[:, 1]
     return np.where(np.abs(w) > 1e-12, np.angle(w), theta)
 
@@ -214,3 +216,10 @@ def regions_mm(mask: np.ndarray, spacing: Sequence[float]) -> list[Region]:
     """:func:`extract_regions` of a slice, in mm ``(x, y)`` for pixel size ``(row_mm, col_mm)``."""
     scale_xy = np.asarray(spacing, dtype=float)[::-1]  # (x, y) = (col, row)
     return [r.scaled(scale_xy) for r in extract_regions(mask)]
+
+
+def regions_mm_stack(stack: np.ndarray, spacing: Sequence[float]) -> list[list[Region]]:
+    """:func:`regions_mm` of each slice of a ``(K, R, C)`` stack, the contours found in one
+    pass (:func:`~rotflow_cli.geometry.contours.extract_regions_stack`)."""
+    scale_xy = np.asarray(spacing, dtype=float)[::-1]
+    return [[r.scaled(scale_xy) for r in regs] for regs in extract_regions_stack(stack)]
