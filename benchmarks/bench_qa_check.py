@@ -17,9 +17,12 @@ disc of radius 6 mm whose centre is 30 mm beyond the structure along x), ``lr_sw
 slice exchanged with the paired organ's: parotids, femoral heads, kidneys, adrenals),
 ``label_swap`` (the nearest other structure's region on that slice drawn on this structure
 instead of its own: added here, removed there; only this structure's findings count),
-``one_off`` (the slice's contour duplicated onto the next slice, replacing it).
+``one_off`` (the slice's contour duplicated onto the next slice, replacing it). ``qa check``
+gets the case's pattern of repeated slices as it finds it in a label image (from all the
+case's structures, the edited ones as edited).
 
-An edit that changes the slice by less than ``--material`` mm of symmetric mean surface
+An edit that changes no voxel (a slice copied onto a neighbour it already equals, as in a
+structure resampled along z) is not counted: it is no error. An edit that changes the slice by less than ``--material`` mm of symmetric mean surface
 distance (the replaced slice of a spinal cord that hardly changes) is reported apart: recall
 is given over all injections and over the material ones.
 
@@ -51,6 +54,7 @@ import rotflow_cli.pipeline.qa.check as qa_check  # noqa: E402
 import rotflow_cli.pipeline.qa.consistency as qa_consistency  # noqa: E402
 from rotflow_cli.geometry import metrics  # noqa: E402
 from rotflow_cli.pipeline.qa.check import CheckThresholds, Severity  # noqa: E402
+from rotflow_cli.pipeline.qa.duplicates import pair_repeats, repeated_pairs  # noqa: E402
 from rotflow_cli.pipeline.qa.structures import Structure  # noqa: E402
 
 KINDS = ["shift", "delete", "grow", "shrink", "replace", "stray", "lr_swap", "label_swap", "one_off"]
@@ -183,8 +187,19 @@ def _memo_interpolate(a, b, ts, *, spacing, **kw):
     return [x.copy() for x in _memo[key]]
 
 
-def check_structure(structure, mask, spacing):
-    return qa_check.check_structure(structure, mask, spacing, thresholds=THRESHOLDS)
+def check_structure(structure, mask, spacing, repeats=frozenset()):
+    return qa_check.check_structure(structure, mask, spacing, thresholds=THRESHOLDS, repeats=repeats)
+
+
+def _repeats(flags, edited=None):
+    """The image's pattern of repeated slices as ``qa check`` finds it in a label image
+    (:func:`~rotflow_cli.pipeline.qa.duplicates.repeated_pairs`), the edited structures' masks
+    in place of theirs."""
+    if len(flags) < THRESHOLDS.repeat_structures:
+        return frozenset()
+    edited = edited or {}
+    return repeated_pairs((pair_repeats(edited[n]) if n in edited else f for n, f in flags.items()),
+                          THRESHOLDS)
 
 
 THRESHOLDS = CheckThresholds()
@@ -213,11 +228,13 @@ def run(cases, part, material_mm, kinds=KINDS):
         if part == "tune" and not tune or part == "held-out" and tune:
             continue
         checks0 = {}
+        flags = {name: pair_repeats(m) for name, m in structures.items()}
+        repeats0 = _repeats(flags)
         for name, m in structures.items():
             zs = _slices(m)
             if len(zs) < MIN_SLICES:
                 continue
-            c0 = check_structure(Structure(1, name), m, sp)
+            c0 = check_structure(Structure(1, name), m, sp, repeats0)
             checks0[name] = c0
             clean.append(dict(case=case, structure=name, tune=tune,
                               errors=sum(f.severity is Severity.ERROR for f in c0.findings),
@@ -234,15 +251,18 @@ def run(cases, part, material_mm, kinds=KINDS):
                 if edit is None:
                     continue
                 masks, slices = edit
+                if all(np.array_equal(mm, structures[who]) for who, mm in masks.items()):
+                    continue  # the edit changes no voxel (a slice copied onto an identical one): no error
                 j = slices[0]
                 change = metrics.mean_surface_distance(structures[name][j], masks[name][j], sp2) \
                     if masks[name][j].any() and structures[name][j].any() else np.inf
                 hit = {Severity.ERROR: False, Severity.WARNING: False}
+                repeats = _repeats(flags, masks)
                 for who, mm in masks.items():
                     if kind == "label_swap" and who != name:
                         continue
                     before = _keys(checks0[who]) if who in checks0 else set()
-                    h = _counted(check_structure(Structure(1, who), mm, sp), before, slices)
+                    h = _counted(check_structure(Structure(1, who), mm, sp, repeats), before, slices)
                     hit = {s: hit[s] or h[s] for s in hit}
                 rows.append(dict(case=case, structure=name, tune=tune, kind=kind, slice=k,
                                  change_mm=float(change), material=bool(change >= material_mm),

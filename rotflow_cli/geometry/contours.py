@@ -4,16 +4,20 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import shapely
 
-from rotflow_cli.geometry.marching import closed_contours
+if TYPE_CHECKING:
+    import shapely
+
+from rotflow_cli.geometry.marching import closed_contours, closed_contours_stack
 from rotflow_cli.tolerances import MIN_CONTOUR_AREA_PX
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Region", "extract_contours", "extract_regions", "signed_area", "region_polygons", "keyhole", "region_rings"]
+__all__ = ["Region", "extract_contours", "extract_contours_stack", "extract_regions", "extract_regions_stack",
+           "signed_area", "region_polygons", "keyhole", "region_rings"]
 
 
 def signed_area(points: np.ndarray) -> float:
@@ -50,6 +54,8 @@ class Region:
 
     @property
     def centroid(self) -> np.ndarray:
+        import shapely
+
         return np.asarray(shapely.Polygon(self.outer).centroid.coords[0])
 
     def scaled(self, scale: np.ndarray) -> Region:
@@ -88,14 +94,44 @@ def extract_contours(mask: np.ndarray) -> list[np.ndarray]:
     # marching squares over the mask's bounding box only (the same contours: the rows and
     # columns left out have no edge; coordinates are k + 0.5, exact after the shift back)
     r0, c0 = int(rows[0]), int(cols[0])
-    padded = np.pad(mask[r0 : rows[-1] + 1, c0 : cols[-1] + 1], 1)
+    box = mask[r0 : rows[-1] + 1, c0 : cols[-1] + 1]
+    padded = np.zeros((box.shape[0] + 2, box.shape[1] + 2), dtype=bool)  # np.pad(box, 1), without its overhead
+    padded[1:-1, 1:-1] = box
     shift = np.array([r0 - 1.0, c0 - 1.0])
+    # skimage's find_contours, 2x faster (geometry.marching)
+    return _kept(closed_contours(padded), shift)
+
+
+def _kept(contours: list[np.ndarray], shift: np.ndarray) -> list[np.ndarray]:
+    """The contours moved by ``shift``, without those under ``MIN_CONTOUR_AREA_PX``."""
     out = []
-    for c in closed_contours(padded):  # skimage's find_contours, 2x faster (geometry.marching)
+    for c in contours:
         c = c + shift
         if len(c) < 3 or abs(signed_area(c[:, ::-1])) < MIN_CONTOUR_AREA_PX:
             continue
         out.append(c)
+    return out
+
+
+#: :func:`extract_contours_stack` works on this many pixels at a time.
+STACK_CHUNK_PX = 1 << 22
+
+
+def extract_contours_stack(stack: np.ndarray) -> list[list[np.ndarray]]:
+    """:func:`extract_contours` of each slice of a ``(K, R, C)`` stack, in one pass over
+    chunks of slices (:func:`~rotflow_cli.geometry.marching.closed_contours_stack`): the
+    same contours (their coordinates are exact half-pixels, whatever box they are found
+    in), without some 45 numpy calls a slice."""
+    stack = np.asarray(stack, dtype=bool)
+    n, rows, cols = stack.shape
+    step = max(1, STACK_CHUNK_PX // max((rows + 2) * (cols + 2), 1))
+    shift = np.array([-1.0, -1.0])
+    out: list[list[np.ndarray]] = []
+    for lo in range(0, n, step):
+        part = stack[lo : lo + step]
+        padded = np.zeros((part.shape[0], rows + 2, cols + 2), dtype=bool)
+        padded[:, 1:-1, 1:-1] = part
+        out.extend(_kept(cs, shift) for cs in closed_contours_stack(padded))
     return out
 
 
@@ -110,12 +146,27 @@ def extract_regions(mask: np.ndarray) -> list[Region]:
     -------
     regions : list of Region
     """
+    return _regions(extract_contours(mask))
+
+
+def extract_regions_stack(stack: np.ndarray) -> list[list[Region]]:
+    """:func:`extract_regions` of each slice of a ``(K, R, C)`` stack, the contours found
+    in one pass (:func:`extract_contours_stack`)."""
+    return [_regions(cs) for cs in extract_contours_stack(stack)]
+
+
+def _regions(contours: list[np.ndarray]) -> list[Region]:
+    """The regions bounded by one slice's contours (:func:`extract_regions`)."""
     outers, holes = [], []
-    for c in extract_contours(mask):
+    for c in contours:
         xy = c[:, ::-1].copy()
         (outers if signed_area(xy) > 0 else holes).append(xy)
     regions = [Region(o) for o in outers]
     if holes and regions:
+        # imported here: a slice of one region without holes (most) needs no shapely, and
+        # a fill that meets none does not import it (38 ms)
+        import shapely
+
         polys = [shapely.Polygon(o) for o in outers]
         areas = np.array([p.area for p in polys])
         for h in holes:
@@ -146,11 +197,15 @@ KEYHOLE_EDGE_CANDIDATES = 2000
 
 
 def _closed(ring: np.ndarray) -> shapely.LineString:
+    import shapely
+
     return shapely.LineString(np.vstack([ring, ring[:1]]))
 
 
 def _channel_ok(p, q, region, current, hole_line) -> bool:
     """The segment p-q stays in the region and meets the ring only at p, the hole only at q."""
+    import shapely
+
     seg = shapely.LineString([p, q])
     return (
         region.covers(seg)
@@ -173,6 +228,8 @@ def _join(ring, hole, region):
     i, j = np.unravel_index(int(np.argmin(d)), d.shape)
     if d[i, j] <= 1e-18:
         return _splice(ring, i, hole, j, touching=True)
+    import shapely
+
     current, hole_line = _closed(ring), shapely.LinearRing(hole)
     # 2. A channel between two vertices, nearest pairs first.
     for f in np.argsort(d, axis=None)[:KEYHOLE_CANDIDATES]:
@@ -226,9 +283,12 @@ def keyhole(outer: np.ndarray, holes: list[np.ndarray]) -> tuple[np.ndarray, lis
     >>> ring, left = keyhole(sq(0, 10), [sq(4, 6)[::-1]])
     >>> len(ring), left
     (10, [])
+    >>> import shapely
     >>> shapely.make_valid(shapely.Polygon(ring)).area
     96.0
     """
+    import shapely
+
     ring = np.asarray(outer, dtype=float)
     holes = [np.asarray(h, dtype=float) for h in holes]
     region = shapely.Polygon(ring, holes)
