@@ -22,6 +22,7 @@ import numpy as np
 
 from rotflow_cli.geometry.contours import Region
 from rotflow_cli.geometry.correspondence import Correspondence
+from rotflow_cli.geometry.edt import distance_transform_edt
 from rotflow_cli.geometry.interpolate import region_arcs
 from rotflow_cli.geometry.planes import Grid
 from rotflow_cli.geometry.topology import Group
@@ -63,9 +64,8 @@ def partition(whole: np.ndarray, others: Sequence[np.ndarray], spacing) -> list[
     >>> [p.astype(int).tolist() for p in partition(whole, [left, right], (1.0, 1.0))]
     [[[1, 1, 1, 0, 0, 0]], [[0, 0, 0, 1, 1, 1]]]
     """
-    from scipy import ndimage  # as the shape-based blend: a fill by flows alone never gets here
-
-    dist = np.stack([ndimage.distance_transform_edt(~m, sampling=spacing) if m.any()
+    # scipy's transform without importing scipy.ndimage (0.6 s of CPU), as the blend: geometry.edt
+    dist = np.stack([distance_transform_edt(~m, sampling=spacing) if m.any()
                      else np.full(whole.shape, np.inf) for m in others])
     owner = np.argmin(dist, axis=0)
     return [whole & (owner == i) for i in range(len(others))]
