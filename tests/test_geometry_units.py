@@ -228,7 +228,8 @@ def test_branching_is_at_least_shape_based():
     b = _disc((40, 60), 20, 20, 5) | _disc((40, 60), 20, 40, 5)
     (rot,) = interpolate_pair(a, b, [0.5], spacing=(1.0, 1.0))
     (sdf,) = interpolate_pair(a, b, [0.5], spacing=(1.0, 1.0), method=Method.SDF)
-    assert (rot == sdf).all()  # the branching group falls back to shape-based
+    # the branching group keeps the shape-based blend and adds each part's flow to it
+    assert not (sdf & ~rot).any() and rot.sum() > sdf.sum()
 
 
 def test_geometry_imports_no_io_libraries():

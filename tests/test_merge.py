@@ -81,8 +81,11 @@ def test_only_the_merge_gap_changes(mandible, monkeypatch):
     assert not np.array_equal(new[i + 1 : j], old[i + 1 : j])
 
 
-def test_contours_merge_by_flows_too(mandible):
-    """Without a fixed grid (RTSTRUCTs) the arch is cut on a local grid and carried by flows."""
+def test_contours_keep_the_blend_at_a_merge(mandible):
+    """Without a fixed grid (RTSTRUCTs) a merge keeps the shape-based blend: the union of the
+    parts' flows and the blend, written as contours, gave touching and degenerate contours
+    that rt-utils read up to 3 pixels differently (tests/test_dicom_interop.py); until the
+    union is written as one set of rings, merges by flows are a label-image fill."""
     arr, spacing = mandible
     sparse, (i, j) = _merge_gap(arr, spacing)
     regs = [regions_mm(sparse[z] > 0, spacing[1:]) for z in (i, j)]
@@ -90,4 +93,4 @@ def test_contours_merge_by_flows_too(mandible):
     ts = [spacing[0] * z for z in range(i + 1, j)]
     (fills,) = interpolate_stack([Plane(spacing[0] * i, regs[0]), Plane(spacing[0] * j, regs[1])], [ts])
     for fill in fills:
-        assert len(fill.flowed) == 2  # each ramus's flow into its part of the arch
+        assert len(fill.flowed) == 0  # the group is blended, not flowed
