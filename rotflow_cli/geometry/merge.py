@@ -45,9 +45,7 @@ def sub_grid(grid: Grid | None, regions: Sequence[Region], step: float, margin_p
     local grid of pixel ``step`` when there is none."""
     if grid is None:
         return Grid.around(list(regions), step, margin=(margin_px + 1) * step)
-    px = np.concatenate([grid.to_pixels(r.outer) for r in regions])
-    r0, c0 = np.floor(px.min(axis=0)).astype(int) - margin_px
-    r1, c1 = np.ceil(px.max(axis=0)).astype(int) + margin_px + 1
+    r0, c0, r1, c1 = grid.pixel_span(regions, margin_px)
     origin = grid.origin + np.array([c0 * grid.spacing[1], r0 * grid.spacing[0]])
     return Grid(origin, grid.spacing, (int(r1 - r0), int(c1 - c0)))
 

@@ -71,11 +71,17 @@ class Grid:
         """Boolean box round each region's outer boundary, with a margin in pixels."""
         zone = np.zeros(self.shape, dtype=bool)
         for reg in regions:
-            px = self.to_pixels(reg.outer)
-            r0, c0 = np.floor(px.min(axis=0)).astype(int) - margin_px
-            r1, c1 = np.ceil(px.max(axis=0)).astype(int) + margin_px + 1
+            r0, c0, r1, c1 = self.pixel_span([reg], margin_px)
             zone[max(r0, 0) : max(r1, 0), max(c0, 0) : max(c1, 0)] = True
         return zone
+
+    def pixel_span(self, regions: Sequence[Region], margin_px: int = 3) -> tuple[int, int, int, int]:
+        """First row and column and one past the last of the pixels round the regions'
+        outer boundaries, with a margin in pixels (may fall outside the grid)."""
+        px = np.concatenate([self.to_pixels(r.outer) for r in regions])
+        r0, c0 = np.floor(px.min(axis=0)).astype(int) - margin_px
+        r1, c1 = np.ceil(px.max(axis=0)).astype(int) + margin_px + 1
+        return int(r0), int(c0), int(r1), int(c1)
 
 
 class Plane:
