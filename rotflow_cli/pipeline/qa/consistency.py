@@ -11,6 +11,7 @@ from scipy import ndimage
 
 from rotflow_cli.geometry import metrics
 from rotflow_cli.geometry.stack import interpolate_pair
+from rotflow_cli.geometry.voxels import edge_length
 from rotflow_cli.pipeline.qa.findings import FindingKind, Severity, SliceNames, SliceScore
 from rotflow_cli.pipeline.qa.thresholds import CheckThresholds
 
@@ -55,6 +56,9 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
         if not pred.any():  # the flows found no way between them: the nearer neighbour
             pred = m[prev] if t <= 0.5 else m[nxt]
         pred = _closer(pred, m[k], m[prev], m[nxt], sp2, th.prediction_clip_px)
+        outside = float((m[k] & ~pred).sum()) * px_mm2  # drawn beyond the prediction
+        inside = float((pred & ~m[k]).sum()) * px_mm2  # the prediction not drawn
+        length = 0.5 * float(edge_length(m[k], sp2).sum() + edge_length(pred, sp2).sum())
         area = [float(x.sum()) * px_mm2 for x in (m[k], pred, m[prev], m[nxt])]
         r = [math.sqrt(a / math.pi) for a in area]
         area[1] = math.pi * ((1 - t) * r[2] + t * r[3]) ** 2  # what the neighbours' sizes predict
@@ -69,6 +73,8 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
                 predicted_area_mm2=area[1],
                 radius_excess=abs(r[0] - ((1 - t) * r[2] + t * r[3])),
                 neighbour_radius_mm=abs(r[2] - r[3]),
+                offset_mm=(outside - inside) / length if length > 0 else 0.0,
+                one_way=(outside - inside) / (outside + inside) if outside + inside > 0 else 0.0,
             )
         )
     if len(scores) < th.min_predicted:  # too few to know how much this structure's slices disagree
@@ -83,26 +89,62 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
     # how far past its limit each slice is (> 1: flagged), on the worse of the two terms
     excess_r = dr - th.inconsistency_ratio * np.array([s.neighbour_radius_mm for s in scores])
     badness = np.maximum(np.minimum(d / lim_d, excess / floor_d), np.minimum(dr / lim_r, excess_r / floor_r))
+    offset = _uniform_offset(scores, th)
+    lim_u = max(th.uniform_mm, th.uniform_px * float(np.max(sp2)))
+    uniform = (badness > th.uniform_badness) & (offset >= lim_u)
+    w = max(1, th.error_window)
     for i, s in enumerate(scores):
         local_max = all(badness[i] >= badness[j] for j in (i - 1, i + 1) if 0 <= j < len(badness))
-        if badness[i] > 1.0 and local_max:
-            why = []
-            if d[i] > lim_d and excess[i] > floor_d:
-                why.append(f"mean surface distance {s.msd_mm:.1f} mm (limit {lim_d:.1f} mm; the two "
-                           f"neighbours differ by {s.neighbour_msd_mm:.1f} mm)")
-            if dr[i] > lim_r and excess_r[i] > floor_r:
-                r = s.area_mm2 / s.predicted_area_mm2
-                why.append(f"area {s.area_mm2:.0f} mm², {max(r, 1 / r):.2f}x "
-                           f"{'larger' if r > 1 else 'smaller'} than its neighbours' "
-                           f"({s.predicted_area_mm2:.0f} mm²; equivalent radius {dr[i]:.1f} mm off, "
-                           f"limit {lim_r:.1f} mm)")
-            # only just past its limit (by less than error_margin_px pixel, or error_margin times
-            # it; on the worse term): a warning
-            past = max(min(d[i] - lim_d, excess[i] - floor_d), min(dr[i] - lim_r, excess_r[i] - floor_r))
-            near = badness[i] <= th.error_margin or past < th.error_margin_px * float(np.max(sp2))
-            add(FindingKind.INCONSISTENT_SLICE, [s.index],
-                f"{at.one(s.index)} disagrees with its rotational-flow prediction from "
-                f"{at.one(s.neighbours[0])} and {at.one(s.neighbours[1])}: {'; '.join(why)}; "
-                f"Dice {s.dice:.2f}" + (f" (only {past:.2f} mm past its limit)" if near else ""),
-                s.msd_mm, Severity.WARNING if near else None)
+        if not (badness[i] > 1.0 and local_max or uniform[i]):
+            continue
+        why = []
+        if d[i] > lim_d and excess[i] > floor_d:
+            why.append(f"mean surface distance {s.msd_mm:.1f} mm (limit {lim_d:.1f} mm; the two "
+                       f"neighbours differ by {s.neighbour_msd_mm:.1f} mm)")
+        if dr[i] > lim_r and excess_r[i] > floor_r:
+            r = s.area_mm2 / s.predicted_area_mm2
+            why.append(f"area {s.area_mm2:.0f} mm², {max(r, 1 / r):.2f}x "
+                       f"{'larger' if r > 1 else 'smaller'} than its neighbours' "
+                       f"({s.predicted_area_mm2:.0f} mm²; equivalent radius {dr[i]:.1f} mm off, "
+                       f"limit {lim_r:.1f} mm)")
+        if uniform[i]:
+            big = s.offset_mm > 0
+            why.append(f"drawn {offset[i]:.1f} mm {'larger' if big else 'smaller'} all around than "
+                       f"its prediction ({abs(s.one_way):.0%} of the difference one way) while its "
+                       f"neighbours' predictions from it come out {'smaller' if big else 'larger'} "
+                       f"all around (limit {lim_u:.1f} mm): a slice drawn too {'large' if big else 'small'}")
+        # only just past its limit (by less than error_margin_px pixel, or error_margin times it; on
+        # the worse term), or a worse slice within error_window predicted slices of it: a warning
+        past = max(min(d[i] - lim_d, excess[i] - floor_d), min(dr[i] - lim_r, excess_r[i] - floor_r))
+        near = badness[i] <= th.error_margin or past < th.error_margin_px * float(np.max(sp2))
+        worse = any(badness[j] > badness[i] for j in range(i - w, i + w + 1) if 0 <= j < len(badness))
+        warn = not uniform[i] and (near or worse)
+        add(FindingKind.INCONSISTENT_SLICE, [s.index],
+            f"{at.one(s.index)} disagrees with its rotational-flow prediction from "
+            f"{at.one(s.neighbours[0])} and {at.one(s.neighbours[1])}: {'; '.join(why)}; "
+            f"Dice {s.dice:.2f}" + (f" (only {past:.2f} mm past its limit)" if warn and near else "")
+            + (f" (a slice within {w} of it disagrees more)" if warn and worse and not near else ""),
+            s.msd_mm, Severity.WARNING if warn else None)
     return scores
+
+
+def _uniform_offset(scores: list[SliceScore], th: CheckThresholds) -> np.ndarray:
+    """Per predicted slice, how far (mm) it is drawn larger or smaller all around than its
+    prediction when its two neighbours' predictions, each made with it, come out the other way
+    all around: ``min(|o_k|, 2 |o_(k-1)|, 2 |o_(k+1)|)``, ``o`` the signed mean offset (area
+    drawn beyond the prediction less the area of the prediction not drawn, over the contour
+    length), each at least ``uniform_one_way`` of its difference one way; 0 elsewhere. A slice
+    drawn 5 mm too wide is about 5 mm out and makes each neighbour's prediction about half that
+    too wide; a clean slice's disagreement is mixed in sign or not mirrored by its neighbours."""
+    out = np.zeros(len(scores))
+    for i in range(1, len(scores) - 1):
+        s, a, b = scores[i], scores[i - 1], scores[i + 1]
+        if (a.index, b.index) != s.neighbours:  # not predicted across a break
+            continue
+        sign = float(np.sign(s.offset_mm))
+        if sign == 0 or abs(s.one_way) < th.uniform_one_way:
+            continue
+        if -sign * a.one_way < th.uniform_one_way or -sign * b.one_way < th.uniform_one_way:
+            continue
+        out[i] = min(abs(s.offset_mm), -2 * sign * a.offset_mm, -2 * sign * b.offset_mm)
+    return out

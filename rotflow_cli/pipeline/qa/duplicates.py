@@ -69,7 +69,10 @@ def _pattern(total: np.ndarray, same: np.ndarray, th: CheckThresholds) -> frozen
 
 def duplicates(s: StructureSlices) -> None:
     """A contour copied onto the next drawn slice, or onto one 2-4 drawn slices away."""
+    before = len(s.findings)
     _neighbour_copy(s)
+    if len(s.findings) == before:
+        _stepped_copy(s)
     _far_copy(s)
 
 
@@ -139,6 +142,43 @@ def _neighbour_copy(s: StructureSlices) -> None:
               f"consecutive slices come within {th.duplicate_chance_px} voxels of each other and "
               f"the slice beside them differs by {step} voxels (usually {np.median(others):.0f}): "
               f"a contour copied onto its neighbour?", len(ks))
+
+
+def _stepped_copy(s: StructureSlices) -> None:
+    """(4) The structure's only pair of identical consecutive inner drawn slices (at least
+    ``duplicate_step_px`` voxels, outside the image's pattern), in a structure whose consecutive
+    slices rarely come within ``duplicate_chance_px`` voxels of each other (at most
+    ``far_chance_fraction`` of its other pairs), with a step beside it at least
+    ``duplicate_step_ratio`` times the step on its other side and at least the structure's
+    median step: a contour copied onto its neighbour leaves the step of two slices beside the
+    copy (a structure that just stops changing for a slice steps alike on both sides)."""
+    th, at, m, drawn = s.th, s.at, s.m, s.drawn
+    pairs = [(a, b) for a, b in zip(drawn, drawn[1:]) if not s.across(a, b)]
+    if len(pairs) < 3:
+        return
+    vox = np.array([int(m[a].sum()) for a, _ in pairs])
+    diff = np.array([int((m[a] ^ m[b]).sum()) for a, b in pairs])
+    pattern = np.array([b == a + 1 and a in s.repeats for a, b in pairs], bool)
+    zero = [int(i) for i in np.flatnonzero((diff == 0) & (vox >= th.duplicate_step_px) & ~pattern)]
+    if len(zero) != 1:
+        return
+    i = zero[0]
+    if not (0 < i < len(pairs) - 1 and pairs[i - 1][1] == pairs[i][0] and pairs[i][1] == pairs[i + 1][0]):
+        return
+    if min(diff[i - 1], diff[i + 1]) == 0:  # three identical slices (beside the image's pattern): not this rule
+        return
+    others = diff[[j for j in range(len(pairs)) if j != i and not pattern[j]]]
+    if not others.size or float(np.mean(others <= th.duplicate_chance_px)) > th.far_chance_fraction:
+        return
+    lo, hi = sorted((int(diff[i - 1]), int(diff[i + 1])))
+    med = float(np.median(others))
+    if hi >= th.duplicate_step_ratio * max(lo, 1) and hi >= med:
+        a, b = pairs[i]
+        s.add(FindingKind.DUPLICATE_SLICE, [a, b],
+              f"{at.many([a, b])} are identical ({vox[i]} voxels, {s.areas[a]:.0f} mm²), the "
+              f"structure's only identical consecutive slices, and the slice beside them differs by "
+              f"{hi} voxels against {lo} on the other side (usually {med:.0f}): a contour copied "
+              f"onto its neighbour leaves a step of two slices beside it?", 2)
 
 
 def _far_copy(s: StructureSlices) -> None:

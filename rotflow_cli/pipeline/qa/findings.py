@@ -104,6 +104,11 @@ class SliceScore:
     predicted_area_mm2: float = 0.0
     radius_excess: float = 0.0
     neighbour_radius_mm: float = 0.0
+    #: signed mean offset (mm) from the prediction: area drawn beyond it less the area of it not
+    #: drawn, over the contour length (> 0: drawn larger)
+    offset_mm: float = 0.0
+    #: that difference of areas over their sum: 1 all outward, -1 all inward
+    one_way: float = 0.0
 
 
 @dataclass
@@ -130,6 +135,7 @@ class StructureCheck:
                     "neighbour_msd_mm": json_number(s.neighbour_msd_mm),
                     "area_mm2": json_number(s.area_mm2),
                     "predicted_area_mm2": json_number(s.predicted_area_mm2),
+                    "offset_mm": json_number(s.offset_mm),
                 }
                 for s in self.scores
             ],

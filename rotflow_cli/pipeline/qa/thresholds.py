@@ -57,10 +57,21 @@ class CheckThresholds:
         A slice is judged against the flows' prediction, or against the part of it within
         ``prediction_clip_px`` pixels of either neighbour (and what both neighbours have)
         when that is closer to it (0: the flows' prediction only).
-    error_margin, error_margin_px : float
+    uniform_one_way, uniform_badness, uniform_mm, uniform_px : float
+        Or a slice is inconsistent when it is drawn larger (or smaller) all around than its
+        prediction and its two neighbours' predictions, each made with it, come out the other way
+        all around (each at least ``uniform_one_way`` of its difference with its prediction one
+        way: area drawn beyond it against area of it not drawn), by an offset ``min(|o_k|, 2
+        |o_(k-1)|, 2 |o_(k+1)|)`` of at least ``max(uniform_mm, uniform_px * pixel)`` (``o`` the
+        signed mean offset: the difference of those areas over the contour length), while it is
+        more than ``uniform_badness`` of the way to its limits above: two signals together, the
+        signature of a slice drawn too large or too small, always an error.
+    error_margin, error_margin_px, error_window : float, float, int
         An inconsistent slice is an error when it is more than ``error_margin`` times its limit
         and at least ``error_margin_px`` pixels past it (on the worse of the two terms, both of
-        its conditions); closer, a warning (1 and 0: every inconsistent slice an error).
+        its conditions), and no predicted slice within ``error_window`` of it is farther past
+        its limits (a stretch of irregular slices: the worst is the error); else a warning (1,
+        0 and 1: every inconsistent slice an error).
     min_predicted : int
         Fewer predictable slices than this (inner drawn slices, none predicted across the
         empty slices between separate parts): no interpolation-consistency check.
@@ -78,6 +89,13 @@ class CheckThresholds:
         ``duplicate_chance_fraction`` of the structure's other consecutive slices differ by at
         most ``duplicate_chance_px`` voxels, and a slice beside the run differs from it by at
         least the median of those differences (the copy took a step away: the next is doubled).
+    duplicate_step_px, duplicate_step_ratio : int, float
+        A structure's only pair of identical consecutive inner slices (at least
+        ``duplicate_step_px`` voxels, outside the image's pattern, beside no other identical
+        pair) is a copy too when at most ``far_chance_fraction`` of its other consecutive slices
+        differ by at most ``duplicate_chance_px`` voxels and the step on one side of the pair is at
+        least ``duplicate_step_ratio`` times the step on the other and at least the structure's
+        median step (a copy leaves the step of two slices beside it).
     far_chance_fraction : float
         A smaller drawn slice (at least ``duplicate_small_px``) identical to one 2-4 drawn slices
         away is a copy when it is the only such pair, one of the two differs from both its
@@ -112,11 +130,18 @@ class CheckThresholds:
     prediction_clip_px: int = 1
     error_margin: float = 1.0
     error_margin_px: float = 0.1
+    error_window: int = 2
+    uniform_one_way: float = 0.8
+    uniform_badness: float = 0.3
+    uniform_mm: float = 2.0
+    uniform_px: float = 0.5
     min_predicted: int = 4
     duplicate_px: int = 30
     duplicate_small_px: int = 8
     duplicate_chance_px: int = 2
     duplicate_chance_fraction: float = 0.12
     far_chance_fraction: float = 0.3
+    duplicate_step_px: int = 5
+    duplicate_step_ratio: float = 1.5
     repeat_structures: int = 5
     repeat_fraction: float = 0.8
