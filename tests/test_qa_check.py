@@ -269,10 +269,10 @@ def test_contour_copied_from_a_slice_further_away_is_a_duplicate(phantom):
                 if f.kind is FindingKind.DUPLICATE_SLICE]
 
 
-def _duplicates(mask, sp, **kw):
+def _duplicates(mask, sp, thresholds_kw=None, **kw):
     from rotflow_cli.pipeline.qa.check import CheckThresholds
 
-    th = CheckThresholds(min_predicted=10**6)  # the duplicate rules alone
+    th = CheckThresholds(min_predicted=10**6, **(thresholds_kw or {}))  # the duplicate rules alone
     return [f.slices for f in check_structure(Structure(1, "s"), mask, sp, thresholds=th, **kw).findings
             if f.kind is FindingKind.DUPLICATE_SLICE]
 
@@ -398,3 +398,62 @@ def test_a_slice_only_just_past_its_limit_is_a_warning(data_dir):
     grown = m.copy()
     grown[61] = ndimage.distance_transform_edt(~m[61], sampling=sp[1:]) <= 5.0 + 0.5 * sp[1]
     assert ([61], "error") in _inconsistent_levels(grown, sp)
+
+
+def _shrunk(m, sp, k, mm=4.0):
+    out = m.copy()  # the contour half a pixel beyond the edge pixels' centres, as the benchmark
+    out[k] = ndimage.distance_transform_edt(m[k], sampling=sp[1:]) > mm + 0.5 * min(sp[1:])
+    return out
+
+
+def test_a_slice_drawn_smaller_all_around_is_an_error(data_dir):
+    """A real parotid (OpenKBP, 4.7 mm pixels) with slice 39 drawn 4 mm smaller: its distance and
+    size terms stay just under their limits (its neighbours differ by 2-3 mm), but it lies all
+    inside its prediction while both its neighbours' predictions, made with it, lie all inside
+    them: a slice drawn too small, an error. Without that rule it is not found; the structure as
+    drawn has no inconsistent slice. (3.5 mm smaller all around, limit max(2 mm, 0.5 pixel).)"""
+    m, sp = _label(data_dir, "openkbp__pt_24__LeftParotid.nii.gz", 1)
+    assert _inconsistent_levels(m, sp) == []
+    shrunk = _shrunk(m, sp, 39)
+    assert _inconsistent_levels(shrunk, sp) == [([39], "error")]
+    assert _inconsistent_levels(shrunk, sp, uniform_mm=1e9) == []
+    found = check_structure(Structure(1, "s"), shrunk, sp).findings
+    assert "smaller all around" in next(f.message for f in found if f.kind is FindingKind.INCONSISTENT_SLICE)
+    grown = m.copy()
+    grown[39] = ndimage.distance_transform_edt(~m[39], sampling=sp[1:]) <= 5.0 + 0.5 * sp[1]
+    assert _inconsistent_levels(grown, sp) == [([39], "error")]
+
+
+def test_a_second_inconsistent_slice_beside_a_worse_one_is_a_warning(data_dir):
+    """A real clinical PTV (OpenKBP) has slices 76 and 78 past their limits, 77 between them: a
+    stretch of irregular slices, where 76 is the worse (9.4 mm from its prediction): 76 is the
+    error, 78 a warning."""
+    m, sp = _label(data_dir, "openkbp__pt_28__PTV63.nii.gz", 1)
+    assert _inconsistent_levels(m, sp) == [([76], "error"), ([78], "warning")]
+    assert _inconsistent_levels(m, sp, error_window=1) == [([76], "error"), ([78], "error")]
+
+
+def test_a_copy_that_leaves_a_doubled_step_beside_it_is_a_duplicate(data_dir):
+    """A real larynx (OpenKBP, 24 voxels a slice) with slice 66 copied onto 67: the structure's
+    only identical pair, in a structure whose slices come within 2 voxels of each other in 14 % of
+    its pairs (too many for the small-copy rule), but the step after the copy is twice the step
+    before it: a copy. The larynx as drawn has no identical slices flagged."""
+    m, sp = _label(data_dir, "openkbp__pt_22__Larynx.nii.gz", 1)
+    assert _duplicates(m, sp) == []
+    copied = m.copy()
+    copied[67] = m[66]
+    assert _duplicates(copied, sp) == [[66, 67]]
+    assert _duplicates(copied, sp, thresholds_kw=dict(duplicate_step_ratio=1e9)) == []
+
+
+def test_a_slice_drawn_in_the_wrong_place_is_an_error(data_dir):
+    """A real brainstem (OpenKBP, 3.9 mm pixels) with slice 24 shifted by 10 mm: its centroid is
+    11.6 mm from where its neighbours' put it while theirs are 5.3 mm apart (limit 8 mm): a
+    displaced slice, an error (before, two centroid-jump warnings only). The brainstem as drawn has none."""
+    m, sp = _label(data_dir, "openkbp__pt_28__Brainstem.nii.gz", 1)
+    kinds = lambda mask: [(f.kind, f.slices, f.severity.value)  # noqa: E731
+                          for f in check_structure(Structure(1, "s"), mask, sp).findings]
+    assert not [k for k in kinds(m) if k[0] is FindingKind.DISPLACED_SLICE]
+    shifted = m.copy()
+    shifted[24] = np.roll(m[24], int(np.ceil(10.0 / sp[2])), axis=1)
+    assert (FindingKind.DISPLACED_SLICE, [24], "error") in kinds(shifted)

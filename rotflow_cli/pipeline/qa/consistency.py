@@ -110,9 +110,10 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
         if uniform[i]:
             big = s.offset_mm > 0
             why.append(f"drawn {offset[i]:.1f} mm {'larger' if big else 'smaller'} all around than "
-                       f"its prediction ({abs(s.one_way):.0%} of the difference one way) while its "
-                       f"neighbours' predictions from it come out {'smaller' if big else 'larger'} "
-                       f"all around (limit {lim_u:.1f} mm): a slice drawn too {'large' if big else 'small'}")
+                       f"its prediction ({abs(s.one_way):.0%} of what differs {'outside' if big else 'inside'} "
+                       f"it) while its neighbours' predictions, made with it, come out "
+                       f"{'smaller' if big else 'larger'} all around (limit {lim_u:.1f} mm): a slice "
+                       f"drawn too {'large' if big else 'small'}")
         # only just past its limit (by less than error_margin_px pixel, or error_margin times it; on
         # the worse term), or a worse slice within error_window predicted slices of it: a warning
         past = max(min(d[i] - lim_d, excess[i] - floor_d), min(dr[i] - lim_r, excess_r[i] - floor_r))

@@ -43,6 +43,7 @@ class FindingKind(str, Enum):
     TINY_FRAGMENT = "tiny_fragment"
     AREA_JUMP = "area_jump"
     CENTROID_JUMP = "centroid_jump"
+    DISPLACED_SLICE = "displaced_slice"
     INCONSISTENT_SLICE = "inconsistent_slice"
     DUPLICATE_SLICE = "duplicate_slice"
 
@@ -56,6 +57,7 @@ SEVERITY = {
     FindingKind.TINY_FRAGMENT: Severity.WARNING,
     FindingKind.AREA_JUMP: Severity.WARNING,
     FindingKind.CENTROID_JUMP: Severity.WARNING,
+    FindingKind.DISPLACED_SLICE: Severity.ERROR,
     FindingKind.INCONSISTENT_SLICE: Severity.ERROR,
     FindingKind.DUPLICATE_SLICE: Severity.ERROR,
 }

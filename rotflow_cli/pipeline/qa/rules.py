@@ -183,7 +183,8 @@ def isolated_pieces(s: StructureSlices) -> None:
 
 
 def jumps(s: StructureSlices, centroids: dict, nregions: dict) -> None:
-    """Abrupt changes of area or centroid between consecutive drawn slices."""
+    """Abrupt changes of area or centroid between consecutive drawn slices, and a drawn slice
+    displaced from where its neighbours' centroids put it."""
     th, at, drawn, areas = s.th, s.at, s.drawn, s.areas
     max_area = max(areas.values())
     shifts = {}
@@ -204,3 +205,27 @@ def jumps(s: StructureSlices, centroids: dict, nregions: dict) -> None:
                 s.add(FindingKind.CENTROID_JUMP, [a, b],
                       f"centroid moves {shifts[(a, b)]:.1f} mm from {at.one(a)} to {at.one(b)} "
                       f"(limit {limit:.1f} mm)", shifts[(a, b)])
+    displaced(s, centroids, nregions, med_shift)
+
+
+def displaced(s: StructureSlices, centroids: dict, nregions: dict, med_shift: float) -> None:
+    """An inner drawn slice whose centroid is farther from where its drawn neighbours' centroids
+    put it (linear in t) than a centroid jump's limit (the smallest equivalent radius of the three)
+    and than ``inconsistency_ratio`` times the distance between the neighbours' centroids, all
+    three with as many regions: the slice was drawn in the wrong place (shifted), not a structure
+    that moves (its neighbours would be far apart too)."""
+    th, at, drawn, areas = s.th, s.at, s.drawn, s.areas
+    for prev, k, nxt in zip(drawn, drawn[1:], drawn[2:]):
+        if s.across(prev, nxt) or not nregions[prev] == nregions[k] == nregions[nxt]:
+            continue
+        t = float((s.pos[k] - s.pos[prev]) / (s.pos[nxt] - s.pos[prev]))
+        off = float(np.linalg.norm(centroids[k] - ((1 - t) * centroids[prev] + t * centroids[nxt])))
+        apart = float(np.linalg.norm(centroids[nxt] - centroids[prev]))
+        r_eq = math.sqrt(min(areas[prev], areas[k], areas[nxt]) / math.pi)
+        limit = max(th.centroid_mm, th.centroid_radius_factor * r_eq, th.centroid_median_factor * med_shift,
+                    th.inconsistency_ratio * apart)
+        if off > limit:
+            s.add(FindingKind.DISPLACED_SLICE, [k],
+                  f"{at.one(k)}: its centroid is {off:.1f} mm from where {at.one(prev)} and {at.one(nxt)} "
+                  f"put it (limit {limit:.1f} mm; their centroids are {apart:.1f} mm apart): drawn in "
+                  f"the wrong place?", off)
