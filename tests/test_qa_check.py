@@ -457,3 +457,19 @@ def test_a_slice_drawn_in_the_wrong_place_is_an_error(data_dir):
     shifted = m.copy()
     shifted[24] = np.roll(m[24], int(np.ceil(10.0 / sp[2])), axis=1)
     assert (FindingKind.DISPLACED_SLICE, [24], "error") in kinds(shifted)
+
+
+def test_a_small_structure_left_out_of_one_slice_is_a_gap(data_dir):
+    """A real CT structure of 3 voxels a slice (TotalSegmentator at 3 mm) with slice 94 deleted:
+    its neighbours do not overlap (it moves by a pixel) but touch within one: a gap, an error
+    (before, separate parts, a warning). A real MR structure whose one empty slice lies between
+    parts 18 mm apart (within a pixel they share 4 of 46 voxels) keeps its warning."""
+    m, sp = _label(data_dir, "ts_ct_total_3mm.nii.gz", 115)
+    deleted = m.copy()
+    deleted[94] = False
+    found = check_structure(Structure(1, "s"), deleted, sp).findings
+    assert [(f.kind, f.slices, f.severity.value) for f in found
+            if f.kind in (FindingKind.GAP, FindingKind.SKIPPED_SLICES)] == [(FindingKind.GAP, [94], "error")]
+    mr, msp = _label(data_dir, "ts_mr_total_3mm.nii.gz", 19)
+    assert [(f.kind, f.slices) for f in check_structure(Structure(1, "s"), mr, msp).findings
+            if f.kind in (FindingKind.GAP, FindingKind.SKIPPED_SLICES)] == [(FindingKind.SKIPPED_SLICES, [10])]

@@ -91,17 +91,19 @@ def empty_slices(s: StructureSlices, every: int | None) -> None:
         series = set(range(s.drawn[0], last + 1, int(every)))
         skipped = [k for k in skipped if k in series]
     gaps, parts = [], []
+    grow = max(0, int(round(th.isolated_px)))  # overlap within a pixel: masks of a few voxels move
     for run in _consecutive_runs(skipped, every or 1):
         before = max(k for k in s.with_voxels if k < run[0])
         after = min(k for k in s.with_voxels if k > run[-1])
         a_, b_ = m[before], m[after]
-        overlap = float((a_ & b_).sum()) / max(1.0, float(min(a_.sum(), b_.sum())))
+        near = ndimage.binary_dilation(a_, np.ones((3, 3), bool), iterations=grow) if grow else a_
+        overlap = float((near & b_).sum()) / max(1.0, float(min(a_.sum(), b_.sum())))
         left_out = len(run) == 1 and overlap >= th.gap_overlap
         (gaps if left_out else parts).append((run, before, after, overlap))
     for run, before, after, overlap in gaps:
         s.add(FindingKind.GAP, run,
               f"{len(run)} empty slice(s) where the structure goes on ({at.one(before)} and "
-              f"{at.one(after)} overlap by {overlap:.0%}): {at.many(run)}", len(run))
+              f"{at.one(after)} overlap by {overlap:.0%}, within {grow} pixel): {at.many(run)}", len(run))
     s.breaks = np.array(sorted(k for run, *_ in parts for k in run), int)
     if parts:
         ks = [k for run, *_ in parts for k in run]

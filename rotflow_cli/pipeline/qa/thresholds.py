@@ -30,7 +30,8 @@ class CheckThresholds:
         smaller slice.
     gap_overlap : float
         A single empty slice inside the extent is an error, a gap, when the slices on
-        either side overlap by at least this fraction of the smaller one (the structure
+        either side overlap, within ``isolated_px`` pixels, by at least this fraction of the
+        smaller one (the structure
         goes on through it: a slice left out); other empty slices are a warning
         (separate parts, as vertebrae; several empty slices in a row, as a disc).
     isolated_px, isolated_mm2 : float
@@ -133,7 +134,7 @@ class CheckThresholds:
     error_window: int = 2
     uniform_one_way: float = 0.8
     uniform_badness: float = 0.3
-    uniform_mm: float = 2.0
+    uniform_mm: float = 2.5
     uniform_px: float = 0.5
     min_predicted: int = 4
     duplicate_px: int = 30
