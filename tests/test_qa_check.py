@@ -416,7 +416,7 @@ def test_a_slice_drawn_smaller_all_around_is_an_error(data_dir):
     assert _inconsistent_levels(m, sp) == []
     shrunk = _shrunk(m, sp, 39)
     assert _inconsistent_levels(shrunk, sp) == [([39], "error")]
-    assert _inconsistent_levels(shrunk, sp, uniform_mm=1e9) == []
+    assert _inconsistent_levels(shrunk, sp, uniform_mm=1e9, uniform_alone_mm=1e9) == []
     found = check_structure(Structure(1, "s"), shrunk, sp).findings
     assert "smaller all around" in next(f.message for f in found if f.kind is FindingKind.INCONSISTENT_SLICE)
     grown = m.copy()

@@ -91,7 +91,8 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
     badness = np.maximum(np.minimum(d / lim_d, excess / floor_d), np.minimum(dr / lim_r, excess_r / floor_r))
     offset = _uniform_offset(scores, th)
     lim_u = max(th.uniform_mm, th.uniform_px * float(np.max(sp2)))
-    uniform = (badness > th.uniform_badness) & (offset >= lim_u)
+    lim_alone = max(th.uniform_alone_mm, th.uniform_px * float(np.max(sp2)))
+    uniform = (badness > th.uniform_badness) & (offset >= lim_u) | (offset >= lim_alone)
     w = max(1, th.error_window)
     for i, s in enumerate(scores):
         local_max = all(badness[i] >= badness[j] for j in (i - 1, i + 1) if 0 <= j < len(badness))
@@ -112,7 +113,8 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
             why.append(f"drawn {offset[i]:.1f} mm {'larger' if big else 'smaller'} all around than "
                        f"its prediction ({abs(s.one_way):.0%} of what differs {'outside' if big else 'inside'} "
                        f"it) while its neighbours' predictions, made with it, come out "
-                       f"{'smaller' if big else 'larger'} all around (limit {lim_u:.1f} mm): a slice "
+                       f"{'smaller' if big else 'larger'} all around (limit "
+                       f"{lim_u if badness[i] > th.uniform_badness else lim_alone:.1f} mm): a slice "
                        f"drawn too {'large' if big else 'small'}")
         # only just past its limit (by less than error_margin_px pixel, or error_margin times it; on
         # the worse term), or a worse slice within error_window predicted slices of it: a warning

@@ -58,14 +58,15 @@ class CheckThresholds:
         A slice is judged against the flows' prediction, or against the part of it within
         ``prediction_clip_px`` pixels of either neighbour (and what both neighbours have)
         when that is closer to it (0: the flows' prediction only).
-    uniform_one_way, uniform_badness, uniform_mm, uniform_px : float
+    uniform_one_way, uniform_badness, uniform_mm, uniform_alone_mm, uniform_px : float
         Or a slice is inconsistent when it is drawn larger (or smaller) all around than its
         prediction and its two neighbours' predictions, each made with it, come out the other way
         all around (each at least ``uniform_one_way`` of its difference with its prediction one
         way: area drawn beyond it against area of it not drawn), by an offset ``min(|o_k|, 2
         |o_(k-1)|, 2 |o_(k+1)|)`` of at least ``max(uniform_mm, uniform_px * pixel)`` (``o`` the
         signed mean offset: the difference of those areas over the contour length), while it is
-        more than ``uniform_badness`` of the way to its limits above: two signals together, the
+        more than ``uniform_badness`` of the way to its limits above (two signals together), or
+        of at least ``max(uniform_alone_mm, uniform_px * pixel)`` whatever those limits: the
         signature of a slice drawn too large or too small, always an error.
     error_margin, error_margin_px, error_window : float, float, int
         An inconsistent slice is an error when it is more than ``error_margin`` times its limit
@@ -135,6 +136,7 @@ class CheckThresholds:
     uniform_one_way: float = 0.8
     uniform_badness: float = 0.3
     uniform_mm: float = 2.5
+    uniform_alone_mm: float = 3.0
     uniform_px: float = 0.5
     min_predicted: int = 4
     duplicate_px: int = 30
