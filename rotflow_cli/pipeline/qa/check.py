@@ -1,8 +1,8 @@
 """``qa check``: drawing errors in one segmentation, structure by structure.
 
 Skipped slices, invalid polygons, tiny fragments, abrupt changes between drawn slices,
-copied contours, and drawn slices that disagree with their rotational-flow prediction from
-their drawn neighbours. The rules are in :mod:`.rules` and :mod:`.duplicates`, the
+displaced slices, copied contours, and drawn slices that disagree with their rotational-flow
+prediction from their drawn neighbours. The rules are in :mod:`.rules` and :mod:`.duplicates`, the
 prediction and its adaptive limits in :mod:`.consistency`, what is reported in
 :mod:`.findings`, the thresholds in :mod:`.thresholds`. File handling is in
 :func:`check_files`; everything else works on arrays.
@@ -135,7 +135,7 @@ def check_structure(
     empty_slices(s, every)  # 1. gaps and separate parts
     centroids, nregions = regions(s, polygons)  # 2. validity and fragments
     isolated_pieces(s)  # 2b. a stray piece
-    jumps(s, centroids, nregions)  # 3. abrupt changes between consecutive drawn slices
+    jumps(s, centroids, nregions)  # 3. abrupt changes between consecutive drawn slices, displaced slices
     duplicates(s)  # 3b. copied contours
     # 4. interpolation consistency: predict each drawn slice from its drawn neighbours
     result.scores = _consistency(m, drawn, pos, s.sp2, th, s.add, s.at, s.across)

@@ -1,6 +1,8 @@
 """Interpolation consistency: each inner drawn slice against its rotational-flow prediction
 from the drawn slices before and after it, judged by limits that adapt to how much the
-structure's own slices disagree (robust z-scores) and to how much the two neighbours differ."""
+structure's own slices disagree (robust z-scores) and to how much the two neighbours differ,
+and by the signature of a slice drawn too large or too small: all outside (or inside) its
+prediction while its neighbours' predictions, made with it, come out the other way."""
 
 from __future__ import annotations
 
