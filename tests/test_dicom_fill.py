@@ -270,3 +270,34 @@ def test_fill_rtstruct_carries_a_moving_tube_and_a_twist_that_shape_based_loses(
     # measured: rotational 0.999 / 0.983, shape-based 0.0 / 0.869
     assert dice["rotational", "tube"] > 0.95 and dice["rotational", "twist"] > 0.95, dice
     assert dice["sdf", "tube"] < 0.6 and dice["sdf", "twist"] < dice["rotational", "twist"] - 0.02, dice
+
+
+def test_fill_rtstruct_into_a_label_map_whose_filled_rois_overlap(ts, tmp_path, caplog):
+    """``fill RS.dcm --ct CT -o filled.nii.gz`` (docs/dicom-rt.md) on the TotalSegmentator CT:
+    the filled ROIs share 596 voxels (touching structures), which one label map cannot hold.
+    The error named the fill's temporary file and advised options fill does not have (a
+    folder as -o, --overlap); now it names the input, fill takes ``--overlap smaller`` as
+    convert does, and the result is convert's of the filled RTSTRUCT, voxel for voxel."""
+    import SimpleITK as sitk
+
+    out = tmp_path / "filled.nii.gz"
+    res = CliRunner().invoke(main, ["fill", str(ts["sparse"]), "--ct", str(ts["ct"]), "-o", str(out)])
+    assert res.exit_code == 3, res.output
+    assert f"{ts['sparse']} (filled): " in res.stderr and "several ROIs" in res.stderr, res.stderr
+    assert ".rotflow-fill-" not in res.stderr and "--overlap smaller" in res.stderr
+    assert "folder as -o" not in res.stderr and not out.exists()
+    assert not list(tmp_path.iterdir())  # nothing half-written
+    res = CliRunner().invoke(main, ["fill", str(ts["sparse"]), "--ct", str(ts["ct"]), "-o", str(out),
+                                    "--overlap", "smaller"])
+    assert res.exit_code == 0, res.output
+    warned = [r.getMessage() for r in caplog.records if "each went to the smaller ROI" in r.getMessage()]
+    assert warned and all(m.startswith(f"{ts['sparse']} (filled): ") for m in warned), warned
+    ref = tmp_path / "converted.nii.gz"
+    res = CliRunner().invoke(main, ["convert", str(ts["filled"]), "--ct", str(ts["ct"]), "-o", str(ref),
+                                    "--overlap", "smaller"])
+    assert res.exit_code == 0, res.output
+    assert np.array_equal(sitk.GetArrayFromImage(sitk.ReadImage(str(out))),
+                          sitk.GetArrayFromImage(sitk.ReadImage(str(ref))))
+    res = CliRunner().invoke(main, ["fill", str(ts["sparse"]), "--ct", str(ts["ct"]), "-o", str(tmp_path / "x.dcm"),
+                                    "--overlap", "smaller"])
+    assert res.exit_code == 3 and "--overlap applies to" in res.stderr, res.output

@@ -9,6 +9,7 @@ from rotflow_cli.commands.common import handle_errors
 from rotflow_cli.commands.options import (
     format_option,
     into_option,
+    overlap_option,
     replace_option,
     selection_options,
 )
@@ -24,7 +25,7 @@ __all__ = ["command"]
 @click.option("--names", default=None, help="Label image input: ROI names, '1=Bladder,2=Rectum' or a JSON file (default: the SEG.labels.json sidecar, else label_N).")
 @selection_options
 @click.option("--holes", default="xor", show_default=True, type=click.Choice(["xor", "keyhole"]), help="Label image input: write holes as contours of their own (xor) or joined to the outer contour by a zero-width channel (keyhole, for readers that fill every contour).")
-@click.option("--overlap", default=None, type=click.Choice(["error", "smaller"]), help="RTSTRUCT input to one label map: ROIs sharing voxels are an error (the default), or each shared voxel goes to the smaller ROI.")
+@overlap_option
 @into_option
 @replace_option
 @click.option("--force", is_flag=True, help="Replace existing outputs.")

@@ -17,6 +17,7 @@ from rotflow_cli.commands.options import (
     labels_option,
     method_option,
     order_option,
+    overlap_option,
     replace_option,
     roi_option,
     spacing_option,
@@ -39,12 +40,13 @@ __all__ = ["command"]
 @spacing_option
 @roi_option
 @holes_option
+@overlap_option
 @into_option
 @replace_option
 @click.option("--force", is_flag=True, help="Replace an existing output.")
 @handle_errors
 def command(input, output, fmt, axis, method, correspondence, order, labels, every, ct_dir, spacing, rois, holes,
-            into, replace, force):
+            overlap, into, replace, force):
     """Fill the empty slices between drawn slices of INPUT and write OUTPUT.
 
     INPUT is a label image (NIfTI, NRRD, MHA/MHD), a DICOM RTSTRUCT or a DICOM SEG. The
@@ -56,7 +58,7 @@ def command(input, output, fmt, axis, method, correspondence, order, labels, eve
     result = fill_any(
         input, output, axis=axis, method=method, correspondence=correspondence, order=int(order),
         labels=labels, ct_dir=ct_dir, rois=list(rois), force=force, holes=holes,
-        every=every, spacing=spacing, fmt=fmt, into=into, replace=list(replace), workers=default_workers(),
+        every=every, spacing=spacing, fmt=fmt, overlap=overlap, into=into, replace=list(replace), workers=default_workers(),
     )
     click.echo(result.summary(), err=True)
     verbose = bool(click.get_current_context().find_root().params.get("verbose"))

@@ -12,7 +12,7 @@ import click
 
 __all__ = [
     "axis_option", "ct_option", "format_option", "into_option", "replace_option", "every_option", "holes_option", "labels_option", "method_option",
-    "correspondence_option", "order_option", "roi_option", "selection_options", "spacing_option",
+    "correspondence_option", "order_option", "overlap_option", "roi_option", "selection_options", "spacing_option",
 ]
 
 labels_option = click.option(
@@ -81,4 +81,9 @@ holes_option = click.option(
     "--holes", default=None, type=click.Choice(["xor", "keyhole"]),
     help="Contours written: holes as contours of their own (xor, the default) or joined to the outer "
          "contour by a zero-width channel (keyhole, for readers that fill every contour).",
+)
+overlap_option = click.option(
+    "--overlap", default=None, type=click.Choice(["error", "smaller"]),
+    help="An RTSTRUCT or SEG written as one label map: structures sharing voxels are an error (the "
+         "default), or each shared voxel goes to the smaller structure.",
 )

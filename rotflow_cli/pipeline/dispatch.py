@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from rotflow_cli.errors import InputError, OutputError
+from rotflow_cli.errors import InputError, OutputError, RotflowError
 from rotflow_cli.io.atomic import check_input_file, is_dicom
 
 __all__ = ["convert_any", "fill_any", "is_dicom"]
@@ -53,7 +54,7 @@ class FillConvertResult:
 def fill_any(
     input, output, *, axis="auto", method="rotational", correspondence="shift", labels=None, ct_dir=None,
     rois=(), force=False, workers=None,
-    holes=None, every=None, spacing=None, order=3, fmt=None, into=None, replace=(),
+    holes=None, every=None, spacing=None, order=3, fmt=None, into=None, replace=(), overlap=None,
 ):
     """Fill ``input`` (label image, RTSTRUCT or SEG) into ``output``; returns a result with ``summary()``.
 
@@ -66,7 +67,9 @@ def fill_any(
     the fill written through ``convert`` (a label image to or from DICOM needs ``ct_dir``).
     ``into`` (an RTSTRUCT output only): the output holds the ROIs of that RTSTRUCT and the
     selected (filled) ones (:func:`~rotflow_cli.io.rtmerge.merge_into`; ``replace`` names
-    those the new ones replace).
+    those the new ones replace). ``overlap`` (an RTSTRUCT or SEG filled into a label map):
+    filled structures that share voxels are an error (``"error"``, the default), or each
+    shared voxel goes to the smaller one (``"smaller"``), as in ``convert``.
     """
     from rotflow_cli.structures.kinds import Kind, input_kind, output_kind
 
@@ -79,6 +82,8 @@ def fill_any(
         check_label_header(path)
     dst = output_kind(output, fmt, folders=False, default_dicom=Kind.SEG if src is Kind.SEG else Kind.RTSTRUCT)
     to_rt = dst is Kind.RTSTRUCT
+    if overlap and (src is Kind.LABELMAP or dst is not Kind.LABELMAP):
+        raise InputError(f"{path}: --overlap applies to an RTSTRUCT or SEG input with a label map output")
     if src is Kind.SEG:
         _refuse(path, "an RTSTRUCT or a label image, not a SEG", " (a SEG is filled along its frames' normal)",
                 holes=holes if not to_rt else None, spacing=spacing, axis=_explicit(axis))
@@ -114,9 +119,39 @@ def fill_any(
         filled = Path(tmp) / ("filled.nii.gz" if src is Kind.LABELMAP else "filled.dcm")
         result = _fill_same(src, path, filled, ct_dir=ct_dir, axis=axis, holes=holes, spacing=spacing, force=False,
                             workers=workers, **options)
-        converted = _convert_filled(src, dst, filled, output, ct_dir=ct_dir, holes=holes, force=force)
+        with _named(filled, f"{path} (filled)"):
+            converted = _convert_filled(src, dst, filled, output, ct_dir=ct_dir, holes=holes, force=force,
+                                        overlap=overlap)
     result.input = path
     return FillConvertResult(result, converted, output, dst)
+
+
+@contextmanager
+def _named(tmp: Path, name: str):
+    """Errors and log lines of the block name ``name`` where they would name the temporary
+    file ``tmp`` (the fill of an input, written as another kind)."""
+    import logging
+
+    old = str(tmp)
+
+    class Rename(logging.Filter):
+        def filter(self, record):
+            text = record.getMessage()
+            if old in text:
+                record.msg, record.args = text.replace(old, name), ()
+            return True
+
+    handlers = logging.getLogger().handlers + logging.getLogger("rotflow_cli").handlers
+    rename = Rename()
+    for h in handlers:
+        h.addFilter(rename)
+    try:
+        yield
+    except RotflowError as exc:
+        raise type(exc)(str(exc).replace(old, name)) from exc
+    finally:
+        for h in handlers:
+            h.removeFilter(rename)
 
 
 def _check_into(into, replace, dst) -> None:
@@ -180,7 +215,12 @@ def _fill_same(src, path, output, *, ct_dir, axis, holes, spacing, force, worker
     return fill_image_file(path, output, axis=axis, force=force, workers=workers, **options)
 
 
-def _convert_filled(src, dst, filled: Path, output: Path, *, ct_dir, holes, force):
+#: what to do when the filled structures overlap and a label map cannot hold them
+_FILL_OVERLAP_REMEDY = ("pass --overlap smaller to give each shared voxel to the smaller {one}, or write the fill "
+                        "as a .dcm (and convert that to a folder of masks)")
+
+
+def _convert_filled(src, dst, filled: Path, output: Path, *, ct_dir, holes, force, overlap=None):
     """A filled file of the input's kind, written as ``dst`` (every structure)."""
     from rotflow_cli.pipeline.rtstruct import convert as conv
     from rotflow_cli.pipeline.seg import convert as segc
@@ -193,10 +233,12 @@ def _convert_filled(src, dst, filled: Path, output: Path, *, ct_dir, holes, forc
     if src is Kind.RTSTRUCT:
         if dst is Kind.SEG:
             return segc.rtstruct_to_seg(filled, ct_dir, output, force=force)
-        return conv.rtstruct_to_mask_files(filled, ct_dir, output, force=force)
+        return conv.rtstruct_to_mask_files(filled, ct_dir, output, force=force, overlap=overlap or "error",
+                                           remedy=_FILL_OVERLAP_REMEDY.format(one="ROI"))
     if dst is Kind.RTSTRUCT:
         return segc.seg_to_rtstruct(filled, ct_dir, output, force=force, holes=holes or "xor")
-    return segc.seg_to_mask_files(filled, output, ct_dir=ct_dir, force=force)
+    return segc.seg_to_mask_files(filled, output, ct_dir=ct_dir, force=force, overlap=overlap or "error",
+                                  remedy=_FILL_OVERLAP_REMEDY.format(one="segment"))
 
 
 def convert_any(

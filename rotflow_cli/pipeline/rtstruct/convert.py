@@ -292,14 +292,15 @@ def _safe_name(name: str) -> str:
 
 def rtstruct_to_mask_files(
     rs_path: Path | str, ct_dir: Path | str, output: Path | str, *, force: bool = False, rois=None,
-    overlap: str = "error", labels=None,
+    overlap: str = "error", labels=None, remedy: str | None = None,
 ) -> ConvertResult:
     """Write the ROIs of an RTSTRUCT as images on the CT grid.
 
     ``output`` with an image extension gets one label map (ROI i -> label i in ROI order,
     names in a ``.labels.json`` sidecar); overlapping ROIs are refused there, unless
     ``overlap="smaller"``: a shared voxel goes to the ROI of smaller volume. Any other
-    ``output`` is a folder that gets one binary ``NAME.nii.gz`` per ROI.
+    ``output`` is a folder that gets one binary ``NAME.nii.gz`` per ROI. ``remedy``: what the
+    error of overlapping ROIs tells to do (default: convert's own options).
     """
     rs_path, output = Path(rs_path), Path(output)
     read = read_rtstruct(rs_path), read_ct_series(ct_dir)  # inputs before outputs
@@ -338,7 +339,7 @@ def rtstruct_to_mask_files(
     if not masks:
         raise InputError(f"{rs_path}: has no ROIs to convert")
     return masks_to_files(rs_path, masks, numbers, ct, output, force=force, overlap=overlap, what="ROIs",
-                          colors=colors)
+                          colors=colors, remedy=remedy)
 
 
 def disjoint_label_map(drawn, ct) -> np.ndarray | None:
@@ -379,7 +380,7 @@ def write_label_map(
 def masks_to_files(
     rs_path: Path, masks: dict[str, np.ndarray], numbers: dict[str, int], ct: SliceGeometry,
     output: Path, *, force: bool, overlap: str = "error", what: str = "ROIs",
-    colors: dict[str, tuple[int, int, int]] | None = None,
+    colors: dict[str, tuple[int, int, int]] | None = None, remedy: str | None = None,
 ) -> ConvertResult:
     """Write named masks on the grid ``ct`` as one label map (``output`` with an image
     extension; label values from ``numbers``) or as one binary image per mask in the
@@ -399,8 +400,9 @@ def masks_to_files(
         if contested and overlap == "error":
             raise InputError(
                 f"{rs_path}: {contested} voxels are in several {what} ({_overlap_pairs(masks, names, shared)}); "
-                f"a label map cannot hold them: give a folder as -o to get one file per {one}, or "
-                f"--overlap smaller to give each shared voxel to the smaller {one}"
+                f"a label map cannot hold them: "
+                + (remedy or f"give a folder as -o to get one file per {one}, or --overlap smaller to give each "
+                              f"shared voxel to the smaller {one}")
             )
         # Label values are the given numbers (ROI Numbers, or the label values a SEG recorded:
         # a convert round trip gives the labels back), unless they do not fit a label map:

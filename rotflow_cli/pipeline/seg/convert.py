@@ -132,11 +132,11 @@ def labels_to_seg(
 
 def seg_to_mask_files(
     seg_path: Path | str, output: Path | str, *, ct_dir: Path | str | None = None,
-    force: bool = False, overlap: str = "error", labels=None, rois=(),
+    force: bool = False, overlap: str = "error", labels=None, rois=(), remedy: str | None = None,
 ) -> ConvertResult:
     """A SEG -> one label map (image extension) or one mask file per segment (a folder),
     on the SEG's own grid or on the CT series ``ct_dir``; the segments ``labels``/``rois``
-    select (default all)."""
+    select (default all). ``remedy``: what the error of overlapping segments tells to do."""
     seg_path, output = Path(seg_path), Path(output)
     image, ct = read_seg_grid(seg_path, ct_dir)
     grid = ct if ct is not None else grid_of(image)
@@ -158,7 +158,7 @@ def seg_to_mask_files(
                                colors=colors, what="segments")
     masks, numbers = segment_masks(image, chosen)
     return masks_to_files(seg_path, masks, numbers, grid, output, force=force, overlap=overlap, what="segments",
-                          colors=colors)
+                          colors=colors, remedy=remedy)
 
 
 def _mask_names(image: SegImage) -> list[str]:
