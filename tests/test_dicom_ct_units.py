@@ -109,8 +109,11 @@ def test_align_to_ct_refuses_what_is_not_on_the_grid():
         align_to_ct(vol, _affine(steps, ct.origins[0] + 0.55 * ct.row_dir), ct)
     with pytest.raises(InputError, match="voxel centres"):  # half a slice off
         align_to_ct(vol, _affine(steps, ct.origins[0] + 1.0 * ct.normal), ct)
-    with pytest.raises(InputError, match="does not step along"):  # spacings swapped
-        align_to_ct(vol, _affine([steps[0], 1.1 * ct.col_dir, 0.7 * ct.row_dir], ct.origins[0]), ct)
+    with pytest.raises(InputError, match="y voxel spacing is 1.1 mm where the CT's pixel spacing along it is"):
+        align_to_ct(vol, _affine([steps[0], 1.1 * ct.col_dir, 0.7 * ct.row_dir], ct.origins[0]), ct)  # swapped
+    diagonal = (ct.col_dir + ct.row_dir) / np.sqrt(2)
+    with pytest.raises(InputError, match="x voxel axis steps .* along no axis of the CT grid"):
+        align_to_ct(vol, _affine([steps[0], steps[1], 0.7 * diagonal], ct.origins[0]), ct)
     with pytest.raises(InputError, match="voxels on the CT axes"):  # one column short
         align_to_ct(vol[:, :, :-1], _affine(steps, ct.origins[0]), ct)
     with pytest.raises(InputError, match="one-to-one"):  # two axes along the rows
@@ -159,10 +162,10 @@ def test_align_to_ct_tolerances_and_which_axis_is_refused():
         align_to_ct(vol, _affine(steps, ct.origins[0] + 0.105 * 1.1 * ct.row_dir), ct)
     # 0.015 mm along the normal: within a hundredth of the 2 mm slice gap
     align_to_ct(vol, _affine(steps, ct.origins[0] + 0.015 * ct.normal), ct)
-    # the array axis that does not fit is named: here the first one (axis 2 of the array's
-    # (x, y, z) = reversed order), a row step given the column spacing, before the slice axis
+    # the array axis that does not fit is named: here the first one (z of the array's
+    # (z, y, x) order), a row step given the column spacing, before the slice axis
     bad = [1.1 * ct.col_dir, steps[0], steps[2]]
-    with pytest.raises(InputError, match=r"voxel axis 2 does not step"):
+    with pytest.raises(InputError, match=r"its z voxel spacing is 1.1 mm where"):
         align_to_ct(vol.transpose(1, 0, 2), _affine(bad, ct.origins[0]), ct)
     # slices less than 1 mm apart, in the positive direction
     close = _ct(gaps=(0.8, 0.8, 0.8))

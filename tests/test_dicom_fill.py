@@ -301,3 +301,19 @@ def test_fill_rtstruct_into_a_label_map_whose_filled_rois_overlap(ts, tmp_path, 
     res = CliRunner().invoke(main, ["fill", str(ts["sparse"]), "--ct", str(ts["ct"]), "-o", str(tmp_path / "x.dcm"),
                                     "--overlap", "smaller"])
     assert res.exit_code == 3 and "--overlap applies to" in res.stderr, res.output
+
+
+def test_fill_of_a_label_image_off_the_ct_grid_is_refused_before_the_fill(data_dir, tmp_path):
+    """``fill labels.nii.gz --ct CT -o out.dcm`` with a label image on another grid (the
+    TotalSegmentator 3 mm volume and the 0.98 mm CT of tests/data): the fill ran first, then
+    its conversion said 'voxel axis 1 does not step along an axis of the CT grid' about the
+    fill's temporary file. Now the input is refused first, naming it and both spacings."""
+    ct = data_dir / "dicom" / "ts_ct_series"
+    labels = data_dir / "volumes" / "ts_ct_total_3mm.nii.gz"
+    for fmt in ("rtstruct", "seg"):
+        out = tmp_path / f"{fmt}.dcm"
+        res = CliRunner().invoke(main, ["fill", str(labels), "--ct", str(ct), "-o", str(out), "--format", fmt])
+        assert res.exit_code == 3, res.output
+        assert res.stderr.startswith(f"rotflow: error: {labels}: its y voxel spacing is 3 mm where the CT's pixel "
+                                     "spacing along it is 0.9766 mm; it must be on the CT grid"), res.stderr
+        assert "filled" not in res.stderr and not list(tmp_path.iterdir())

@@ -20,7 +20,7 @@ from pydicom.multival import MultiValue
 from rotflow_cli.errors import InputError
 from rotflow_cli.io.atomic import has_dicom_preamble, is_dicom
 
-__all__ = ["SliceGeometry", "read_ct_series", "derived_uid"]
+__all__ = ["SliceGeometry", "align_to_ct", "ct_axes", "read_ct_series", "derived_uid"]
 
 log = logging.getLogger(__name__)
 
@@ -440,6 +440,25 @@ def align_to_ct(array: np.ndarray, affine: np.ndarray, ct: SliceGeometry, *, nam
     InputError
         The volume is not on the CT grid.
     """
+    perm, signs = ct_axes(array.shape, affine, ct, name=name)
+    out = np.transpose(array, perm)
+    for i in range(3):
+        if signs[i] < 0:
+            out = np.flip(out, axis=i)
+    return np.ascontiguousarray(out)
+
+
+def ct_axes(shape, affine: np.ndarray, ct: SliceGeometry, *, name: str = "image") -> tuple[list[int], list[int]]:
+    """How a volume of ``shape`` with ``affine`` (index -> LPS mm) lies on the CT grid: the
+    voxel axis of each CT axis (slices, rows, columns) and its direction (+1 or -1), as
+    :func:`align_to_ct` re-indexes it. Needs no voxel, so a command can refuse a volume off
+    the CT grid before it fills it.
+
+    Raises
+    ------
+    InputError
+        The volume is not on the CT grid; the message says how it differs.
+    """
     affine = np.asarray(affine, dtype=float)
     steps = affine[:3, :3].T  # row j: patient step of array axis j
     ct_axes = [None, ct.col_dir * ct.spacing[0], ct.row_dir * ct.spacing[1]]
@@ -458,22 +477,15 @@ def align_to_ct(array: np.ndarray, affine: np.ndarray, ct: SliceGeometry, *, nam
             if abs(abs(along) - np.linalg.norm(step)) <= 1e-3 * np.linalg.norm(step) and perm[0] is None:
                 perm[0], signs[0], found = j, (1 if along > 0 else -1), True
         if not found:
-            raise InputError(
-                f"{name}: voxel axis {2 - j} does not step along an axis of the CT grid "
-                f"(step {np.round(step, 4).tolist()} mm); it must be on the CT grid"
-            )
+            raise InputError(f"{name}: {_off_grid(j, step, ct_axes, ct)}; it must be on the CT grid")
     if None in perm:
         raise InputError(f"{name}: its voxel axes do not map one-to-one onto the CT axes")
-    shape_on_ct = tuple(array.shape[perm[i]] for i in range(3))
+    shape_on_ct = tuple(shape[perm[i]] for i in range(3))
     if shape_on_ct != tuple(ct.shape):
         raise InputError(f"{name}: has {shape_on_ct} voxels on the CT axes; the CT series has {tuple(ct.shape)}")
-    out = np.transpose(array, perm)
-    for i in range(3):
-        if signs[i] < 0:
-            out = np.flip(out, axis=i)
     # Check positions: the first voxel in CT order must be the first CT voxel, and the
     # slice positions must be the CT's (uneven CT spacing allowed, given per slice).
-    idx = np.array([0 if signs[i] > 0 else array.shape[perm[i]] - 1 for i in range(3)], dtype=float)
+    idx = np.array([0 if signs[i] > 0 else shape[perm[i]] - 1 for i in range(3)], dtype=float)
     index = np.zeros(3)
     index[perm] = idx
     first = affine[:3, :3] @ index + affine[:3, 3]
@@ -484,7 +496,21 @@ def align_to_ct(array: np.ndarray, affine: np.ndarray, ct: SliceGeometry, *, nam
     pos = ct.positions[0] + step_n * np.arange(ct.shape[0])
     if np.abs(pos - ct.positions).max() > 0.05:
         raise InputError(f"{name}: its slice positions differ from the CT's (uneven CT spacing?)")
-    return np.ascontiguousarray(out)
+    return perm, signs
+
+
+def _off_grid(j: int, step: np.ndarray, ct_axes, ct: SliceGeometry) -> str:
+    """Why voxel axis ``j`` (of a ``(z, y, x)`` array) with patient ``step`` is no CT axis."""
+    axis = "zyx"[j]
+    length = float(np.linalg.norm(step))
+    for i in (1, 2):
+        unit = ct_axes[i] / np.linalg.norm(ct_axes[i])
+        if abs(abs(step @ unit) - length) <= 1e-3 * length:  # along this CT axis, another length
+            return (f"its {axis} voxel spacing is {length:.4g} mm where the CT's pixel spacing along it is "
+                    f"{float(np.linalg.norm(ct_axes[i])):.4g} mm")
+    return (f"its {axis} voxel axis steps {np.round(step, 4).tolist()} mm, along no axis of the CT grid "
+            f"(CT rows {np.round(ct.col_dir, 4).tolist()}, columns {np.round(ct.row_dir, 4).tolist()}, "
+            f"slices {np.round(ct.normal, 4).tolist()})")
 
 
 def write_volume_on_ct(path: Path | str, array: np.ndarray, ct: SliceGeometry, *, force: bool, inputs=(),

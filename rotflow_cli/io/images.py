@@ -29,6 +29,7 @@ __all__ = [
     "LabelImage",
     "read_label_image",
     "check_label_header",
+    "header_geometry",
     "write_label_image",
     "write_image",
     "READ_SUFFIXES",
@@ -361,6 +362,23 @@ def check_label_header(path: Path | str) -> None:
         raise _unreadable(path, exc) from exc
     _check_label_kind(path, reader)
     check_memory(path)
+
+
+def header_geometry(path: Path | str) -> tuple[tuple[int, int, int], np.ndarray]:
+    """The array shape ``(Z, Y, X)`` and the affine (:attr:`LabelImage.affine`) of a label
+    image, from its header alone (call :func:`check_label_header` first)."""
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(str(path))
+    try:
+        with quiet_itk():
+            reader.ReadImageInformation()
+    except RuntimeError as exc:
+        raise _unreadable(Path(path), exc) from exc
+    d = np.array(reader.GetDirection()).reshape(3, 3)
+    m = np.eye(4)
+    m[:3, :3] = (d * np.array(reader.GetSpacing()))[:, ::-1]
+    m[:3, 3] = reader.GetOrigin()
+    return tuple(int(n) for n in reader.GetSize()[::-1]), m
 
 
 def _unreadable(path: Path, exc: RuntimeError) -> InputError:

@@ -100,6 +100,8 @@ def fill_any(
             f"{output}: {src.what} is filled into {dst.what} on a CT grid: give --ct CT, or an output "
             f"extension of the input's kind"
         )
+    if src is Kind.LABELMAP and dst is not src:
+        _check_on_ct(path, ct_dir)  # before the fill, not after it
     _check_into(into, replace, dst)
     if into is not None:
         return _written_into(into, replace, output, force, lambda out: fill_any(
@@ -124,6 +126,20 @@ def fill_any(
                                         overlap=overlap)
     result.input = path
     return FillConvertResult(result, converted, output, dst)
+
+
+def _check_on_ct(path: Path, ct_dir) -> None:
+    """Refuse a label image that is not on the grid of the CT series ``ct_dir`` from its
+    header and the CT's, as its conversion would after the fill."""
+    from rotflow_cli.io.slicerseg import is_seg_nrrd
+
+    if is_seg_nrrd(path):  # a .seg.nrrd's header is slicerio's; its conversion judges it
+        return
+    from rotflow_cli.io.dicom_ct import ct_axes, read_ct_series
+    from rotflow_cli.io.images import header_geometry
+
+    shape, affine = header_geometry(path)
+    ct_axes(shape, affine, read_ct_series(ct_dir), name=str(path))
 
 
 @contextmanager
