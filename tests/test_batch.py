@@ -231,6 +231,16 @@ def test_bad_folder_is_input_error(tmp_path, cases_dir):
     assert res.exit_code == ExitCode.BAD_INPUT and "output folder is the input" in res.stderr
 
 
+def test_output_folder_that_cannot_be_made_is_an_output_error(tmp_path, cases_dir):
+    """-o under a file, or where the file system refuses a folder (/proc): exit 4 naming it,
+    not an internal error (NotADirectoryError, FileNotFoundError from mkdir: exit 1)."""
+    outs = [cases_dir / "notes.txt" / "out"] + ([Path("/proc/rotflow_batch")] if Path("/proc/self").is_dir() else [])
+    for out in outs:
+        res = _batch(cases_dir, "-o", out)
+        assert res.exit_code == ExitCode.OUTPUT, res.output
+        assert res.stderr.startswith(f"rotflow: error: {out}: output folder cannot be created: "), res.stderr
+
+
 def test_recursive_pattern_keeps_sub_paths(tmp_path, cases_dir):
     (cases_dir / "site_b" / "p9").mkdir(parents=True)
     _sparse_volume(cases_dir / "site_b" / "p9" / "mask.nii.gz")

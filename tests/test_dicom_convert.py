@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pydicom
@@ -127,6 +128,21 @@ def test_rtstruct_to_files_folder_and_label_map(paths, converted, tmp_path):
     assert res.exit_code == 4 and "--force" in res.output
     with pytest.raises(OutputError, match="same file"):
         labels_to_rtstruct(seg, ct_dir, seg, force=True)
+
+
+def test_mask_folder_that_cannot_be_made_is_an_output_error(paths, converted, tmp_path):
+    """A folder output under a file, or on a file system that refuses it (/proc), is exit 4
+    naming it; the second was an internal error (FileNotFoundError from mkdir, exit 1)."""
+    _, ct_dir = paths
+    (tmp_path / "notes.txt").write_text("a file")
+    outs = [(f"{tmp_path / 'notes.txt' / 'masks'}/", "notes.txt is a file, not a folder")]
+    if Path("/proc/self").is_dir():
+        outs.append(("/proc/rotflow_masks/", "/proc/rotflow_masks: output folder cannot be created"))
+    for out, said in outs:
+        res = CliRunner().invoke(main, ["convert", str(converted), "--ct", str(ct_dir), "--labels", "5", "-o", out])
+        assert res.exit_code == 4, res.output
+        assert res.stderr.startswith("rotflow: error: ") and said in res.stderr, res.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
 
 
 def test_overlapping_rois_need_a_folder(paths, tmp_path, caplog):

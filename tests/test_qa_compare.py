@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import brute
 import numpy as np
@@ -589,6 +590,19 @@ def test_thresholds_pass_fail_per_structure(pair, tmp_path):
 
 
 # ---------------------------------------------------------------- --manifest: cohorts
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs a file system that refuses new files (/proc)")
+def test_manifest_state_that_cannot_be_written_is_an_output_error(pair, tmp_path):
+    """--csv where its resume state cannot be written (/proc): exit 4 before any case is
+    scored, not an internal error (FileNotFoundError, exit 1)."""
+    manifest = tmp_path / "pairs.csv"
+    manifest.write_text(f"reference,test\n{pair['ref']},{pair['test']}\n")
+    res = CliRunner().invoke(main, ["qa", "compare", "--manifest", str(manifest), "--csv", "/proc/cohort.csv",
+                                    "--jobs", "1"])
+    assert res.exit_code == 4, res.output
+    assert res.stderr.startswith("rotflow: error: /proc/.cohort.csv.rotflow_cohort.jsonl: the cohort's resume "
+                                 "state cannot be written"), res.stderr
 
 
 def test_manifest_cohort_rows_summary_report_and_resume(pair, tmp_path):

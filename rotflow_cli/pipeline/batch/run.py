@@ -164,7 +164,10 @@ def run_batch(
     output_dir = Path(output_dir).resolve()
     if output_dir.exists() and not output_dir.is_dir():
         raise OutputError(f"{output_dir}: output folder is a file")
-    output_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        output_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a parent that is a file, a read-only file system, no permission
+        raise OutputError(f"{output_dir}: output folder cannot be created: {exc.strerror or exc}") from exc
     seen: dict[Path, str] = {}
     for c in cases:
         if c.output in seen:

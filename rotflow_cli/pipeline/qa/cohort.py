@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rotflow_cli.errors import InputError
+from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.pipeline.qa.comparison import CSV_FIELDS
 
 __all__ = ["CohortCase", "METRICS", "read_pairs", "state_path", "run_cohort", "summarise", "COHORT_FIELDS"]
@@ -141,7 +141,12 @@ def run_cohort(
         log.info("resuming: %d of %d case(s) done already", len(cases) - len(todo), len(cases))
     failed: list[tuple[str, str]] = []
     finished = len(cases) - len(todo)
-    with open(state, "a", encoding="utf-8") as fh:
+    try:
+        fh = open(state, "a", encoding="utf-8")  # noqa: SIM115 - closed by the with below
+    except OSError as exc:  # a read-only file system, no permission: before any case is scored
+        raise OutputError(f"{state}: the cohort's resume state cannot be written beside its CSV: "
+                          f"{exc.strerror or exc}") from exc
+    with fh:
 
         def record(i, rows):
             done[keys[i]] = rows

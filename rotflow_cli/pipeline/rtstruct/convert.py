@@ -429,9 +429,14 @@ def masks_to_files(
                         f"none: it lies inside smaller {what}" if not kept else f"the rest went to smaller {what}",
                     )
         return write_label_map(rs_path, labels, values, names, ct, output, force=force, colors=colors, what=what)
-    output.mkdir(parents=False, exist_ok=True) if output.parent.is_dir() else None
-    if not output.is_dir():
+    if output.parent.exists() and not output.parent.is_dir():
+        raise OutputError(f"{output}: {output.parent} is a file, not a folder")
+    if not output.parent.is_dir():
         raise OutputError(f"{output}: folder {output.parent} does not exist")
+    try:
+        output.mkdir(exist_ok=True)
+    except OSError as exc:  # a read-only file system, no permission
+        raise OutputError(f"{output}: output folder cannot be created: {exc.strerror or exc}") from exc
     files = []
     used = set()
     for name in masks:
