@@ -171,6 +171,19 @@ def test_convert_needs_a_ct_the_same_way_for_every_selection(sets, tmp_path):
         assert res.exit_code == 3 and "--ct" in res.stderr, res.output
 
 
+def test_fill_and_convert_need_a_ct_with_the_same_exit_code(sets, tmp_path):
+    """An output kind on a CT grid without --ct is the same mistake in fill and convert: exit
+    3 in both (fill said exit 4), naming the input and --ct, before anything is written."""
+    cases = [(sets["labels"], "o.dcm", []), (sets["rtstruct"], "o.nii.gz", []),
+             (sets["seg"], "o.dcm", ["--format", "rtstruct"])]
+    for src, name, extra in cases:
+        for command in ("fill", "convert"):
+            res = run(command, src, "-o", tmp_path / name, *extra)
+            assert res.exit_code == 3, (command, src, res.output)
+            assert res.stderr.startswith(f"rotflow: error: {src}: --ct is required"), res.stderr
+    assert not list(tmp_path.iterdir())
+
+
 # --------------------------------------------------------------------------- qa
 
 

@@ -96,9 +96,10 @@ def fill_any(
                 holes=holes if not to_rt else None)
         _refuse(path, "an RTSTRUCT input, not a label image", "", spacing=spacing)
     if dst is not src and not ct_dir and not (src is Kind.SEG and dst is Kind.LABELMAP):
-        raise OutputError(
-            f"{output}: {src.what} is filled into {dst.what} on a CT grid: give --ct CT, or an output "
-            f"extension of the input's kind"
+        # the input needs its CT for this output: exit 3, as convert says it
+        raise InputError(
+            f"{path}: --ct is required to fill {src.what} into {dst.what} ({output}), which is on a CT grid; "
+            f"or give an output extension of the input's kind"
         )
     if src is Kind.LABELMAP and dst is not src:
         _check_on_ct(path, ct_dir)  # before the fill, not after it
