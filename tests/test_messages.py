@@ -145,3 +145,24 @@ def test_qa_compare_takes_the_axis_from_drawn_after_a_fill_along_x(data_dir, tmp
     got = json.loads(res.stdout[res.stdout.index("{"):])
     (s,) = got["structures"]
     assert s["scored_slices"] == int((~keep[xs[0]: xs[-1] + 1]).sum()) and s["dice"] > 0.7
+
+
+def test_fill_of_an_image_with_no_structure_says_so(case, tmp_path):
+    """The TotalSegmentator segmentation with every voxel cleared (an empty mask, as a
+    contouring tool exports one): fill said 'no structure has an empty slice inside its
+    extent', as of a complete segmentation; now it says the image has no labelled voxels, as
+    convert and qa check do (they refuse it, exit 3; fill still writes the copy, exit 0)."""
+    import SimpleITK as sitk
+
+    img = sitk.ReadImage(str(case["labels"]))
+    empty = sitk.GetImageFromArray(np.zeros(sitk.GetArrayFromImage(img).shape, np.uint8))
+    empty.CopyInformation(img)
+    src = tmp_path / "empty.nii.gz"
+    sitk.WriteImage(empty, str(src))
+    res = run("fill", src, "-o", tmp_path / "out.nii.gz")
+    assert res.exit_code == 0, res.output
+    assert "the image has no labelled voxels" in res.stderr and "inside its extent" not in res.stderr, res.stderr
+    assert (tmp_path / "out.nii.gz").exists()
+    for args in (["convert", src, "--ct", case["ct"], "-o", tmp_path / "o.dcm"], ["qa", "check", src]):
+        res = run(*args)
+        assert res.exit_code == 3 and ("no labelled voxels" in res.stderr or "no structure" in res.stderr), res.output

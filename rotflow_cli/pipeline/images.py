@@ -262,7 +262,7 @@ def fill_image_file(
     log.info("filled %d slices along %s", report.filled_slices, axis_names[ax])
     nothing = ""
     if not report.filled_slices:
-        gapless = auto is not None and not auto.gaps[ax]
+        gapless = auto is not None and not auto.gaps[ax] and report.labels  # an empty image: says so
         nothing = auto.nothing_to_fill(img.spacing) if gapless else _why_nothing(report, axis_names[ax], names)
     return FillResult(input=input, output=output, axis=axis_names[ax], report=report, nothing=nothing,
                       names=names)

@@ -88,7 +88,7 @@ def fill_layers(seg: SlicerSegmentation, output: Path, *, axis_index: int | None
     axis_names = {v: k for k, v in AXIS_NAMES.items()}
     nothing = ""
     if not report.filled_slices:
-        gapless = auto is not None and not auto.gaps[axis_index]
+        gapless = auto is not None and not auto.gaps[axis_index] and report.labels  # an empty one: says so
         nothing = (auto.nothing_to_fill(seg.spacing) if gapless
                    else _why_nothing(report, axis_names[axis_index], names))
     log.info("filled %d slices of %d layer(s) along %s", report.filled_slices, seg.layers.shape[0],
