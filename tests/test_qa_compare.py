@@ -554,7 +554,7 @@ def test_label_images_name_slices_in_patient_mm(pair):
     assert comp.slice_name(3).startswith(f"plane {comp.slice_positions[3]:.1f} mm")
 
 
-def test_thresholds_pass_fail_per_structure(pair, tmp_path):
+def test_thresholds_pass_fail_per_structure(pair, tmp_path, caplog):
     """A name row (any case) and a * row; the failing criteria are named in the table, JSON,
     CSV and report; exit 6 when one fails, 0 when all pass; bad CSVs are one-line errors."""
     ref, test = str(pair["ref"]), str(pair["test"])
@@ -582,6 +582,14 @@ def test_thresholds_pass_fail_per_structure(pair, tmp_path):
     crit.write_text(f"structure,dice_min\n*,{worst['dice'] - 0.01}\n")
     res = _run(["qa", "compare", ref, test, "--thresholds", str(crit)])
     assert res.exit_code == 0 and "FAIL" not in res.output
+    # a row whose name is no structure compared (a typo): said, not silently unjudged
+    crit.write_text(f"structure,dice_min\n{name_a}x,0.5\n")
+    with caplog.at_level("WARNING"):
+        res = _run(["qa", "compare", ref, test, "--thresholds", str(crit)])
+    assert res.exit_code == 0 and "without criteria" in res.output, res.output
+    said = [r.getMessage() for r in caplog.records if "--thresholds" in r.getMessage()]
+    assert said and f"no structure compared is named '{name_a}x'; its row judged nothing" in said[0], said
+    assert name_a in said[0].split("the structures: ")[1]
     for text, why in (("name,dice_min\nx,1\n", "'structure' column"), ("structure,dice\nx,1\n", "unknown column"),
                       ("structure,dice_min\nx,high\n", "not a number"), ("structure,dice_min\nx,1\nX,2\n", "has a row already")):
         crit.write_text(text)

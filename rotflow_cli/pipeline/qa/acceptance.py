@@ -9,6 +9,7 @@ it is used.
 from __future__ import annotations
 
 import csv
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,8 @@ from rotflow_cli.errors import InputError
 from rotflow_cli.pipeline.qa.comparison import Comparison, StructureComparison
 
 __all__ = ["CRITERIA", "Criteria", "read_thresholds", "judge"]
+
+log = logging.getLogger(__name__)
 
 #: criterion column -> (metric attribute, True when the metric must be at least the value)
 CRITERIA = {
@@ -103,6 +106,13 @@ def judge(result: Comparison, thresholds: dict[str, Criteria]) -> None:
     """Set each structure's ``passed`` and ``failed`` (in place); a structure without a row
     of its own and without a ``*`` row is not judged (``passed`` stays None)."""
     result.judged = True
+    names = {s.name.casefold() for s in result.structures}
+    unmatched = [c.structure for key, c in thresholds.items() if key != "*" and key not in names]
+    if unmatched:  # a misspelt name would otherwise leave its structure unjudged, silently
+        shown = ", ".join(s.name for s in result.structures[:12]) + (" ..." if len(result.structures) > 12 else "")
+        log.warning("--thresholds: no structure compared is named %s; %s judged nothing (the structures: %s)",
+                    ", ".join(repr(n) for n in unmatched), "its row" if len(unmatched) == 1 else "their rows",
+                    shown)
     for s in result.structures:
         crit = thresholds.get(s.name.casefold()) or thresholds.get("*")
         if crit is None:
