@@ -591,7 +591,9 @@ def test_thresholds_pass_fail_per_structure(pair, tmp_path, caplog):
     assert said and f"no structure compared is named '{name_a}x'; its row judged nothing" in said[0], said
     assert name_a in said[0].split("the structures: ")[1]
     for text, why in (("name,dice_min\nx,1\n", "'structure' column"), ("structure,dice\nx,1\n", "unknown column"),
-                      ("structure,dice_min\nx,high\n", "not a number"), ("structure,dice_min\nx,1\nX,2\n", "has a row already")):
+                      ("structure,dice_min\nx,high\n", "not a number"), ("structure,dice_min\nx,1\nX,1\n", "has a row already"),
+                      ("structure,dice_min\nx,85\n", "dice_min '85' is above 1"),
+                      ("structure,hd95_mm_max\nx,-1\n", "hd95_mm_max '-1' is negative")):
         crit.write_text(text)
         res = CliRunner().invoke(main, ["qa", "compare", ref, test, "--thresholds", str(crit)])
         assert res.exit_code == ExitCode.BAD_INPUT and why in res.output, res.output

@@ -61,7 +61,7 @@ def read_thresholds(path: Path | str) -> dict[str, Criteria]:
     ------
     InputError
         Unreadable file, no ``structure`` column, an unknown column, a value that is not a
-        number, a structure named twice.
+        number (or a Dice above 1, a negative distance), a structure named twice.
     """
     path = Path(path)
     try:
@@ -92,6 +92,11 @@ def read_thresholds(path: Path | str) -> dict[str, Criteria]:
                 raise InputError(f"{path}, line {line}: {column} {cell!r} is not a number") from None
             if not math.isfinite(value):
                 raise InputError(f"{path}, line {line}: {column} {cell!r} is not a finite number")
+            # limits no structure can meet: a Dice given in percent, a negative distance
+            if CRITERIA[column][1] and value > 1:
+                raise InputError(f"{path}, line {line}: {column} {cell!r} is above 1 (a fraction, not a percentage)")
+            if not CRITERIA[column][1] and value < 0:
+                raise InputError(f"{path}, line {line}: {column} {cell!r} is negative (a distance in mm)")
             limits[column] = value
         key = name.casefold()
         if key in out:
