@@ -224,7 +224,7 @@ CASES = [
     Case("fill-rs-open-contour", lambda d, x: ["fill", x["rs_open"], "-o", d / "o.dcm"], 3, "rs_open.dcm", "OPEN_PLANAR"),
     Case("fill-rs-not-coplanar", lambda d, x: ["fill", x["rs_tilted"], "-o", d / "o.dcm"], 3, "rs_not_coplanar.dcm", "plane"),
     Case("fill-rs-unknown-roi", lambda d, x: ["fill", x["rs"], "--roi", "Nope", "-o", d / "o.dcm"], 3, "slicerrt_prostate_phantom_RS.dcm", "Nope"),
-    Case("fill-rs-out-extension", lambda d, x: ["fill", x["rs"], "-o", d / "o.nii.gz"], 4, "o.nii.gz", "extension"),
+    Case("fill-rs-out-extension", lambda d, x: ["fill", x["rs"], "-o", d / "o.nii.gz"], 3, "o.nii.gz", "--ct is required"),
     Case("fill-rs-out-is-input", lambda d, x: ["fill", x["rs"], "-o", x["rs"], "--force"], 4, "slicerrt_prostate_phantom_RS.dcm", "same file"),
     Case("fill-rs-out-no-extension", lambda d, x: ["fill", x["rs"], "-o", d / "RS_filled"], 4, "RS_filled", "extension"),
     Case("fill-rs-out-exists", lambda d, x: ["fill", x["rs"], "-o", _bytes(d / "o.dcm", b"keep")], 4, "o.dcm", "--force"),
