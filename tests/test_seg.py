@@ -50,6 +50,24 @@ def _expected(vol):
     return {i: vol == v for i, v in enumerate(values, start=1)}, values
 
 
+def test_a_truncated_seg_says_truncated(ts, tmp_path):
+    """The SEG of the TotalSegmentator map cut short (a copy that stopped), inside the frames'
+    descriptions and inside the Pixel Data: each said something else ("'Dataset' object has
+    no attribute 'FrameContentSequence'", "cannot reshape array of size 0"); now, as an
+    RTSTRUCT cut short, 'file is truncated' naming the element, exit 3, in every command."""
+    data = ts["seg"].read_bytes()
+    for cut, element in ((200_000, "(5200,9230)"), (len(data) // 3, "(7FE0,0010)")):
+        cut_seg = tmp_path / f"cut{cut}.dcm"
+        cut_seg.write_bytes(data[:cut])
+        for args in (["fill", cut_seg, "-o", tmp_path / "o.dcm"], ["convert", cut_seg, "-o", tmp_path / "o.nii.gz"],
+                     ["qa", "check", cut_seg]):
+            res = run(*args)
+            assert res.exit_code == 3, (args, res.output)
+            assert res.stderr == (f"rotflow: error: {cut_seg}: cannot be read as DICOM: file is truncated (element "
+                                  f"{element} has ") + res.stderr.split(" has ", 1)[1], res.stderr
+        assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("cut")) == []
+
+
 def test_label_map_to_seg_is_valid_and_read_by_highdicom_and_dcmqi(ts):
     expected, values = _expected(ts["vol"])
     seg = assert_valid_seg(ts["seg"], expected, ts["ct"], ts["tmp"])

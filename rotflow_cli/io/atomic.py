@@ -111,3 +111,22 @@ def atomic_path(output: Path) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def check_dicom_complete(ds, path: Path) -> None:
+    """pydicom reads a file cut short without complaint; a value shorter than its length tells.
+
+    Raises
+    ------
+    InputError
+        An element of the data set ``ds`` read from ``path`` holds fewer bytes than its length.
+    """
+    for tag in ds.keys():
+        raw = ds.get_item(tag)
+        value = getattr(raw, "value", None)
+        length = getattr(raw, "length", None)
+        if isinstance(value, bytes) and length not in (None, 0xFFFFFFFF) and len(value) < length:
+            raise InputError(
+                f"{path}: cannot be read as DICOM: file is truncated (element {tag} has "
+                f"{len(value)} of {length} bytes)"
+            )

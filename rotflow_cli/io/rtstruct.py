@@ -33,6 +33,7 @@ from rotflow_cli import __version__
 from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.io.atomic import (
     atomic_path,
+    check_dicom_complete,
     check_input_file,
     compound_suffix,
     has_dicom_preamble,
@@ -209,26 +210,13 @@ def read_rtstruct(path: Path | str) -> RTStructure:
         raise InputError(f"{path}: not a valid RTSTRUCT (damaged or truncated?): {exc}") from exc
 
 
-def _check_complete(ds: Dataset, path: Path) -> None:
-    """pydicom reads a file cut short without complaint; a value shorter than its length tells."""
-    for tag in ds.keys():
-        raw = ds.get_item(tag)
-        value = getattr(raw, "value", None)
-        length = getattr(raw, "length", None)
-        if isinstance(value, bytes) and length not in (None, 0xFFFFFFFF) and len(value) < length:
-            raise InputError(
-                f"{path}: cannot be read as DICOM: file is truncated (element {tag} has "
-                f"{len(value)} of {length} bytes)"
-            )
-
-
 def _read_rtstruct(path: Path) -> RTStructure:
     check_input_file(path, expected="an RTSTRUCT")
     try:
         ds = pydicom.dcmread(path, force=not has_dicom_preamble(path) and is_dicom(path))
     except Exception as exc:  # any failure to parse the file is a bad input
         raise InputError(f"{path}: cannot be read as DICOM: {str(exc).splitlines()[0][:200]}") from exc
-    _check_complete(ds, path)
+    check_dicom_complete(ds, path)
     sop_class = str(ds.get("SOPClassUID", "") or ds.file_meta.get("MediaStorageSOPClassUID", ""))
     modality = str(ds.get("Modality", ""))
     if sop_class != RTSTRUCT_SOP_CLASS and modality != "RTSTRUCT":

@@ -30,7 +30,7 @@ import pydicom
 
 from rotflow_cli import __version__
 from rotflow_cli.errors import InputError, OutputError
-from rotflow_cli.io.atomic import atomic_path, check_input_file, check_output
+from rotflow_cli.io.atomic import atomic_path, check_dicom_complete, check_input_file, check_output
 from rotflow_cli.io.dicom_ct import SliceGeometry
 from rotflow_cli.io.repair import repair
 
@@ -218,6 +218,12 @@ def read_seg(path: Path | str) -> SegImage:
         raise _fail(path, "cannot be read as DICOM", exc) from exc
     if str(ds.get("SOPClassUID", "")) not in SEG_SOP_CLASSES:
         raise _fail(path, f"is not a DICOM Segmentation (SOP Class {ds.get('SOPClassUID', '(none)')})")
+    check_dicom_complete(ds, path)
+    described = len(ds.get("PerFrameFunctionalGroupsSequence", []))
+    frames = int(ds.get("NumberOfFrames", 0) or 0)
+    if "PixelData" not in ds or described < frames:  # cut inside the frames' descriptions
+        raise _fail(path, f"cannot be read as DICOM: file is truncated ({described} of {frames} frames described"
+                          f"{', no Pixel Data' if 'PixelData' not in ds else ''})")
     try:
         seg = hd.seg.Segmentation.from_dataset(ds, copy=False)
     except Exception as exc:
