@@ -200,6 +200,42 @@ def test_manifest(tmp_path, sample_dir):
     assert with_ct["status"] == "failed" and "RTSTRUCT" in with_ct["error"]
 
 
+def test_manifest_rtstruct_to_label_map_with_overlap(tmp_path, data_dir, sample_dir):
+    """An RTSTRUCT row written as a label map: the filled TotalSegmentator ROIs share voxels,
+    so the case failed whatever the options (batch had no --overlap). With --overlap smaller
+    it is done, the bytes of rotflow fill --overlap smaller; a label image row beside it is
+    not refused for it, and the option is recorded for the RTSTRUCT case only."""
+    from test_dicom_helpers import sparsify
+
+    from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
+
+    d = data_dir / "dicom"
+    full, sparse = tmp_path / "full.dcm", tmp_path / "sparse.dcm"
+    labels_to_rtstruct(d / "ts_ct_seg.nii.gz", d / "ts_ct_series", full)
+    sparsify(full, sparse)
+    shutil.copy(sample_dir / SAMPLE, tmp_path / "p1.nii.gz")
+    manifest = tmp_path / "cases.csv"
+    manifest.write_text(f"input,output,ct\nsparse.dcm,rs.nii.gz,{d / 'ts_ct_series'}\np1.nii.gz,p1.nii.gz,\n")
+    out = tmp_path / "out"
+    res = _batch(manifest, "-o", out, "--jobs", "1")
+    assert res.exit_code == ExitCode.PARTIAL, res.output
+    st = _summary(out)
+    assert st["sparse.dcm"]["status"] == "failed" and "--overlap smaller" in st["sparse.dcm"]["error"]
+    assert ".rotflow-fill-" not in st["sparse.dcm"]["error"]
+    res = _batch(manifest, "-o", out, "--jobs", "1", "--overlap", "smaller")
+    assert res.exit_code == 0, res.output
+    st = _summary(out)
+    assert st["sparse.dcm"]["status"] == "done" and st["p1.nii.gz"]["status"] in ("done", "skipped")
+    ref = tmp_path / "ref.nii.gz"
+    one = CliRunner().invoke(main, ["fill", str(sparse), "--ct", str(d / "ts_ct_series"), "-o", str(ref),
+                                    "--overlap", "smaller"])
+    assert one.exit_code == 0, one.output
+    assert (out / "rs.nii.gz").read_bytes() == ref.read_bytes()
+    state = [json.loads(ln) for ln in (out / ".rotflow_batch_state.jsonl").read_text().splitlines()]
+    recorded = {Path(r["fingerprint"]["input"]).name: r["fingerprint"]["options"] for r in state}
+    assert recorded["sparse.dcm"].get("overlap") == "smaller" and "overlap" not in recorded["p1.nii.gz"]
+
+
 @pytest.mark.parametrize(
     "text, match",
     [

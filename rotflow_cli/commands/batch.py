@@ -62,7 +62,8 @@ def _line(row: dict, n: int, total: int) -> str:
 
 #: the fill options, taken from ``rotflow fill`` itself so defaults and choices stay the same
 #: (not --into/--replace: they name one RTSTRUCT, which cases do not share)
-_FILL_OPTIONS = ("fmt", "axis", "method", "correspondence", "order", "labels", "rois", "every", "ct_dir", "spacing", "holes")
+_FILL_OPTIONS = ("fmt", "axis", "method", "correspondence", "order", "labels", "rois", "every", "ct_dir", "spacing", "holes",
+                 "overlap")
 
 
 def _fill_options(func):
@@ -86,7 +87,7 @@ def _option_kwargs(p: click.Option) -> dict:
 @click.option("--force", is_flag=True, help="Redo every case, replacing existing outputs.")
 @handle_errors
 def command(input, output_dir, jobs, pattern, scheduler, fmt, axis, method, correspondence, order, labels, rois, every,
-            ct_dir, spacing, holes, force):
+            ct_dir, spacing, holes, overlap, force):
     """Fill every case of INPUT into OUTPUT_DIR, in parallel; rerun to resume.
 
     INPUT is a folder of label images (outputs keep their file names and sub-folders) or
@@ -106,7 +107,8 @@ def command(input, output_dir, jobs, pattern, scheduler, fmt, axis, method, corr
 
     selection = Selection.of(labels, rois)
     options = FillOptions(axis=axis, method=method, correspondence=correspondence, order=int(order),
-                          labels=selection.items or None, every=every, holes=holes, spacing=spacing, fmt=fmt)
+                          labels=selection.items or None, every=every, holes=holes, spacing=spacing, fmt=fmt,
+                          overlap=overlap)
     cases = discover_cases(input, output_dir, pattern=pattern, ct=ct_dir)
     progress = _Progress()
     try:

@@ -86,6 +86,9 @@ class FillOptions:
     spacing: float | None = None
     #: the kind of .dcm outputs ("rtstruct", "seg"; None: the input's kind)
     fmt: str | None = None
+    #: RTSTRUCT and SEG cases with a label map output: filled structures sharing voxels are an
+    #: error ("error", None) or each shared voxel goes to the smaller one ("smaller")
+    overlap: str | None = None
 
     def __post_init__(self):
         from rotflow_cli.pipeline.images import parse_axis
@@ -113,6 +116,8 @@ class FillOptions:
         object.__setattr__(self, "holes", self.holes or "xor")  # the default, said or not
         if self.order not in (1, 3):
             raise ValueError(f"order must be 1 or 3, not {self.order!r}")
+        if self.overlap not in (None, "error", "smaller"):
+            raise ValueError(f"overlap must be 'error' or 'smaller', not {self.overlap!r}")
 
     def for_case(self, case: Case) -> FillOptions:
         """These options with the case's own (a manifest row's ``spacing``, ``labels``,
@@ -143,6 +148,8 @@ class FillOptions:
             out["spacing"] = self.spacing
         if self.fmt is not None:
             out["format"] = self.fmt
+        if self.overlap is not None:
+            out["overlap"] = self.overlap
         return out
 
 
@@ -165,6 +172,12 @@ def holes_apply(path: Path) -> bool:
     from rotflow_cli.io.seg import is_seg  # pydicom: only for DICOM inputs
 
     return not is_seg(path)
+
+
+def overlap_applies(case: Case) -> bool:
+    """True for a DICOM input (RTSTRUCT or SEG) with a label map output, the cases
+    ``overlap`` applies to."""
+    return is_dicom(case.input) and compound_suffix(case.output) not in (".dcm", "")
 
 
 def _output_name(rel: Path) -> Path:

@@ -28,7 +28,7 @@ from pathlib import Path
 from rotflow_cli import __version__
 from rotflow_cli.errors import OutputError
 from rotflow_cli.io.atomic import atomic_path, compound_suffix
-from rotflow_cli.pipeline.batch.cases import Case, FillOptions, holes_apply
+from rotflow_cli.pipeline.batch.cases import Case, FillOptions, holes_apply, overlap_applies
 
 __all__ = [
     "SUMMARY_JSON",
@@ -81,6 +81,8 @@ def _fingerprint(case: Case, options: FillOptions, exclude: frozenset[str] = fro
     opts = options.for_case(case).as_dict()
     if not holes_apply(case.input):
         opts.pop("holes")  # label images and SEGs ignore --holes: it must not redo them
+    if not overlap_applies(case):
+        opts.pop("overlap", None)  # nor do label images, or DICOM outputs, --overlap
     return {
         "input": str(case.input),
         "input_stat": _stat(case.input),

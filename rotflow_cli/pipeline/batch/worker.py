@@ -9,7 +9,7 @@ import time
 import traceback
 
 from rotflow_cli.errors import RotflowError
-from rotflow_cli.pipeline.batch.cases import Case, FillOptions, holes_apply
+from rotflow_cli.pipeline.batch.cases import Case, FillOptions, holes_apply, overlap_applies
 
 __all__ = [
     "run_case",
@@ -81,6 +81,7 @@ def run_case(
             ct_dir=str(case.ct) if case.ct else None, rois=[], force=force, every=options.every,
             order=options.order, spacing=options.spacing, fmt=options.fmt,
             holes=options.holes if holes_apply(case.input) else None,
+            overlap=options.overlap if overlap_applies(case) else None,
             **({"workers": threads} if threads else {}),
         )
         row["structures_filled"], row["filled_slices"] = _structures_filled(result)
