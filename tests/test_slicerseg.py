@@ -194,6 +194,34 @@ def test_rtstruct_to_segmentation_and_back(data_dir, tmp_path):
     assert [s["name"] for s in slicerio.read_segmentation(str(seg_path), skip_voxels=True)["segments"]] == names(rs)
 
 
+def test_label_values_and_roi_numbers_survive_a_segmentation(data_dir, tmp_path):
+    """The TotalSegmentator labels (1, 5, 6, ... 117) written as a .seg.nrrd came back
+    numbered 1..31 by position: label map -> .seg.nrrd -> label map changed 608786 voxels,
+    RTSTRUCT -> .seg.nrrd -> RTSTRUCT renumbered the ROIs, and qa compare of the .seg.nrrd
+    against the label image it was made from paired segment 2 (label_5) with label 2: 56
+    structures, mean Dice 0.018. The number is recorded in each segment's tags and read back."""
+    d = data_dir / "dicom"
+    src, ct = d / "ts_ct_seg.nii.gz", d / "ts_ct_series"
+    seg_path, back = tmp_path / "ts.seg.nrrd", tmp_path / "back.nii.gz"
+    assert run("convert", src, "-o", seg_path).exit_code == 0
+    assert run("convert", seg_path, "-o", back).exit_code == 0
+    a, b = (sitk.GetArrayFromImage(sitk.ReadImage(str(p))) for p in (src, back))
+    assert np.array_equal(a, b)
+    res = run("qa", "compare", seg_path, src, "--json", tmp_path / "q.json")
+    assert res.exit_code == 0, res.output
+    got = json.loads((tmp_path / "q.json").read_text())["structures"]
+    assert len(got) == 31 and min(s["dice"] for s in got) == 1.0
+    assert {s["label"]: s["name"] for s in got}[117] == "label_117"
+    rs, rs_back = tmp_path / "rs.dcm", tmp_path / "rs_back.dcm"
+    assert run("convert", src, "--ct", ct, "-o", rs).exit_code == 0
+    assert run("convert", rs, "--ct", ct, "-o", tmp_path / "rs.seg.nrrd").exit_code == 0
+    assert run("convert", tmp_path / "rs.seg.nrrd", "--ct", ct, "-o", rs_back).exit_code == 0
+    rois = lambda p: [(int(r.ROINumber), r.ROIName) for r in pydicom.dcmread(p).StructureSetROISequence]  # noqa: E731
+    assert rois(rs_back) == rois(rs) and rois(rs)[1] == (5, "label_5")
+    # Slicer's own files (no rotflow tag) keep their numbers by position
+    assert read_seg_nrrd(ONE_LAYER).numbers == list(range(1, 8))
+
+
 def test_the_slicer_module_fills_a_segmentation_file(filled, tmp_path):
     """rotflow-slicer on a .seg.nrrd (a file Slicer can load as a segmentation)."""
     out = tmp_path / "module.seg.nrrd"

@@ -308,7 +308,7 @@ def _read_slicer(path: Path) -> LabelImage:
     seg = read_seg_nrrd(path)
     array = seg.label_map()
     return LabelImage(array=array, spacing=seg.spacing, image=_sitk_from(array, seg.affine), path=path,
-                      segments=dict(enumerate(seg.segments, start=1)), segmentation_header=seg.header)
+                      segments=seg.by_number(), segmentation_header=seg.header)
 
 
 def write_image(image: sitk.Image, path: Path, *, names: dict[int, str] | None = None,

@@ -97,7 +97,8 @@ def read_names_file(path: Path | str) -> dict[int, str]:
 
 def read_label_names(image_path: Path | str) -> dict[int, str]:
     """``{label: name}`` from the sidecar of ``image_path``; empty when there is none. A 3D
-    Slicer segmentation (``.seg.nrrd``) names its segments itself (numbers 1..N in file order).
+    Slicer segmentation (``.seg.nrrd``) names its segments itself (by their numbers,
+    :func:`~rotflow_cli.io.slicerseg.segment_numbers`).
 
     Raises
     ------
@@ -121,15 +122,21 @@ def _segments(path: Path) -> list[dict]:
 
 
 def _segment_names(path: Path) -> dict[int, str]:
-    return {n: str(s.get("name") or s.get("id") or f"Segment_{n}") for n, s in enumerate(_segments(path), start=1)}
+    from rotflow_cli.io.slicerseg import segment_numbers
+
+    segments = _segments(path)
+    return {n: str(s.get("name") or s.get("id") or f"Segment_{n}") for n, s in zip(segment_numbers(segments), segments)}
 
 
 def read_label_colors(image_path: Path | str) -> dict[int, Color]:
     """``{label: (r, g, b)}`` from the sidecar of ``image_path`` (a ``.seg.nrrd``: its
     segments' colours); empty when it has none."""
     if str(image_path).lower().endswith(".seg.nrrd") and Path(image_path).is_file():
+        from rotflow_cli.io.slicerseg import segment_numbers
+
+        segments = _segments(Path(image_path))
         return {n: tuple(int(round(float(v) * 255)) for v in s["color"])
-                for n, s in enumerate(_segments(Path(image_path)), start=1) if len(s.get("color") or ()) == 3}
+                for n, s in zip(segment_numbers(segments), segments) if len(s.get("color") or ()) == 3}
     side = sidecar_path(image_path)
     return read_label_table(side)[1] if side.is_file() else {}
 

@@ -4,12 +4,15 @@ convention, write with the segments' names, colours, IDs and terminology kept.
 A ``.seg.nrrd`` is an NRRD whose header describes segments (``Segment0_Name``, ``_Color``,
 ``_ID``, ``_LabelValue``, ``_Layer``, ``_Tags`` with the terminology, ...). Segments that do
 not overlap share one 3-D label volume (a *layer*); Slicer puts segments that overlap in
-further layers, a 4-D array. Read here, each segment gets its **number**: its position in the
-file, 1..N, the label value Slicer's "Export to label map" gives it; each layer becomes a
-label volume of those numbers, so the layers' numbers never clash and each layer can be
-filled as a label image. Written, each segment keeps what the input said of it (ID, name,
-colour, terminology, tags) and is stored as slicerio stores segments: in the first layer
-where it overlaps nothing, else a new one.
+further layers, a 4-D array. Read here, each segment gets its **number**: the label value
+rotflow recorded in its tags when it wrote the segment (``rotflow.LabelValue``, the label of a
+label image, the ROI Number of an RTSTRUCT, as a SEG's Tracking ID records it), when every
+segment has one and no two share it; otherwise its position in the file, 1..N, the label value
+Slicer's "Export to label map" gives it. Each layer becomes a label volume of those numbers, so
+the layers' numbers never clash and each layer can be filled as a label image. Written, each
+segment keeps what the input said of it (ID, name, colour, terminology, tags), gets its number
+in its tags, and is stored as slicerio stores segments: in the first layer where it overlaps
+nothing, else a new one.
 
 Arrays are ``(slice, row, col)`` = Slicer's (k, j, i); ``affine`` maps ``(k, j, i, 1)`` to LPS mm.
 """
@@ -26,12 +29,34 @@ import numpy as np
 from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.io.atomic import atomic_path, check_input_file
 
-__all__ = ["SUFFIX", "SlicerSegmentation", "is_seg_nrrd", "read_seg_nrrd", "write_seg_nrrd",
-           "segment_names", "segment_colors", "new_segment"]
+__all__ = ["SUFFIX", "LABEL_TAG", "SlicerSegmentation", "is_seg_nrrd", "read_seg_nrrd", "write_seg_nrrd",
+           "segment_names", "segment_colors", "segment_numbers", "new_segment"]
 
 log = logging.getLogger(__name__)
 
 SUFFIX = ".seg.nrrd"
+#: the segment tag in which rotflow records a segment's number (its label value)
+LABEL_TAG = "rotflow.LabelValue"
+
+
+def segment_numbers(segments: list[dict]) -> list[int]:
+    """The number of each segment (slicerio's descriptions, in file order): the label values
+    rotflow recorded in their tags (:data:`LABEL_TAG`) when every segment has a distinct
+    one, else the positions 1..N.
+
+    Examples
+    --------
+    >>> segment_numbers([{"tags": {LABEL_TAG: "5"}}, {"tags": {LABEL_TAG: "117"}}])
+    [5, 117]
+    >>> segment_numbers([{"tags": {LABEL_TAG: "5"}}, {"name": "drawn in Slicer"}])
+    [1, 2]
+    """
+    recorded = [str((s.get("tags") or {}).get(LABEL_TAG, "")).strip() for s in segments]
+    if all(r.isdigit() for r in recorded):
+        values = [int(r) for r in recorded]
+        if len(set(values)) == len(values) and min(values, default=1) >= 1 and max(values, default=1) <= 65535:
+            return values
+    return list(range(1, len(segments) + 1))
 
 
 def is_seg_nrrd(path: Path | str) -> bool:
@@ -56,8 +81,8 @@ class SlicerSegmentation:
     affine : ndarray of shape (4, 4)
         ``(slice, row, col, 1)`` -> LPS mm.
     segments : list of dict
-        slicerio's description of each segment, in number order (``segments[n - 1]`` is
-        segment ``n``): ``id``, ``name``, ``color`` (RGB 0-1), ``terminology``, ``tags``...
+        slicerio's description of each segment, in file order (``numbers`` gives their
+        numbers): ``id``, ``name``, ``color`` (RGB 0-1), ``terminology``, ``tags``...
     header : dict
         The segmentation's other fields (conversion parameters, representations), kept.
     path : Path
@@ -73,6 +98,15 @@ class SlicerSegmentation:
     def spacing(self) -> np.ndarray:
         """Voxel size (mm) per array axis ``(slice, row, col)``."""
         return np.linalg.norm(self.affine[:3, :3], axis=0)
+
+    @property
+    def numbers(self) -> list[int]:
+        """The number of each segment, in file order (:func:`segment_numbers`)."""
+        return segment_numbers(self.segments)
+
+    def by_number(self) -> dict[int, dict]:
+        """``{number: description}`` in file order."""
+        return dict(zip(self.numbers, self.segments))
 
     @property
     def overlapping(self) -> bool:
@@ -131,9 +165,10 @@ def read_seg_nrrd(path: Path | str) -> SlicerSegmentation:
     # (i, j, k) -> (k, j, i), the layer axis first
     raw = voxels[np.newaxis] if voxels.ndim == 3 else voxels
     raw = np.ascontiguousarray(np.transpose(raw, (0, 3, 2, 1)))
-    dtype = np.uint8 if len(segments) < 256 else np.uint16
+    numbers = segment_numbers(segments)
+    dtype = np.uint8 if max(numbers) < 256 else np.uint16
     layers = np.zeros(raw.shape, dtype)
-    for number, s in enumerate(segments, start=1):
+    for number, s in zip(numbers, segments):
         layer = int(s.get("layer", 0))
         if not 0 <= layer < raw.shape[0]:
             raise InputError(f"{path}: segment {s.get('name', number)!r} is in layer {layer}, "
@@ -144,13 +179,13 @@ def read_seg_nrrd(path: Path | str) -> SlicerSegmentation:
 
 def segment_names(seg: SlicerSegmentation) -> dict[int, str]:
     """``{number: name}`` of the segments."""
-    return {n: str(s.get("name") or s.get("id") or f"Segment_{n}") for n, s in enumerate(seg.segments, start=1)}
+    return {n: str(s.get("name") or s.get("id") or f"Segment_{n}") for n, s in seg.by_number().items()}
 
 
 def segment_colors(seg: SlicerSegmentation) -> dict[int, tuple[int, int, int]]:
     """``{number: (r, g, b)}`` (0-255) of the segments that have a colour."""
     out = {}
-    for n, s in enumerate(seg.segments, start=1):
+    for n, s in seg.by_number().items():
         c = s.get("color")
         if c is not None and len(c) == 3:
             out[n] = tuple(int(round(float(v) * 255)) for v in c)
@@ -210,6 +245,7 @@ def write_seg_nrrd(
         k = where.get(int(number))
         mask = (vols[k] == number) if k is not None else np.zeros(vols.shape[1:], bool)
         keep = {key: copy.deepcopy(v) for key, v in desc.items() if key not in ("labelValue", "layer", "extent")}
+        keep["tags"] = {**(keep.get("tags") or {}), LABEL_TAG: str(int(number))}  # read back as its number
         slicerio.add_segment(out, np.transpose(mask, (2, 1, 0)), keep)
     try:
         with atomic_path(path) as tmp:

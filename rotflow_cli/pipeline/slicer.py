@@ -83,7 +83,7 @@ def fill_layers(seg: SlicerSegmentation, output: Path, *, axis_index: int | None
         report.labels.extend(part.labels)
         report.conflicts += part.conflicts
     report.labels.sort(key=lambda r: r.label)
-    segments = {n: s for n, s in enumerate(seg.segments, start=1)}
+    segments = seg.by_number()
     write_seg_nrrd(output, filled, seg.affine, segments, header=seg.header)
     axis_names = {v: k for k, v in AXIS_NAMES.items()}
     nothing = ""
@@ -156,7 +156,7 @@ def segmentation_to_dicom(
     names, colors = segment_names(seg), segment_colors(seg)
     present = sorted({int(v) for layer in seg.layers for v in np.unique(layer) if v})
     chosen = selected_labels(present, names, labels, rois, where=str(path))
-    layer_of = {n: int(s.get("layer", 0)) for n, s in enumerate(seg.segments, start=1)}
+    layer_of = {n: int(s.get("layer", 0)) for n, s in seg.by_number().items()}
 
     def items():  # one mask at a time, on the CT grid
         for n in chosen:
