@@ -50,6 +50,10 @@ def test_version_and_help():
     assert r.exit_code == 0 and __version__ in r.output
     r = run("fill", "--help")
     assert r.exit_code == 0 and "--axis" in r.output and "--method" in r.output
+    # qa compare takes every input kind, mixed with --ct; its help said label images or
+    # RTSTRUCTs with --ct only
+    r = run("qa", "compare", "--help")
+    assert r.exit_code == 0 and "a SEG" in r.output and "own planes" in r.output and ".seg.nrrd" in r.output
 
 
 @pytest.mark.parametrize("suffix", [".nii.gz", ".nii", ".nrrd", ".mha"])

@@ -134,9 +134,12 @@ def command() -> None:
 def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, ct, resample, drawn, every, labels, rois, axis, spacing, force, thresholds, manifest, jobs):
     """Compare TEST with REFERENCE, structure by structure.
 
-    Both are label images on the same grid (every non-zero label is a structure, named
-    from <stem>.labels.json), or both RTSTRUCTs of the CT series given with --ct.
-    Prints a table; --json/--csv/--report write the metrics and the visual report.
+    Each is a label image (NIfTI, NRRD, MHA, .seg.nrrd: every non-zero label is a
+    structure, named from <stem>.labels.json), an RTSTRUCT or a SEG. Two label images (or
+    two SEGs) on one grid need nothing more; two RTSTRUCTs are compared on their own planes,
+    or on the CT grid with --ct; a label image or a SEG with an RTSTRUCT, or a label image
+    with a SEG, needs --ct (the CT series). Prints a table; --json/--csv/--report write the
+    metrics and the visual report.
     """
     from rotflow_cli.pipeline.qa.acceptance import judge, read_thresholds
     from rotflow_cli.pipeline.qa.compare import compare_files
