@@ -26,6 +26,10 @@ class _OneLineUsageError(click.UsageError):
         click.echo(f"rotflow: error: {one_line(self)} (see '{where} --help')", err=True, file=file)
 
 
+#: the options of ``rotflow`` itself, which go before the command
+_GLOBAL = ("-v", "--verbose", "--debug")
+
+
 class _Group(click.Group):
     """The top-level group: usage errors of any (sub)command become one line."""
 
@@ -37,7 +41,14 @@ class _Group(click.Group):
             # "rotflow" alone shows the help (click >= 8.2 raises it as a usage error)
             if isinstance(exc, (_OneLineUsageError, getattr(click.exceptions, "NoArgsIsHelpError", ()))):
                 raise
-            raise _OneLineUsageError(exc.format_message(), ctx=exc.ctx) from exc
+            message = exc.format_message()
+            name = getattr(exc, "option_name", "")
+            if isinstance(exc, click.NoSuchOption) and (name in _GLOBAL or name.startswith("-vv")):
+                # rotflow's own options, given after the command (a natural place to add them)
+                command = exc.ctx.command_path if exc.ctx else "rotflow COMMAND"
+                message = (f"{name} is an option of rotflow itself: put it before the command, "
+                           f"rotflow {name} {command.split(' ', 1)[-1]} ...")
+            raise _OneLineUsageError(message, ctx=exc.ctx) from exc
 
     def make_context(self, info_name, args, parent=None, **extra):
         return self._one_line_usage(super().make_context, info_name, args, parent=parent, **extra)

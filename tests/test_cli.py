@@ -271,3 +271,17 @@ def test_the_command_line_leaves_without_the_interpreters_teardown(tmp_path):
     assert usage.returncode == 2 and "Missing argument" in usage.stderr
     res = CliRunner().invoke(main, ["fill", str(src), "-o", str(tmp_path / "q.nii.gz")])
     assert res.exit_code == 0, res.output  # (a CliRunner run returns to its caller)
+
+
+def test_rotflows_own_options_after_the_command_say_where_they_go(tmp_path):
+    """'rotflow fill IN -o OUT -v' and '... --debug' (where a newcomer adds them, and where the
+    internal-error line's 'rerun with --debug' suggests) were 'No such option'; the error says
+    they go before the command, with the command line to type."""
+    src = _write(tmp_path / "in.nii.gz", _sparse(np.uint8))
+    for args, flag, command in ((["fill", src, "-o", tmp_path / "o.nii.gz", "-v"], "-v", "fill"),
+                                (["qa", "check", src, "--debug"], "--debug", "qa check")):
+        r = run(*args)
+        assert r.exit_code == 2, r.output
+        assert r.stderr.startswith(f"rotflow: error: {flag} is an option of rotflow itself: put it before the "
+                                   f"command, rotflow {flag} {command} ..."), r.stderr
+    assert not (tmp_path / "o.nii.gz").exists()
