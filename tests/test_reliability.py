@@ -209,6 +209,7 @@ CASES = [
     Case("fill-out-is-input-other-spelling", lambda d, x: ["fill", _ok(d), "-o", d / "." / "in.nii.gz", "--force"], 4, "in.nii.gz", "same file"),
     Case("fill-out-exists", lambda d, x: ["fill", _ok(d), "-o", _bytes(d / "keep.nii.gz", b"keep me")], 4, "keep.nii.gz", "--force"),
     Case("fill-out-folder-missing", lambda d, x: ["fill", _ok(d), "-o", d / "nofolder" / "o.nii.gz"], 4, "o.nii.gz", "does not exist"),
+    Case("fill-out-folder-is-a-file", lambda d, x: ["fill", _ok(d), "-o", _bytes(d / "f.txt", b"keep") / "o.nii.gz"], 4, "o.nii.gz", "f.txt is a file, not a folder"),
     Case("fill-out-is-folder", lambda d, x: [ "fill", _ok(d), "-o", (d / "dir.nii.gz").mkdir() or d / "dir.nii.gz", "--force"], 4, "dir.nii.gz", "is a folder"),
     # ---- fill: memory limit
     Case("fill-huge-nhdr", lambda d, x: ["fill", _nhdr_huge(d), "-o", d / "o.nrrd"], 7, "huge.nhdr", "memory limit"),

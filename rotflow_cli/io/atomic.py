@@ -91,6 +91,8 @@ def check_output(output: Path, inputs: list[Path], *, force: bool) -> None:
     if out.exists() and not force:
         raise OutputError(f"{out}: output exists; pass --force to replace it")
     parent = out.parent if str(out.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise OutputError(f"{out}: {parent} is a file, not a folder")
     if not parent.is_dir():
         raise OutputError(f"{out}: folder {parent} does not exist")
 
