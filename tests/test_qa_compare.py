@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import brute
 import numpy as np
@@ -553,7 +554,7 @@ def test_label_images_name_slices_in_patient_mm(pair):
     assert comp.slice_name(3).startswith(f"plane {comp.slice_positions[3]:.1f} mm")
 
 
-def test_thresholds_pass_fail_per_structure(pair, tmp_path):
+def test_thresholds_pass_fail_per_structure(pair, tmp_path, caplog):
     """A name row (any case) and a * row; the failing criteria are named in the table, JSON,
     CSV and report; exit 6 when one fails, 0 when all pass; bad CSVs are one-line errors."""
     ref, test = str(pair["ref"]), str(pair["test"])
@@ -581,14 +582,37 @@ def test_thresholds_pass_fail_per_structure(pair, tmp_path):
     crit.write_text(f"structure,dice_min\n*,{worst['dice'] - 0.01}\n")
     res = _run(["qa", "compare", ref, test, "--thresholds", str(crit)])
     assert res.exit_code == 0 and "FAIL" not in res.output
+    # a row whose name is no structure compared (a typo): said, not silently unjudged
+    crit.write_text(f"structure,dice_min\n{name_a}x,0.5\n")
+    with caplog.at_level("WARNING"):
+        res = _run(["qa", "compare", ref, test, "--thresholds", str(crit)])
+    assert res.exit_code == 0 and "without criteria" in res.output, res.output
+    said = [r.getMessage() for r in caplog.records if "--thresholds" in r.getMessage()]
+    assert said and f"no structure compared is named '{name_a}x'; its row judged nothing" in said[0], said
+    assert name_a in said[0].split("the structures: ")[1]
     for text, why in (("name,dice_min\nx,1\n", "'structure' column"), ("structure,dice\nx,1\n", "unknown column"),
-                      ("structure,dice_min\nx,high\n", "not a number"), ("structure,dice_min\nx,1\nX,2\n", "has a row already")):
+                      ("structure,dice_min\nx,high\n", "not a number"), ("structure,dice_min\nx,1\nX,1\n", "has a row already"),
+                      ("structure,dice_min\nx,85\n", "dice_min '85' is above 1"),
+                      ("structure,hd95_mm_max\nx,-1\n", "hd95_mm_max '-1' is negative")):
         crit.write_text(text)
         res = CliRunner().invoke(main, ["qa", "compare", ref, test, "--thresholds", str(crit)])
         assert res.exit_code == ExitCode.BAD_INPUT and why in res.output, res.output
 
 
 # ---------------------------------------------------------------- --manifest: cohorts
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs a file system that refuses new files (/proc)")
+def test_manifest_state_that_cannot_be_written_is_an_output_error(pair, tmp_path):
+    """--csv where its resume state cannot be written (/proc): exit 4 before any case is
+    scored, not an internal error (FileNotFoundError, exit 1)."""
+    manifest = tmp_path / "pairs.csv"
+    manifest.write_text(f"reference,test\n{pair['ref']},{pair['test']}\n")
+    res = CliRunner().invoke(main, ["qa", "compare", "--manifest", str(manifest), "--csv", "/proc/cohort.csv",
+                                    "--jobs", "1"])
+    assert res.exit_code == 4, res.output
+    assert res.stderr.startswith("rotflow: error: /proc/.cohort.csv.rotflow_cohort.jsonl: the cohort's resume "
+                                 "state cannot be written"), res.stderr
 
 
 def test_manifest_cohort_rows_summary_report_and_resume(pair, tmp_path):

@@ -9,6 +9,7 @@ it is used.
 from __future__ import annotations
 
 import csv
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,8 @@ from rotflow_cli.errors import InputError
 from rotflow_cli.pipeline.qa.comparison import Comparison, StructureComparison
 
 __all__ = ["CRITERIA", "Criteria", "read_thresholds", "judge"]
+
+log = logging.getLogger(__name__)
 
 #: criterion column -> (metric attribute, True when the metric must be at least the value)
 CRITERIA = {
@@ -58,7 +61,7 @@ def read_thresholds(path: Path | str) -> dict[str, Criteria]:
     ------
     InputError
         Unreadable file, no ``structure`` column, an unknown column, a value that is not a
-        number, a structure named twice.
+        number (or a Dice above 1, a negative distance), a structure named twice.
     """
     path = Path(path)
     try:
@@ -89,6 +92,11 @@ def read_thresholds(path: Path | str) -> dict[str, Criteria]:
                 raise InputError(f"{path}, line {line}: {column} {cell!r} is not a number") from None
             if not math.isfinite(value):
                 raise InputError(f"{path}, line {line}: {column} {cell!r} is not a finite number")
+            # limits no structure can meet: a Dice given in percent, a negative distance
+            if CRITERIA[column][1] and value > 1:
+                raise InputError(f"{path}, line {line}: {column} {cell!r} is above 1 (a fraction, not a percentage)")
+            if not CRITERIA[column][1] and value < 0:
+                raise InputError(f"{path}, line {line}: {column} {cell!r} is negative (a distance in mm)")
             limits[column] = value
         key = name.casefold()
         if key in out:
@@ -103,6 +111,13 @@ def judge(result: Comparison, thresholds: dict[str, Criteria]) -> None:
     """Set each structure's ``passed`` and ``failed`` (in place); a structure without a row
     of its own and without a ``*`` row is not judged (``passed`` stays None)."""
     result.judged = True
+    names = {s.name.casefold() for s in result.structures}
+    unmatched = [c.structure for key, c in thresholds.items() if key != "*" and key not in names]
+    if unmatched:  # a misspelt name would otherwise leave its structure unjudged, silently
+        shown = ", ".join(s.name for s in result.structures[:12]) + (" ..." if len(result.structures) > 12 else "")
+        log.warning("--thresholds: no structure compared is named %s; %s judged nothing (the structures: %s)",
+                    ", ".join(repr(n) for n in unmatched), "its row" if len(unmatched) == 1 else "their rows",
+                    shown)
     for s in result.structures:
         crit = thresholds.get(s.name.casefold()) or thresholds.get("*")
         if crit is None:
