@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import shapely
 from bench_merges import merge_gaps
 from cases import sparsify
 
 from rotflow_cli import fill_labels
 from rotflow_cli.geometry import merge
+from rotflow_cli.geometry.evenodd import evenodd_region
 from rotflow_cli.geometry.interpolate import regions_mm
 from rotflow_cli.geometry.stack import Plane, interpolate_stack
+from rotflow_cli.pipeline.rtstruct.fill import fill_geometry, geometry_rings, regions_geometry
 
 
 def _volume(data_dir, name):
@@ -81,16 +84,28 @@ def test_only_the_merge_gap_changes(mandible, monkeypatch):
     assert not np.array_equal(new[i + 1 : j], old[i + 1 : j])
 
 
-def test_contours_keep_the_blend_at_a_merge(mandible):
-    """Without a fixed grid (RTSTRUCTs) a merge keeps the shape-based blend: the union of the
-    parts' flows and the blend, written as contours, gave touching and degenerate contours
-    that rt-utils read up to 3 pixels differently (tests/test_dicom_interop.py); until the
-    union is written as one set of rings, merges by flows are a label-image fill."""
+def test_contours_grow_the_joined_arch_too_as_clean_rings(mandible):
+    """Without a fixed grid (RTSTRUCTs, contour space) a merge is carried by the parts' flows
+    as on a label image, and each plane is written as one clean set of rings. Before, contour
+    space kept the blend (the union had been written as touching and degenerate rings that
+    rt-utils read up to 3 pixels differently, tests/test_dicom_interop.py): exact Dice 0.614
+    over the gap's four planes (0.93, 0.50, 0.53, 0.66); now 0.749 (0.81, 0.64, 0.73, 0.83)."""
     arr, spacing = mandible
     sparse, (i, j) = _merge_gap(arr, spacing)
     regs = [regions_mm(sparse[z] > 0, spacing[1:]) for z in (i, j)]
     assert len(regs[0]) != len(regs[1])
     ts = [spacing[0] * z for z in range(i + 1, j)]
     (fills,) = interpolate_stack([Plane(spacing[0] * i, regs[0]), Plane(spacing[0] * j, regs[1])], [ts])
-    for fill in fills:
-        assert len(fill.flowed) == 0  # the group is blended, not flowed
+    inter = total = 0.0
+    for z, fill in zip(range(i + 1, j), fills):
+        assert len(fill.flowed) == 2  # each ramus flowed into its part of the arch
+        geom = fill_geometry(fill)
+        truth = regions_geometry(regions_mm(arr[z] > 0, spacing[1:]))
+        inter += geom.intersection(truth).area
+        total += geom.area + truth.area
+        rings = [shapely.LinearRing(r) for r in geometry_rings(geom)]
+        assert rings and all(r.is_simple for r in rings)
+        assert all(shapely.Polygon(r).area >= 0.25 for r in rings)  # no sliver (0.5 mm step squared)
+        assert not any(a.distance(b) < 1e-3 for n, a in enumerate(rings) for b in rings[n + 1 :])  # none meet
+        assert shapely.symmetric_difference(evenodd_region([np.asarray(r.coords) for r in rings]), geom).area < 1e-6 * geom.area
+    assert 2 * inter / total >= 0.72

@@ -259,10 +259,10 @@ class _Stack:
                     if curved is not None and _areas_plausible(curved, a, b, ts):
                         flowed = curved
             parts = None
-            # merges by flows on a label image's grid only: in contour space the union of the
-            # parts' flows and the blend was written as touching and degenerate contours that
-            # rt-utils reads up to 3 pixels differently (tests/test_dicom_interop.py); left there
-            if flowed is None and method is Method.ROTATIONAL and not grp.one_to_one and self.grid is not None:
+            # a merge or split: each region flows into its part of the joined one (on a label
+            # image's grid, or a local grid in contour space, where the RTSTRUCT writer makes
+            # the union one clean set of rings: geometry/rings.py)
+            if flowed is None and method is Method.ROTATIONAL and not grp.one_to_one:
                 parts = merge.carry(grp, reg0, reg1, ts, self.grid, self.step, self.corr,
                                     lambda f, a, b: _areas_plausible(f, a, b, ts))
             if flowed is None:

@@ -29,6 +29,7 @@ from rotflow_cli.geometry.cadence import series_problem
 from rotflow_cli.geometry.contours import Region, region_rings, signed_area
 from rotflow_cli.geometry.correspondence import Correspondence
 from rotflow_cli.geometry.interpolate import Method
+from rotflow_cli.geometry.rings import clean_polygonal
 from rotflow_cli.geometry.stack import Grid, Plane, PlaneFill, StackReport, interpolate_stack
 from rotflow_cli.io.atomic import check_output
 from rotflow_cli.io.dicom_ct import SliceGeometry, read_ct_series
@@ -59,6 +60,11 @@ COPLANAR_TOL_MM = 0.05
 PLANE_MERGE_MM = 0.05
 #: Shape-based contours are simplified within this fraction of the local grid step.
 SIMPLIFY_FRACTION = 0.25
+#: A filled plane is written as clean rings (:func:`~rotflow_cli.geometry.rings.clean_polygonal`):
+#: polygons and holes under this area, in squared contour steps (0.25 mm^2 at 0.5 mm), are
+#: dropped, and needles narrower than twice this width, in steps (0.05 mm), opened away.
+RING_MIN_AREA_STEPS = 1.0
+RING_OPEN_STEPS = 0.05
 #: Contour-point step (mm) of the correspondence, with or without a CT (so that both give
 #: the same contours on the same planes).
 DEFAULT_STEP_MM = 0.5
@@ -319,13 +325,17 @@ def _recontour(mask: np.ndarray, grid: Grid) -> shapely.Geometry:
     return _polygonal(shapely.simplify(regions_geometry(grid.regions(mask)), SIMPLIFY_FRACTION * grid.spacing[0]))
 
 
-def fill_geometry(fill: PlaneFill) -> shapely.Geometry:
-    """The engine's fill of one plane as one polygonal geometry in in-plane mm."""
+def fill_geometry(fill: PlaneFill, *, step: float = DEFAULT_STEP_MM) -> shapely.Geometry:
+    """The engine's fill of one plane as one polygonal geometry in in-plane mm, clean to
+    write as rings (no slivers, needles or rings that meet: ``RING_MIN_AREA_STEPS``)."""
     pieces = [_flowed_geometry(f) for f in fill.flowed] + [_recontour(m, g) for g, m in fill.shaped]
     if fill.common is not None:  # what both drawn planes have stays inside
         p, q = fill.common
         pieces.append(shapely.intersection(regions_geometry(p.regions), regions_geometry(q.regions)))
-    return _polygonal(shapely.union_all(pieces)) if pieces else shapely.Polygon()
+    if not pieces:
+        return shapely.Polygon()
+    return clean_polygonal(_polygonal(shapely.union_all(pieces)), min_area=RING_MIN_AREA_STEPS * step**2,
+                           width=RING_OPEN_STEPS * step)
 
 
 def geometry_rings(geom, *, holes: str = "xor") -> list[np.ndarray]:
@@ -410,7 +420,7 @@ def fill_structure(
         new: list[NewContour] = []
         for t, fills in zip(tgt, gaps):
             for (s, k), fill in zip(t, fills):
-                rings = geometry_rings(fill_geometry(fill), holes=holes)
+                rings = geometry_rings(fill_geometry(fill, step=step), holes=holes)
                 if rings:
                     rep.filled_planes += 1
                 new.extend(NewContour(frame.from_plane(r, s), k) for r in rings)
