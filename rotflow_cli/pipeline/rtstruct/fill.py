@@ -62,7 +62,7 @@ PLANE_MERGE_MM = 0.05
 SIMPLIFY_FRACTION = 0.25
 #: A filled plane is written as clean rings (:func:`~rotflow_cli.geometry.rings.clean_polygonal`):
 #: polygons and holes under this area, in squared contour steps (0.25 mm^2 at 0.5 mm), are
-#: dropped, and needles narrower than twice this width, in steps (0.05 mm), opened away.
+#: dropped, and the plane opened by this width, in steps (0.025 mm: needles under 0.05 mm go).
 RING_MIN_AREA_STEPS = 1.0
 RING_OPEN_STEPS = 0.05
 #: Contour-point step (mm) of the correspondence, with or without a CT (so that both give
