@@ -473,3 +473,50 @@ def test_a_small_structure_left_out_of_one_slice_is_a_gap(data_dir):
     mr, msp = _label(data_dir, "ts_mr_total_3mm.nii.gz", 19)
     assert [(f.kind, f.slices) for f in check_structure(Structure(1, "s"), mr, msp).findings
             if f.kind in (FindingKind.GAP, FindingKind.SKIPPED_SLICES)] == [(FindingKind.SKIPPED_SLICES, [10])]
+
+
+def test_auto_axis_judges_a_complete_isotropic_segmentation_on_its_axial_planes(data_dir, tmp_path):
+    """TotalSegmentator at 3 mm isotropic, every slice drawn: label 117 has 28 empty slices along x
+    (its anatomy: two parts side by side) and none along z. ``--axis auto`` judged it along x, by
+    fill's rule (the axis with the most empty slices), and reported an error there; a physicist
+    checks it on the axial planes (z here, identity direction), where it has none. The same
+    structure thinned to every 3rd slice along z, or along x, is sparsely drawn: checked along
+    that axis."""
+    src = data_dir / "volumes" / "ts_ct_total_3mm.nii.gz"
+    img = sitk.ReadImage(str(src))
+    arr = sitk.GetArrayFromImage(img)
+    one = np.where(arr == 117, 117, 0)
+    full = tmp_path / "full.nii.gz"
+    _write(one, img, full)
+    res = _check(full, "--json", str(tmp_path / "full.json"))
+    assert res.exit_code == 0, res.output
+    assert "qa check along z (the axial planes" in res.output
+    assert json.loads((tmp_path / "full.json").read_text())["slice_axis"] == "z"
+    for ax, name in ((0, "z"), (2, "x")):
+        thin = one.copy()
+        drop = [slice(None)] * 3
+        drop[ax] = np.arange(one.shape[ax]) % 3 != 0
+        thin[tuple(drop)] = 0
+        path = tmp_path / f"thin_{name}.nii.gz"
+        _write(thin, img, path)
+        res = _check(path, "--json", "-", "--fail-on", "warning")
+        assert json.loads(res.stdout)["slice_axis"] == name
+        assert f"qa check along {name} (sparsely drawn along it" in res.output
+    res = _check(full, "--axis", "x")  # asked for: along x, as before
+    assert "qa check along x (--axis x)" in res.output and res.exit_code == int(ExitCode.FINDINGS)
+
+
+def test_auto_axis_follows_the_direction_cosines(data_dir, tmp_path):
+    """The same complete structure stored with its voxel axes permuted (array axis 1 running
+    superior-inferior): auto judges it along that axis, the axial planes again."""
+    from rotflow_cli.io.images import read_label_image
+    from rotflow_cli.pipeline.axis import axial_axis, check_axis
+
+    img = read_label_image(data_dir / "volumes" / "ts_ct_total_3mm.nii.gz")
+    one = np.where(img.array == 117, 117, 0).astype(np.uint8)
+    assert check_axis(one, img.spacing, img.affine).axis == 0
+    perm = np.ascontiguousarray(np.transpose(one, (1, 0, 2)))  # array (y, z, x)
+    affine = img.affine[:, [1, 0, 2, 3]]
+    assert axial_axis(affine) == 1
+    choice = check_axis(perm, img.spacing[[1, 0, 2]], affine)
+    assert choice.axis == 1 and "axial planes" in choice.reason

@@ -15,6 +15,14 @@ from rotflow_cli.errors import ExitCode, OutputError
 from rotflow_cli.io.atomic import atomic_path, check_output
 
 _AXES = {"x": 2, "y": 1, "z": 0}
+#: ``qa check``'s --axis: auto judges a complete segmentation on its axial planes (docs/qa.md)
+_check_axis = click.option(
+    "--axis", default="auto", show_default=True, type=click.Choice(["auto", "x", "y", "z"], case_sensitive=False),
+    help="Slice axis of a label image: auto (the acquisition axis, one spacing >= 1.2x the others; else "
+         "the axis the structures are sparsely drawn along, a quarter of the steps between their "
+         "slices skipping slices; else the voxel axis closest to the patient's superior-inferior "
+         "axis, the axial planes), or the image's first (x), second (y) or third (z) voxel axis.",
+)
 
 
 #: ``--json -`` and ``--csv -`` write to standard output, as ``/dev/stdout`` does.
@@ -245,7 +253,7 @@ def _cohort(manifest, reference, test, csv_out, json_out, report_out, force, job
 @click.option("--fail-on", default="error", show_default=True, type=click.Choice(["warning", "error"]), help="Exit with status 6 when a finding of this severity (or worse) is found.")
 @click.option("--every", type=click.IntRange(min=2), default=None, help="The structures were drawn on every K-th slice (CT slice for an RTSTRUCT) from each one's first: the slices between are not skipped ones; an empty slice of that series is.")
 @_labels
-@axis_option
+@_check_axis
 @spacing_option
 @_force
 @handle_errors
@@ -255,7 +263,8 @@ def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, spacing, 
     Per structure: empty slices inside its extent, invalid polygons, tiny fragments,
     abrupt changes of area or centroid, and drawn slices that disagree with their
     rotational-flow prediction from the drawn slices beside them. One line per finding
-    on stdout; exit status 6 when findings reach --fail-on.
+    on stdout; exit status 6 when findings reach --fail-on. The count on stderr says the
+    slice axis a label image was judged along and why (--axis).
     """
     from rotflow_cli.pipeline.qa.check import Severity, check_files
     from rotflow_cli.structures.model import Selection
@@ -268,7 +277,8 @@ def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, spacing, 
         click.echo(f.line(), err=_to_stdout(json_out))
     n_err, n_warn = result.count(Severity.ERROR), result.count(Severity.WARNING)
     click.echo(
-        f"rotflow: qa check: {len(result.structures)} structure(s), {n_err} error(s), "
+        f"rotflow: qa check {result.along()}: "
+        f"{len(result.structures)} structure(s), {n_err} error(s), "
         f"{n_warn} warning(s)",
         err=True,
     )

@@ -8,6 +8,12 @@ complete and comes out unchanged, however many gaps a branching or curved struct
 leaves along the fine axes. When no spacing stands out (isotropic or near-isotropic
 grids, where the grid cannot tell), the axis with the most empty slices inside the
 labels' extents is taken (:func:`~rotflow_cli.pipeline.fill.detect_axis`).
+
+``qa check`` judges a segmentation that may have no drawing gaps at all, where empty slices
+along an axis come from anatomy (paired and branching structures), not from drawing:
+:func:`check_axis` takes the acquisition axis as ``fill`` does, else the axis the structures
+are *sparsely drawn* along (:func:`skipping_steps`), else the voxel axis closest to the
+patient's superior-inferior direction (the axial planes, :func:`axial_axis`).
 """
 
 from __future__ import annotations
@@ -20,12 +26,17 @@ import numpy as np
 
 from rotflow_cli.pipeline.fill import detect_axis, gap_counts
 
-__all__ = ["ACQUISITION_RATIO", "AxisChoice", "acquisition_axis", "choose_axis", "resolve_labels"]
+__all__ = ["ACQUISITION_RATIO", "SPARSE_STEPS", "AxisChoice", "acquisition_axis", "axial_axis", "check_axis",
+           "choose_axis", "resolve_labels", "skipping_steps"]
 
 log = logging.getLogger(__name__)
 
 #: A spacing this many times the next largest marks the acquisition (slice) axis.
 ACQUISITION_RATIO = 1.2
+#: A label image is sparsely drawn along an axis when at least this share of the steps between
+#: its structures' consecutive slices with voxels skip slices (drawn on every K-th slice: all of
+#: them; the complete segmentations of tests/data: at most 0.10, benchmarks/RESULTS.md)
+SPARSE_STEPS = 0.25
 #: voxel axis names of array axes
 _NAMES = {2: "x", 1: "y", 0: "z"}
 
@@ -42,11 +53,14 @@ class AxisChoice:
         The axis is the acquisition axis by its spacing (else chosen by gap counts).
     gaps : dict
         Empty slices inside the labels' extents, per array axis.
+    reason : str
+        Why this axis, for the user (:func:`check_axis`; empty from :func:`choose_axis`).
     """
 
     axis: int
     acquisition: bool
     gaps: dict[int, int] = field(default_factory=dict)
+    reason: str = ""
 
     def nothing_to_fill(self, spacing: Sequence[float]) -> str:
         """Why a fill along this axis found nothing, and how to ask for another axis."""
@@ -89,6 +103,89 @@ def choose_axis(array: np.ndarray, spacing: Sequence[float], labels: Sequence[in
             _NAMES[best], gaps[best], _NAMES[acq], gaps[acq], _NAMES[acq], _NAMES[best], _NAMES[best],
         )
     return AxisChoice(acq, True, gaps)
+
+
+def skipping_steps(array: np.ndarray, labels: Sequence[int] | None = None) -> dict[int, tuple[int, int]]:
+    """Per array axis, how many steps between consecutive slices with voxels of a label skip
+    slices, and how many steps there are, summed over the labels (``labels``, default all).
+
+    A structure drawn on every K-th slice skips at every step; a complete one only where
+    its anatomy leaves empty slices (a paired or branching structure along a fine axis).
+
+    Examples
+    --------
+    >>> a = np.zeros((7, 3, 3), np.uint8)
+    >>> a[::3, 1, 1] = 1  # drawn on every 3rd slice along z
+    >>> skipping_steps(a)
+    {0: (2, 2), 1: (0, 0), 2: (0, 0)}
+    """
+    from rotflow_cli.geometry.pieces import bounding_boxes
+
+    boxes = bounding_boxes(array)
+    if labels is not None:
+        boxes = {k: v for k, v in boxes.items() if k in set(labels)}
+    out = {0: [0, 0], 1: [0, 0], 2: [0, 0]}
+    for lab, box in boxes.items():
+        m = array[box] == lab
+        for ax in range(3):
+            idx = np.flatnonzero(m.any(axis=tuple(a for a in range(3) if a != ax)))
+            out[ax][0] += int(np.count_nonzero(np.diff(idx) > 1))
+            out[ax][1] += max(0, idx.size - 1)
+    return {ax: (skip, n) for ax, (skip, n) in out.items()}
+
+
+def axial_axis(affine: np.ndarray) -> int:
+    """The array axis whose direction is closest to the patient's superior-inferior axis
+    (LPS z): its slices are the axial planes.
+
+    Parameters
+    ----------
+    affine : ndarray of shape (4, 4)
+        Array index ``(z, y, x, 1)`` -> LPS patient mm.
+
+    Examples
+    --------
+    >>> axial = np.array([[0, 0, 1, 0], [0, 1, 0, 0], [3, 0, 0, 0], [0, 0, 0, 1.]])  # identity direction
+    >>> coronal = np.array([[0, 0, 1, 0], [3, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1.]])  # z runs posterior
+    >>> axial_axis(axial), axial_axis(coronal)
+    (0, 1)
+    """
+    steps = np.asarray(affine, float)[:3, :3]
+    cos = np.abs(steps[2]) / np.maximum(np.linalg.norm(steps, axis=0), 1e-12)
+    return int(np.argmax(cos))
+
+
+def check_axis(
+    array: np.ndarray, spacing: Sequence[float], affine: np.ndarray, labels: Sequence[int] | None = None
+) -> AxisChoice:
+    """The slice axis ``qa check --axis auto`` judges a label image along, with the reason.
+
+    1. The acquisition axis, when one spacing stands out (:func:`acquisition_axis`), as ``fill``.
+    2. Else the axis the structures are sparsely drawn along: at least :data:`SPARSE_STEPS` of
+       the steps between their consecutive slices with voxels skip slices
+       (:func:`skipping_steps`; of several, the one with the largest share).
+    3. Else the axial planes (:func:`axial_axis`): a complete segmentation is judged on the
+       planes contours are drawn on, whatever empty slices its anatomy leaves along the others.
+    """
+    gaps = gap_counts(array, labels)
+    acq = acquisition_axis(spacing)
+    if acq is not None:
+        return AxisChoice(acq, True, gaps, reason=(
+            f"the acquisition axis: {spacing[acq]:.3g} mm slices of "
+            f"{' x '.join(f'{spacing[a]:.3g}' for a in range(3) if a != acq)} mm pixels"))
+    steps = skipping_steps(array, labels)
+    share = {a: skip / n for a, (skip, n) in steps.items() if n}
+    sparse = [a for a in share if share[a] >= SPARSE_STEPS]
+    if sparse:
+        ax = max(sparse, key=lambda a: (share[a], gaps[a]))
+        return AxisChoice(ax, False, gaps, reason=(
+            f"sparsely drawn along it: {steps[ax][0]} of {steps[ax][1]} steps between the "
+            f"structures' slices skip slices"))
+    ax = axial_axis(affine)
+    why = ", ".join(f"{_NAMES[a]} {s} of {n}" for a, (s, n) in sorted(steps.items(), reverse=True) if s)
+    return AxisChoice(ax, False, gaps, reason=(
+        "the axial planes, closest to the patient's superior-inferior axis: no spacing stands out and "
+        "no axis is sparsely drawn" + (f" (steps that skip slices: {why})" if why else "")))
 
 
 def label_values(

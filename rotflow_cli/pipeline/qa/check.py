@@ -10,6 +10,7 @@ prediction and its adaptive limits in :mod:`.consistency`, what is reported in
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -65,6 +66,8 @@ __all__ = [
     "check_structure",
     "check_files",
 ]
+
+log = logging.getLogger(__name__)
 
 #: In-plane margin (pixels) kept around a structure when slices are cropped for QA.
 _MARGIN = 8
@@ -175,8 +178,9 @@ def check_files(
     drawn slices (see :func:`check_structure`). A SEG is checked on the regions of its
     masks, every non-empty frame a drawn slice. ``every``: drawn on every K-th slice
     (plane of the CT), so the slices between are not skipped ones. ``axis=None`` (``--axis
-    auto``): a label image's slice axis by the rule of ``fill``
-    (:func:`~rotflow_cli.pipeline.axis.choose_axis`); DICOM inputs use their planes.
+    auto``): a label image's acquisition axis, else the axis it is sparsely drawn along, else
+    its axial planes (:func:`~rotflow_cli.pipeline.axis.check_axis`; the result's
+    ``axis_reason`` says which); DICOM inputs use their planes.
     ``labels``: numbers and names (:class:`~rotflow_cli.structures.model.Selection`); what
     is not selected is not read nor checked. An RTSTRUCT without ``ct`` is checked on the
     planes its contours lie on (:func:`~rotflow_cli.pipeline.qa.structures.qa_grid`;
@@ -200,7 +204,7 @@ def check_files(
                                 names=SliceNames(np.asarray(positions, float)))
                 for s in _tick(structures, progress)
             ]
-            return CheckResult(str(path), 0, checks)
+            return CheckResult(str(path), 0, checks, axis_reason="the SEG's frames", dicom=True)
         from rotflow_cli.io.dicom_ct import read_ct_series
         from rotflow_cli.io.rtstruct import read_rtstruct
         from rotflow_cli.pipeline.rtstruct.convert import roi_plane_polygons
@@ -220,7 +224,7 @@ def check_files(
                             every=every, names=names, repeats=repeats)
             for s in _tick(structures, progress)
         ]
-        return CheckResult(str(path), 0, checks)
+        return CheckResult(str(path), 0, checks, axis_reason="the contours' planes", dicom=True)
     if ct:
         raise InputError(f"{path}: --ct applies to an RTSTRUCT input, not a label image")
     from rotflow_cli.io.images import read_label_image
@@ -228,16 +232,19 @@ def check_files(
 
     img = read_label_image(path)
     structures = _image_structures([img.array], [read_label_names(path)], labels, str(path))
-    if axis is None:  # --axis auto: the rule of fill
-        from rotflow_cli.pipeline.axis import choose_axis
-
-        axis = choose_axis(img.array, img.spacing, [s.label for s in structures]).axis
     if not structures:
         raise InputError(f"{path}: no structure (non-zero label) in the image")
+    why = f"--axis {'zyx'[axis]}" if axis is not None else ""
+    if axis is None:  # --axis auto: acquisition axis, else the sparsely drawn one, else the axial planes
+        from rotflow_cli.pipeline.axis import check_axis
+
+        auto = check_axis(img.array, img.spacing, img.affine, [s.label for s in structures])
+        axis, why = auto.axis, auto.reason
+        log.info("qa check along %s: %s", "zyx"[axis], why)
     repeats = label_repeats(img.array, axis, thresholds)  # the image's pattern of repeated slices
     checks = [
         check_structure(s, img.array == s.label, img.spacing, axis=axis, thresholds=thresholds, every=every,
                         repeats=repeats)
         for s in _tick(structures, progress)
     ]
-    return CheckResult(str(path), axis, checks)
+    return CheckResult(str(path), axis, checks, axis_reason=why)

@@ -150,6 +150,17 @@ class CheckResult:
     input: str
     axis: int
     structures: list[StructureCheck]
+    #: why the structures were judged along ``axis`` (``--axis auto``: which rule chose it); for
+    #: an RTSTRUCT or a SEG, the planes they were judged on
+    axis_reason: str = ""
+    #: a DICOM input, judged on its own planes (``axis`` 0 of its grid)
+    dicom: bool = False
+
+    def along(self) -> str:
+        """Where the structures were judged, for the user: ``"along z (the acquisition axis: ...)"``."""
+        if self.dicom:
+            return f"on {self.axis_reason}"
+        return f"along {'zyx'[self.axis]}" + (f" ({self.axis_reason})" if self.axis_reason else "")
 
     @property
     def findings(self) -> list[Finding]:
@@ -167,6 +178,7 @@ class CheckResult:
         return {
             "input": self.input,
             "slice_axis": "zyx"[self.axis],
+            "slice_axis_reason": self.axis_reason,
             "errors": self.count(Severity.ERROR),
             "warnings": self.count(Severity.WARNING),
             "structures": [s.to_dict() for s in self.structures],
