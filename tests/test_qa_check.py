@@ -520,3 +520,20 @@ def test_auto_axis_follows_the_direction_cosines(data_dir, tmp_path):
     assert axial_axis(affine) == 1
     choice = check_axis(perm, img.spacing[[1, 0, 2]], affine)
     assert choice.axis == 1 and "axial planes" in choice.reason
+
+
+def test_a_gap_does_not_depend_on_which_neighbour_comes_first(data_dir):
+    """A real clinical PTV (OpenKBP, 3.9 mm pixels) with slice 57 deleted: 31 % of the smaller
+    neighbour (13 voxels) lies within a pixel of the larger (32 voxels): a gap, an error, in the
+    image as stored and flipped along z. The overlap was the larger neighbour's voxels near the
+    smaller over the smaller's size: 0.31 one way and 0.23 the other (a warning, separate parts),
+    and above 100 % wherever the larger hugs the smaller (2111 of the 5556 single deletions on
+    the label images of tests/data)."""
+    m, sp = _label(data_dir, "openkbp__pt_28__PTV56.nii.gz", 1)
+    deleted = m.copy()
+    deleted[57] = False
+    for mask, k in ((deleted, 57), (deleted[::-1], m.shape[0] - 1 - 57)):
+        found = [f for f in check_structure(Structure(1, "s"), mask, sp).findings
+                 if f.kind in (FindingKind.GAP, FindingKind.SKIPPED_SLICES)]
+        assert [(f.kind, f.slices, f.severity.value) for f in found] == [(FindingKind.GAP, [k], "error")]
+        assert "overlap by 31%" in found[0].message

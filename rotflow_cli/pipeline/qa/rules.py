@@ -95,9 +95,7 @@ def empty_slices(s: StructureSlices, every: int | None) -> None:
     for run in _consecutive_runs(skipped, every or 1):
         before = max(k for k in s.with_voxels if k < run[0])
         after = min(k for k in s.with_voxels if k > run[-1])
-        a_, b_ = m[before], m[after]
-        near = ndimage.binary_dilation(a_, np.ones((3, 3), bool), iterations=grow) if grow else a_
-        overlap = float((near & b_).sum()) / max(1.0, float(min(a_.sum(), b_.sum())))
+        overlap = _overlap(m[before], m[after], grow)
         left_out = len(run) == 1 and overlap >= th.gap_overlap
         (gaps if left_out else parts).append((run, before, after, overlap))
     for run, before, after, overlap in gaps:
@@ -111,6 +109,17 @@ def empty_slices(s: StructureSlices, every: int | None) -> None:
         s.add(FindingKind.SKIPPED_SLICES, ks,
               f"{len(ks)} empty {what} inside its extent ({at.one(first)} to {at.one(last)}) "
               f"between parts that do not overlap: {at.many(ks)}", len(ks))
+
+
+def _overlap(a: np.ndarray, b: np.ndarray, grow: int) -> float:
+    """The share of the smaller of two slices within ``grow`` pixels of the other (of equal
+    sizes, the larger share): the same whichever comes first, at most 1."""
+    def share(x, y):
+        near = ndimage.binary_dilation(y, np.ones((3, 3), bool), iterations=grow) if grow else y
+        return float((x & near).sum()) / max(1.0, float(x.sum()))
+
+    na, nb = int(a.sum()), int(b.sum())
+    return share(a, b) if na < nb else share(b, a) if nb < na else max(share(a, b), share(b, a))
 
 
 def regions(s: StructureSlices, polygons: dict[int, list[np.ndarray]] | None):
