@@ -68,7 +68,8 @@ def _pattern(total: np.ndarray, same: np.ndarray, th: CheckThresholds) -> frozen
 
 
 def duplicates(s: StructureSlices) -> None:
-    """A contour copied onto the next drawn slice, or onto one 2-4 drawn slices away."""
+    """A contour copied onto the next drawn slice (:func:`_neighbour_copy`, else
+    :func:`_stepped_copy`), or onto one 2-4 drawn slices away (:func:`_far_copy`)."""
     before = len(s.findings)
     _neighbour_copy(s)
     if len(s.findings) == before:

@@ -1,6 +1,7 @@
 """The slice-by-slice rules of ``qa check``: empty slices inside a structure's extent,
 invalid polygons and fragments, pieces with nothing near them on the slices before and
-after, and abrupt changes of area or centroid between consecutive drawn slices.
+after, abrupt changes of area or centroid between consecutive drawn slices, and drawn slices
+displaced from where their neighbours put them.
 
 Each rule reads one structure's :class:`StructureSlices` and adds its findings there.
 """
