@@ -34,8 +34,9 @@ log = logging.getLogger(__name__)
 #: A spacing this many times the next largest marks the acquisition (slice) axis.
 ACQUISITION_RATIO = 1.2
 #: A label image is sparsely drawn along an axis when at least this share of the steps between
-#: its structures' consecutive slices with voxels skip slices (drawn on every K-th slice: all of
-#: them; the complete segmentations of tests/data: at most 0.10, benchmarks/RESULTS.md)
+#: its structures' consecutive slices with voxels skip slices (the label images of tests/data:
+#: at most 0.06 as given, 1.0 along the axis they are thinned along and at most 0.13 along the
+#: others; benchmarks/RESULTS.md)
 SPARSE_STEPS = 0.25
 #: voxel axis names of array axes
 _NAMES = {2: "x", 1: "y", 0: "z"}
