@@ -537,3 +537,15 @@ def test_a_gap_does_not_depend_on_which_neighbour_comes_first(data_dir):
                  if f.kind in (FindingKind.GAP, FindingKind.SKIPPED_SLICES)]
         assert [(f.kind, f.slices, f.severity.value) for f in found] == [(FindingKind.GAP, [k], "error")]
         assert "overlap by 31%" in found[0].message
+
+
+def test_a_slice_across_a_disc_does_not_outrank_one_on_this_side(data_dir):
+    """TotalSegmentator's vertebral bodies (one label, 3 mm) are separate parts across the empty
+    slices of a disc (66-69). Slice 64 drawn 5 mm too large is an error; so it stays when slice 70,
+    the next body's, is drawn 8 mm too large: no slice is predicted across the disc, and a worse
+    slice there is no stretch of irregular slices with 64 (it was demoted to a warning by it)."""
+    m, sp = _label(data_dir, "ts_ct_vertebrae_body_3mm.nii.gz", 1)
+    grown = m.copy()
+    for k, mm in ((64, 5.0), (70, 8.0)):
+        grown[k] = ndimage.distance_transform_edt(~m[k], sampling=sp[1:]) <= mm + 0.5 * sp[1]
+    assert _inconsistent_levels(grown, sp) == [([64], "error"), ([70], "error")]

@@ -96,8 +96,13 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
     lim_alone = max(th.uniform_alone_mm, th.uniform_px * float(np.max(sp2)))
     uniform = (badness > th.uniform_badness) & (offset >= lim_u) | (offset >= lim_alone)
     w = max(1, th.error_window)
+    # stretches of slices predicted one from the next: a slice across the empty slices between
+    # separate parts (another vertebral body) neither spoils nor outranks this one's prediction
+    stretch = np.cumsum([0] + [b.neighbours[0] != a.index for a, b in zip(scores, scores[1:])])
+    def beside(i, r):
+        return [j for j in range(i - r, i + r + 1) if j != i and 0 <= j < len(scores) and stretch[j] == stretch[i]]
     for i, s in enumerate(scores):
-        local_max = all(badness[i] >= badness[j] for j in (i - 1, i + 1) if 0 <= j < len(badness))
+        local_max = all(badness[i] >= badness[j] for j in beside(i, 1))
         if not (badness[i] > 1.0 and local_max or uniform[i]):
             continue
         why = []
@@ -122,7 +127,7 @@ def _consistency(m, drawn, pos, sp2, th: CheckThresholds, add, at: SliceNames,
         # the worse term), or a worse slice within error_window predicted slices of it: a warning
         past = max(min(d[i] - lim_d, excess[i] - floor_d), min(dr[i] - lim_r, excess_r[i] - floor_r))
         near = badness[i] <= th.error_margin or past < th.error_margin_px * float(np.max(sp2))
-        worse = any(badness[j] > badness[i] for j in range(i - w, i + w + 1) if 0 <= j < len(badness))
+        worse = any(badness[j] > badness[i] for j in beside(i, w))
         warn = not uniform[i] and (near or worse)
         add(FindingKind.INCONSISTENT_SLICE, [s.index],
             f"{at.one(s.index)} disagrees with its rotational-flow prediction from "

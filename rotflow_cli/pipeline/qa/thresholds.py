@@ -71,9 +71,10 @@ class CheckThresholds:
     error_margin, error_margin_px, error_window : float, float, int
         An inconsistent slice is an error when it is more than ``error_margin`` times its limit
         and at least ``error_margin_px`` pixels past it (on the worse of the two terms, both of
-        its conditions), and no predicted slice within ``error_window`` of it is farther past
-        its limits (a stretch of irregular slices: the worst is the error); else a warning (1,
-        0 and 1: every inconsistent slice an error).
+        its conditions), and no predicted slice within ``error_window`` of it (of the same part:
+        none across the empty slices between separate parts) is farther past its limits (a
+        stretch of irregular slices: the worst is the error); else a warning (1, 0 and 1: every
+        inconsistent slice an error).
     min_predicted : int
         Fewer predictable slices than this (inner drawn slices, none predicted across the
         empty slices between separate parts): no interpolation-consistency check.
