@@ -490,7 +490,7 @@ def test_auto_axis_judges_a_complete_isotropic_segmentation_on_its_axial_planes(
     _write(one, img, full)
     res = _check(full, "--json", str(tmp_path / "full.json"))
     assert res.exit_code == 0, res.output
-    assert "qa check along z (the axial planes" in res.output
+    assert " 0 error(s), " in res.output and "warning(s), along z (the axial planes" in res.output
     assert json.loads((tmp_path / "full.json").read_text())["slice_axis"] == "z"
     for ax, name in ((0, "z"), (2, "x")):
         thin = one.copy()
@@ -501,9 +501,9 @@ def test_auto_axis_judges_a_complete_isotropic_segmentation_on_its_axial_planes(
         _write(thin, img, path)
         res = _check(path, "--json", "-", "--fail-on", "warning")
         assert json.loads(res.stdout)["slice_axis"] == name
-        assert f"qa check along {name} (sparsely drawn along it" in res.output
+        assert f"warning(s), along {name} (sparsely drawn along it" in res.output
     res = _check(full, "--axis", "x")  # asked for: along x, as before
-    assert "qa check along x (--axis x)" in res.output and res.exit_code == int(ExitCode.FINDINGS)
+    assert "warning(s), along x (--axis x)" in res.output and res.exit_code == int(ExitCode.FINDINGS)
 
 
 def test_auto_axis_follows_the_direction_cosines(data_dir, tmp_path):

@@ -277,9 +277,8 @@ def check(input, ct_dir, json_out, fail_on, every, labels, rois, axis, spacing, 
         click.echo(f.line(), err=_to_stdout(json_out))
     n_err, n_warn = result.count(Severity.ERROR), result.count(Severity.WARNING)
     click.echo(
-        f"rotflow: qa check {result.along()}: "
-        f"{len(result.structures)} structure(s), {n_err} error(s), "
-        f"{n_warn} warning(s)",
+        f"rotflow: qa check: {len(result.structures)} structure(s), {n_err} error(s), "
+        f"{n_warn} warning(s), {result.along()}",
         err=True,
     )
     if json_out is not None:
