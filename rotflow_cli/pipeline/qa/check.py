@@ -224,7 +224,7 @@ def check_files(
                             every=every, names=names, repeats=repeats)
             for s in _tick(structures, progress)
         ]
-        return CheckResult(str(path), 0, checks, axis_reason="the contours' planes", dicom=True)
+        return CheckResult(str(path), 0, checks, axis_reason="the CT's planes" if ct else "the contours' planes", dicom=True)
     if ct:
         raise InputError(f"{path}: --ct applies to an RTSTRUCT input, not a label image")
     from rotflow_cli.io.images import read_label_image
