@@ -473,3 +473,79 @@ def test_a_small_structure_left_out_of_one_slice_is_a_gap(data_dir):
     mr, msp = _label(data_dir, "ts_mr_total_3mm.nii.gz", 19)
     assert [(f.kind, f.slices) for f in check_structure(Structure(1, "s"), mr, msp).findings
             if f.kind in (FindingKind.GAP, FindingKind.SKIPPED_SLICES)] == [(FindingKind.SKIPPED_SLICES, [10])]
+
+
+def test_auto_axis_judges_a_complete_isotropic_segmentation_on_its_axial_planes(data_dir, tmp_path):
+    """TotalSegmentator at 3 mm isotropic, every slice drawn: label 117 has 28 empty slices along x
+    (its anatomy: two parts side by side) and none along z. ``--axis auto`` judged it along x, by
+    fill's rule (the axis with the most empty slices), and reported an error there; a physicist
+    checks it on the axial planes (z here, identity direction), where it has none. The same
+    structure thinned to every 3rd slice along z, or along x, is sparsely drawn: checked along
+    that axis."""
+    src = data_dir / "volumes" / "ts_ct_total_3mm.nii.gz"
+    img = sitk.ReadImage(str(src))
+    arr = sitk.GetArrayFromImage(img)
+    one = np.where(arr == 117, 117, 0)
+    full = tmp_path / "full.nii.gz"
+    _write(one, img, full)
+    res = _check(full, "--json", str(tmp_path / "full.json"))
+    assert res.exit_code == 0, res.output
+    assert " 0 error(s), " in res.output and "warning(s), along z (the axial planes" in res.output
+    assert json.loads((tmp_path / "full.json").read_text())["slice_axis"] == "z"
+    for ax, name in ((0, "z"), (2, "x")):
+        thin = one.copy()
+        drop = [slice(None)] * 3
+        drop[ax] = np.arange(one.shape[ax]) % 3 != 0
+        thin[tuple(drop)] = 0
+        path = tmp_path / f"thin_{name}.nii.gz"
+        _write(thin, img, path)
+        res = _check(path, "--json", "-", "--fail-on", "warning")
+        assert json.loads(res.stdout)["slice_axis"] == name
+        assert f"warning(s), along {name} (sparsely drawn along it" in res.output
+    res = _check(full, "--axis", "x")  # asked for: along x, as before
+    assert "warning(s), along x (--axis x)" in res.output and res.exit_code == int(ExitCode.FINDINGS)
+
+
+def test_auto_axis_follows_the_direction_cosines(data_dir, tmp_path):
+    """The same complete structure stored with its voxel axes permuted (array axis 1 running
+    superior-inferior): auto judges it along that axis, the axial planes again."""
+    from rotflow_cli.io.images import read_label_image
+    from rotflow_cli.pipeline.axis import axial_axis, check_axis
+
+    img = read_label_image(data_dir / "volumes" / "ts_ct_total_3mm.nii.gz")
+    one = np.where(img.array == 117, 117, 0).astype(np.uint8)
+    assert check_axis(one, img.spacing, img.affine).axis == 0
+    perm = np.ascontiguousarray(np.transpose(one, (1, 0, 2)))  # array (y, z, x)
+    affine = img.affine[:, [1, 0, 2, 3]]
+    assert axial_axis(affine) == 1
+    choice = check_axis(perm, img.spacing[[1, 0, 2]], affine)
+    assert choice.axis == 1 and "axial planes" in choice.reason
+
+
+def test_a_gap_does_not_depend_on_which_neighbour_comes_first(data_dir):
+    """A real clinical PTV (OpenKBP, 3.9 mm pixels) with slice 57 deleted: 31 % of the smaller
+    neighbour (13 voxels) lies within a pixel of the larger (32 voxels): a gap, an error, in the
+    image as stored and flipped along z. The overlap was the larger neighbour's voxels near the
+    smaller over the smaller's size: 0.31 one way and 0.23 the other (a warning, separate parts),
+    and above 100 % wherever the larger hugs the smaller (2111 of the 5556 single deletions on
+    the label images of tests/data)."""
+    m, sp = _label(data_dir, "openkbp__pt_28__PTV56.nii.gz", 1)
+    deleted = m.copy()
+    deleted[57] = False
+    for mask, k in ((deleted, 57), (deleted[::-1], m.shape[0] - 1 - 57)):
+        found = [f for f in check_structure(Structure(1, "s"), mask, sp).findings
+                 if f.kind in (FindingKind.GAP, FindingKind.SKIPPED_SLICES)]
+        assert [(f.kind, f.slices, f.severity.value) for f in found] == [(FindingKind.GAP, [k], "error")]
+        assert "overlap by 31%" in found[0].message
+
+
+def test_a_slice_across_a_disc_does_not_outrank_one_on_this_side(data_dir):
+    """TotalSegmentator's vertebral bodies (one label, 3 mm) are separate parts across the empty
+    slices of a disc (66-69). Slice 64 drawn 5 mm too large is an error; so it stays when slice 70,
+    the next body's, is drawn 8 mm too large: no slice is predicted across the disc, and a worse
+    slice there is no stretch of irregular slices with 64 (it was demoted to a warning by it)."""
+    m, sp = _label(data_dir, "ts_ct_vertebrae_body_3mm.nii.gz", 1)
+    grown = m.copy()
+    for k, mm in ((64, 5.0), (70, 8.0)):
+        grown[k] = ndimage.distance_transform_edt(~m[k], sampling=sp[1:]) <= mm + 0.5 * sp[1]
+    assert _inconsistent_levels(grown, sp) == [([64], "error"), ([70], "error")]
