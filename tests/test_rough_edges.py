@@ -115,6 +115,39 @@ def test_auto_axis_still_fills_a_sparse_segmentation_along_z(data_dir, tmp_path)
     assert r.exit_code == 0 and "along z" in r.stderr and "filled" in r.stderr, r.output
 
 
+def test_auto_axis_leaves_a_complete_isotropic_segmentation_unchanged(data_dir, tmp_path):
+    """On an isotropic grid no spacing marks the acquisition axis; fill took the axis with the
+    most empty slices (x, where paired and branching structures leave anatomy's gaps) and
+    changed 66 voxels of the complete 3 mm TotalSegmentator image (labels 7, 64, 117). A complete
+    segmentation (no axis sparsely drawn) is filled along its axial planes: unchanged."""
+    src = data_dir / "volumes" / "ts_ct_total_3mm.nii.gz"
+    r = run("fill", src, "-o", tmp_path / "o.nii.gz")
+    assert r.exit_code == 0, r.output
+    assert "nothing to fill along z (the axial planes" in r.stderr and "sparsely drawn" in r.stderr, r.stderr
+    assert np.array_equal(_array(tmp_path / "o.nii.gz"), _array(src))
+    # an OpenKBP PTV (3.9 x 3.9 x 2.5 mm: no larger spacing) with one empty slice along x and
+    # one along y was refused ("cannot tell the slice axis"); complete along z, it is unchanged
+    ptv = data_dir / "volumes" / "openkbp__pt_24__PTV56.nii.gz"
+    r = run("fill", ptv, "-o", tmp_path / "p.nii.gz")
+    assert r.exit_code == 0 and "nothing to fill along z" in r.stderr, r.output
+    assert np.array_equal(_array(tmp_path / "p.nii.gz"), _array(ptv))
+
+
+def test_auto_axis_fills_an_isotropic_segmentation_along_its_sparse_axis(data_dir, tmp_path):
+    """The same isotropic image drawn on every 3rd slice along x is filled along x."""
+    from cases import sparsify
+
+    img = sitk.ReadImage(str(data_dir / "volumes" / "ts_ct_total_3mm.nii.gz"))
+    arr = sitk.GetArrayFromImage(img)
+    sparse, _ = sparsify(np.ascontiguousarray(np.moveaxis(arr, 2, 0)), 3)
+    out = sitk.GetImageFromArray(np.ascontiguousarray(np.moveaxis(sparse, 0, 2)))
+    out.CopyInformation(img)
+    src = tmp_path / "sparse_x.nii.gz"
+    sitk.WriteImage(out, str(src))
+    r = run("fill", src, "-o", tmp_path / "o.nii.gz")
+    assert r.exit_code == 0 and "along x" in r.stderr and "filled" in r.stderr, r.output
+
+
 # ------------------------------------------------------------------ 3. fills that fill nothing
 
 

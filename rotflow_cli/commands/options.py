@@ -32,8 +32,9 @@ def selection_options(func):
 
 axis_option = click.option(
     "--axis", default="auto", show_default=True, type=click.Choice(["auto", "x", "y", "z"], case_sensitive=False),
-    help="Slice axis of label images: auto (the acquisition axis, else the axis along which the "
-         "structures have gaps), or the image's first (x), second (y) or third (z) voxel axis.",
+    help="Slice axis of label images: auto (the acquisition axis, else the axis the structures are "
+         "sparsely drawn along, else the axial planes), or the image's first (x), second (y) or third "
+         "(z) voxel axis.",
 )
 every_option = click.option(
     "--every", type=click.IntRange(min=2), default=None,

@@ -6,8 +6,14 @@ thick slices of fine pixels, and contours are drawn on those slices): rotflow fi
 it, and only along it. A segmentation with no empty slice inside any structure along it is
 complete and comes out unchanged, however many gaps a branching or curved structure
 leaves along the fine axes. When no spacing stands out (isotropic or near-isotropic
-grids, where the grid cannot tell), the axis with the most empty slices inside the
-labels' extents is taken (:func:`~rotflow_cli.pipeline.fill.detect_axis`).
+grids, where the grid cannot tell), the axis the structures are *sparsely drawn* along
+(:func:`skipping_steps`: at least :data:`SPARSE_STEPS` of the steps between a structure's
+slices skip slices) is taken; where no axis is, the segmentation is complete (or has a
+forgotten slice or two) and the axial planes are taken (:func:`axial_axis`), along which a
+complete segmentation comes out unchanged: the empty slices a paired or branching structure
+leaves along a fine axis are anatomy, not drawing. Without the image's orientation (a bare
+array through the library) the axis with the most empty slices inside the labels' extents is
+taken (:func:`~rotflow_cli.pipeline.fill.detect_axis`), as before.
 
 ``qa check`` judges a segmentation that may have no drawing gaps at all, where empty slices
 along an axis come from anatomy (paired and branching structures), not from drawing:
@@ -67,7 +73,7 @@ class AxisChoice:
         """Why a fill along this axis found nothing, and how to ask for another axis."""
         name = _NAMES[self.axis]
         why = (f"the acquisition axis, {spacing[self.axis]:g} mm slices" if self.acquisition
-               else "no axis has empty slices inside a structure")
+               else self.reason or "no axis has empty slices inside a structure")
         others = [f"{_NAMES[a]} ({n} slices)" for a, n in sorted(self.gaps.items()) if a != self.axis and n]
         hint = (f"; structures have empty slices along {' and '.join(others)}: pass --axis "
                 f"{'|'.join(_NAMES[a] for a in sorted(self.gaps) if a != self.axis and self.gaps[a])} to fill along it"
@@ -89,10 +95,15 @@ def acquisition_axis(spacing: Sequence[float]) -> int | None:
     return int(order[0]) if sp[order[0]] >= ACQUISITION_RATIO * sp[order[1]] else None
 
 
-def choose_axis(array: np.ndarray, spacing: Sequence[float], labels: Sequence[int] | None = None) -> AxisChoice:
-    """The slice axis of ``--axis auto`` (see the module docstring for the rule)."""
+def choose_axis(array: np.ndarray, spacing: Sequence[float], labels: Sequence[int] | None = None,
+                affine: np.ndarray | None = None) -> AxisChoice:
+    """The slice axis of ``--axis auto`` (see the module docstring for the rule); ``affine``
+    (array index -> LPS mm) lets a grid with no acquisition axis be filled along its sparsely
+    drawn axis, else its axial planes (:func:`check_axis`'s rule)."""
     acq = acquisition_axis(spacing)
     if acq is None:
+        if affine is not None:
+            return check_axis(array, spacing, affine, labels)
         axis = detect_axis(array, labels)
         return AxisChoice(axis, False, gap_counts(array, labels))
     gaps = gap_counts(array, labels)

@@ -244,7 +244,7 @@ def fill_image_file(
     ax = parse_axis(axis)
     auto = None
     if ax is None:
-        auto = choose_axis(img.array, img.spacing, labels)
+        auto = choose_axis(img.array, img.spacing, labels, img.affine)
         ax = auto.axis
     axis_names = {v: k for k, v in AXIS_NAMES.items()}
     filled, report = fill_labels(

@@ -71,7 +71,7 @@ def fill_layers(seg: SlicerSegmentation, output: Path, *, axis_index: int | None
     flat = seg.layers.max(axis=0)  # for the choice of axis only (gaps along each axis)
     auto = None
     if axis_index is None:
-        auto = choose_axis(flat, seg.spacing, chosen)
+        auto = choose_axis(flat, seg.spacing, chosen, seg.affine)
         axis_index = auto.axis
     report = FillReport(axis=axis_index)
     filled = seg.layers.copy()
