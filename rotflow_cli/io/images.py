@@ -10,7 +10,6 @@ import contextlib
 import gzip
 import logging
 import os
-import re
 import tempfile
 import zlib
 from collections.abc import Iterator
@@ -19,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from rotflow_cli.errors import InputError, OutputError, TooLargeError
+from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.io.atomic import atomic_path, check_input_file, check_output, compound_suffix
 from rotflow_cli.io.lazy import lazy_module
+from rotflow_cli.io.memory import DEFAULT_MAX_MEMORY, max_memory, require, size_text
 
 sitk = lazy_module("SimpleITK")  # imported at first use: a DICOM-only run never loads it
 
@@ -125,37 +125,9 @@ def estimated_bytes(path: Path) -> int:
     return n * per
 
 
-#: Memory limit (bytes) of one fill when ``ROTFLOW_MAX_MEMORY`` is not set: 8 GiB.
-DEFAULT_MAX_MEMORY = 8 * 1024**3
 #: A fill holds about this many copies of the voxels at once: the image as SimpleITK
 #: read it, its numpy array, the filled copy and the image written from it.
 FILL_MEMORY_FACTOR = 4
-
-_SIZE_UNITS = {"": 1, "K": 1024, "M": 1024**2, "G": 1024**3, "T": 1024**4}
-
-
-def max_memory() -> int:
-    """The memory limit in bytes: ``ROTFLOW_MAX_MEMORY``, else :data:`DEFAULT_MAX_MEMORY`.
-
-    The variable holds bytes, or a number with a binary suffix K, M, G or T
-    (``512M``, ``1.5G``, ``8GiB``; case-insensitive).
-
-    Examples
-    --------
-    >>> os.environ["ROTFLOW_MAX_MEMORY"] = "512M"; max_memory()
-    536870912
-    >>> del os.environ["ROTFLOW_MAX_MEMORY"]; max_memory() == DEFAULT_MAX_MEMORY
-    True
-    """
-    raw = os.environ.get("ROTFLOW_MAX_MEMORY", "").strip()
-    if not raw:
-        return DEFAULT_MAX_MEMORY
-    m = re.fullmatch(r"(\d+(?:\.\d*)?|\.\d+)\s*([KMGT]?)(?:I?B)?", raw.upper())
-    if not m or float(m.group(1)) <= 0:
-        raise InputError(
-            f"ROTFLOW_MAX_MEMORY={raw!r}: expected a number of bytes or a size such as 512M or 8G"
-        )
-    return int(float(m.group(1)) * _SIZE_UNITS[m.group(2)])
 
 
 def fill_memory_bytes(voxel_bytes: int, n_voxels: int) -> int:
@@ -163,17 +135,13 @@ def fill_memory_bytes(voxel_bytes: int, n_voxels: int) -> int:
     return FILL_MEMORY_FACTOR * voxel_bytes + n_voxels
 
 
-def _gib(n: float) -> str:
-    return f"{n / 1024**3:.2f} GiB" if n >= 1024**3 else f"{n / 1024**2:.1f} MiB"
-
-
-def check_memory(path: Path) -> None:
-    """Raise :class:`TooLargeError` when filling ``path`` would exceed :func:`max_memory`.
+def check_memory(path: Path, *, doing: str = "fill") -> None:
+    """Raise :class:`TooLargeError` when ``doing`` (``"fill"``, ``"convert"``, ...) with
+    ``path`` would exceed :func:`max_memory` (the estimate of a fill, :func:`fill_memory_bytes`).
 
     Only the header is read. A file whose header cannot be read is left to the reader,
     which reports it.
     """
-    limit = max_memory()
     try:
         reader = sitk.ImageFileReader()
         reader.SetFileName(str(path))
@@ -183,13 +151,9 @@ def check_memory(path: Path) -> None:
         voxel_bytes = estimated_bytes(path)
     except RuntimeError:
         return
-    need = fill_memory_bytes(voxel_bytes, n_voxels)
-    if need > limit:
-        size = "x".join(map(str, reader.GetSize()))
-        raise TooLargeError(
-            f"{path}: too large: {size} voxels ({_gib(voxel_bytes)}) need about {_gib(need)} to "
-            f"fill, over the memory limit of {_gib(limit)} (set ROTFLOW_MAX_MEMORY to raise it)"
-        )
+    size = "x".join(map(str, reader.GetSize()))
+    require(fill_memory_bytes(voxel_bytes, n_voxels), f"{path}: too large: {size} voxels ({size_text(voxel_bytes)})",
+            doing=doing)
 
 
 def _check_nifti_complete(path: Path, image: sitk.Image, dtype: np.dtype) -> None:
@@ -341,17 +305,17 @@ def _is_slicer(path: Path) -> bool:
     return str(path).lower().endswith(".seg.nrrd")
 
 
-def check_label_header(path: Path | str) -> None:
+def check_label_header(path: Path | str, *, doing: str = "fill") -> None:
     """Raise :class:`InputError` unless ``path`` is a label image by its header (no voxel is
     read): a file SimpleITK reads, 3-D, one integer component per voxel; and
-    :class:`TooLargeError` when filling it would exceed :func:`max_memory`.
+    :class:`TooLargeError` when ``doing`` that (fill, convert, ...) would exceed :func:`max_memory`.
 
     Commands check this before they judge their outputs, so a wrong input is named first.
     """
     path = Path(path)
     check_input_file(path)
     if _is_slicer(path):  # layers are a 4-D NRRD: its reader judges it
-        check_memory(path)
+        check_memory(path, doing=doing)
         return
     reader = sitk.ImageFileReader()
     reader.SetFileName(str(path))
@@ -361,7 +325,7 @@ def check_label_header(path: Path | str) -> None:
     except RuntimeError as exc:
         raise _unreadable(path, exc) from exc
     _check_label_kind(path, reader)
-    check_memory(path)
+    check_memory(path, doing=doing)
 
 
 def header_geometry(path: Path | str) -> tuple[tuple[int, int, int], np.ndarray]:
@@ -390,8 +354,8 @@ def _unreadable(path: Path, exc: RuntimeError) -> InputError:
     return InputError(f"{path}: cannot be read as {what}{': ' + hint.strip()[:160] if hint else ''}")
 
 
-def read_label_image(path: Path | str) -> LabelImage:
-    """Read and validate a 3-D integer label image.
+def read_label_image(path: Path | str, *, doing: str = "fill") -> LabelImage:
+    """Read and validate a 3-D integer label image (to ``doing``: fill, convert, ...).
 
     Raises
     ------
@@ -399,12 +363,12 @@ def read_label_image(path: Path | str) -> LabelImage:
         The file is missing or unreadable, truncated (also inside a compressed
         ``.nii.gz``), or is not a 3-D, single-component image of non-negative integers.
     TooLargeError
-        Filling it would need more memory than :func:`max_memory` (checked from the
+        ``doing`` that would need more memory than :func:`max_memory` (checked from the
         header, before any voxel is read).
     """
     path = Path(path)
     check_input_file(path)
-    check_memory(path)
+    check_memory(path, doing=doing)
     if _is_slicer(path):
         return _read_slicer(path)
     try:

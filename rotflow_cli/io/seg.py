@@ -197,8 +197,9 @@ def _fail(path: Path, what: str, exc: Exception | None = None) -> InputError:
 
 
 @_collector_paused()
-def read_seg(path: Path | str) -> SegImage:
-    """Read a DICOM SEG onto its voxel grid.
+def read_seg(path: Path | str, *, budget=None) -> SegImage:
+    """Read a DICOM SEG onto its voxel grid; ``budget(shape, n_segments, overlap)`` (the memory
+    limit's check, may raise) is called before any voxel is read.
 
     Raises
     ------
@@ -241,6 +242,8 @@ def read_seg(path: Path | str) -> SegImage:
     geometry = seg.get_volume_geometry()
     if geometry is None:
         raise _fail(path, "its frames are not a regular stack of parallel planes")
+    if budget is not None:
+        budget(tuple(geometry.spatial_shape), len(numbers), kind == "FRACTIONAL" or seg.get("SegmentsOverlap") != "NO")
     try:
         if kind != "FRACTIONAL" and str(seg.get("SegmentsOverlap", "UNDEFINED")) == "NO":
             vol = seg.get_volume(combine_segments=True, skip_overlap_checks=True, dtype=np.uint16)

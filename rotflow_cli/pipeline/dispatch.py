@@ -289,9 +289,14 @@ def convert_any(
     dst = output_kind(output, fmt, folders=src is not Kind.LABELMAP, default_dicom=default)
     from rotflow_cli.io.slicerseg import is_seg_nrrd
 
-    if src is dst is Kind.LABELMAP and is_seg_nrrd(path) != is_seg_nrrd(output):
-        # a label image <-> a 3D Slicer segmentation, on the same grid
-        _refuse(path, "a label image to or from a DICOM object", " (a .seg.nrrd is on the label image's grid)",
+    if src is dst is Kind.LABELMAP:
+        # a label image -> a label image of another format (NIfTI, NRRD, MHA, a 3D Slicer
+        # segmentation), on the same grid
+        if is_seg_nrrd(path) and is_seg_nrrd(output):
+            raise OutputError(f"{output}: {path} is a 3D Slicer segmentation already: it converts to a label map "
+                              "(.nii.gz, .nrrd, .mha), an RTSTRUCT or a SEG (.dcm)")
+        _refuse(path, "a label image to or from a DICOM object",
+                " (a label image converts to another image format on its own grid)",
                 ct=ct_dir, names=names, overlap=overlap)
         if into is not None:
             raise InputError(f"{output}: --into applies to an RTSTRUCT output")

@@ -226,7 +226,7 @@ def check_files(
     from rotflow_cli.io.images import read_label_image
     from rotflow_cli.io.labelnames import read_label_names
 
-    img = read_label_image(path)
+    img = read_label_image(path, doing="check")
     structures = _image_structures([img.array], [read_label_names(path)], labels, str(path))
     if axis is None:  # --axis auto: the rule of fill
         from rotflow_cli.pipeline.axis import choose_axis

@@ -251,8 +251,8 @@ def compare_files(
     from rotflow_cli.io.images import read_label_image
     from rotflow_cli.io.labelnames import read_label_names
 
-    ref_img = read_label_image(reference)
-    test_img = read_label_image(test)
+    ref_img = read_label_image(reference, doing="compare")
+    test_img = read_label_image(test, doing="compare")
     if resample:
         if grid_difference(ref_img.image, test_img.image) is not None:
             log.info("resampling %s onto the grid of %s (nearest neighbour)", test, reference)
@@ -271,7 +271,7 @@ def compare_files(
             hint="pass --resample to resample TEST onto REFERENCE (nearest neighbour)",
         )
     drawn_array = None
-    drawn_img = read_label_image(drawn) if drawn is not None else None
+    drawn_img = read_label_image(drawn, doing="compare") if drawn is not None else None
     if axis is None:  # --axis auto, as fill decides it
         from rotflow_cli.pipeline.axis import acquisition_axis, choose_axis
 

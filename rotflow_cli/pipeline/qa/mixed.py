@@ -38,7 +38,7 @@ def compare_image_rtstruct(
     image_path, rs_path = (reference, test) if image_is_reference else (test, reference)
     if not ct:
         raise InputError(f"{rs_path}: comparing an RTSTRUCT or SEG with a label image needs --ct CT_DIR (its CT series)")
-    img = read_label_image(image_path)
+    img = read_label_image(image_path, doing="compare")
     volume = align_to_ct(img.array, img.affine, read_ct_series(ct), name=str(image_path))
     names = read_label_names(image_path)
     catalog = dicom_catalog(rs_path)  # ROI (Segment) Number -> name

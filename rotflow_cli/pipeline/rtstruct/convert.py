@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from rotflow_cli.errors import InputError, OutputError, TooLargeError
+from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.geometry.contours import extract_regions, region_rings
 from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.io.atomic import check_output, compound_suffix
 from rotflow_cli.io.dicom_ct import SliceGeometry, align_to_ct, read_ct_series, write_volume_on_ct
-from rotflow_cli.io.images import WRITE_SUFFIXES, check_label_header, max_memory, read_label_image
+from rotflow_cli.io.images import WRITE_SUFFIXES, check_label_header, read_label_image
 from rotflow_cli.io.labelnames import (
     read_label_colors,
     read_label_names,
@@ -32,6 +32,7 @@ from rotflow_cli.io.labelnames import (
     sidecar_path,
     write_label_names,
 )
+from rotflow_cli.io.memory import require
 from rotflow_cli.io.rtstruct import (
     NewContour,
     NewROI,
@@ -71,7 +72,10 @@ class ConvertResult:
     files: list[Path] = field(default_factory=list)
 
     def summary(self) -> str:
-        return f"rotflow: converted {self.count} {self.what} -> {self.output}"
+        noun, _, rest = self.what.partition(" ")  # "labels to ...": one label, two labels
+        if self.count == 1 and noun.endswith("s"):
+            noun = noun[:-1]
+        return f"rotflow: converted {self.count} {noun} {rest} -> {self.output}"
 
 
 def drop_collinear(points: np.ndarray, *, tol: float = 1e-9) -> np.ndarray:
@@ -132,12 +136,12 @@ def labels_to_rtstruct(
     readers that fill every contour of a plane.
     """
     seg_path, output = Path(seg_path), Path(output)
-    check_label_header(seg_path)  # inputs before outputs: a wrong input is named first
+    check_label_header(seg_path, doing="convert")  # inputs before outputs: a wrong input is named first
     label_names, colors = parse_names(names, seg_path), parse_colors(names, seg_path)
     ct = read_ct_series(ct_dir)
     check_output(output, [seg_path], force=force)
     check_rtstruct_output(output, hint=" (an RTSTRUCT input gives masks: a label map or a folder)")
-    img = read_label_image(seg_path)
+    img = read_label_image(seg_path, doing="convert")
     volume = align_to_ct(img.array, img.affine, ct, name=str(seg_path))
     values = [int(v) for v in np.unique(volume) if v != 0]
     if not values:
@@ -146,7 +150,15 @@ def labels_to_rtstruct(
     items = ((lab, label_names.get(lab, f"label_{lab}"), volume == lab) for lab in values)
     rois = masks_to_rois(items, ct, holes=holes, description=f"rotflow convert of {seg_path.name}", colors=colors)
     write_new_rtstruct(output, ct, rois)
-    return ConvertResult(seg_path, output, "labels to RTSTRUCT ROIs", len(rois))
+    return ConvertResult(seg_path, output, f"{structures_of(seg_path)} to RTSTRUCT ROIs", len(rois))
+
+
+def structures_of(path: Path) -> str:
+    """What a label image's structures are called: ``"segments"`` of a 3D Slicer
+    segmentation, ``"labels"`` of any other."""
+    from rotflow_cli.io.slicerseg import is_seg_nrrd
+
+    return "segments" if is_seg_nrrd(path) else "labels"
 
 
 def masks_to_rois(
@@ -249,13 +261,9 @@ def rtstruct_to_masks(
     # ``share`` such sets at a time (QA compares two or three), plus 4 bytes per voxel for
     # the label map and its per-voxel ROI count.
     voxels = int(np.prod(ct.shape))
-    need, limit = share * len(polygons) * voxels + 4 * voxels, max_memory()
-    if need > limit:
-        raise TooLargeError(
-            f"{rs_path}: {len(polygons)} ROIs as masks on the {'x'.join(map(str, ct.shape))} CT grid "
-            f"need about {need / 1024**3:.2f} GiB, over the memory limit of {limit / 1024**3:.2f} GiB "
-            "(choose ROIs with --roi, or set ROTFLOW_MAX_MEMORY)"
-        )
+    require(share * len(polygons) * voxels + 4 * voxels,
+            f"{rs_path}: {len(polygons)} ROIs as masks on the {'x'.join(map(str, ct.shape))} CT grid",
+            hint="choose ROIs with --roi, or set ROTFLOW_MAX_MEMORY")
     masks = {}
     for name, planes in polygons.items():
         m = np.zeros(ct.shape, dtype=bool)
@@ -321,7 +329,7 @@ def rtstruct_to_mask_files(
         if not polygons:
             raise InputError(f"{rs_path}: has no ROIs to convert")
         drawn = [(numbers[n], n, planes) for n, planes in polygons.items()]
-        labels = disjoint_label_map(drawn, read[1])
+        labels = disjoint_label_map(drawn, read[1], source=rs_path)
         if labels is not None:
             names = [n for _, n, _ in drawn]
             values = [v for v, _, _ in drawn]
@@ -342,9 +350,17 @@ def rtstruct_to_mask_files(
                           colors=colors, remedy=remedy)
 
 
-def disjoint_label_map(drawn, ct) -> np.ndarray | None:
+#: bytes a voxel of a label map made from contours takes, with its copies, until written
+LABEL_MAP_BYTES = 4
+
+
+def disjoint_label_map(drawn, ct, *, source: Path | str = "", doing: str = "convert") -> np.ndarray | None:
     """``drawn``: ``[(value, name, {slice: polygons}), ...]`` -> a label map of their positions
-    (1..N) on the CT grid, or None as soon as two share a voxel."""
+    (1..N) on the CT grid, or None as soon as two share a voxel. Checked against the memory
+    limit first (:data:`LABEL_MAP_BYTES` a voxel; ``source`` and ``doing`` name it)."""
+    require(LABEL_MAP_BYTES * int(np.prod(ct.shape)),
+            f"{source}: {len(drawn)} ROIs as a label map on the {'x'.join(map(str, ct.shape))} CT grid", doing=doing,
+            hint="choose ROIs with --roi, or set ROTFLOW_MAX_MEMORY")
     labels = np.zeros(ct.shape, np.uint8 if len(drawn) < 256 else np.uint16)
     for i, (_, _, planes) in enumerate(drawn, start=1):
         for k, polys in planes.items():

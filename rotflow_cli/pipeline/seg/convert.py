@@ -20,6 +20,7 @@ from rotflow_cli.geometry.raster import rasterize
 from rotflow_cli.io.atomic import check_output, compound_suffix
 from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series
 from rotflow_cli.io.images import WRITE_SUFFIXES, read_label_image
+from rotflow_cli.io.memory import require
 from rotflow_cli.io.rtstruct import check_rtstruct_output, read_rtstruct, write_new_rtstruct
 from rotflow_cli.io.seg import SegImage, grid_of, new_segments, write_seg
 from rotflow_cli.pipeline.rtstruct.convert import (
@@ -30,6 +31,7 @@ from rotflow_cli.pipeline.rtstruct.convert import (
     parse_colors,
     parse_names,
     roi_plane_polygons,
+    structures_of,
     write_label_map,
 )
 from rotflow_cli.pipeline.seg.fill import read_seg_grid
@@ -109,7 +111,7 @@ def labels_to_seg(
     label_path, output = Path(label_path), Path(output)
     check_output(output, [label_path], force=force)
     ct = read_ct_series(ct_dir)
-    img = read_label_image(label_path)
+    img = read_label_image(label_path, doing="convert")
     volume = align_to_ct(img.array, img.affine, ct, name=str(label_path))
     label_names = parse_names(names, label_path)
     values = [int(v) for v in np.unique(volume) if v != 0]
@@ -127,7 +129,7 @@ def labels_to_seg(
     lut[values] = [s.number for s in segments]
     write_seg(output, segments=segments, labels=lut[volume], ct=ct,
               description=f"rotflow convert of {label_path.name}", force=force, inputs=[label_path])
-    return ConvertResult(label_path, output, "labels to SEG segments", len(segments))
+    return ConvertResult(label_path, output, f"{structures_of(label_path)} to SEG segments", len(segments))
 
 
 def seg_to_mask_files(
@@ -138,7 +140,7 @@ def seg_to_mask_files(
     on the SEG's own grid or on the CT series ``ct_dir``; the segments ``labels``/``rois``
     select (default all). ``remedy``: what the error of overlapping segments tells to do."""
     seg_path, output = Path(seg_path), Path(output)
-    image, ct = read_seg_grid(seg_path, ct_dir)
+    image, ct = read_seg_grid(seg_path, ct_dir, doing="convert")
     grid = ct if ct is not None else grid_of(image)
     chosen = selected_segments(image, labels, rois)
     colors = {n: c for n, c in zip(_mask_names(image), (s.color for s in image.segments)) if c}
@@ -156,6 +158,11 @@ def seg_to_mask_files(
             lut[s.number] = v
         return write_label_map(seg_path, lut[image.labels], vals, [n for _, n in keep], grid, output, force=force,
                                colors=colors, what="segments")
+    if image.labels is not None:  # a mask per segment made from the segment numbers, held at once
+        n = len(chosen) if chosen is not None else len(image.segments)
+        require(n * int(np.prod(image.shape)) + 4 * int(np.prod(image.shape)),
+                f"{seg_path}: {n} segment(s) as masks on the {'x'.join(map(str, image.shape))} grid", doing="convert",
+                hint="choose segments with --roi, or set ROTFLOW_MAX_MEMORY")
     masks, numbers = segment_masks(image, chosen)
     return masks_to_files(seg_path, masks, numbers, grid, output, force=force, overlap=overlap, what="segments",
                           colors=colors, remedy=remedy)
@@ -182,7 +189,7 @@ def seg_to_rtstruct(
     seg_path, output = Path(seg_path), Path(output)
     check_output(output, [seg_path], force=force)
     check_rtstruct_output(output)
-    image, ct = read_seg_grid(seg_path, ct_dir)
+    image, ct = read_seg_grid(seg_path, ct_dir, doing="convert")
     values = segment_values(image)
     chosen = selected_segments(image, labels, rois)
     items = ((values[s.number], s.label, image.mask(s.number)) for s in image.segments
@@ -215,7 +222,7 @@ def rtstruct_to_seg(
     # a time: no mask per ROI is held (memory: the label map, ~1 byte a voxel)
     polygons = roi_plane_polygons(rs, ct, rois=chosen, numbers=numbers)
     drawn = [(numbers[n], n, planes) for n, planes in polygons.items() if any(len(p) for p in planes.values())]
-    labels = disjoint_label_map(drawn, ct)
+    labels = disjoint_label_map(drawn, ct, source=rs_path)
     if labels is not None:
         present = set(np.unique(labels).tolist()) - {0}
         if not present:
@@ -232,6 +239,9 @@ def rtstruct_to_seg(
     del labels
     # ROIs that overlap: each rasterised straight into its channel of the (Z, Y, X, S) bytes
     # highdicom takes, a plane at a time (no boolean volume per ROI beside it)
+    require(len(drawn) * int(np.prod(ct.shape)),
+            f"{rs_path}: {len(drawn)} overlapping ROIs as SEG frames on the {'x'.join(map(str, ct.shape))} CT grid",
+            doing="convert", hint="choose ROIs with --roi, or set ROTFLOW_MAX_MEMORY")
     pixels = np.zeros((*ct.shape, len(drawn)), np.uint8)
     for i, (_, _, planes) in enumerate(drawn):
         for k, polys in planes.items():

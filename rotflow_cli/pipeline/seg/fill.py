@@ -50,12 +50,54 @@ class SegFillResult:
         )
 
 
-def read_seg_grid(path: Path | str, ct_dir: Path | str | None = None):
-    """The SEG at ``path`` on its own grid, or on the CT series ``ct_dir``: ``(image, ct)``."""
-    image = read_seg(path)
+def seg_memory_bytes(shape, segments: int, overlap: bool, *, doing: str = "read") -> int:
+    """Memory a SEG of ``segments`` on a grid of ``shape`` takes to ``doing``: read, 2 bytes a
+    voxel (segment numbers), or 2 a voxel and segment when its segments may overlap (a mask
+    each, and highdicom's bytes they come from); a fill adds what a label image's adds
+    (:data:`~rotflow_cli.io.images.FILL_MEMORY_FACTOR` - 1 copies of a 2-byte volume and a
+    byte a voxel), a conversion 4 bytes a voxel (the output's label map and its copies).
+
+    Examples
+    --------
+    >>> seg_memory_bytes((10, 100, 100), 3, False, doing="fill") == 4 * 2 * 10**5 + 10**5
+    True
+    >>> seg_memory_bytes((10, 100, 100), 3, True, doing="convert") == (2 * 3 + 4) * 10**5
+    True
+    """
+    from rotflow_cli.io.images import FILL_MEMORY_FACTOR
+
+    voxels = int(np.prod(shape, dtype=object))
+    held = 2 * voxels * (segments if overlap else 1)
+    if doing == "fill":
+        return held + (FILL_MEMORY_FACTOR - 1) * 2 * voxels + voxels
+    if doing == "convert":
+        return held + 4 * voxels
+    return held
+
+
+def _seg_budget(path: Path, doing: str, planes: int | None = None):
+    """The memory limit's check of :func:`~rotflow_cli.io.seg.read_seg` for ``doing`` (on a
+    grid of ``planes`` slices when given: the CT's)."""
+    from rotflow_cli.io.memory import require
+
+    def budget(shape, segments, overlap):
+        shape = (planes, *shape[1:]) if planes is not None else tuple(shape)
+        require(seg_memory_bytes(shape, segments, overlap, doing=doing),
+                f"{path}: {segments} segment(s) on the {'x'.join(map(str, shape))} grid", doing=doing)
+
+    return budget
+
+
+def read_seg_grid(path: Path | str, ct_dir: Path | str | None = None, *, doing: str = "read"):
+    """The SEG at ``path`` on its own grid, or on the CT series ``ct_dir``: ``(image, ct)``.
+    Each grid is checked against the memory limit (:func:`seg_memory_bytes` to ``doing``)
+    before its voxels are made."""
+    image = read_seg(path, budget=_seg_budget(Path(path), doing))
     ct = None
     if ct_dir is not None:
         ct = read_ct_series(ct_dir)
+        if ct.shape[0] > image.shape[0]:
+            _seg_budget(Path(path), doing, ct.shape[0])(image.shape, len(image.segments), image.stack is not None)
         image = place_on_ct(image, ct)
     return image, ct
 
@@ -83,7 +125,7 @@ def fill_seg_file(
     check_output(output, [input], force=force)
     if output.suffix.lower() != ".dcm":
         raise OutputError(f"{output}: a SEG input is filled into a DICOM SEG: give an output ending in .dcm")
-    image, ct = read_seg_grid(input, ct_dir)
+    image, ct = read_seg_grid(input, ct_dir, doing="fill")
     numbers = [s.number for s in image.segments]
     labels = selected_segments(image, labels, rois)
     spacing = image.spacing
