@@ -132,6 +132,13 @@ class Case:
     match: str = ""  # a word the error line must contain
 
 
+def _slicer(d: Path) -> Path:
+    """A copy of the real 3D Slicer segmentation of tests/data/slicer."""
+    from conftest import shared_data
+
+    return Path(shutil.copy(shared_data() / "slicer" / "Segmentation.seg.nrrd", d / "in.seg.nrrd"))
+
+
 def _ok(d: Path) -> Path:
     p = d / "in.nii.gz"
     if not p.exists():
@@ -240,7 +247,10 @@ CASES = [
     Case("convert-not-on-ct-grid", lambda d, x: ["convert", _ok(d), "--ct", x["ct"], "-o", d / "o.dcm"], 3, "in.nii.gz", "CT"),
     Case("convert-ct-slice-as-rtstruct", lambda d, x: ["convert", x["ct_slice"], "--ct", x["ct"], "-o", f"{d / 'masks'}/"], 3, "ct_slice.dcm", "not an RTSTRUCT"),
     Case("convert-rs-other-frame", lambda d, x: ["convert", x["rs"], "--ct", x["ct"], "-o", d / "labels.nii.gz"], 3, "slicerrt_prostate_phantom_RS.dcm", "Frame of Reference"),
-    Case("convert-out-extension", lambda d, x: ["convert", x["seg"], "--ct", x["ct"], "-o", d / "o.nii.gz"], 4, "o.nii.gz", "extension"),
+    Case("convert-out-extension", lambda d, x: ["convert", x["seg"], "--ct", x["ct"], "-o", d / "o.png"], 4, "o.png", "extension"),
+    # a label image converts to another image format on its own grid: a CT does not apply
+    Case("convert-image-to-image-with-ct", lambda d, x: ["convert", x["seg"], "--ct", x["ct"], "-o", d / "o.nii.gz"], 3, "ts_ct_seg.nii.gz", "--ct"),
+    Case("convert-segmentation-to-itself", lambda d, x: ["convert", _slicer(d), "-o", d / "o.seg.nrrd"], 4, "o.seg.nrrd", "already"),
     Case("convert-out-is-input", lambda d, x: ["convert", x["seg"], "--ct", x["ct"], "-o", x["seg"], "--force"], 4, "ts_ct_seg.nii.gz", "same file"),
     Case("convert-rs-out-is-input", lambda d, x: ["convert", x["rs"], "--ct", x["ct"], "-o", x["rs"], "--force"], 4, "slicerrt_prostate_phantom_RS.dcm", "same file"),
     Case("convert-out-exists", lambda d, x: ["convert", x["seg"], "--ct", x["ct"], "-o", _bytes(d / "o.dcm", b"keep")], 4, "o.dcm", "--force"),
