@@ -181,3 +181,25 @@ def test_options_that_do_not_apply(data_dir, tmp_path, extra, code, words):
     r = _run("convert", data_dir / SRC, "-o", tmp_path / "o.nrrd", *[e.format(**fill) for e in extra])
     assert r.exit_code == code and words in r.stderr, r.output
     assert list(tmp_path.iterdir()) == []
+
+
+def test_label_image_to_a_folder_of_masks(data_dir, tmp_path):
+    src = data_dir / SRC
+    r = _run("convert", src, "-o", f"{tmp_path / 'masks'}/", "--labels", "1,5")
+    assert r.exit_code == 0, r.output
+    assert "converted 2 labels to mask files" in r.stderr
+    ref = sitk.ReadImage(str(src))
+    full = sitk.GetArrayFromImage(ref)
+    assert sorted(p.name for p in (tmp_path / "masks").iterdir()) == ["label_1.nii.gz", "label_5.nii.gz"]
+    for v in (1, 5):
+        mask = tmp_path / "masks" / f"label_{v}.nii.gz"
+        img = sitk.ReadImage(str(mask))
+        assert img.GetSize() == ref.GetSize() and np.allclose(img.GetOrigin(), ref.GetOrigin(), atol=1e-4)
+        assert np.allclose(img.GetDirection(), ref.GetDirection(), atol=1e-6)
+        assert np.array_equal(sitk.GetArrayFromImage(img), (full == v).astype(np.uint8))
+    # named from the sidecar; again without --force: refused, nothing changed
+    vol = data_dir / "volumes" / "openkbp__pt_21__Larynx.nii.gz"
+    assert _run("convert", vol, "-o", f"{tmp_path / 'm'}/").exit_code == 0
+    assert [p.name for p in (tmp_path / "m").iterdir()] == ["Larynx.nii.gz"]
+    r = _run("convert", vol, "-o", f"{tmp_path / 'm'}/")
+    assert r.exit_code == ExitCode.OUTPUT and "--force" in r.stderr

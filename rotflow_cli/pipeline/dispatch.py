@@ -286,28 +286,27 @@ def convert_any(
     if Path(output).exists() and Path(output).resolve() == path.resolve():
         raise OutputError(f"{output}: output is the same file as the input; choose another path")
     default = {Kind.RTSTRUCT: Kind.SEG, Kind.SEG: Kind.RTSTRUCT}.get(src, Kind.RTSTRUCT)
-    dst = output_kind(output, fmt, folders=src is not Kind.LABELMAP, default_dicom=default)
+    dst = output_kind(output, fmt, default_dicom=default)
     from rotflow_cli.io.slicerseg import is_seg_nrrd
 
-    if src is dst is Kind.LABELMAP:
+    if src is Kind.LABELMAP and dst in (Kind.LABELMAP, Kind.FOLDER):
         # a label image -> a label image of another format (NIfTI, NRRD, MHA, a 3D Slicer
-        # segmentation), on the same grid
-        if is_seg_nrrd(path) and is_seg_nrrd(output):
+        # segmentation) or a folder of masks, on its own grid
+        if dst is Kind.LABELMAP and is_seg_nrrd(path) and is_seg_nrrd(output):
             raise OutputError(f"{output}: {path} is a 3D Slicer segmentation already: it converts to a label map "
-                              "(.nii.gz, .nrrd, .mha), an RTSTRUCT or a SEG (.dcm)")
+                              "(.nii.gz, .nrrd, .mha), a folder of masks, an RTSTRUCT or a SEG (.dcm)")
         _refuse(path, "a label image to or from a DICOM object",
-                " (a label image converts to another image format on its own grid)",
+                " (a label image converts to another image format, or to masks, on its own grid)",
                 ct=ct_dir, names=names, overlap=overlap)
         if into is not None:
             raise InputError(f"{output}: --into applies to an RTSTRUCT output")
-        from rotflow_cli.pipeline.slicer import label_image_to_image
+        from rotflow_cli.pipeline.labelmaps import label_image_to_image, label_image_to_masks
 
-        return label_image_to_image(path, output, force=force, labels=labels, rois=rois)
+        write = label_image_to_image if dst is Kind.LABELMAP else label_image_to_masks
+        return write(path, output, force=force, labels=labels, rois=rois)
     if dst is src:
         raise OutputError(f"{output}: {src.what} converts to another kind, not to {dst.what}: give an output "
                           "extension (or --format) of another kind")
-    if src is Kind.LABELMAP and dst is Kind.FOLDER:
-        raise OutputError(f"{output}: a label image converts to an RTSTRUCT or a SEG (.dcm)")
     if names and src is not Kind.LABELMAP:
         raise InputError(f"{path}: --names applies to a label image input, not {src.what}")
     if overlap and dst is not Kind.LABELMAP:

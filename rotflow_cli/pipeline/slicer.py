@@ -5,8 +5,8 @@ A segmentation whose segments do not overlap is a label image to the rest of rot
 filled by :func:`~rotflow_cli.pipeline.images.fill_image_file` like any other. One whose
 segments overlap (layers) is filled layer by layer (:func:`fill_layers`): each layer is a
 label volume of segment numbers, filled on its own, along one axis for all. Either way the
-output keeps every segment's name, colour, ID and terminology. :func:`label_image_to_image`
-converts between a label image and a segmentation on the same grid.
+output keeps every segment's name, colour, ID and terminology. (A label image and a
+segmentation convert into one another on the same grid in :mod:`rotflow_cli.pipeline.labelmaps`.)
 """
 
 from __future__ import annotations
@@ -18,20 +18,14 @@ import numpy as np
 
 from rotflow_cli.errors import OutputError
 from rotflow_cli.io.atomic import check_output
-from rotflow_cli.io.images import AXIS_NAMES, check_label_header, read_label_image
-from rotflow_cli.io.labelnames import (
-    read_label_colors,
-    read_label_names,
-    sidecar_path,
-    write_label_names,
-)
+from rotflow_cli.io.images import AXIS_NAMES
 from rotflow_cli.io.slicerseg import SlicerSegmentation, is_seg_nrrd, segment_names, write_seg_nrrd
 from rotflow_cli.pipeline.axis import choose_axis, resolve_labels
 from rotflow_cli.pipeline.fill import FillReport
 from rotflow_cli.pipeline.rtstruct.convert import ConvertResult
 from rotflow_cli.structures.labelmap import selected_labels
 
-__all__ = ["fill_segmentation_file", "fill_layers", "label_image_to_image"]
+__all__ = ["fill_segmentation_file", "fill_layers", "segmentation_to_dicom"]
 
 log = logging.getLogger(__name__)
 
@@ -95,66 +89,6 @@ def fill_layers(seg: SlicerSegmentation, output: Path, *, axis_index: int | None
              axis_names[axis_index])
     return FillResult(input=seg.path, output=output, axis=axis_names[axis_index], report=report, nothing=nothing,
                       names=names)
-
-
-#: the format a label map output is written in, by its extension
-_FORMATS = {".nii": "NIfTI", ".nii.gz": "NIfTI", ".nrrd": "NRRD", ".mha": "MetaImage"}
-
-
-def label_image_to_image(
-    path: Path | str, output: Path | str, *, force: bool = False, labels=None, rois=(),
-) -> ConvertResult:
-    """A label image -> a label image of another format (NIfTI, NRRD, MHA, or a 3D Slicer
-    segmentation ``.seg.nrrd``) on the same grid, no CT needed: the labels ``labels``/``rois``
-    select, with their values, the input's pixel type and their names and colours (the
-    sidecar's, or the segments'; a label map gets them in its ``.labels.json`` sidecar when
-    the input has any). A segmentation whose segments overlap cannot be a label map (exit 3,
-    from the reader)."""
-    import os
-
-    from rotflow_cli.io.atomic import compound_suffix
-    from rotflow_cli.io.images import write_label_image
-    from rotflow_cli.io.slicerseg import is_seg_nrrd
-
-    path, output = Path(path), Path(output)
-    check_label_header(path, doing="convert")
-    check_output(output, [path], force=force)
-    from_seg = is_seg_nrrd(path)
-    names, colors = read_label_names(path), read_label_colors(path)
-    side_in, side_out = sidecar_path(path), sidecar_path(output)
-    # a sidecar beside the output: the input's own (the same file), or replaced by the input's
-    # names, or removed when it has none (it would name this output's labels wrongly)
-    own_sidecar = is_seg_nrrd(output) or os.path.realpath(side_in) == os.path.realpath(side_out)
-    if not own_sidecar and (names or side_out.exists()):
-        check_output(side_out, [path], force=force)
-    img = read_label_image(path, doing="convert")
-    values = [int(v) for v in np.unique(img.array) if v]
-    chosen = selected_labels(values, names, labels, rois, where=str(path))
-    array = img.array
-    if len(chosen) < len(values):
-        array = np.where(np.isin(array, chosen), array, 0).astype(array.dtype)
-    named = bool(names)
-    names = {v: names.get(v, f"label_{v}") for v in chosen}
-    colors = {v: c for v, c in colors.items() if v in names}
-    if img.segments is not None:  # a segmentation to a label image: no segment descriptions
-        img.segments, img.segmentation_header = None, None
-    files = [output]
-    noun = "segments" if from_seg else "labels"
-    if is_seg_nrrd(output):
-        write_label_image(output, array, img, force=force, names=names, colors=colors)
-        what = "labels to a 3D Slicer segmentation"
-    else:
-        write_label_image(output, array, img, force=force)
-        if not own_sidecar and named:
-            try:
-                files.append(write_label_names(output, names, colors))
-            except OutputError:
-                output.unlink(missing_ok=True)  # no label map without its names
-                raise
-        elif not own_sidecar:
-            side_out.unlink(missing_ok=True)
-        what = f"{noun} to a label map ({_FORMATS.get(compound_suffix(output), compound_suffix(output))})"
-    return ConvertResult(path, output, what, len(chosen), files)
 
 
 def segmentation_to_dicom(

@@ -298,6 +298,27 @@ def _safe_name(name: str) -> str:
     return s or "roi"
 
 
+def safe_file_names(names: list[str]) -> list[str]:
+    """File stems for structures named ``names``: safe characters, a repeated one (any case)
+    numbered ``_2``, ``_3`` ...
+
+    Examples
+    --------
+    >>> safe_file_names(["Liver", "liver", "A/B"])
+    ['Liver', 'liver_2', 'A_B']
+    """
+    used: set[str] = set()
+    out = []
+    for name in names:
+        base = _safe_name(name)
+        stem, k = base, 2
+        while stem.lower() in used:
+            stem, k = f"{base}_{k}", k + 1
+        used.add(stem.lower())
+        out.append(stem)
+    return out
+
+
 def rtstruct_to_mask_files(
     rs_path: Path | str, ct_dir: Path | str, output: Path | str, *, force: bool = False, rois=None,
     overlap: str = "error", labels=None, remedy: str | None = None,
@@ -453,15 +474,7 @@ def masks_to_files(
         output.mkdir(exist_ok=True)
     except OSError as exc:  # a read-only file system, no permission
         raise OutputError(f"{output}: output folder cannot be created: {exc.strerror or exc}") from exc
-    files = []
-    used = set()
-    for name in masks:
-        base = _safe_name(name)
-        fname, k = base, 2
-        while fname.lower() in used:
-            fname, k = f"{base}_{k}", k + 1
-        used.add(fname.lower())
-        files.append(output / f"{fname}.nii.gz")
+    files = [output / f"{stem}.nii.gz" for stem in safe_file_names(list(masks))]
     for path in files:  # refuse before writing anything
         check_output(path, [rs_path], force=force)
     for path, m in zip(files, masks.values()):
