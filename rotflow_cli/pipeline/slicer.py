@@ -5,8 +5,8 @@ A segmentation whose segments do not overlap is a label image to the rest of rot
 filled by :func:`~rotflow_cli.pipeline.images.fill_image_file` like any other. One whose
 segments overlap (layers) is filled layer by layer (:func:`fill_layers`): each layer is a
 label volume of segment numbers, filled on its own, along one axis for all. Either way the
-output keeps every segment's name, colour, ID and terminology. :func:`label_image_to_image`
-converts between a label image and a segmentation on the same grid.
+output keeps every segment's name, colour, ID and terminology. (A label image and a
+segmentation convert into one another on the same grid in :mod:`rotflow_cli.pipeline.labelmaps`.)
 """
 
 from __future__ import annotations
@@ -18,20 +18,14 @@ import numpy as np
 
 from rotflow_cli.errors import OutputError
 from rotflow_cli.io.atomic import check_output
-from rotflow_cli.io.images import AXIS_NAMES, check_label_header, read_label_image
-from rotflow_cli.io.labelnames import (
-    read_label_colors,
-    read_label_names,
-    sidecar_path,
-    write_label_names,
-)
+from rotflow_cli.io.images import AXIS_NAMES
 from rotflow_cli.io.slicerseg import SlicerSegmentation, is_seg_nrrd, segment_names, write_seg_nrrd
 from rotflow_cli.pipeline.axis import choose_axis, resolve_labels
 from rotflow_cli.pipeline.fill import FillReport
 from rotflow_cli.pipeline.rtstruct.convert import ConvertResult
 from rotflow_cli.structures.labelmap import selected_labels
 
-__all__ = ["fill_segmentation_file", "fill_layers", "label_image_to_image"]
+__all__ = ["fill_segmentation_file", "fill_layers", "segmentation_to_dicom"]
 
 log = logging.getLogger(__name__)
 
@@ -95,42 +89,6 @@ def fill_layers(seg: SlicerSegmentation, output: Path, *, axis_index: int | None
              axis_names[axis_index])
     return FillResult(input=seg.path, output=output, axis=axis_names[axis_index], report=report, nothing=nothing,
                       names=names)
-
-
-def label_image_to_image(
-    path: Path | str, output: Path | str, *, force: bool = False, labels=None, rois=(),
-) -> ConvertResult:
-    """A label image <-> a 3D Slicer segmentation (``.seg.nrrd``) on the same grid, no CT
-    needed: the labels ``labels``/``rois`` select, with their names and colours (the
-    sidecar's, or the segments'). A segmentation whose segments overlap cannot be a label map
-    (exit 3, from the reader)."""
-    from rotflow_cli.io.images import write_label_image
-    from rotflow_cli.io.slicerseg import is_seg_nrrd
-
-    path, output = Path(path), Path(output)
-    check_label_header(path)
-    check_output(output, [path], force=force)
-    img = read_label_image(path)
-    names, colors = read_label_names(path), read_label_colors(path)
-    values = [int(v) for v in np.unique(img.array) if v]
-    chosen = selected_labels(values, names, labels, rois, where=str(path))
-    array = img.array
-    if len(chosen) < len(values):
-        array = np.where(np.isin(array, chosen), array, 0).astype(array.dtype)
-    names = {v: names.get(v, f"label_{v}") for v in chosen}
-    colors = {v: c for v, c in colors.items() if v in names}
-    if img.segments is not None:  # a segmentation to a label image: no segment descriptions
-        img.segments, img.segmentation_header = None, None
-    files = [output]
-    if is_seg_nrrd(output):
-        write_label_image(output, array, img, force=force, names=names, colors=colors)
-        what = "labels to a 3D Slicer segmentation"
-    else:
-        check_output(sidecar_path(output), [path], force=force)
-        write_label_image(output, array, img, force=force)
-        files.append(write_label_names(output, names, colors))
-        what = "segments to a label map"
-    return ConvertResult(path, output, what, len(chosen), files)
 
 
 def segmentation_to_dicom(

@@ -230,7 +230,7 @@ def check_files(
     from rotflow_cli.io.images import read_label_image
     from rotflow_cli.io.labelnames import read_label_names
 
-    img = read_label_image(path)
+    img = read_label_image(path, doing="check")
     structures = _image_structures([img.array], [read_label_names(path)], labels, str(path))
     if not structures:
         raise InputError(f"{path}: no structure (non-zero label) in the image")
