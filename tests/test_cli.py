@@ -86,6 +86,16 @@ def test_sdf_method_and_labels_option(tmp_path):
     assert (oa[2] == 2).any() and not (oa[2] == 1).any()
 
 
+def test_repeated_labels_option_keeps_every_value(data_dir, tmp_path):
+    """``--labels 1 --labels 2`` kept only the last (click's single-valued option): label 1 was
+    silently left unfilled. Repeated, the values add up as ``--labels 1,2``."""
+    src = data_dir.parent.parent / "sample_data" / "twist_tube_sparse.nii.gz"
+    r = run("fill", src, "-o", tmp_path / "o.nii.gz", "--labels", "1", "--labels", "2")
+    assert r.exit_code == 0 and "of 2 label(s)" in r.stderr, r.output
+    r = run("qa", "check", src, "--labels", "1", "--labels", "2", "--json", tmp_path / "c.json")
+    assert len(json.loads((tmp_path / "c.json").read_text())["structures"]) == 2, r.output
+
+
 def test_explicit_axis(tmp_path):
     a = np.moveaxis(_sparse(), 0, 2).copy()  # slices along array axis 2 = voxel axis x
     src = _write(tmp_path / "in.nrrd", a)

@@ -15,10 +15,16 @@ __all__ = [
     "correspondence_option", "order_option", "overlap_option", "roi_option", "selection_options", "spacing_option",
 ]
 
+def _joined(ctx, param, values):
+    """``--labels A --labels B`` is ``--labels A,B`` (a repeated option kept only its last)."""
+    return ",".join(values) if values else None
+
+
 labels_option = click.option(
-    "--labels", default=None,
+    "--labels", multiple=True, callback=_joined,
     help="Structures to use, comma-separated label numbers (ROI Numbers, Segment Numbers) or names "
-         "(sidecar names, ROI Names, Segment Labels; any case), e.g. 'Liver,3' (default: all).",
+         "(sidecar names, ROI Names, Segment Labels; any case), e.g. 'Liver,3'; repeatable "
+         "(default: all).",
 )
 roi_option = click.option(
     "--roi", "rois", multiple=True, help="A structure to use, by name (repeatable; the same as a name in --labels).",
