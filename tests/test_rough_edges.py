@@ -297,7 +297,9 @@ def test_inputs_are_judged_before_options_and_outputs(sample_dir, data_dir, tmp_
 
 def test_convert_hint_does_not_send_convert_to_itself(data_dir, tmp_path):
     r = run("convert", data_dir / "dicom" / "ts_ct_seg.nii.gz", "--ct", data_dir / "dicom" / "ts_ct_series", "-o", tmp_path / "a.nii.gz")
-    assert r.exit_code == 4 and "extension" in r.stderr and "use rotflow convert" not in r.stderr, r.output
+    # a label image converts to another image format on its own grid (hconv): --ct does not apply
+    assert r.exit_code == 3 and "--ct applies to" in r.stderr and "use rotflow convert" not in r.stderr, r.output
+    assert not (tmp_path / "a.nii.gz").exists()
 
 
 # ------------------------------------------------------------------ 5, 7. invalid in, valid out
