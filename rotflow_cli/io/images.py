@@ -113,12 +113,20 @@ def quiet_itk() -> Iterator[None]:
                 log.debug("ITK: %s", " | ".join(ln.strip() for ln in text.splitlines() if ln.strip()))
 
 
-def estimated_bytes(path: Path) -> int:
-    """Bytes the voxels of ``path`` take in memory, from its header alone."""
+def _header(path: Path | str) -> sitk.ImageFileReader:
+    """SimpleITK's reader of ``path`` with its header read (no voxel); RuntimeError when it
+    cannot be read."""
     reader = sitk.ImageFileReader()
     reader.SetFileName(str(path))
     with quiet_itk():
         reader.ReadImageInformation()
+    return reader
+
+
+def estimated_bytes(path: Path, reader: sitk.ImageFileReader | None = None) -> int:
+    """Bytes the voxels of ``path`` take in memory, from its header alone (``reader``: its
+    header already read)."""
+    reader = reader or _header(path)
     n = int(np.prod(reader.GetSize(), dtype=object)) * reader.GetNumberOfComponents()
     size = sitk.GetPixelIDValueAsString(reader.GetPixelID())
     per = 8 if "64" in size else 4 if ("32" in size or "float" in size) else 2 if "16" in size else 1
@@ -135,22 +143,19 @@ def fill_memory_bytes(voxel_bytes: int, n_voxels: int) -> int:
     return FILL_MEMORY_FACTOR * voxel_bytes + n_voxels
 
 
-def check_memory(path: Path, *, doing: str = "fill") -> None:
+def check_memory(path: Path, *, doing: str = "fill", reader: sitk.ImageFileReader | None = None) -> None:
     """Raise :class:`TooLargeError` when ``doing`` (``"fill"``, ``"convert"``, ...) with
     ``path`` would exceed :func:`max_memory` (the estimate of a fill, :func:`fill_memory_bytes`).
 
-    Only the header is read. A file whose header cannot be read is left to the reader,
-    which reports it.
+    Only the header is read (once; ``reader``: already read). A file whose header cannot be
+    read is left to the reader, which reports it.
     """
     try:
-        reader = sitk.ImageFileReader()
-        reader.SetFileName(str(path))
-        with quiet_itk():
-            reader.ReadImageInformation()
-        n_voxels = int(np.prod(reader.GetSize(), dtype=object))
-        voxel_bytes = estimated_bytes(path)
+        reader = reader or _header(path)
     except RuntimeError:
         return
+    n_voxels = int(np.prod(reader.GetSize(), dtype=object))
+    voxel_bytes = estimated_bytes(path, reader)
     size = "x".join(map(str, reader.GetSize()))
     require(fill_memory_bytes(voxel_bytes, n_voxels), f"{path}: too large: {size} voxels ({size_text(voxel_bytes)})",
             doing=doing)
@@ -317,25 +322,19 @@ def check_label_header(path: Path | str, *, doing: str = "fill") -> None:
     if _is_slicer(path):  # layers are a 4-D NRRD: its reader judges it
         check_memory(path, doing=doing)
         return
-    reader = sitk.ImageFileReader()
-    reader.SetFileName(str(path))
     try:
-        with quiet_itk():
-            reader.ReadImageInformation()
+        reader = _header(path)
     except RuntimeError as exc:
         raise _unreadable(path, exc) from exc
     _check_label_kind(path, reader)
-    check_memory(path, doing=doing)
+    check_memory(path, doing=doing, reader=reader)
 
 
 def header_geometry(path: Path | str) -> tuple[tuple[int, int, int], np.ndarray]:
     """The array shape ``(Z, Y, X)`` and the affine (:attr:`LabelImage.affine`) of a label
     image, from its header alone (call :func:`check_label_header` first)."""
-    reader = sitk.ImageFileReader()
-    reader.SetFileName(str(path))
     try:
-        with quiet_itk():
-            reader.ReadImageInformation()
+        reader = _header(path)
     except RuntimeError as exc:
         raise _unreadable(Path(path), exc) from exc
     d = np.array(reader.GetDirection()).reshape(3, 3)
