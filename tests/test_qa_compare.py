@@ -665,3 +665,29 @@ def test_manifest_cohort_rows_summary_report_and_resume(pair, tmp_path):
     assert res.exit_code == 2
     res = CliRunner().invoke(main, args + ["--thresholds", str(manifest)])
     assert res.exit_code == 2 and "--thresholds" in res.output
+
+
+def test_auto_axis_without_drawn_is_the_axial_planes_as_qa_check_judges(data_dir, tmp_path):
+    """A complete isotropic segmentation (TotalSegmentator 3 mm, labels 2 and 21) stored with its
+    voxel axes permuted, so that array axis y runs superior-inferior: ``qa compare`` without
+    ``--drawn`` scored its per-slice metrics along array z (the acquisition axis by spacing, else
+    z), i.e. on sagittal or coronal planes; now along the axial planes, as ``qa check`` and
+    ``fill`` choose them, and along z as before on the image as stored."""
+    src = sitk.ReadImage(str(data_dir / TS))
+    arr = sitk.GetArrayFromImage(src)
+    arr = np.where(np.isin(arr, [2, 21]), arr, 0).astype(np.uint8)
+    stored = tmp_path / "stored.nii.gz"
+    _write_like(arr, src, stored)
+    perm = np.ascontiguousarray(np.transpose(arr, (1, 0, 2)))  # array (y, z, x): axis 1 is superior
+    img = sitk.GetImageFromArray(perm)
+    img.SetSpacing(src.GetSpacing())
+    img.SetOrigin(src.GetOrigin())
+    d = np.reshape(src.GetDirection(), (3, 3))
+    img.SetDirection(tuple(d[:, [0, 2, 1]].ravel()))  # image index (x, z, y) for array (y, z, x)
+    permuted = tmp_path / "permuted.nii.gz"
+    sitk.WriteImage(img, str(permuted))
+    for path, axis in ((stored, "z"), (permuted, "y")):
+        out = tmp_path / f"{path.stem}.json"
+        res = _run(["qa", "compare", str(path), str(path), "--json", str(out)])
+        assert res.exit_code == 0, res.output
+        assert json.loads(out.read_text())["slice_axis"] == axis

@@ -138,9 +138,12 @@ def test_overlapping_segments_are_each_filled_on_their_own(filled, tmp_path):
 
 
 def test_overlapping_segments_are_not_squeezed_into_a_label_map(filled, tmp_path):
-    res = run("fill", filled["tmp"] / "thin_layers.seg.nrrd", "-o", tmp_path / "flat.nii.gz")
-    assert res.exit_code == 4 and "overlap" in res.output and ".seg.nrrd" in res.output
-    assert not (tmp_path / "flat.nii.gz").exists()
+    """Exit 3 in fill as in convert (and as an RTSTRUCT's overlapping ROIs): the input's segments
+    are what a label map cannot hold; fill gave exit 4 (an output problem) and convert 3."""
+    for cmd in ("fill", "convert"):
+        res = run(cmd, filled["tmp"] / "thin_layers.seg.nrrd", "-o", tmp_path / "flat.nii.gz")
+        assert res.exit_code == 3 and "overlap" in res.output and ".seg.nrrd" in res.output, (cmd, res.output)
+        assert not (tmp_path / "flat.nii.gz").exists()
 
 
 def test_selection_by_segment_name_any_case(filled, tmp_path):

@@ -71,7 +71,7 @@ _DEFAULT_COLORS = [
 
 
 def format_ds(value: float) -> str:
-    """A decimal string of at most 16 characters (DICOM DS), micrometre precision.
+    """A decimal string of at most 16 characters (DICOM DS), to 6 decimals of a mm (1e-6 mm, a nanometre).
 
     Examples
     --------

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rotflow_cli.errors import OutputError
+from rotflow_cli.errors import InputError
 from rotflow_cli.io.atomic import check_output
 from rotflow_cli.io.images import AXIS_NAMES
 from rotflow_cli.io.slicerseg import SlicerSegmentation, is_seg_nrrd, segment_names, write_seg_nrrd
@@ -55,9 +55,9 @@ def fill_layers(seg: SlicerSegmentation, output: Path, *, axis_index: int | None
     output = Path(output)
     check_output(output, [seg.path], force=force)
     if not is_seg_nrrd(output):
-        raise OutputError(
-            f"{output}: the segments of {seg.path} overlap ({seg.layers.shape[0]} layers), which a "
-            "label map cannot hold; write a .seg.nrrd (or convert it to an RTSTRUCT or a SEG)"
+        raise InputError(  # as convert and an RTSTRUCT's overlapping ROIs: the input's content (exit 3)
+            f"{seg.path}: its segments overlap ({seg.layers.shape[0]} layers), which one label map "
+            f"({output.name}) cannot hold; write a .seg.nrrd (or convert it to an RTSTRUCT or a SEG)"
         )
     names = segment_names(seg)
     present = np.array(sorted({int(v) for layer in seg.layers for v in np.unique(layer) if v}), np.uint16)

@@ -210,9 +210,11 @@ def compare_files(
     label image and an RTSTRUCT (either order) on ``ct``
     (:func:`~rotflow_cli.pipeline.qa.mixed.compare_image_rtstruct`).
 
-    ``axis=None`` (``--axis auto``): label images' per-slice axis by the rule of ``fill``
-    (:func:`~rotflow_cli.pipeline.axis.choose_axis` on ``drawn`` when given, else the
-    acquisition axis of REFERENCE's spacing, else z); RTSTRUCTs always use the CT's slices.
+    ``axis=None`` (``--axis auto``): label images' per-slice axis: the axis TEST was filled
+    along from ``drawn``, else ``fill``'s choice on ``drawn``
+    (:func:`~rotflow_cli.pipeline.axis.choose_axis`), else ``qa check``'s on REFERENCE
+    (:func:`~rotflow_cli.pipeline.axis.check_axis`: the acquisition axis, else a sparsely drawn
+    axis, else the axial planes); RTSTRUCTs always use the CT's slices.
 
     ``surface``: surface model of HD, HD95, MSD, surface Dice and APL (see
     :mod:`rotflow_cli.geometry.metrics`): surfels with their areas (the default) or
@@ -272,16 +274,16 @@ def compare_files(
         )
     drawn_array = None
     drawn_img = read_label_image(drawn, doing="compare") if drawn is not None else None
-    if axis is None:  # --axis auto, as fill decides it
-        from rotflow_cli.pipeline.axis import acquisition_axis, choose_axis
+    if axis is None:  # --axis auto, as fill and qa check decide it
+        from rotflow_cli.pipeline.axis import check_axis, choose_axis
 
         filled = filled_axis(drawn_img.array, test_img.array) if drawn_img is not None else None
         if filled is not None:  # the axis the fill of DRAWN made TEST's new slices along
             axis = filled
-        else:
-            axis = (choose_axis(drawn_img.array, drawn_img.spacing).axis if drawn_img is not None
-                    else acquisition_axis(ref_img.spacing))
-        axis = 0 if axis is None else axis
+        elif drawn_img is not None:  # the axis fill would fill DRAWN along
+            axis = choose_axis(drawn_img.array, drawn_img.spacing, affine=drawn_img.affine).axis
+        else:  # as qa check judges REFERENCE: acquisition axis, else sparsely drawn, else axial
+            axis = check_axis(ref_img.array, ref_img.spacing, ref_img.affine).axis
     if drawn is not None:
         check_same_grid(ref_img, drawn_img, hint="--drawn must be on the grid of REFERENCE")
         drawn_array = drawn_img.array
