@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 import copy
+import os
+import re
 import resource
 import subprocess
 import sys
@@ -78,8 +80,9 @@ def build_case(out: Path) -> tuple[Path, Path]:
     return ct_dir, labels
 
 
-def measured(args: list[str]) -> tuple[int, float, float, str]:
-    """(exit code, peak MB, seconds, last stderr line) of ``rotflow ARGS`` in its own process."""
+def measured(args: list[str], env: dict | None = None) -> tuple[int, float, float, str]:
+    """(exit code, peak MB, seconds, last stderr line) of ``rotflow ARGS`` in its own process
+    (``env``: extra environment variables)."""
     code = (
         "import resource, subprocess, sys, time; t = time.perf_counter(); "
         "p = subprocess.run([sys.executable, '-m', 'rotflow_cli', *sys.argv[1:]], capture_output=True, text=True); "
@@ -87,15 +90,40 @@ def measured(args: list[str]) -> tuple[int, float, float, str]:
         "print(p.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, dt); "
         "print((p.stderr.strip().splitlines() or [''])[-1])"
     )
-    proc = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=1800)
+    proc = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=1800,
+                          env={**os.environ, **(env or {})})
     first, _, last = proc.stdout.partition("\n")
     rc, kb, dt = first.split()
     return int(rc), int(kb) / 1024, float(dt), last.strip()
 
 
+IMPORTS = "import highdicom, pydicom, SimpleITK, scipy.ndimage, skimage.measure, shapely, rotflow_cli.cli"
+
+
+def imports_mb() -> float:
+    """Peak MB of a process that only imports what a rotflow command may import."""
+    code = (f"import resource, subprocess, sys; subprocess.run([sys.executable, '-c', {IMPORTS!r}]); "
+            "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+    return int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout) / 1024
+
+
+def estimate_mb(args: list[str]) -> tuple[float | None, float]:
+    """The memory the command's own limit check estimates (MiB), read from its exit-7 message
+    under a 1-byte ``ROTFLOW_MAX_MEMORY`` (None when it stops for another reason), and the peak
+    MiB of that refused run: what the command holds before the voxels it estimated."""
+    rc, mb, _, last = measured(args, env={"ROTFLOW_MAX_MEMORY": "1"})
+    m = re.search(r"need about ([0-9.]+) (KiB|MiB|GiB)", last)
+    if rc != 7 or not m:
+        return None, mb
+    return float(m.group(1)) * {"KiB": 1 / 1024, "MiB": 1.0, "GiB": 1024.0}[m.group(2)], mb
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=HERE / "out" / "convert_memory")
+    ap.add_argument("--estimates", action="store_true",
+                    help="also each command's own memory estimate (its exit-7 message under a 1-byte limit) "
+                         "against its peak above that refused run's, and the fills of the same files")
     args = ap.parse_args(argv)
     ct, labels = build_case(args.out)
     o = args.out
@@ -114,13 +142,29 @@ def main(argv=None) -> int:
         ("overlap SEG -> RTSTRUCT", ["convert", o / "rs5_seg.dcm", "--ct", ct, "-o", o / "rs5_seg_rs.dcm",
                                      "--format", "rtstruct", "--force"]),
     ]
-    print(f"512x512x{SLICES} CT, 4 structures (+ one over two of them); limit {LIMIT_MB} MB")
-    print(f"{'convert':24s} {'peak MB':>8s} {'s':>6s}")
+    if args.estimates:  # fills too, of the same files (nothing to fill: the limit's estimate is the same)
+        jobs += [
+            ("fill label map", ["fill", labels, "-o", o / "filled.nii.gz", "--force"]),
+            ("fill RTSTRUCT", ["fill", o / "rs.dcm", "--ct", ct, "-o", o / "filled_rs.dcm", "--force"]),
+            ("fill SEG", ["fill", o / "seg.dcm", "-o", o / "filled_seg.dcm", "--force"]),
+        ]
+    base = imports_mb() if args.estimates else 0.0
+    print(f"512x512x{SLICES} CT, 4 structures (+ one over two of them); limit {LIMIT_MB} MB"
+          + (f"; imports alone {base:.0f} MB" if args.estimates else ""))
+    print(f"{'command':24s} {'peak MB':>8s} {'s':>6s}" + (f" {'estimate MiB':>12s} {'refused':>8s} {'peak-refused':>12s} {'ratio':>6s}"
+                                                          if args.estimates else ""))
     over = 0
     for name, job in jobs:
-        rc, mb, dt, last = measured([str(a) for a in job])
+        job = [str(a) for a in job]
+        rc, mb, dt, last = measured(job)
         over += rc != 0 or mb > LIMIT_MB
-        print(f"{name:24s} {mb:8.0f} {dt:6.1f}" + ("" if rc == 0 else f"  exit {rc}: {last[:100]}"))
+        extra = ""
+        if args.estimates:
+            est, before = estimate_mb(job)
+            data = mb - before  # both MiB (ru_maxrss is KiB)
+            extra = (f" {est:12.1f} {before:8.0f} {data:12.0f} {data / est:6.2f}" if est
+                     else f" {'(no check)':>12s} {before:8.0f} {data:12.0f}")
+        print(f"{name:24s} {mb:8.0f} {dt:6.1f}{extra}" + ("" if rc == 0 else f"  exit {rc}: {last[:100]}"))
     return 1 if over else 0
 
 

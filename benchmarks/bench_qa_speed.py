@@ -27,13 +27,19 @@ from bench_speed import timed  # noqa: E402
 from rt_scoring import sparsify  # noqa: E402
 
 
-def build(out: Path, labels: str, data: Path) -> tuple[Path, Path, Path]:
+def build(out: Path, labels: str, data: Path, slices: int = 0) -> tuple[Path, Path, Path]:
     from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
     from rotflow_cli.structures.model import Selection
 
-    ct = data / "dicom" / "ts_ct_series"
+    ct, seg = data / "dicom" / "ts_ct_series", data / "dicom" / "ts_ct_seg.nii.gz"
+    if slices:  # the issue's 512x512x134 case, as bench_convert_memory lays it out (labels 1-4)
+        import bench_convert_memory
+
+        bench_convert_memory.SLICES = slices
+        ct, seg = bench_convert_memory.build_case(out / f"ct{slices}")
+        labels = "1,2,3,4"
     full, sparse = out / "qa_full.dcm", out / "qa_sparse.dcm"
-    labels_to_rtstruct(data / "dicom" / "ts_ct_seg.nii.gz", ct, full, force=True, labels=Selection.of(labels, None))
+    labels_to_rtstruct(seg, ct, full, force=True, labels=Selection.of(labels, None))
     sparsify(full, sparse, 3)
     return ct, full, sparse
 
@@ -44,9 +50,12 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--labels", default="1,5,6,20", help="labels of ts_ct_seg made ROIs")
+    ap.add_argument("--slices", type=int, default=0,
+                    help="lay the 20-slice series out as this many slices (134: issue 23's case; the four "
+                         "largest structures, as benchmarks/bench_convert_memory.py builds it)")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
-    ct, full, sparse = build(a.out, a.labels, a.data)
+    ct, full, sparse = build(a.out, a.labels, a.data, a.slices)
     rotflow = shutil.which("rotflow") or str(Path(sys.executable).parent / "rotflow")
     filled = a.out / "qa_filled.dcm"
     subprocess.run([rotflow, "fill", str(sparse), "--ct", str(ct), "-o", str(filled), "--force"], check=True,
@@ -71,7 +80,8 @@ def main(argv=None):
             else:
                 res[name].append(timed(cmd))
     fill_s = statistics.median(s for s, _ in res["fill"])
-    print(f"case: {ct.name} (512x512x20) with ROIs of labels {a.labels}; every 3rd plane kept; "
+    print(f"case: {ct.name} (512x512x{a.slices or 20}) with ROIs of labels {a.slices and '1,2,3,4' or a.labels}; "
+          "every 3rd plane kept; "
           f"median of {a.repeats} alternating runs")
     print("| command | wall s (median) | × fill | peak MB (max) |")
     print("|---|---|---|---|")
