@@ -21,6 +21,7 @@ from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series, write_volume_on
 from rotflow_cli.io.images import read_label_image
 
 LIMIT_OVERLAP = 9.0  # before: 14.8 (RTSTRUCT -> SEG, highdicom's overlap check) and 19.9 (SEG -> RTSTRUCT)
+LIMIT_QA = 8.0  # qa compare of two RTSTRUCTs: 19.1 before, 6.0 after
 
 
 def run(*args):
@@ -72,3 +73,22 @@ def test_peak_bytes_per_voxel(case, job, limit):
     finally:
         tracemalloc.stop()
     assert peak / case["voxels"] <= limit, f"{peak / 2**20:.1f} MB = {peak / case['voxels']:.2f} bytes a voxel"
+
+
+def test_qa_compare_of_two_rtstructs_holds_two_masks_at_a_time(case):
+    """Issue 23's qa compare of two RTSTRUCTs on their CT (4 ROIs): every ROI's whole boolean
+    volume of both sets was held for the whole comparison, and the surface distances took a
+    Euclidean distance transform of the largest structure's box (20 bytes a voxel of it): 19.1
+    bytes a CT voxel here (18.8 on the 512x512x134 case). Now masks are kept as their boxes'
+    contents, a comparison holds two whole masks at a time, and the distances come from a k-d
+    tree of the surfel corners: 6.0 bytes a voxel, the same numbers."""
+    args = ("qa", "compare", case["tmp"] / "rs.dcm", case["tmp"] / "rs5.dcm", "--ct", case["ct"],
+            "--json", case["tmp"] / "cmp.json", "--force")
+    run(*args)  # warm
+    tracemalloc.start()
+    try:
+        run(*args)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak / case["voxels"] <= LIMIT_QA, f"{peak / 2**20:.1f} MB = {peak / case['voxels']:.2f} bytes a voxel"

@@ -38,7 +38,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from rotflow_cli.geometry.voxels import bbox
 
@@ -181,12 +180,29 @@ class SurfelDistances:
     area_b: np.ndarray
 
 
-def _to(border_src: np.ndarray, border_dst: np.ndarray, sp: np.ndarray) -> np.ndarray:
-    """Distance of each True corner of ``border_src`` to the nearest True corner of ``border_dst``."""
-    if not border_dst.any():
-        return np.full(int(border_src.sum()), np.inf)
-    # Every corner of both borders lies in this grid, so the transform inside it is exact.
-    return ndimage.distance_transform_edt(~border_dst, sampling=sp)[border_src]
+def _border(mask: np.ndarray, sp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The surfel corners of ``mask`` as indices ``(N, ndim)`` in C order (the order of
+    ``area[border]`` of :func:`surfels`) and their areas ``(N,)``: no per-corner volume of
+    areas is made, only the corner codes (a byte each)."""
+    codes = corner_codes(mask)
+    full = (1 << (2 ** codes.ndim)) - 1
+    border = (codes != 0) & (codes != full)
+    return np.argwhere(border), element_table(sp)[codes[border]]
+
+
+def _to(src: np.ndarray, dst: np.ndarray, sp: np.ndarray) -> np.ndarray:
+    """Distance (mm) of each corner ``src`` (indices) to the nearest corner of ``dst``.
+
+    A k-d tree of ``dst``'s corners in mm (scipy.spatial): exact nearest neighbours, as the
+    Euclidean distance transform of the corner grid gives them, in memory of the corners
+    rather than 20 bytes per voxel of the bounding box."""
+    if not len(dst):
+        return np.full(len(src), np.inf)
+    from scipy.spatial import cKDTree
+
+    nearest = cKDTree(dst * sp).query(src * sp)[1]
+    # The distance from the index offset, as the transform computes it: ties stay exact ties.
+    return np.sqrt((((src - dst[nearest]) * sp) ** 2).sum(axis=1))
 
 
 def surfel_distances(
@@ -215,24 +231,23 @@ def surfel_distances(
     if box is None:
         z = np.zeros(0)
         return SurfelDistances(z, z, z, z)
-    border_a, area_a = surfels(a[box], sp)
-    border_b, area_b = surfels(b[box], sp)
+    border_a, area_a = _border(a[box], sp)
+    border_b, area_b = _border(b[box], sp)
+    keep_a, keep_b = border_a, border_b
     if on is not None:
         # The end planes of the array have one slice only: it takes the whole cube.
         sel = np.pad(np.asarray(on, bool).astype(float), 1, mode="edge")
         # Corner plane i (of the crop) lies between voxel slices box0.start + i - 1 and + i.
         planes = np.arange(box[0].start, box[0].stop + 1)
         w = 0.5 * (sel[planes] + sel[planes + 1])
-        w = w.reshape((-1,) + (1,) * (a.ndim - 1))
-        keep_a, keep_b = border_a & (w > 0), border_b & (w > 0)
-        area_a, area_b = area_a * w, area_b * w
-    else:
-        keep_a, keep_b = border_a, border_b
+        wa, wb = w[border_a[:, 0]], w[border_b[:, 0]]
+        keep_a, keep_b = border_a[wa > 0], border_b[wb > 0]
+        area_a, area_b = (area_a * wa)[wa > 0], (area_b * wb)[wb > 0]
     return SurfelDistances(
-        d_ab=_to(keep_a, border_b, sp) if border_a.any() else np.zeros(0),
-        area_a=area_a[keep_a],
-        d_ba=_to(keep_b, border_a, sp) if border_b.any() else np.zeros(0),
-        area_b=area_b[keep_b],
+        d_ab=_to(keep_a, border_b, sp) if len(border_a) else np.zeros(0),
+        area_a=area_a,
+        d_ba=_to(keep_b, border_a, sp) if len(border_b) else np.zeros(0),
+        area_b=area_b,
     )
 
 

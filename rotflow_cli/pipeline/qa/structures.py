@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -197,6 +197,48 @@ def qa_grid(paths: Sequence[Path], ct, *, spacing: float | None = None):
     return contour_grid([read_rtstruct(p) for p in paths], spacing=spacing, where=", ".join(map(str, paths)))
 
 
+class CroppedMasks(Mapping):
+    """Masks by name held as their bounding boxes' contents; each lookup gives a fresh full
+    boolean volume (``shape``), so a comparison holds two whole masks at a time rather than
+    every ROI's of two or three structure sets (a 512x512x134 CT: 35 MB a mask).
+
+    Examples
+    --------
+    >>> m = np.zeros((4, 5, 6), bool); m[1:3, 2, 3:5] = True
+    >>> cm = CroppedMasks({"a": m})
+    >>> list(cm), cm.shape, np.array_equal(cm["a"], m), cm.stored_bytes
+    (['a'], (4, 5, 6), True, 4)
+    """
+
+    def __init__(self, masks: Mapping[str, np.ndarray]):
+        self._crops: dict[str, tuple[tuple[slice, ...], np.ndarray]] = {}
+        self.shape: tuple[int, ...] | None = None
+        for name in list(masks):
+            m = np.asarray(masks[name], bool)
+            self.shape = m.shape
+            hit = [np.flatnonzero(m.any(axis=tuple(a for a in range(m.ndim) if a != ax))) for ax in range(m.ndim)]
+            box = tuple(slice(int(h[0]), int(h[-1]) + 1) if h.size else slice(0, 0) for h in hit)
+            self._crops[str(name)] = (box, m[box].copy())
+            if isinstance(masks, dict):
+                masks[name] = None  # let the whole volume go as soon as it is cropped
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        box, crop = self._crops[name]
+        out = np.zeros(self.shape, bool)
+        out[box] = crop
+        return out
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._crops)
+
+    def __len__(self) -> int:
+        return len(self._crops)
+
+    @property
+    def stored_bytes(self) -> int:
+        return sum(c.nbytes for _, c in self._crops.values())
+
+
 def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None,
                     only: set[str] | None = None):
     if ct_dir is None or (isinstance(ct_dir, (str, Path)) and not str(ct_dir)):
@@ -218,7 +260,7 @@ def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbe
         log.warning("%s: slices are unevenly spaced; volume metrics use the median gap %.3g mm",
                     getattr(ct_dir, "source", None) or ct_dir, dz)
     spacing = np.array([dz, *np.asarray(geometry.spacing, float)])
-    return {str(k): np.asarray(v, bool) for k, v in masks.items()}, spacing, positions
+    return CroppedMasks(masks), spacing, positions
 
 
 def _seg_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None,
@@ -260,7 +302,7 @@ def _seg_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: d
     else:
         spacing = image.spacing
         positions = image.affine[:3, 3] @ _unit(image.affine[:3, 0]) + spacing[0] * np.arange(image.shape[0])
-    return masks, spacing, positions
+    return CroppedMasks(masks), spacing, positions
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
