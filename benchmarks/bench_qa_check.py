@@ -19,7 +19,9 @@ slice exchanged with the paired organ's: parotids, femoral heads, kidneys, adren
 instead of its own: added here, removed there; only this structure's findings count),
 ``one_off`` (the slice's contour duplicated onto the next slice, replacing it). ``qa check``
 gets the case's pattern of repeated slices as it finds it in a label image (from all the
-case's structures, the edited ones as edited).
+case's structures, the edited ones as edited), and how many of the case's structures cover each
+voxel, as it counts them for an RTSTRUCT's ROIs or a SEG's segments (the structures are separate
+masks here, as there; a label image cannot overlap).
 
 An edit that changes no voxel (a slice copied onto a neighbour it already equals, as in a
 structure resampled along z) is not counted: it is no error. An edit that changes the slice by less than ``--material`` mm of symmetric mean surface
@@ -187,8 +189,21 @@ def _memo_interpolate(a, b, ts, *, spacing, **kw):
     return [x.copy() for x in _memo[key]]
 
 
-def check_structure(structure, mask, spacing, repeats=frozenset()):
-    return qa_check.check_structure(structure, mask, spacing, thresholds=THRESHOLDS, repeats=repeats)
+def check_structure(structure, mask, spacing, repeats=frozenset(), cover=None):
+    return qa_check.check_structure(structure, mask, spacing, thresholds=THRESHOLDS, repeats=repeats,
+                                    cover=cover)
+
+
+def _cover(structures, edited=None):
+    """How many of the case's structures cover each voxel, as ``qa check`` counts them for an
+    RTSTRUCT's ROIs or a SEG's segments (separate masks), the edited structures' masks in place
+    of theirs; None for a case of one structure."""
+    if len(structures) < 2:
+        return None
+    total = np.zeros(next(iter(structures.values())).shape, np.uint8)
+    for name, m in structures.items():
+        total += (edited or {}).get(name, m)
+    return total
 
 
 def _repeats(flags, edited=None):
@@ -230,11 +245,12 @@ def run(cases, part, material_mm, kinds=KINDS):
         checks0 = {}
         flags = {name: pair_repeats(m) for name, m in structures.items()}
         repeats0 = _repeats(flags)
+        cover0 = _cover(structures)
         for name, m in structures.items():
             zs = _slices(m)
             if len(zs) < MIN_SLICES:
                 continue
-            c0 = check_structure(Structure(1, name), m, sp, repeats0)
+            c0 = check_structure(Structure(1, name), m, sp, repeats0, cover0)
             checks0[name] = c0
             clean.append(dict(case=case, structure=name, tune=tune,
                               errors=sum(f.severity is Severity.ERROR for f in c0.findings),
@@ -258,11 +274,13 @@ def run(cases, part, material_mm, kinds=KINDS):
                     if masks[name][j].any() and structures[name][j].any() else np.inf
                 hit = {Severity.ERROR: False, Severity.WARNING: False}
                 repeats = _repeats(flags, masks)
+                cover = None if cover0 is None else (cover0 + sum(
+                    mm.astype(np.int16) - structures[who] for who, mm in masks.items())).astype(np.uint8)
                 for who, mm in masks.items():
                     if kind == "label_swap" and who != name:
                         continue
                     before = _keys(checks0[who]) if who in checks0 else set()
-                    h = _counted(check_structure(Structure(1, who), mm, sp, repeats), before, slices)
+                    h = _counted(check_structure(Structure(1, who), mm, sp, repeats, cover), before, slices)
                     hit = {s: hit[s] or h[s] for s in hit}
                 rows.append(dict(case=case, structure=name, tune=tune, kind=kind, slice=k,
                                  change_mm=float(change), material=bool(change >= material_mm),

@@ -86,6 +86,7 @@ def check_structure(
     every: int | None = None,
     names: SliceNames | None = None,
     repeats: frozenset[int] = frozenset(),
+    cover: np.ndarray | None = None,
 ) -> StructureCheck:
     """Look for drawing errors in one structure's mask.
 
@@ -117,6 +118,11 @@ def check_structure(
         The slices ``z`` (along ``axis``) that the image's structures mostly repeat on ``z + 1``
         (:func:`~rotflow_cli.pipeline.qa.duplicates.repeated_pairs`): a resampled segmentation's
         pattern, not a copy.
+    cover : ndarray of int, shape of ``mask``, optional
+        How many of the image's structures cover each voxel, this one included, when they are
+        separate masks that may overlap (an RTSTRUCT's ROIs, a SEG's segments): a copied slice
+        that runs into the others where its neighbours do not is a copy
+        (:func:`~rotflow_cli.pipeline.qa.duplicates.duplicates`). A label image has no overlaps.
     """
     th = thresholds
     mask = np.moveaxis(np.asarray(mask, bool), axis, 0)
@@ -127,14 +133,16 @@ def check_structure(
     box = _bbox(mask, _MARGIN)
     if box is None:
         return result
-    m = mask[(slice(0, mask.shape[0]),) + box[1:]]
+    crop = (slice(0, mask.shape[0]),) + box[1:]
+    m = mask[crop]
+    cov = None if cover is None else np.moveaxis(np.asarray(cover), axis, 0)[crop]
     with_voxels = [int(k) for k in np.flatnonzero(m.any(axis=(1, 2)))]
     drawn = with_voxels
     if drawn_slices is not None:
         drawn = sorted(set(with_voxels) & {int(k) for k in drawn_slices}) or with_voxels
     result.drawn_slices = drawn
     s = StructureSlices(structure.label, structure.name, m, drawn, with_voxels, sp, pos, th,
-                        names or SliceNames(), result.findings, repeats=frozenset(repeats))
+                        names or SliceNames(), result.findings, repeats=frozenset(repeats), cover=cov)
     empty_slices(s, every)  # 1. gaps and separate parts
     centroids, nregions = regions(s, polygons)  # 2. validity and fragments
     isolated_pieces(s)  # 2b. a stray piece
@@ -147,6 +155,17 @@ def check_structure(
     result.findings = [f for f in s.findings
                        if not (f.kind is FindingKind.INCONSISTENT_SLICE and f.slices[0] in isolated)]
     return result
+
+
+def _cover(masks) -> np.ndarray | None:
+    """How many of ``masks`` cover each voxel (None for fewer than two)."""
+    masks = list(masks)
+    if len(masks) < 2:
+        return None
+    total = np.zeros(np.shape(masks[0]), np.uint8 if len(masks) < 255 else np.uint16)
+    for m in masks:
+        total += np.asarray(m, bool)
+    return total
 
 
 def _tick(items, progress):
@@ -196,11 +215,12 @@ def check_files(
         masks, spacing, positions = _dicom_masks(path, grid, numbers=numbers, only=only)
         # the pattern of repeated slices a resampling leaves, from the structures read
         repeats = repeated_pairs((pair_repeats(np.asarray(m, bool)) for m in masks.values()), thresholds)
+        cover = _cover(masks.values())  # ROIs and segments may overlap: a copied slice runs into others
         if is_seg(path):
             structures = _numbered(list(masks), numbers)
             checks = [
                 check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
-                                thresholds=thresholds, every=every, repeats=repeats,
+                                thresholds=thresholds, every=every, repeats=repeats, cover=cover,
                                 names=SliceNames(np.asarray(positions, float)))
                 for s in _tick(structures, progress)
             ]
@@ -221,7 +241,7 @@ def check_files(
             check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
                             polygons={k: p for k, p in drawn.get(s.name, {}).items() if k in drawn_planes.get(s.name, ())},
                             thresholds=thresholds, drawn_slices=sorted(drawn_planes.get(s.name, ())),
-                            every=every, names=names, repeats=repeats)
+                            every=every, names=names, repeats=repeats, cover=cover)
             for s in _tick(structures, progress)
         ]
         return CheckResult(str(path), 0, checks, axis_reason="the CT's planes" if ct else "the contours' planes", dicom=True)

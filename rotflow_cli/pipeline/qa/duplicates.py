@@ -69,11 +69,14 @@ def _pattern(total: np.ndarray, same: np.ndarray, th: CheckThresholds) -> frozen
 
 def duplicates(s: StructureSlices) -> None:
     """A contour copied onto the next drawn slice (:func:`_neighbour_copy`, else
-    :func:`_stepped_copy`), or onto one 2-4 drawn slices away (:func:`_far_copy`)."""
+    :func:`_stepped_copy`, else :func:`_overlap_copy`), or onto one 2-4 drawn slices away
+    (:func:`_far_copy`)."""
     before = len(s.findings)
     _neighbour_copy(s)
     if len(s.findings) == before:
         _stepped_copy(s)
+    if len(s.findings) == before:
+        _overlap_copy(s)
     _far_copy(s)
 
 
@@ -180,6 +183,53 @@ def _stepped_copy(s: StructureSlices) -> None:
               f"structure's only identical consecutive slices, and the slice beside them differs by "
               f"{hi} voxels against {lo} on the other side (usually {med:.0f}): a contour copied "
               f"onto its neighbour leaves a step of two slices beside it?", 2)
+
+
+def _overlap_copy(s: StructureSlices) -> None:
+    """(5) With the image's other structures as separate masks (``s.cover``): an inner slice of
+    an identical consecutive drawn pair that overlaps them by at least ``copy_overlap_px`` voxels
+    more than either of its neighbouring drawn slices does, and by more than any other inner
+    drawn slice of the structure does beyond its neighbours. A contour copied onto its neighbour
+    keeps its old place while the structures beside it move on that slice, so it runs into them;
+    a chance repeat is the structure's own shape there (measured on the benchmark's structures:
+    no identical inner pair of the 188 unedited ones has such an overlap, including the OpenKBP
+    targets that overlap organs on most slices, whose overlaps change by up to a few voxels a
+    slice). A structure's first and last slices are left alone: an end often runs into the
+    structure that continues it (a spinal cord into the brainstem)."""
+    if s.cover is None:
+        return
+    m, drawn, at = s.m, s.drawn, s.at
+    n = len(drawn)
+    ident = [i for i in range(n - 1) if not s.across(drawn[i], drawn[i + 1])
+             and np.array_equal(m[drawn[i]], m[drawn[i + 1]])]
+    if not ident:
+        return
+    ov = np.array([int((m[k] & (s.cover[k] >= 2)).sum()) for k in drawn])
+    # beyond both neighbours, on inner slices (a drawn neighbour each side, none across a break)
+    inner = np.array([0 < i < n - 1 and not s.across(drawn[i - 1], drawn[i + 1]) for i in range(n)], bool)
+    new = np.full(n, np.iinfo(np.int64).min // 2, np.int64)
+    for i in np.flatnonzero(inner):
+        new[i] = ov[i] - max(ov[i - 1], ov[i + 1])
+    best = None
+    for i in ident:
+        j = i if new[i] >= new[i + 1] else i + 1  # the slice of the pair that runs into the others
+        if not inner[j]:
+            continue
+        rest = np.delete(new, [i, i + 1])[np.delete(inner, [i, i + 1])]
+        if new[j] >= s.th.copy_overlap_px and new[j] > (rest.max() if rest.size else 0):
+            if best is None or new[j] > new[best[1]]:
+                best = (i, j)
+    if best is None:
+        return
+    i, j = best
+    a, b = drawn[i], drawn[i + 1]
+    k = drawn[j]
+    s.add(FindingKind.DUPLICATE_SLICE, [a, b],
+          f"{at.many([a, b])} are identical ({int(m[a].sum())} voxels, {s.areas[a]:.0f} mm²), and on "
+          f"{at.one(k)} it overlaps the other structures by {int(ov[j])} voxels "
+          f"({ov[j] * s.px_mm2:.0f} mm²), {int(new[j])} more than on {at.one(drawn[j - 1])} or "
+          f"{at.one(drawn[j + 1])}: a contour copied onto its neighbour, while the structures beside "
+          f"it moved?", 2)
 
 
 def _far_copy(s: StructureSlices) -> None:

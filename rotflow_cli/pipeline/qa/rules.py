@@ -48,6 +48,9 @@ class StructureSlices:
     repeats : frozenset of int
         The slices ``z`` that the image's structures mostly repeat on ``z + 1`` (a segmentation
         resampled along its slice axis; :func:`~rotflow_cli.pipeline.qa.duplicates.repeated_pairs`).
+    cover : ndarray of int, shape (Z, Y, X), or None
+        How many of the image's structures cover each voxel, this one included, cropped as ``m``
+        (structures as separate masks: an RTSTRUCT's ROIs, a SEG's segments); None when not known.
     """
 
     label: int
@@ -63,6 +66,7 @@ class StructureSlices:
     breaks: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     areas: dict[int, float] = field(default_factory=dict)
     repeats: frozenset[int] = frozenset()
+    cover: np.ndarray | None = None
 
     @property
     def sp2(self) -> np.ndarray:

@@ -111,6 +111,12 @@ class CheckThresholds:
         pattern of repeats (a segmentation resampled along its slice axis): not a duplicate; a
         structure's identical pair beside such a pair that it does not repeat is one (the
         pattern broken by a copy onto the neighbour).
+    copy_overlap_px : int
+        With the image's other structures as separate masks (an RTSTRUCT's ROIs, a SEG's
+        segments): a slice of an identical consecutive pair that overlaps the other structures
+        by at least this many voxels more than either of its neighbouring slices does, and by
+        more than any other slice of the structure does beyond its neighbours, is a copy (the
+        copied contour kept its old place while the structures beside it moved).
     """
 
     fragment_mm2: float = 10.0
@@ -149,3 +155,4 @@ class CheckThresholds:
     duplicate_step_ratio: float = 1.5
     repeat_structures: int = 5
     repeat_fraction: float = 0.8
+    copy_overlap_px: int = 1
