@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 
 import numpy as np
@@ -549,3 +550,77 @@ def test_a_slice_across_a_disc_does_not_outrank_one_on_this_side(data_dir):
     for k, mm in ((64, 5.0), (70, 8.0)):
         grown[k] = ndimage.distance_transform_edt(~m[k], sampling=sp[1:]) <= mm + 0.5 * sp[1]
     assert _inconsistent_levels(grown, sp) == [([64], "error"), ([70], "error")]
+
+
+def _cover(masks):
+    return sum(np.asarray(m, np.uint8) for m in masks)
+
+
+def test_a_copy_that_runs_into_the_structures_beside_it_is_a_duplicate(data_dir):
+    """A real CT structure of 37 voxels a slice (TotalSegmentator at 3 mm, label 63) with slice
+    105 copied onto 106: the copy overlaps the structures beside it by 6 voxels on slice 106,
+    where its neighbours overlap none (the structures moved on; the copy kept its old place). Its
+    slices often repeat by chance (5 identical pairs), so the mask alone cannot tell the copy;
+    with the other structures as separate masks (an RTSTRUCT's ROIs), the overlap does. The clean
+    structure, and a spinal cord whose first slice (identical to the next) runs into the
+    brainstem above it (OpenKBP patient 24), are not flagged."""
+    img = sitk.ReadImage(str(data_dir / "volumes" / "ts_ct_total_3mm.nii.gz"))
+    a, sp = sitk.GetArrayFromImage(img), img.GetSpacing()[::-1]
+    masks = {int(v): a == v for v in np.unique(a)[1:]}
+    m = masks[63]
+    copied = m.copy()
+    copied[106] = m[105]
+    cover = _cover(masks.values())
+    edited = cover - m + copied
+    assert int((copied[106] & (edited[106] >= 2)).sum()) == 6
+    assert _duplicates(m, sp, cover=cover) == []
+    assert _duplicates(copied, sp) == []  # the mask alone: one more repeat among chance ones
+    assert _duplicates(copied, sp, cover=edited) == [[105, 106]]
+    assert _duplicates(copied, sp, cover=edited, thresholds_kw=dict(copy_overlap_px=7)) == []
+
+    kbp = {f.name.split("__")[-1][: -len(".nii.gz")]: sitk.GetArrayFromImage(sitk.ReadImage(str(f))) > 0
+           for f in sorted((data_dir / "volumes").glob("openkbp__pt_24__*.nii.gz"))}
+    cord = kbp["SpinalCord"]
+    first = int(np.flatnonzero(cord.any(axis=(1, 2)))[0])
+    cover = _cover(kbp.values())
+    assert np.array_equal(cord[first], cord[first + 1]) and int((cord[first] & (cover[first] >= 2)).sum()) > 0
+    assert _duplicates(cord, (2.5, 3.9, 3.9), cover=cover) == []
+
+
+def test_a_contour_copied_onto_its_neighbour_in_an_rtstruct_runs_into_other_rois(data_dir, tmp_path):
+    """An RTSTRUCT of the 31 TotalSegmentator ROIs on their CT, one ROI's contours of slice 13
+    put on slice 14 in place of its own (the planning system's copy to the next slice): ``qa
+    check`` with the CT finds the copy from its overlap with the other ROIs on slice 14; the
+    RTSTRUCT as converted has no copy."""
+    import pydicom
+
+    from rotflow_cli.pipeline.qa.check import check_files
+    from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
+
+    d = data_dir / "dicom"
+    clean = tmp_path / "clean.dcm"
+    labels_to_rtstruct(d / "ts_ct_seg.nii.gz", d / "ts_ct_series", clean)
+    img = sitk.ReadImage(str(d / "ts_ct_seg.nii.gz"))
+    z13, z14 = (img.TransformIndexToPhysicalPoint((0, 0, k))[2] for k in (13, 14))
+    ds = pydicom.dcmread(str(clean))
+    number = next(r.ROINumber for r in ds.StructureSetROISequence if r.ROIName == "label_32")
+    roi = next(r for r in ds.ROIContourSequence if r.ReferencedROINumber == number)
+    on = lambda c, z: abs(float(c.ContourData[2]) - z) < 0.01  # noqa: E731
+    kept = [c for c in roi.ContourSequence if not on(c, z14)]
+    for c in [c for c in roi.ContourSequence if on(c, z13)]:
+        new = copy.deepcopy(c)
+        xyz = np.asarray(new.ContourData, float).reshape(-1, 3)
+        xyz[:, 2] = z14
+        new.ContourData = [f"{v:.6g}" for v in xyz.ravel()]
+        kept.append(new)
+    roi.ContourSequence = pydicom.Sequence(kept)
+    edited = tmp_path / "edited.dcm"
+    ds.save_as(str(edited))
+
+    def copies(path):
+        res = check_files(path, ct=d / "ts_ct_series")
+        return [(s.name, f.slices, f.severity.value) for s in res.structures for f in s.findings
+                if f.kind is FindingKind.DUPLICATE_SLICE]
+
+    assert copies(clean) == []
+    assert copies(edited) == [("label_32", [13, 14], "error")]

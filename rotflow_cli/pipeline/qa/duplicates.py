@@ -187,7 +187,7 @@ def _stepped_copy(s: StructureSlices) -> None:
 
 def _overlap_copy(s: StructureSlices) -> None:
     """(5) With the image's other structures as separate masks (``s.cover``): an inner slice of
-    an identical consecutive drawn pair that overlaps them by at least ``copy_overlap_px`` voxels
+    an identical consecutive drawn pair (outside the image's pattern of repeats) that overlaps them by at least ``copy_overlap_px`` voxels
     more than either of its neighbouring drawn slices does, and by more than any other inner
     drawn slice of the structure does beyond its neighbours. A contour copied onto its neighbour
     keeps its old place while the structures beside it move on that slice, so it runs into them;
@@ -200,7 +200,10 @@ def _overlap_copy(s: StructureSlices) -> None:
         return
     m, drawn, at = s.m, s.drawn, s.at
     n = len(drawn)
+    # a pair the image's pattern repeats is not this structure's copy (a copy of another
+    # structure that runs into this one there makes the overlap on both)
     ident = [i for i in range(n - 1) if not s.across(drawn[i], drawn[i + 1])
+             and not (drawn[i + 1] == drawn[i] + 1 and drawn[i] in s.repeats)
              and np.array_equal(m[drawn[i]], m[drawn[i + 1]])]
     if not ident:
         return
