@@ -588,10 +588,11 @@ def test_a_copy_that_runs_into_the_structures_beside_it_is_a_duplicate(data_dir)
 
 
 def test_a_contour_copied_onto_its_neighbour_in_an_rtstruct_runs_into_other_rois(data_dir, tmp_path):
-    """An RTSTRUCT of the 31 TotalSegmentator ROIs on their CT, one ROI's contours of slice 13
-    put on slice 14 in place of its own (the planning system's copy to the next slice): ``qa
-    check`` with the CT finds the copy from its overlap with the other ROIs on slice 14; the
-    RTSTRUCT as converted has no copy."""
+    """An RTSTRUCT of the 31 TotalSegmentator ROIs on their CT, label_32's contours of slice 7
+    put on slice 8 in place of its own (the planning system's copy to the next slice; the image's
+    resampling repeats slices 6-7 and 9-10, and this copy keeps both): ``qa check`` with the CT
+    finds the copy from its overlap with the other ROIs on slice 8; the RTSTRUCT as converted
+    has no copy."""
     import pydicom
 
     from rotflow_cli.pipeline.qa.check import check_files
@@ -601,16 +602,16 @@ def test_a_contour_copied_onto_its_neighbour_in_an_rtstruct_runs_into_other_rois
     clean = tmp_path / "clean.dcm"
     labels_to_rtstruct(d / "ts_ct_seg.nii.gz", d / "ts_ct_series", clean)
     img = sitk.ReadImage(str(d / "ts_ct_seg.nii.gz"))
-    z13, z14 = (img.TransformIndexToPhysicalPoint((0, 0, k))[2] for k in (13, 14))
+    z_from, z_to = (img.TransformIndexToPhysicalPoint((0, 0, k))[2] for k in (7, 8))
     ds = pydicom.dcmread(str(clean))
     number = next(r.ROINumber for r in ds.StructureSetROISequence if r.ROIName == "label_32")
     roi = next(r for r in ds.ROIContourSequence if r.ReferencedROINumber == number)
     on = lambda c, z: abs(float(c.ContourData[2]) - z) < 0.01  # noqa: E731
-    kept = [c for c in roi.ContourSequence if not on(c, z14)]
-    for c in [c for c in roi.ContourSequence if on(c, z13)]:
+    kept = [c for c in roi.ContourSequence if not on(c, z_to)]
+    for c in [c for c in roi.ContourSequence if on(c, z_from)]:
         new = copy.deepcopy(c)
         xyz = np.asarray(new.ContourData, float).reshape(-1, 3)
-        xyz[:, 2] = z14
+        xyz[:, 2] = z_to
         new.ContourData = [f"{v:.6g}" for v in xyz.ravel()]
         kept.append(new)
     roi.ContourSequence = pydicom.Sequence(kept)
@@ -623,4 +624,4 @@ def test_a_contour_copied_onto_its_neighbour_in_an_rtstruct_runs_into_other_rois
                 if f.kind is FindingKind.DUPLICATE_SLICE]
 
     assert copies(clean) == []
-    assert copies(edited) == [("label_32", [13, 14], "error")]
+    assert copies(edited) == [("label_32", [7, 8], "error")]
