@@ -139,6 +139,15 @@ def _neighbour_copy(s: StructureSlices) -> None:
     if vox[run[0]] >= th.duplicate_px:
         return
     step = max(diff[i0 - 1], diff[i1 + 1])
+    # a pair of duplicate_plain_px voxels or more needs the step test alone (chance rarely
+    # repeats a mask that large exactly)
+    plain = len(ks) == 2 and vox[i0] >= th.duplicate_plain_px
+    if plain and close > th.duplicate_chance_fraction and others.size and step >= np.median(others):
+        s.add(FindingKind.DUPLICATE_SLICE, ks,
+              f"{at.many(ks)} are identical ({vox[i0]} voxels, {areas[ks[0]]:.0f} mm²), the "
+              f"structure's only identical consecutive slices, and the slice beside them differs by "
+              f"{step} voxels (usually {np.median(others):.0f}): a contour copied onto its neighbour?", 2)
+        return
     if close <= th.duplicate_chance_fraction and others.size and step >= np.median(others):
         s.add(FindingKind.DUPLICATE_SLICE, ks,
               f"{at.many(ks)} are identical ({vox[i0]} voxels, {areas[ks[0]]:.0f} mm²), the "

@@ -111,6 +111,10 @@ class CheckThresholds:
         pattern of repeats (a segmentation resampled along its slice axis): not a duplicate; a
         structure's identical pair beside such a pair that it does not repeat is one (the
         pattern broken by a copy onto the neighbour).
+    duplicate_plain_px : int
+        The only pair of identical inner slices, of at least this many voxels (and under
+        ``duplicate_px``), is a copy with the step test of ``duplicate_small_px`` alone, without
+        its chance test (default 30: never; measured at 15).
     copy_overlap_px : int
         With the image's other structures as separate masks (an RTSTRUCT's ROIs, a SEG's
         segments): a slice of an identical consecutive pair that overlaps the other structures
@@ -156,3 +160,4 @@ class CheckThresholds:
     repeat_structures: int = 5
     repeat_fraction: float = 0.8
     copy_overlap_px: int = 1
+    duplicate_plain_px: int = 30
