@@ -625,3 +625,21 @@ def test_a_contour_copied_onto_its_neighbour_in_an_rtstruct_runs_into_other_rois
 
     assert copies(clean) == []
     assert copies(edited) == [("label_32", [7, 8], "error")]
+
+
+def test_the_only_identical_pair_of_a_larger_small_mask_with_a_step_beside_it_is_a_copy(data_dir):
+    """A real larynx (OpenKBP patient 24, 29 voxels a slice at 3.9 mm pixels) with slice 73
+    copied onto 74: the structure's only identical pair, though a quarter of its slices come
+    within 2 voxels of each other (too many for the chance test of smaller masks), and the slice
+    beside the copy differs by 13 voxels against a median of 4: a copy. The larynx as drawn has
+    no identical pair flagged, and a clean CT structure of 17 voxels (TotalSegmentator at 3 mm,
+    label 67) whose only identical pair steps less than usual beside it is not flagged."""
+    m, sp = _label(data_dir, "openkbp__pt_24__Larynx.nii.gz", 1)
+    assert _duplicates(m, sp) == []
+    copied = m.copy()
+    copied[74] = m[73]
+    assert _duplicates(copied, sp) == [[73, 74]]
+    assert _duplicates(copied, sp, thresholds_kw=dict(duplicate_plain_px=30)) == []
+    m67, sp67 = _label(data_dir, "ts_ct_total_3mm.nii.gz", 67)
+    assert np.array_equal(m67[5], m67[6]) and int(m67[5].sum()) == 17
+    assert _duplicates(m67, sp67) == []

@@ -114,7 +114,8 @@ class CheckThresholds:
     duplicate_plain_px : int
         The only pair of identical inner slices, of at least this many voxels (and under
         ``duplicate_px``), is a copy with the step test of ``duplicate_small_px`` alone, without
-        its chance test (default 30: never; measured at 15).
+        its chance test: chance repeats of 15-29 voxels that are a structure's only identical
+        pair step less than usual beside them (the two of the benchmark's unedited structures).
     copy_overlap_px : int
         With the image's other structures as separate masks (an RTSTRUCT's ROIs, a SEG's
         segments): a slice of an identical consecutive pair that overlaps the other structures
@@ -160,4 +161,4 @@ class CheckThresholds:
     repeat_structures: int = 5
     repeat_fraction: float = 0.8
     copy_overlap_px: int = 1
-    duplicate_plain_px: int = 30
+    duplicate_plain_px: int = 15
