@@ -444,7 +444,8 @@ def test_a_copy_that_leaves_a_doubled_step_beside_it_is_a_duplicate(data_dir):
     copied = m.copy()
     copied[67] = m[66]
     assert _duplicates(copied, sp) == [[66, 67]]
-    assert _duplicates(copied, sp, thresholds_kw=dict(duplicate_step_ratio=1e9)) == []
+    # (the step test of the larger small masks, duplicate_plain_px, finds it as well)
+    assert _duplicates(copied, sp, thresholds_kw=dict(duplicate_step_ratio=1e9, duplicate_plain_px=30)) == []
 
 
 def test_a_slice_drawn_in_the_wrong_place_is_an_error(data_dir):
