@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 
 import numpy as np
@@ -443,7 +444,8 @@ def test_a_copy_that_leaves_a_doubled_step_beside_it_is_a_duplicate(data_dir):
     copied = m.copy()
     copied[67] = m[66]
     assert _duplicates(copied, sp) == [[66, 67]]
-    assert _duplicates(copied, sp, thresholds_kw=dict(duplicate_step_ratio=1e9)) == []
+    # (the step test of the larger small masks, duplicate_plain_px, finds it as well)
+    assert _duplicates(copied, sp, thresholds_kw=dict(duplicate_step_ratio=1e9, duplicate_plain_px=30)) == []
 
 
 def test_a_slice_drawn_in_the_wrong_place_is_an_error(data_dir):
@@ -549,3 +551,96 @@ def test_a_slice_across_a_disc_does_not_outrank_one_on_this_side(data_dir):
     for k, mm in ((64, 5.0), (70, 8.0)):
         grown[k] = ndimage.distance_transform_edt(~m[k], sampling=sp[1:]) <= mm + 0.5 * sp[1]
     assert _inconsistent_levels(grown, sp) == [([64], "error"), ([70], "error")]
+
+
+def _cover(masks):
+    return sum(np.asarray(m, np.uint8) for m in masks)
+
+
+def test_a_copy_that_runs_into_the_structures_beside_it_is_a_duplicate(data_dir):
+    """A real CT structure of 37 voxels a slice (TotalSegmentator at 3 mm, label 63) with slice
+    105 copied onto 106: the copy overlaps the structures beside it by 6 voxels on slice 106,
+    where its neighbours overlap none (the structures moved on; the copy kept its old place). Its
+    slices often repeat by chance (5 identical pairs), so the mask alone cannot tell the copy;
+    with the other structures as separate masks (an RTSTRUCT's ROIs), the overlap does. The clean
+    structure, and a spinal cord whose first slice (identical to the next) runs into the
+    brainstem above it (OpenKBP patient 24), are not flagged."""
+    img = sitk.ReadImage(str(data_dir / "volumes" / "ts_ct_total_3mm.nii.gz"))
+    a, sp = sitk.GetArrayFromImage(img), img.GetSpacing()[::-1]
+    masks = {int(v): a == v for v in np.unique(a)[1:]}
+    m = masks[63]
+    copied = m.copy()
+    copied[106] = m[105]
+    cover = _cover(masks.values())
+    edited = cover - m + copied
+    assert int((copied[106] & (edited[106] >= 2)).sum()) == 6
+    assert _duplicates(m, sp, cover=cover) == []
+    assert _duplicates(copied, sp) == []  # the mask alone: one more repeat among chance ones
+    assert _duplicates(copied, sp, cover=edited) == [[105, 106]]
+    assert _duplicates(copied, sp, cover=edited, thresholds_kw=dict(copy_overlap_px=7)) == []
+
+    kbp = {f.name.split("__")[-1][: -len(".nii.gz")]: sitk.GetArrayFromImage(sitk.ReadImage(str(f))) > 0
+           for f in sorted((data_dir / "volumes").glob("openkbp__pt_24__*.nii.gz"))}
+    cord = kbp["SpinalCord"]
+    first = int(np.flatnonzero(cord.any(axis=(1, 2)))[0])
+    cover = _cover(kbp.values())
+    assert np.array_equal(cord[first], cord[first + 1]) and int((cord[first] & (cover[first] >= 2)).sum()) > 0
+    assert _duplicates(cord, (2.5, 3.9, 3.9), cover=cover) == []
+
+
+def test_a_contour_copied_onto_its_neighbour_in_an_rtstruct_runs_into_other_rois(data_dir, tmp_path):
+    """An RTSTRUCT of the 31 TotalSegmentator ROIs on their CT, label_32's contours of slice 7
+    put on slice 8 in place of its own (the planning system's copy to the next slice; the image's
+    resampling repeats slices 6-7 and 9-10, and this copy keeps both): ``qa check`` with the CT
+    finds the copy from its overlap with the other ROIs on slice 8; the RTSTRUCT as converted
+    has no copy."""
+    import pydicom
+
+    from rotflow_cli.pipeline.qa.check import check_files
+    from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
+
+    d = data_dir / "dicom"
+    clean = tmp_path / "clean.dcm"
+    labels_to_rtstruct(d / "ts_ct_seg.nii.gz", d / "ts_ct_series", clean)
+    img = sitk.ReadImage(str(d / "ts_ct_seg.nii.gz"))
+    z_from, z_to = (img.TransformIndexToPhysicalPoint((0, 0, k))[2] for k in (7, 8))
+    ds = pydicom.dcmread(str(clean))
+    number = next(r.ROINumber for r in ds.StructureSetROISequence if r.ROIName == "label_32")
+    roi = next(r for r in ds.ROIContourSequence if r.ReferencedROINumber == number)
+    on = lambda c, z: abs(float(c.ContourData[2]) - z) < 0.01  # noqa: E731
+    kept = [c for c in roi.ContourSequence if not on(c, z_to)]
+    for c in [c for c in roi.ContourSequence if on(c, z_from)]:
+        new = copy.deepcopy(c)
+        xyz = np.asarray(new.ContourData, float).reshape(-1, 3)
+        xyz[:, 2] = z_to
+        new.ContourData = [f"{v:.6g}" for v in xyz.ravel()]
+        kept.append(new)
+    roi.ContourSequence = pydicom.Sequence(kept)
+    edited = tmp_path / "edited.dcm"
+    ds.save_as(str(edited))
+
+    def copies(path):
+        res = check_files(path, ct=d / "ts_ct_series")
+        return [(s.name, f.slices, f.severity.value) for s in res.structures for f in s.findings
+                if f.kind is FindingKind.DUPLICATE_SLICE]
+
+    assert copies(clean) == []
+    assert copies(edited) == [("label_32", [7, 8], "error")]
+
+
+def test_the_only_identical_pair_of_a_larger_small_mask_with_a_step_beside_it_is_a_copy(data_dir):
+    """A real larynx (OpenKBP patient 24, 29 voxels a slice at 3.9 mm pixels) with slice 73
+    copied onto 74: the structure's only identical pair, though a quarter of its slices come
+    within 2 voxels of each other (too many for the chance test of smaller masks), and the slice
+    beside the copy differs by 13 voxels against a median of 4: a copy. The larynx as drawn has
+    no identical pair flagged, and a clean CT structure of 17 voxels (TotalSegmentator at 3 mm,
+    label 67) whose only identical pair steps less than usual beside it is not flagged."""
+    m, sp = _label(data_dir, "openkbp__pt_24__Larynx.nii.gz", 1)
+    assert _duplicates(m, sp) == []
+    copied = m.copy()
+    copied[74] = m[73]
+    assert _duplicates(copied, sp) == [[73, 74]]
+    assert _duplicates(copied, sp, thresholds_kw=dict(duplicate_plain_px=30)) == []
+    m67, sp67 = _label(data_dir, "ts_ct_total_3mm.nii.gz", 67)
+    assert np.array_equal(m67[5], m67[6]) and int(m67[5].sum()) == 17
+    assert _duplicates(m67, sp67) == []
