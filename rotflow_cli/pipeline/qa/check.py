@@ -158,13 +158,16 @@ def check_structure(
 
 
 def _cover(masks) -> np.ndarray | None:
-    """How many of ``masks`` cover each voxel (None for fewer than two)."""
-    masks = list(masks)
+    """How many of ``masks`` (a mapping of name to mask) cover each voxel (None for fewer
+    than two); one whole mask at a time (``CroppedMasks`` makes each on lookup)."""
     if len(masks) < 2:
         return None
-    total = np.zeros(np.shape(masks[0]), np.uint8 if len(masks) < 255 else np.uint16)
-    for m in masks:
-        total += np.asarray(m, bool)
+    total = None
+    for name in masks:
+        m = np.asarray(masks[name], bool)
+        if total is None:
+            total = np.zeros(m.shape, np.uint8 if len(masks) < 255 else np.uint16)
+        total += m
     return total
 
 
@@ -215,7 +218,7 @@ def check_files(
         masks, spacing, positions = _dicom_masks(path, grid, numbers=numbers, only=only)
         # the pattern of repeated slices a resampling leaves, from the structures read
         repeats = repeated_pairs((pair_repeats(np.asarray(m, bool)) for m in masks.values()), thresholds)
-        cover = _cover(masks.values())  # ROIs and segments may overlap: a copied slice runs into others
+        cover = _cover(masks)  # ROIs and segments may overlap: a copied slice runs into others
         if is_seg(path):
             structures = _numbered(list(masks), numbers)
             checks = [
