@@ -691,3 +691,18 @@ def test_auto_axis_without_drawn_is_the_axial_planes_as_qa_check_judges(data_dir
         res = _run(["qa", "compare", str(path), str(path), "--json", str(out)])
         assert res.exit_code == 0, res.output
         assert json.loads(out.read_text())["slice_axis"] == axis
+
+
+def test_progress_is_told_per_structure_in_every_input_kind(pair, rtstructs):
+    """``qa compare`` draws a bar on a terminal when it takes a while (issue 23): the library
+    tells ``progress(done, total)`` before each structure and after the last, for label images,
+    RTSTRUCTs on their CT, and a label image against an RTSTRUCT alike."""
+    from rotflow_cli.pipeline.qa.compare import compare_files
+
+    for ref, test, ct in ((pair["ref"], pair["test"], None),
+                          (rtstructs["ref"], rtstructs["test"], rtstructs["ct"]),
+                          (rtstructs["ref_img"], rtstructs["test"], rtstructs["ct"])):
+        calls = []
+        res = compare_files(ref, test, ct=ct, progress=lambda d, n: calls.append((d, n)))
+        n = len(res.structures)
+        assert n > 1 and calls == [(i, n) for i in range(n + 1)]

@@ -175,6 +175,7 @@ def compare(reference, test, json_out, csv_out, report_out, tolerance, surface, 
     result = compare_files(
         reference, test, tolerance_mm=tolerance, surface=surface, ct=ct, resample=resample,
         labels=Selection.of(labels, rois), axis=_AXES.get(axis.lower()), drawn=drawn, every=every, spacing=spacing,
+        progress=_progress_bar("qa compare", "structure"),
     )
     if criteria is not None:
         judge(result, criteria)

@@ -50,6 +50,7 @@ from rotflow_cli.pipeline.qa.structures import (
     _numbered,
     qa_grid,
     select_dicom,
+    ticked,
 )
 from rotflow_cli.pipeline.qa.thresholds import CheckThresholds
 
@@ -171,17 +172,6 @@ def _cover(masks) -> np.ndarray | None:
     return total
 
 
-def _tick(items, progress):
-    """``items``, calling ``progress(done, total)`` before each and after the last."""
-    items = list(items)
-    for i, x in enumerate(items):
-        if progress:
-            progress(i, len(items))
-        yield x
-    if progress:
-        progress(len(items), len(items))
-
-
 def check_files(
     input: Path | str,
     *,
@@ -225,7 +215,7 @@ def check_files(
                 check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
                                 thresholds=thresholds, every=every, repeats=repeats, cover=cover,
                                 names=SliceNames(np.asarray(positions, float)))
-                for s in _tick(structures, progress)
+                for s in ticked(structures, progress)
             ]
             return CheckResult(str(path), 0, checks, axis_reason="the SEG's frames", dicom=True)
         from rotflow_cli.io.dicom_ct import read_ct_series
@@ -245,7 +235,7 @@ def check_files(
                             polygons={k: p for k, p in drawn.get(s.name, {}).items() if k in drawn_planes.get(s.name, ())},
                             thresholds=thresholds, drawn_slices=sorted(drawn_planes.get(s.name, ())),
                             every=every, names=names, repeats=repeats, cover=cover)
-            for s in _tick(structures, progress)
+            for s in ticked(structures, progress)
         ]
         return CheckResult(str(path), 0, checks, axis_reason="the CT's planes" if ct else "the contours' planes", dicom=True)
     if ct:
@@ -268,6 +258,6 @@ def check_files(
     checks = [
         check_structure(s, img.array == s.label, img.spacing, axis=axis, thresholds=thresholds, every=every,
                         repeats=repeats)
-        for s in _tick(structures, progress)
+        for s in ticked(structures, progress)
     ]
     return CheckResult(str(path), axis, checks, axis_reason=why)

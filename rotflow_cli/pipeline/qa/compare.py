@@ -158,7 +158,7 @@ def compare_masks(
 
 def _compare_label_arrays(
     ref, test, spacing, *, names, labels, tolerance_mm, axis, drawn, every, surface,
-    names_of=("reference", "test", "drawn"),
+    names_of=("reference", "test", "drawn"), progress=None,
 ) -> Comparison:
     """:func:`compare_masks` on checked arrays; ``names_of`` names the inputs in messages
     and in the result (their paths, for :func:`compare_files`)."""
@@ -175,7 +175,7 @@ def _compare_label_arrays(
             s, ref == s.label, test == s.label, spacing,
             tolerance_mm=tolerance_mm, axis=axis, on=on, surface=surface,
         ),
-        drawn_of, drawn_name, every,
+        drawn_of, drawn_name, every, progress,
     )
     if not results:
         raise InputError(f"{drawn_name}: no structure has slices between its drawn slices to score")
@@ -202,6 +202,7 @@ def compare_files(
     every: int | None = None,
     surface: metrics.Surface | str = metrics.Surface.SURFELS,
     spacing: float | None = None,
+    progress=None,
 ) -> Comparison:
     """Compare two label images on one grid, two RTSTRUCTs or SEGs on the CT series ``ct`` (two
     RTSTRUCTs without it: on the planes their contours lie on, ``spacing`` where the planes
@@ -223,6 +224,9 @@ def compare_files(
     ``drawn`` (the input a fill started from; same kind and grid as ``reference``): score
     only the slices the fill made, per structure (see :func:`filled_slices`).
 
+    ``progress(done, total)``: called before each structure is scored and after the last
+    (``qa compare``'s bar on a terminal).
+
     Label images: every non-zero label of either image is a structure, named from
     ``<stem>.labels.json`` beside the reference (else the test). The two grids must
     match (size, spacing, origin, direction) unless ``resample``, which resamples TEST
@@ -240,12 +244,13 @@ def compare_files(
                 raise InputError(f"{drawn}: --drawn needs REFERENCE and TEST of one kind (both label images or RTSTRUCTs)")
 
             return compare_image_rtstruct(reference, test, ct, image_is_reference=dicom[1],
-                                          tolerance_mm=tolerance_mm, labels=labels, surface=surface)
+                                          tolerance_mm=tolerance_mm, labels=labels, surface=surface,
+                                          progress=progress)
         if drawn is not None and not is_dicom(Path(drawn)):
             raise InputError(f"{drawn}: --drawn must be an RTSTRUCT or a SEG, like REFERENCE and TEST")
         return _compare_rtstructs(
             reference, test, ct, tolerance_mm=tolerance_mm, drawn=drawn, every=every, surface=surface,
-            labels=labels, grid=qa_grid([reference, test, drawn], ct, spacing=spacing),
+            labels=labels, grid=qa_grid([reference, test, drawn], ct, spacing=spacing), progress=progress,
         )
     if drawn is not None and is_dicom(Path(drawn)):
         raise InputError(f"{drawn}: --drawn must be a label image, like REFERENCE and TEST")
@@ -291,7 +296,7 @@ def compare_files(
         ref_img.array, test_img.array, ref_img.spacing,
         names={**read_label_names(test), **read_label_names(reference)},  # the reference's first
         labels=labels, tolerance_mm=tolerance_mm, axis=axis, drawn=drawn_array, every=every,
-        surface=surface, names_of=(str(reference), str(test), str(drawn)),
+        surface=surface, names_of=(str(reference), str(test), str(drawn)), progress=progress,
     )
     result.ct = (lambda: read_ct_on_grid(ct, ref_img.image)) if ct else None  # read for a report only
     result.slice_positions = _positions(ref_img.image, axis)
@@ -356,7 +361,7 @@ def is_seg_path(path) -> bool:
 
 def _compare_rtstructs(
     reference: Path, test: Path, ct, *, tolerance_mm: float, drawn=None, every=None, surface=metrics.Surface.SURFELS,
-    labels=None, grid=None,
+    labels=None, grid=None, progress=None,
 ) -> Comparison:
     share = 3 if drawn is not None else 2  # sets of masks held at once
     grid = ct if grid is None else grid  # the CT, or the planes of the contours
@@ -396,7 +401,7 @@ def _compare_rtstructs(
             s, ref_masks.get(s.name, empty), test_masks.get(s.name, empty), spacing,
             tolerance_mm=tolerance_mm, axis=0, on=on, surface=surface, areas=areas_of(s),
         ),
-        drawn_of, str(drawn), every,
+        drawn_of, str(drawn), every, progress,
     )
     if not results:
         raise InputError(f"{drawn}: no ROI has planes between its drawn planes to score")

@@ -18,7 +18,7 @@ import numpy as np
 
 from rotflow_cli.errors import InputError
 from rotflow_cli.geometry import metrics
-from rotflow_cli.pipeline.qa.structures import Structure, _bbox, json_number
+from rotflow_cli.pipeline.qa.structures import Structure, _bbox, json_number, ticked
 
 if TYPE_CHECKING:
     from rotflow_cli.pipeline.qa.overlap import PlaneAreas
@@ -374,10 +374,11 @@ def filled_slices(drawn: np.ndarray, axis: int = 0, every: int | None = None) ->
     return on & ~present
 
 
-def _scored(structures, results_of, drawn_of, where: str, every: int | None = None):
-    """Compare each structure, on the slices its drawn input lacks (``drawn_of`` given)."""
+def _scored(structures, results_of, drawn_of, where: str, every: int | None = None, progress=None):
+    """Compare each structure, on the slices its drawn input lacks (``drawn_of`` given);
+    ``progress(done, total)`` before each and after the last."""
     out = []
-    for s in structures:
+    for s in ticked(structures, progress):
         on = None
         if drawn_of is not None:
             d = drawn_of(s)

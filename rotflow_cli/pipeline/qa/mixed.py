@@ -18,7 +18,7 @@ import numpy as np
 from rotflow_cli.errors import InputError
 from rotflow_cli.geometry import metrics
 from rotflow_cli.pipeline.qa.comparison import Comparison, compare_structure, ct_under_report
-from rotflow_cli.pipeline.qa.structures import Structure, _dicom_masks, dicom_catalog
+from rotflow_cli.pipeline.qa.structures import Structure, _dicom_masks, dicom_catalog, ticked
 from rotflow_cli.structures.labelmap import selected_labels
 
 __all__ = ["compare_image_rtstruct"]
@@ -28,9 +28,10 @@ log = logging.getLogger(__name__)
 
 def compare_image_rtstruct(
     reference: Path, test: Path, ct, *, image_is_reference: bool, tolerance_mm: float,
-    labels=None, surface=metrics.Surface.SURFELS,
+    labels=None, surface=metrics.Surface.SURFELS, progress=None,
 ) -> Comparison:
-    """Compare the label image and the RTSTRUCT among ``reference``/``test`` on the CT ``ct``."""
+    """Compare the label image and the RTSTRUCT among ``reference``/``test`` on the CT ``ct``
+    (``progress(done, total)``: per structure)."""
     from rotflow_cli.io.dicom_ct import align_to_ct, read_ct_series
     from rotflow_cli.io.images import read_label_image
     from rotflow_cli.io.labelnames import read_label_names
@@ -69,7 +70,7 @@ def compare_image_rtstruct(
     structures = [Structure(v, by_number.get(v) or names.get(v) or f"label_{v}") for v in values]
     results = [
         compare_structure(s, *pair(s.label), spacing, tolerance_mm=tolerance_mm, axis=0, surface=surface)
-        for s in structures
+        for s in ticked(structures, progress)
     ]
     return Comparison(
         reference=str(reference), test=str(test), tolerance_mm=tolerance_mm, surface=surface, axis=0,

@@ -239,6 +239,17 @@ class CroppedMasks(Mapping):
         return sum(c.nbytes for _, c in self._crops.values())
 
 
+def ticked(items, progress):
+    """``items``, calling ``progress(done, total)`` before each and after the last."""
+    items = list(items)
+    for i, x in enumerate(items):
+        if progress:
+            progress(i, len(items))
+        yield x
+    if progress:
+        progress(len(items), len(items))
+
+
 def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None,
                     only: set[str] | None = None):
     if ct_dir is None or (isinstance(ct_dir, (str, Path)) and not str(ct_dir)):
