@@ -703,6 +703,6 @@ def test_progress_is_told_per_structure_in_every_input_kind(pair, rtstructs):
                           (rtstructs["ref"], rtstructs["test"], rtstructs["ct"]),
                           (rtstructs["ref_img"], rtstructs["test"], rtstructs["ct"])):
         calls = []
-        res = compare_files(ref, test, ct=ct, progress=lambda d, n: calls.append((d, n)))
+        res = compare_files(ref, test, ct=ct, progress=lambda d, n, calls=calls: calls.append((d, n)))
         n = len(res.structures)
         assert n > 1 and calls == [(i, n) for i in range(n + 1)]
