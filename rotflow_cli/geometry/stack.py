@@ -46,6 +46,12 @@ AREA_RANGE = (0.5, 1.6)
 #: A gap's stack terms use a neighbouring gap only when that gap is at most this many
 #: times as long or as short (None: any).
 CHAIN_RATIO: float | None = 2.0
+#: A one-to-one flow between regions whose areas differ by this factor or more (None: never)
+#: is taken, at each t where its area falls below the linear blend of the two areas, at the
+#: later (or earlier) time where it reaches that area, towards the larger region: flows
+#: interpolate the boundary, so a growing region's area grows as t squared (a sphere's cap
+#: grows linearly).
+RETIME_RATIO: float | None = None
 
 
 def interpolate_stack(
@@ -258,6 +264,8 @@ class _Stack:
                     curved = self._curved(g, gf, grp, arcs, ts, flowed)
                     if curved is not None and _areas_plausible(curved, a, b, ts):
                         flowed = curved
+                if RETIME_RATIO is not None:
+                    flowed = self._retimed(g, gf, grp, arcs, ts, flowed, order > 1 and flowed is not gf.flowed[key])
             parts = None
             # a merge or split: each region flows into its part of the joined one (on a label
             # image's grid, or a local grid in contour space, where the RTSTRUCT writer makes
@@ -355,9 +363,20 @@ class _Stack:
                                          *tg.velocities(arc, h))
         return terms
 
-    def _curved(self, g, gf, grp, arcs, ts, flowed):
-        """The gap's flows (``flowed``: the arcs at ``ts``) with the Hermite correction of
-        each end that has a chain; None when neither has."""
+    def _retimed(self, g, gf, grp, arcs, ts, flowed, curved):
+        """``flowed`` re-timed by area (:func:`_retime`); ``curved``: with the Hermite terms."""
+        a0, a1 = (self.planes[g + i].regions[j].area for i, j in ((0, grp.first[0]), (1, grp.second[0])))
+
+        def at(times):
+            per_arc = [arc.at_each(times) for arc in arcs]
+            out = self._curved(g, gf, grp, arcs, times, None, per_arc) if curved else None
+            return out if out is not None else [[pa[k] for pa in per_arc] for k in range(len(times))]
+
+        return _retime(ts, a0, a1, flowed, at, lambda f: sum(signed_area(p) for p in f))
+
+    def _curved(self, g, gf, grp, arcs, ts, flowed, per_arc=None):
+        """The gap's flows (``flowed``: the arcs at ``ts``, or ``per_arc`` at ``ts``) with the
+        Hermite correction of each end that has a chain; None when neither has."""
         h = self.planes[g + 1].position - self.planes[g].position
         prev = self._neighbour_arcs(g - 1, grp.first[0], 1) if self._comparable(g, g - 1) else None
         nxt = self._neighbour_arcs(g + 1, grp.second[0], 0) if self._comparable(g, g + 1) else None
@@ -365,7 +384,7 @@ class _Stack:
             return None
         hp = None if prev is None else self.planes[g].position - self.planes[g - 1].position
         hn = None if nxt is None else self.planes[g + 2].position - self.planes[g + 1].position
-        per_arc = gf.per_arc[(grp.first[0], grp.second[0])]
+        per_arc = gf.per_arc[(grp.first[0], grp.second[0])] if per_arc is None else per_arc
         out = [[] for _ in ts]
         for c, arc in enumerate(arcs):
             z0, z1, vplus, vminus = self._terms(gf, arc, h)
@@ -492,6 +511,25 @@ class _Stack:
 #: the 27 OpenKBP mandibles and parotids of tests/data, 0.5 gave k = 3 0.8770 -> 0.8787 and
 #: k = 5 0.8371 -> 0.8363 (0.7: 0.8792, 0.8370), with single structures -0.06 to +0.034.
 MERGE_POWER: float | None = None
+
+
+def _retime(ts, a0, a1, fills, at, area) -> list:
+    """Where the two drawn areas ``a0``, ``a1`` differ by :data:`RETIME_RATIO` or more, each
+    of ``fills`` (at ``ts``) whose ``area`` falls below the linear blend of the two is replaced
+    by ``at([t'])``, the fill at the time towards the larger side where it reaches that area."""
+    out = list(fills)
+    if RETIME_RATIO is None or min(a0, a1) <= 0 or max(a0, a1) < RETIME_RATIO * min(a0, a1):
+        return out
+    for k, t in enumerate(ts):
+        ref = (1 - t) * a0 + t * a1
+        if area(fills[k]) >= ref:
+            continue
+        times = np.linspace(t, 1.0 if a1 > a0 else 0.0, 9)
+        areas = [area(fills[k])] + [area(f) for f in at(list(times[1:]))]
+        j = next((j for j in range(1, 9) if areas[j] >= ref), 8)
+        w = (ref - areas[j - 1]) / (areas[j] - areas[j - 1]) if areas[j] > areas[j - 1] else 1.0
+        out[k] = at([float(times[j - 1] + w * (times[j] - times[j - 1]))])[0]
+    return out
 
 
 def _merge_times(grp, ts) -> list[float]:
