@@ -11,12 +11,13 @@ import shapely
 from click.testing import CliRunner
 from test_dicom_helpers import assert_valid_rtstruct, dropped_plane_dice, sparsify
 
+import rotflow_cli.geometry.stack as stack
 from rotflow_cli.cli import main
 from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.io.dicom_ct import read_ct_series
 from rotflow_cli.io.rtstruct import GENERATED_CONTOUR_BASE, read_rtstruct
 from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
-from rotflow_cli.pipeline.rtstruct.fill import fill_rtstruct_file
+from rotflow_cli.pipeline.rtstruct.fill import PlaneFrame, fill_rtstruct_file, plane_geometries
 
 
 @pytest.fixture(scope="module")
@@ -90,6 +91,30 @@ def test_fill_without_ct_real_rtstruct(slicer):
     assert np.mean(list(score["per_roi"].values())) >= 0.90  # measured 0.959
     assert np.mean(score["per_plane"]) >= 0.90  # measured 0.963
     assert "2.5 mm" in slicer["result"].summary()
+
+
+def test_fill_without_ct_can_grow_round_ends_to_their_linear_area(slicer, tmp_path, monkeypatch):
+    """Where an ROI ends (the femoral heads' and the bladder's first and last gaps, areas 3 to
+    11 times apart), a flow moves the boundary, so its area grows as t squared and falls below
+    the truth, which grows as a sphere's cap does: linearly. ``stack.RETIME_RATIO`` (off by
+    default: it costs a costal cartilage on a label volume, benchmarks/RESULTS.md) re-times
+    flows between regions 3 or more times apart in area to the linear blend of the two areas.
+    Off: exact Dice 0.832 (Femoral Head RT at -32.5 mm), 0.622, 0.954, 0.935 (Femoral Head Lt
+    at -72.5, Bladder at -57.5 and -55 mm); on: 0.903, 0.667, 0.960, 0.961."""
+    monkeypatch.setattr(stack, "RETIME_RATIO", 3.0)
+    out = tmp_path / "retimed.dcm"
+    fill_rtstruct_file(slicer["sparse"], out, rois=["Femoral Head RT", "Femoral Head Lt", "Bladder"])
+    frame = PlaneFrame.from_normal(np.array([0.0, 0.0, 1.0]))
+    full, filled = read_rtstruct(slicer["full"]), read_rtstruct(out)
+    dice = {}
+    for name, z in (("Femoral Head RT", -32.5), ("Femoral Head Lt", -72.5), ("Bladder", -57.5), ("Bladder", -55.0)):
+        a, b = (next(r for r in rs.rois if r.name == name) for rs in (full, filled))
+        ga, gb = (plane_geometries([(c.points, c.geometric_type) for c in r.contours], frame) for r in (a, b))
+        g, h = (next(v for s, v in planes.items() if abs(s - z) < 0.05) for planes in (ga, gb))
+        assert round(z, 2) not in slicer["kept"][a.number]
+        dice[name, z] = 2 * g.intersection(h).area / (g.area + h.area)
+    assert dice["Femoral Head RT", -32.5] >= 0.88, dice
+    assert np.mean(list(dice.values())) >= 0.86, dice
 
 
 def test_fill_without_ct_output_is_valid(slicer):

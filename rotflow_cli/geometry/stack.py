@@ -46,11 +46,15 @@ AREA_RANGE = (0.5, 1.6)
 #: A gap's stack terms use a neighbouring gap only when that gap is at most this many
 #: times as long or as short (None: any).
 CHAIN_RATIO: float | None = 2.0
-#: A one-to-one flow between regions whose areas differ by this factor or more (None: never)
-#: is taken, at each t where its area falls below the linear blend of the two areas, at the
-#: later (or earlier) time where it reaches that area, towards the larger region: flows
-#: interpolate the boundary, so a growing region's area grows as t squared (a sphere's cap
-#: grows linearly).
+#: A one-to-one flow between regions whose areas differ by this factor or more is taken, at
+#: each t where its area falls below the linear blend of the two areas, at the later (or
+#: earlier) time where it reaches that area, towards the larger region (None: off). A flow
+#: moves the boundary, so a growing region's area grows as t squared, where a round organ's
+#: end (a sphere's cap) grows linearly. Off: measured (benchmarks/RESULTS.md, helper h25b),
+#: 3.0 gains +0.0004 / +0.0008 on the TS CT / SlicerRT RTSTRUCTs at k = 3 (femoral heads'
+#: and bladder's ends +0.02 to +0.07 per plane) and +0.0005 / +0.0009 on the real label
+#: volumes at k = 3 / 5, but a costal cartilage of 90 -> 18 mm2 (TS CT 1 mm label 115, k = 5)
+#: falls 0.825 -> 0.766, under ITK MCI's 0.796; 1.0-2.0 lose on TS CT at k = 3.
 RETIME_RATIO: float | None = None
 
 
