@@ -97,7 +97,7 @@ def test_fill_without_ct_can_grow_round_ends_to_their_linear_area(slicer, tmp_pa
     """Where an ROI ends (the femoral heads' and the bladder's first and last gaps, areas 3 to
     11 times apart), a flow moves the boundary, so its area grows as t squared and falls below
     the truth, which grows as a sphere's cap does: linearly. ``stack.RETIME_RATIO`` (off by
-    default: it costs a costal cartilage on a label volume, benchmarks/RESULTS.md) re-times
+    default: it costs a rib's end on a label volume, benchmarks/RESULTS.md) re-times
     flows between regions 3 or more times apart in area to the linear blend of the two areas.
     Off: exact Dice 0.832 (Femoral Head RT at -32.5 mm), 0.622, 0.954, 0.935 (Femoral Head Lt
     at -72.5, Bladder at -57.5 and -55 mm); on: 0.903, 0.667, 0.960, 0.961."""

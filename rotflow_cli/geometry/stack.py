@@ -53,7 +53,7 @@ CHAIN_RATIO: float | None = 2.0
 #: end (a sphere's cap) grows linearly. Off: measured (benchmarks/RESULTS.md, helper h25b),
 #: 3.0 gains +0.0004 / +0.0008 on the TS CT / SlicerRT RTSTRUCTs at k = 3 (femoral heads'
 #: and bladder's ends +0.02 to +0.07 per plane) and +0.0005 / +0.0009 on the real label
-#: volumes at k = 3 / 5, but a costal cartilage of 90 -> 18 mm2 (TS CT 1 mm label 115, k = 5)
+#: volumes at k = 3 / 5, but a rib's end of 90 -> 18 pixels (TS CT 1 mm label 115, k = 5)
 #: falls 0.825 -> 0.766, under ITK MCI's 0.796; 1.0-2.0 lose on TS CT at k = 3.
 RETIME_RATIO: float | None = None
 
