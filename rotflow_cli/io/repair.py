@@ -100,6 +100,60 @@ def _drop_empty_contours(ds: Dataset) -> None:
                 del c.ContourImageSequence
 
 
+def _uid(item: Dataset, keyword: str) -> str:
+    return str(item.get(keyword, "") or "").strip()
+
+
+def _drop_empty_uids(ds: Dataset, where: str) -> None:
+    """References copied with empty UIDs (a de-identified CT series whose SOP, Series or
+    Study Instance UIDs were emptied, as rt-utils copies them): an image reference without
+    a SOP Instance UID is left out (one without its SOP Class gets CT Image Storage), a
+    series without a Series Instance UID is left out, and a study reference without a UID
+    names the structure set's study."""
+    images = series_gone = 0
+    for fr in ds.get("ReferencedFrameOfReferenceSequence", []):
+        for st in fr.get("RTReferencedStudySequence", []):
+            if not _uid(st, "ReferencedSOPInstanceUID") and _uid(ds, "StudyInstanceUID"):
+                st.ReferencedSOPClassUID = _uid(st, "ReferencedSOPClassUID") or "1.2.840.10008.3.1.2.3.1"
+                st.ReferencedSOPInstanceUID = ds.StudyInstanceUID
+            kept = []
+            for se in st.get("RTReferencedSeriesSequence", []):
+                if not _uid(se, "SeriesInstanceUID"):
+                    series_gone += 1
+                    continue
+                refs = se.get("ContourImageSequence", [])
+                good = [r for r in refs if _uid(r, "ReferencedSOPInstanceUID")]
+                images += len(refs) - len(good)
+                if len(good) < len(refs):
+                    se.ContourImageSequence = DicomSequence(good)
+                kept.append(se)
+            if "RTReferencedSeriesSequence" in st:
+                st.RTReferencedSeriesSequence = DicomSequence(kept)
+    for roi in ds.get("ROIContourSequence", []):
+        for c in roi.get("ContourSequence", []):
+            refs = c.get("ContourImageSequence", None)
+            if refs is None:
+                continue
+            good = [r for r in refs if _uid(r, "ReferencedSOPInstanceUID")]
+            images += len(refs) - len(good)
+            if not good:
+                del c.ContourImageSequence
+            elif len(good) < len(refs):
+                c.ContourImageSequence = DicomSequence(good)
+    for item in ds.iterall():
+        if getattr(item, "keyword", "") == "ContourImageSequence":
+            for r in item.value:
+                if not _uid(r, "ReferencedSOPClassUID"):
+                    r.ReferencedSOPClassUID = CT_IMAGE_SOP_CLASS
+    if images or series_gone:
+        log.warning(
+            "%s: %s without a UID (as copied from a de-identified series); left out "
+            "(give --ct to reference the CT series)", where,
+            " and ".join(t for t in (f"{images} image reference(s)" if images else "",
+                                     f"{series_gone} referenced series" if series_gone else "") if t),
+        )
+
+
 def _drop_empty_references(ds: Dataset, where: str) -> None:
     """RT Referenced Series without images, and the study and frame items left empty by them."""
     dropped = []
@@ -128,6 +182,7 @@ def repair(ds: Dataset, *, where: str) -> None:
     _fix_lengths(ds, where)
     _fix_deidentification(ds, where)
     _drop_empty_contours(ds)
+    _drop_empty_uids(ds, where)
     _drop_empty_references(ds, where)
 
 
@@ -164,8 +219,12 @@ def reference_ct_series(ds: Dataset, ct, *, where: str) -> None:
         st.ReferencedSOPInstanceUID = ct.study_uid
         fr.RTReferencedStudySequence = DicomSequence([st])
         studies = fr.RTReferencedStudySequence
-    others = [str(s.get("SeriesInstanceUID", "")) for st in studies for s in st.get("RTReferencedSeriesSequence", [])
-              if str(s.get("SeriesInstanceUID", "")) != ct.series_uid]
+    if not str(studies[0].get("ReferencedSOPInstanceUID", "") or ""):  # copied empty from a de-identified CT
+        studies[0].ReferencedSOPInstanceUID = ct.study_uid
+    if not str(ds.get("StudyInstanceUID", "") or ""):  # the study of the CT it references
+        ds.StudyInstanceUID = ct.study_uid
+    others = [str(s.get("SeriesInstanceUID", "") or "(no UID)") for st in studies
+              for s in st.get("RTReferencedSeriesSequence", []) if str(s.get("SeriesInstanceUID", "")) != ct.series_uid]
     studies[0].RTReferencedSeriesSequence = DicomSequence([series_reference(ct)])
     fr.RTReferencedStudySequence = DicomSequence([studies[0]])
     known = dict(zip(ct.sop_instance_uids, ct.sop_class_uids))

@@ -33,6 +33,12 @@ from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.io.atomic import atomic_path, check_dicom_complete, check_input_file, check_output
 from rotflow_cli.io.dicom_ct import SliceGeometry
 from rotflow_cli.io.repair import repair
+from rotflow_cli.io.seg_refs import (
+    ct_datasets,
+    drop_placeholders,
+    quiet_empty_duplicates,
+    stand_ins,
+)
 
 __all__ = [
     "SEG_SOP_CLASSES",
@@ -212,6 +218,7 @@ def read_seg(path: Path | str, *, budget=None) -> SegImage:
     from rotflow_cli.io.seg_overlap import any_overlap, as_masks, reverse_slices
 
     path = Path(path)
+    quiet_empty_duplicates()
     check_input_file(path, expected="a DICOM SEG")
     try:
         ds = pydicom.dcmread(path)
@@ -347,89 +354,6 @@ def grid_of(image: SegImage) -> SliceGeometry:
 # --- writing -------------------------------------------------------------------------------
 
 
-def ct_datasets(ct: SliceGeometry) -> list[pydicom.Dataset]:
-    """The CT's slice headers in ``ct`` order, with the UIDs read_ct_series completed."""
-    wanted = {u: i for i, u in enumerate(ct.sop_instance_uids)}
-    found: list[pydicom.Dataset | None] = [None] * len(wanted)
-    for path in sorted(p for p in Path(ct.source).iterdir() if p.is_file()):
-        try:
-            ds = pydicom.dcmread(path, stop_before_pixels=True)
-        except Exception:
-            continue
-        uid = str(ds.get("SOPInstanceUID", "") or ds.file_meta.get("MediaStorageSOPInstanceUID", ""))
-        if uid in wanted:
-            found[wanted[uid]] = ds
-    if any(ds is None for ds in found):
-        raise InputError(f"{ct.source}: CT slices changed while being read")
-    for ds, uid, cls in zip(found, ct.sop_instance_uids, ct.sop_class_uids):
-        ds.SOPInstanceUID, ds.SOPClassUID = uid, cls
-        ds.StudyInstanceUID, ds.SeriesInstanceUID = ct.study_uid, ct.series_uid
-        for kw in ("PatientID", "PatientName", "PatientBirthDate", "PatientSex", "AccessionNumber",
-                   "StudyID", "StudyDate", "StudyTime", "ReferringPhysicianName"):
-            if kw not in ds:
-                setattr(ds, kw, "")
-    return found
-
-
-def _stand_ins(image: SegImage) -> tuple[list, list]:
-    """Source images of a SEG that was read, as metadata stand-ins for highdicom.
-
-    ``source``: the referenced instances of the first referenced series whose position
-    a frame gives (through its Derivation Image Sequence); ``further``: the other
-    referenced instances (referenced again, not used for geometry).
-    """
-    from rotflow_cli.io.dicom_ct import PATIENT_STUDY_KEYWORDS
-
-    ref = image.header
-    positions: dict[str, list[float]] = {}
-    for item in ref.get("PerFrameFunctionalGroupsSequence", []):
-        pos = item.get("PlanePositionSequence")
-        for der in item.get("DerivationImageSequence", []):
-            for s in der.get("SourceImageSequence", []):
-                if pos and "ReferencedFrameNumber" not in s:
-                    positions.setdefault(
-                        str(s.ReferencedSOPInstanceUID), [float(v) for v in pos[0].ImagePositionPatient]
-                    )
-    shared = ref.SharedFunctionalGroupsSequence[0]
-    measures = shared.PixelMeasuresSequence[0]
-    source, further = [], []
-    for n, series in enumerate(ref.get("ReferencedSeriesSequence", [])):
-        for inst in series.get("ReferencedInstanceSequence", []):
-            ds = pydicom.Dataset()
-            if not source:  # highdicom copies patient and study from the first source image
-                for kw in PATIENT_STUDY_KEYWORDS:
-                    if kw in ref:
-                        ds[kw] = copy.deepcopy(ref[kw])
-                for kw in ("PatientID", "PatientName", "PatientBirthDate", "PatientSex", "AccessionNumber",
-                           "StudyID", "StudyDate", "StudyTime", "ReferringPhysicianName"):
-                    if kw not in ds:
-                        setattr(ds, kw, "")
-            ds.StudyInstanceUID = ref.StudyInstanceUID
-            ds.FrameOfReferenceUID = ref.FrameOfReferenceUID
-            ds.SeriesInstanceUID = series.SeriesInstanceUID
-            ds.SOPClassUID = inst.ReferencedSOPClassUID
-            ds.SOPInstanceUID = inst.ReferencedSOPInstanceUID
-            ds.Modality = "OT"
-            ds.Rows, ds.Columns = ref.Rows, ref.Columns
-            ds.ImageOrientationPatient = shared.PlaneOrientationSequence[0].ImageOrientationPatient
-            ds.PixelSpacing = measures.PixelSpacing
-            if "SliceThickness" in measures:
-                ds.SliceThickness = measures.SliceThickness
-            uid = str(inst.ReferencedSOPInstanceUID)
-            if n == 0 and uid in positions:
-                ds.ImagePositionPatient = positions[uid]
-                source.append(ds)
-            else:  # no position: referenced only (highdicom skips it without a frame of reference)
-                ds.FrameOfReferenceUID = ""
-                further.append(ds)
-    if not source:
-        raise InputError(
-            f"{image.path}: no frame references a source image, so the new SEG could not "
-            "reference its CT; pass --ct with the CT series"
-        )
-    return source, further
-
-
 def new_segments(names: list[tuple[int, str]], *, description: str,
                  colors: dict[int, tuple[int, int, int]] | None = None) -> list[SegSegment]:
     """Segments 1..N for label values and names ``[(value, name), ...]``, in that order.
@@ -536,6 +460,7 @@ def write_seg(
     from rotflow_cli.io.seg_overlap import segmentation_class
 
     path = Path(path)
+    quiet_empty_duplicates()
     check_output(path, list(inputs), force=force)
     if path.suffix.lower() != ".dcm":
         raise OutputError(f"{path}: a DICOM SEG output needs the extension .dcm")
@@ -553,12 +478,13 @@ def write_seg(
         pixels = np.moveaxis(stack, 0, 3).astype(np.uint8)
     if not pixels.any():
         raise InputError(f"{path}: nothing to write: every segment is empty")
+    placeholders: set[str] = set()
     if ct is not None:
         source, further = ct_datasets(ct), None
         if pixels.shape[:3] != tuple(ct.shape):
             raise ValueError("the volume is not on the CT grid")
     elif like is not None:
-        source, further = _stand_ins(like)
+        source, further, placeholders = stand_ins(like)
         pixels = hd.Volume(
             pixels, np.asarray(affine, float), coordinate_system="PATIENT",
             frame_of_reference_uid=like.frame_of_reference_uid,
@@ -582,6 +508,7 @@ def write_seg(
     except ValueError as exc:
         raise InputError(f"{path}: the SEG cannot be made: {' '.join(str(exc).split())[:200]}") from exc
     _say_once(said, where=str(path))
+    drop_placeholders(seg, placeholders, where=str(path), source=like.path if like is not None else path)
     # what highdicom copied from the source images, repaired as the RTSTRUCT writer does
     repair(seg, where=str(path))
     try:
