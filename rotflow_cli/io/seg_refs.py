@@ -103,7 +103,7 @@ def stand_ins(image) -> tuple[list, list, set[str]]:
         for inst in series.get("ReferencedInstanceSequence", []):
             uid = _uid(inst.get("ReferencedSOPInstanceUID")) or made_up()
             ds = pydicom.Dataset()
-            if not source and not further:  # highdicom copies patient and study from the first
+            if not source:  # highdicom copies patient and study from the first source image
                 for kw in PATIENT_STUDY_KEYWORDS:
                     if kw in ref:
                         ds[kw] = copy.deepcopy(ref[kw])

@@ -7,8 +7,10 @@ not overlap share one 3-D label volume (a *layer*); Slicer puts segments that ov
 further layers, a 4-D array. Read here, each segment gets its **number**: the label value
 rotflow recorded in its tags when it wrote the segment (``rotflow.LabelValue``, the label of a
 label image, the ROI Number of an RTSTRUCT, as a SEG's Tracking ID records it), when every
-segment has one and no two share it; otherwise its position in the file, 1..N, the label value
-Slicer's "Export to label map" gives it. Each layer becomes a label volume of those numbers, so
+segment has one and no two share it; else the label value its voxels hold in the file
+(``_LabelValue``), when no two segments share one (one layer: a label map imported into Slicer
+keeps its values, 1, 5, 52 ...); otherwise (layers, whose values repeat) its position in the
+file, 1..N, the label value Slicer's "Export to label map" gives it. Each layer becomes a label volume of those numbers, so
 the layers' numbers never clash and each layer can be filled as a label image. Written, each
 segment keeps what the input said of it (ID, name, colour, terminology, tags), gets its number
 in its tags, and is stored as slicerio stores segments: in the first layer where it overlaps
@@ -42,7 +44,8 @@ LABEL_TAG = "rotflow.LabelValue"
 def segment_numbers(segments: list[dict]) -> list[int]:
     """The number of each segment (slicerio's descriptions, in file order): the label values
     rotflow recorded in their tags (:data:`LABEL_TAG`) when every segment has a distinct
-    one, else the positions 1..N.
+    one, else the label values of their voxels in the file (``labelValue``) when no two
+    share one, else the positions 1..N.
 
     Examples
     --------
@@ -50,12 +53,19 @@ def segment_numbers(segments: list[dict]) -> list[int]:
     [5, 117]
     >>> segment_numbers([{"tags": {LABEL_TAG: "5"}}, {"name": "drawn in Slicer"}])
     [1, 2]
+    >>> segment_numbers([{"labelValue": 1}, {"labelValue": 5}, {"labelValue": 52}])
+    [1, 5, 52]
+    >>> segment_numbers([{"labelValue": 1, "layer": 0}, {"labelValue": 1, "layer": 1}])
+    [1, 2]
     """
-    recorded = [str((s.get("tags") or {}).get(LABEL_TAG, "")).strip() for s in segments]
-    if all(r.isdigit() for r in recorded):
-        values = [int(r) for r in recorded]
-        if len(set(values)) == len(values) and min(values, default=1) >= 1 and max(values, default=1) <= 65535:
-            return values
+    for values in (
+        [str((s.get("tags") or {}).get(LABEL_TAG, "")).strip() for s in segments],
+        [str(s.get("labelValue", "")).strip() for s in segments],
+    ):
+        if all(v.isdigit() for v in values):
+            numbers = [int(v) for v in values]
+            if len(set(numbers)) == len(numbers) and min(numbers, default=1) >= 1 and max(numbers, default=1) <= 65535:
+                return numbers
     return list(range(1, len(segments) + 1))
 
 

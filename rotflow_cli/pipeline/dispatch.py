@@ -119,7 +119,11 @@ def fill_any(
 
     check_output(output, [path], force=force)
     with tempfile.TemporaryDirectory(dir=output.parent, prefix=".rotflow-fill-") as tmp:
-        filled = Path(tmp) / ("filled.nii.gz" if src is Kind.LABELMAP else "filled.dcm")
+        from rotflow_cli.io.slicerseg import is_seg_nrrd
+
+        # a 3D Slicer segmentation stays one (its layers: segments that overlap), a label image a NIfTI
+        name = "filled.dcm" if src is not Kind.LABELMAP else "filled.seg.nrrd" if is_seg_nrrd(path) else "filled.nii.gz"
+        filled = Path(tmp) / name
         result = _fill_same(src, path, filled, ct_dir=ct_dir, axis=axis, holes=holes, spacing=spacing, force=False,
                             workers=workers, **options)
         with _named(filled, f"{path} (filled)"):
@@ -244,6 +248,12 @@ def _convert_filled(src, dst, filled: Path, output: Path, *, ct_dir, holes, forc
     from rotflow_cli.structures.kinds import Kind
 
     if src is Kind.LABELMAP:
+        from rotflow_cli.io.slicerseg import is_seg_nrrd, read_seg_nrrd
+
+        if is_seg_nrrd(filled) and read_seg_nrrd(filled).overlapping:  # each segment from its own mask
+            from rotflow_cli.pipeline.slicer import segmentation_to_dicom
+
+            return segmentation_to_dicom(filled, ct_dir, output, kind=dst.value, force=force, holes=holes or "xor")
         if dst is Kind.SEG:
             return segc.labels_to_seg(filled, ct_dir, output, force=force)
         return conv.labels_to_rtstruct(filled, ct_dir, output, force=force, holes=holes or "xor")

@@ -241,7 +241,8 @@ def find_cases(folder: Path | str, output_dir: Path | str, *, pattern: str | Non
         log.warning(
             "%s: skipped %d file(s) that are not label images: %s%s", folder, len(skipped),
             ", ".join(map(str, skipped[:8])) + (" ..." if len(skipped) > 8 else ""),
-            f" ({len(dicom)} DICOM: an RTSTRUCT needs a manifest row 'input,output,ct' with its CT folder)"
+            f" ({len(dicom)} DICOM: an RTSTRUCT or a SEG is a manifest row 'input,output.dcm,ct', the CT "
+            "folder optional for a SEG)"
             if dicom else "",
         )
     if not cases:
