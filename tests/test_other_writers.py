@@ -232,3 +232,27 @@ def test_batch_of_a_folder_says_how_a_seg_is_taken(case, tmp_path):
     proc = rotflow("batch", tmp_path / "m.csv", "-o", tmp_path / "out2", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert dciodvfy_errors(tmp_path / "out2" / "b_filled.dcm") == []
+
+
+def test_qa_compare_says_when_the_reference_is_the_drawn_input(case):
+    """`qa compare DRAWN FILLED --drawn DRAWN` (the three files of the README's example, the
+    first one wrong) scored Dice 0 and HD95 n/a for every structure, exit 0, without a word."""
+    tmp = case["tmp"]
+    filled = tmp / "values_all_filled.nii.gz"
+    assert rotflow("fill", case["image"], "-o", filled, cwd=tmp).returncode == 0
+    proc = rotflow("qa", "compare", case["image"], filled, "--drawn", case["image"], cwd=tmp)
+    assert proc.returncode == 0, proc.stderr
+    warned = [ln for ln in proc.stderr.splitlines() if "REFERENCE must be the complete segmentation" in ln]
+    assert len(warned) == 1 and "3 of 3 structure(s)" in warned[0], proc.stderr
+    # the same fill against the complete segmentation it was thinned from: no such warning
+    full = tmp / "values_full.nii.gz"
+    img = sitk.ReadImage(str(case["image"]))
+    seg = sitk.ReadImage(str(ROOT / "tests" / "data" / "dicom" / "ts_ct_seg.nii.gz"))
+    arr = sitk.GetArrayFromImage(sitk.Resample(seg, img, sitk.Transform(), sitk.sitkNearestNeighbor, 0, sitk.sitkUInt8))
+    arr[~np.isin(arr, list(NAMES))] = 0
+    out = sitk.GetImageFromArray(arr)
+    out.CopyInformation(img)
+    sitk.WriteImage(out, str(full))
+    proc = rotflow("qa", "compare", full, filled, "--drawn", case["image"], cwd=tmp)
+    assert proc.returncode == 0, proc.stderr
+    assert "REFERENCE must be" not in proc.stderr

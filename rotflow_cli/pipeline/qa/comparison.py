@@ -389,6 +389,13 @@ def _scored(structures, results_of, drawn_of, where: str, every: int | None = No
                 log.warning("%s: structure %s has no slice between drawn slices; not scored", where, s.name)
                 continue
         out.append(results_of(s, on))
+    empty = [r.name for r in out if r.slices and not any(sl.area_ref_mm2 for sl in r.slices)]
+    if drawn_of is not None and empty:  # REFERENCE given the drawn input (a slip: it scores 0)
+        log.warning(
+            "%s: the reference has nothing on the slices the fill made for %d of %d structure(s) (%s), "
+            "so they score Dice 0: REFERENCE must be the complete segmentation, not the drawn input",
+            where, len(empty), len(out), ", ".join(empty[:4]) + (" ..." if len(empty) > 4 else ""),
+        )
     return out
 
 
