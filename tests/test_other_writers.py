@@ -256,3 +256,35 @@ def test_qa_compare_says_when_the_reference_is_the_drawn_input(case):
     proc = rotflow("qa", "compare", full, filled, "--drawn", case["image"], cwd=tmp)
     assert proc.returncode == 0, proc.stderr
     assert "REFERENCE must be" not in proc.stderr
+
+
+def test_plastimatch_rtstruct_numbers_its_first_roi_0(case):
+    """plastimatch numbers ROIs from 0: `--labels 0` said "0 is the background" of an ROI
+    that is there; it says to choose it by name, and by name it fills, keeping its number."""
+    import shutil
+
+    exe = shutil.which("plastimatch")
+    assert exe, "plastimatch (Debian package plastimatch) is required by the interoperability tests"
+    tmp = case["tmp"]
+    image = sitk.ReadImage(str(case["image"]))
+    values = sitk.GetArrayFromImage(image)
+    bits = np.zeros(values.shape, np.uint32)  # plastimatch's structure-set image: one bit per structure
+    for i, v in enumerate(NAMES):
+        bits[values == v] |= np.uint32(1 << i)
+    ss = sitk.GetImageFromArray(bits)
+    ss.CopyInformation(image)
+    sitk.WriteImage(ss, str(tmp / "ss.nrrd"))
+    (tmp / "ss.txt").write_text("".join(f"{i}|255 0 0|{n}\n" for i, n in enumerate(NAMES.values())))
+    subprocess.run([exe, "convert", "--input-ss-img", str(tmp / "ss.nrrd"), "--input-ss-list", str(tmp / "ss.txt"),
+                    "--output-dicom", str(tmp / "pm")], check=True, capture_output=True, timeout=300)
+    rs = next((tmp / "pm").glob("*.dcm"))
+    numbers = {s.ROIName: int(s.ROINumber) for s in pydicom.dcmread(rs).StructureSetROISequence}
+    assert numbers["Spleen"] == 0, numbers
+    proc = rotflow("fill", rs, "-o", tmp / "pm_filled0.dcm", "--labels", "0", cwd=tmp)
+    assert proc.returncode == 3 and "is chosen by its name" in proc.stderr, proc.stderr
+    out = tmp / "pm_filled.dcm"
+    proc = rotflow("fill", rs, "-o", out, "--labels", "spleen", cwd=tmp)
+    assert proc.returncode == 0, proc.stderr
+    assert dciodvfy_errors(out) == []
+    filled = {s.ROIName: int(s.ROINumber) for s in pydicom.dcmread(out).StructureSetROISequence}
+    assert filled == numbers

@@ -78,7 +78,8 @@ def _token(item, *, what: str) -> int | str:
     else:
         raise InputError(f"{what}: {item!r} is neither a label number nor a name")
     if value < 1:
-        raise InputError(f"{what}: {item!r}: numbers are positive integers (0 is the background)")
+        raise InputError(f"{what}: {item!r}: numbers are positive integers (0 is the background; an ROI "
+                         "numbered 0, as plastimatch numbers its first, is chosen by its name)")
     return value
 
 
