@@ -288,3 +288,18 @@ def test_plastimatch_rtstruct_numbers_its_first_roi_0(case):
     assert dciodvfy_errors(out) == []
     filled = {s.ROIName: int(s.ROINumber) for s in pydicom.dcmread(out).StructureSetROISequence}
     assert filled == numbers
+
+
+def test_qa_of_an_overlapping_slicer_segmentation_says_what_to_do(case):
+    """qa check / qa compare of a .seg.nrrd in layers said "write a .seg.nrrd, an RTSTRUCT or a
+    SEG instead" (a check writes nothing); it names the conversion to a SEG, which qa takes."""
+    tmp = case["tmp"]
+    for argv in (["qa", "check", case["layers"]], ["qa", "compare", case["layers"], case["layers"]]):
+        proc = rotflow(*argv, cwd=tmp)
+        assert proc.returncode == 3, proc.stderr
+        assert "--format seg" in proc.stderr and "instead" not in proc.stderr, proc.stderr
+    seg = tmp / "layers_as_seg.dcm"
+    proc = rotflow("convert", case["layers"], "--ct", case["ct"], "-o", seg, "--format", "seg", cwd=tmp)
+    assert proc.returncode == 0, proc.stderr
+    proc = rotflow("qa", "check", seg, cwd=tmp)
+    assert proc.returncode == 0 and "4 structure(s)" in proc.stderr, proc.stderr

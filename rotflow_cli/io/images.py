@@ -270,11 +270,17 @@ def _sitk_from(array: np.ndarray, affine: np.ndarray) -> sitk.Image:
     return img
 
 
-def _read_slicer(path: Path) -> LabelImage:
+def _read_slicer(path: Path, doing: str = "fill") -> LabelImage:
     """A ``.seg.nrrd`` whose segments do not overlap, as a label image of segment numbers."""
     from rotflow_cli.io.slicerseg import read_seg_nrrd
 
     seg = read_seg_nrrd(path)
+    if seg.overlapping and doing in ("compare", "check"):  # qa takes overlapping segments in DICOM
+        raise InputError(
+            f"{path}: its segments overlap ({seg.layers.shape[0]} layers), which qa cannot take from a "
+            f".seg.nrrd; convert it to a SEG (rotflow convert {path.name} --ct CT -o SEG.dcm --format seg) "
+            f"and {doing} that"
+        )
     array = seg.label_map()
     return LabelImage(array=array, spacing=seg.spacing, image=_sitk_from(array, seg.affine), path=path,
                       segments=seg.by_number(), segmentation_header=seg.header)
@@ -369,7 +375,7 @@ def read_label_image(path: Path | str, *, doing: str = "fill") -> LabelImage:
     check_input_file(path)
     check_memory(path, doing=doing)
     if _is_slicer(path):
-        return _read_slicer(path)
+        return _read_slicer(path, doing)
     try:
         image = _itk_read(path)
     except RuntimeError as exc:
