@@ -303,3 +303,46 @@ def test_qa_of_an_overlapping_slicer_segmentation_says_what_to_do(case):
     assert proc.returncode == 0, proc.stderr
     proc = rotflow("qa", "check", seg, cwd=tmp)
     assert proc.returncode == 0 and "4 structure(s)" in proc.stderr, proc.stderr
+
+
+def test_overlapping_structures_convert_to_a_layered_slicer_segmentation(case):
+    """An RTSTRUCT or a SEG whose structures overlap, to a .seg.nrrd, was exit 3 ("a label map
+    cannot hold them"), though a .seg.nrrd holds them in layers, as Slicer does."""
+    import slicerio
+
+    tmp = case["tmp"]
+    ref = sitk.ReadImage(str(case["image"]))
+
+    def masks(path):  # name -> mask in patient space, resampled onto the label image's grid
+        seg = slicerio.read_segmentation(str(path))
+        m = np.asarray(seg["ijkToLPS"], float)
+        out = {}
+        for s in seg["segments"]:
+            img = sitk.GetImageFromArray(np.transpose(slicerio.segment_mask(seg, s["id"]), (2, 1, 0)).astype(np.uint8))
+            spacing = np.linalg.norm(m[:3, :3], axis=0)
+            img.SetSpacing(tuple(spacing))
+            img.SetDirection(tuple((m[:3, :3] / spacing).ravel()))
+            img.SetOrigin(tuple(m[:3, 3]))
+            on = sitk.Resample(img, ref, sitk.Transform(), sitk.sitkNearestNeighbor, 0, sitk.sitkUInt8)
+            out[s["name"]] = sitk.GetArrayFromImage(on) > 0
+        return out, {s["layer"] for s in seg["segments"]}
+
+    want, _ = masks(case["layers"])
+    rs, seg = tmp / "ov_RS.dcm", tmp / "ov_SEG.dcm"
+    assert rotflow("convert", case["layers"], "--ct", case["ct"], "-o", rs, cwd=tmp).returncode == 0
+    assert rotflow("convert", case["layers"], "--ct", case["ct"], "-o", seg, "--format", "seg", cwd=tmp).returncode == 0
+    for dicom, extra in ((rs, ["--ct", case["ct"]]), (seg, [])):
+        out = tmp / f"{dicom.stem}_back.seg.nrrd"
+        proc = rotflow("convert", dicom, *extra, "-o", out, cwd=tmp)
+        assert proc.returncode == 0, proc.stderr
+        got, layers = masks(out)
+        assert len(layers) == 2 and sorted(got) == sorted(want)
+        for name, mask in want.items():
+            assert mask.any() and np.array_equal(got[name], mask), (dicom.name, name)
+    # a label map still cannot: the message names the .seg.nrrd
+    proc = rotflow("convert", seg, "-o", tmp / "ov.nii.gz", cwd=tmp)
+    assert proc.returncode == 3 and ".seg.nrrd to keep them in layers" in proc.stderr, proc.stderr
+    # a fill written as a .seg.nrrd keeps them too
+    out = tmp / "ov_filled.seg.nrrd"
+    proc = rotflow("fill", seg, "-o", out, cwd=tmp)
+    assert proc.returncode == 0 and "3D Slicer segmentation" in proc.stderr, proc.stderr

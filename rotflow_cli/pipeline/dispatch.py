@@ -48,7 +48,8 @@ class FillConvertResult:
 
     def summary(self) -> str:
         head = self.fill.summary().rsplit(" -> ", 1)[0]
-        return f"{head}, written as {self.kind.what} ({self.convert.count} structures) -> {self.output}"
+        what = "a 3D Slicer segmentation" if str(self.output).lower().endswith(".seg.nrrd") else self.kind.what
+        return f"{head}, written as {what} ({self.convert.count} structures) -> {self.output}"
 
 
 def fill_any(
@@ -238,7 +239,7 @@ def _fill_same(src, path, output, *, ct_dir, axis, holes, spacing, force, worker
 
 #: what to do when the filled structures overlap and a label map cannot hold them
 _FILL_OVERLAP_REMEDY = ("pass --overlap smaller to give each shared voxel to the smaller {one}, or write the fill "
-                        "as a .dcm (and convert that to a folder of masks)")
+                        "as a .seg.nrrd (layers) or a .dcm (and convert that to a folder of masks)")
 
 
 def _convert_filled(src, dst, filled: Path, output: Path, *, ct_dir, holes, force, overlap=None):

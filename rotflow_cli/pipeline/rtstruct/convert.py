@@ -52,6 +52,7 @@ __all__ = [
     "rtstruct_to_masks",
     "rtstruct_to_mask_files",
     "masks_to_files",
+    "masks_to_layers",
     "roi_plane_polygons",
     "drop_collinear",
     "parse_names",
@@ -414,6 +415,42 @@ def write_label_map(
     return ConvertResult(src, output, f"{what} to a label map", len(names), [output, sidecar])
 
 
+def masks_to_layers(
+    src: Path, masks: dict[str, np.ndarray], numbers: dict[str, int], ct: SliceGeometry, output: Path, *,
+    force: bool, colors: dict[str, tuple[int, int, int]] | None = None, what: str = "ROIs",
+) -> ConvertResult:
+    """Named masks that overlap, on the grid ``ct``, as a 3D Slicer segmentation in layers:
+    each mask in the first layer where it overlaps nothing (as Slicer and slicerio store
+    segments), so every one stays whole; numbers from ``numbers`` (1..N when they cannot
+    be label values)."""
+    from rotflow_cli.io.slicerseg import new_segment, write_seg_nrrd
+
+    check_output(output, [src], force=force)
+    names = list(masks)
+    values = [numbers[n] for n in names]
+    if len(set(values)) != len(values) or min(values) < 1 or max(values) > 65535:
+        values = list(range(1, len(names) + 1))
+    dtype = np.uint8 if max(values) < 256 else np.uint16
+    layers: list[np.ndarray] = []
+    for n, v in zip(names, values):
+        layer = next((lay for lay in layers if not lay[masks[n]].any()), None)
+        if layer is None:
+            layer = np.zeros(ct.shape, dtype)
+            layers.append(layer)
+        layer[masks[n]] = v
+    gaps = np.diff(ct.positions)
+    affine = np.eye(4)  # (slice, row, col, 1) -> LPS mm; the mean slice spacing, as a label map gets
+    affine[:3, 0] = ct.normal * (float(gaps.mean()) if gaps.size else 1.0)
+    affine[:3, 1] = ct.col_dir * float(ct.spacing[0])
+    affine[:3, 2] = ct.row_dir * float(ct.spacing[1])
+    affine[:3, 3] = ct.origins[0]
+    shades = colors or {}
+    write_seg_nrrd(output, np.stack(layers), affine,
+                   {v: new_segment(v, n, shades.get(n)) for n, v in zip(names, values)})
+    log.info("%s: %s that overlap written in %d layers", src, what, len(layers))
+    return ConvertResult(src, output, f"{what} to a 3D Slicer segmentation", len(names), [output])
+
+
 def masks_to_files(
     rs_path: Path, masks: dict[str, np.ndarray], numbers: dict[str, int], ct: SliceGeometry,
     output: Path, *, force: bool, overlap: str = "error", what: str = "ROIs",
@@ -434,12 +471,15 @@ def masks_to_files(
             count += masks[n]
         shared = count > 1
         contested = int(shared.sum())
+        if contested and overlap == "error" and str(output).lower().endswith(".seg.nrrd"):
+            del count, shared  # a Slicer segmentation holds overlapping segments, in layers
+            return masks_to_layers(rs_path, masks, numbers, ct, output, force=force, colors=colors, what=what)
         if contested and overlap == "error":
             raise InputError(
                 f"{rs_path}: {contested} voxels are in several {what} ({_overlap_pairs(masks, names, shared)}); "
                 f"a label map cannot hold them: "
-                + (remedy or f"give a folder as -o to get one file per {one}, or --overlap smaller to give each "
-                              f"shared voxel to the smaller {one}")
+                + (remedy or f"give a folder as -o to get one file per {one}, a .seg.nrrd to keep them in "
+                              f"layers, or --overlap smaller to give each shared voxel to the smaller {one}")
             )
         # Label values are the given numbers (ROI Numbers, or the label values a SEG recorded:
         # a convert round trip gives the labels back), unless they do not fit a label map:
