@@ -146,6 +146,10 @@ def test_highdicom_seg_of_a_deidentified_ct_fills_into_a_valid_seg(case):
     proc = rotflow("fill", case["seg"], "--ct", case["ct"], "-o", on_ct, cwd=tmp)
     assert proc.returncode == 0, proc.stderr
     assert dciodvfy_errors(on_ct) == []
+    # written as a label map (through a temporary SEG): no word of the temporary's references
+    proc = rotflow("fill", case["seg"], "-o", tmp / "filled_own.nii.gz", cwd=tmp)
+    assert proc.returncode == 0, proc.stderr
+    assert ".rotflow-fill-" not in proc.stderr and "SOP Instance UID" not in proc.stderr, proc.stderr
     a = hd.seg.segread(own).get_volume(combine_segments=False)
     b = hd.seg.segread(on_ct).get_volume(combine_segments=False)
     np.testing.assert_allclose(a.affine, b.affine, atol=1e-6)
@@ -346,3 +350,12 @@ def test_overlapping_structures_convert_to_a_layered_slicer_segmentation(case):
     out = tmp / "ov_filled.seg.nrrd"
     proc = rotflow("fill", seg, "-o", out, cwd=tmp)
     assert proc.returncode == 0 and "3D Slicer segmentation" in proc.stderr, proc.stderr
+
+
+def test_batch_manifest_names_the_row_of_a_bad_labels_cell(case, tmp_path):
+    """A manifest row's `labels` cell `0` (plastimatch's first ROI) stopped the batch with
+    "--labels: '0': ...", naming neither the manifest nor the row."""
+    (tmp_path / "m.csv").write_text(f"input,output,labels\n{case['seg']},a.dcm,Liver\n{case['seg']},b.dcm,0\n")
+    proc = rotflow("batch", tmp_path / "m.csv", "-o", tmp_path / "out", cwd=tmp_path)
+    assert proc.returncode == 3, proc.stderr
+    assert "m.csv, line 3: labels: '0'" in proc.stderr, proc.stderr

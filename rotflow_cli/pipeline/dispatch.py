@@ -125,8 +125,9 @@ def fill_any(
         # a 3D Slicer segmentation stays one (its layers: segments that overlap), a label image a NIfTI
         name = "filled.dcm" if src is not Kind.LABELMAP else "filled.seg.nrrd" if is_seg_nrrd(path) else "filled.nii.gz"
         filled = Path(tmp) / name
-        result = _fill_same(src, path, filled, ct_dir=ct_dir, axis=axis, holes=holes, spacing=spacing, force=False,
-                            workers=workers, **options)
+        with _quiet_references():  # what the temporary SEG references is not written
+            result = _fill_same(src, path, filled, ct_dir=ct_dir, axis=axis, holes=holes, spacing=spacing,
+                                force=False, workers=workers, **options)
         with _named(filled, f"{path} (filled)"):
             converted = _convert_filled(src, dst, filled, output, ct_dir=ct_dir, holes=holes, force=force,
                                         overlap=overlap)
@@ -146,6 +147,21 @@ def _check_on_ct(path: Path, ct_dir) -> None:
 
     shape, affine = header_geometry(path)
     ct_axes(shape, affine, read_ct_series(ct_dir), name=str(path))
+
+
+@contextmanager
+def _quiet_references():
+    """The warnings of :mod:`rotflow_cli.io.seg_refs` (the source references a SEG gets or
+    leaves out) switched off: for a SEG written only to be converted to another kind."""
+    import logging
+
+    logger = logging.getLogger("rotflow_cli.io.seg_refs")
+    old = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
 
 
 @contextmanager

@@ -275,7 +275,10 @@ def _row_options(cells: dict[str, str], where: str) -> dict:
     if cells.get("labels"):
         from rotflow_cli.structures.model import Selection
 
-        Selection.of(cells["labels"])  # a bad item is the manifest's error, before any case runs
+        try:  # a bad item is the manifest's error, before any case runs, naming its row
+            Selection.of(cells["labels"])
+        except InputError as exc:
+            raise InputError(f"{where}: labels: {str(exc).split(': ', 1)[-1]}") from exc
         out["labels"] = cells["labels"]
     return out
 
