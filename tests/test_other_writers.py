@@ -359,3 +359,19 @@ def test_batch_manifest_names_the_row_of_a_bad_labels_cell(case, tmp_path):
     proc = rotflow("batch", tmp_path / "m.csv", "-o", tmp_path / "out", cwd=tmp_path)
     assert proc.returncode == 3, proc.stderr
     assert "m.csv, line 3: labels: '0'" in proc.stderr, proc.stderr
+
+
+def test_overlapping_slicer_segmentation_converts_to_mask_files(case, tmp_path):
+    """A .seg.nrrd in layers to a folder of masks was exit 3 ("write a .seg.nrrd, an RTSTRUCT
+    or a SEG instead"), though one file per segment holds what overlaps."""
+    out = tmp_path / "masks"
+    proc = rotflow("convert", case["layers"], "-o", f"{out}/", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    files = sorted(p.name for p in out.iterdir())
+    assert files == sorted(["Spleen.nii.gz", "Liver.nii.gz", "Stomach.nii.gz", "Liver_margin.nii.gz"])
+    liver = sitk.GetArrayFromImage(sitk.ReadImage(str(out / "Liver.nii.gz"))) > 0
+    margin = sitk.GetArrayFromImage(sitk.ReadImage(str(out / "Liver_margin.nii.gz"))) > 0
+    image = sitk.ReadImage(str(case["image"]))
+    assert np.array_equal(liver, sitk.GetArrayFromImage(image) == 5)  # same grid, same voxels
+    assert (liver & margin).sum() == liver.sum() and margin.sum() > liver.sum()  # the overlap kept
+    assert sitk.ReadImage(str(out / "Liver.nii.gz")).GetDirection() == image.GetDirection()

@@ -29,6 +29,7 @@ __all__ = [
     "LabelImage",
     "read_label_image",
     "check_label_header",
+    "segmentation_layers",
     "header_geometry",
     "write_label_image",
     "write_image",
@@ -284,6 +285,21 @@ def _read_slicer(path: Path, doing: str = "fill") -> LabelImage:
     array = seg.label_map()
     return LabelImage(array=array, spacing=seg.spacing, image=_sitk_from(array, seg.affine), path=path,
                       segments=seg.by_number(), segmentation_header=seg.header)
+
+
+def segmentation_layers(path: Path | str, *, doing: str = "convert") -> tuple[LabelImage, dict[int, np.ndarray]]:
+    """A ``.seg.nrrd`` whose segments may overlap: a :class:`LabelImage` of its grid (its
+    first layer, to write masks on) and, by segment number, the layer that holds it (the
+    segment's mask is ``layer == number``)."""
+    from rotflow_cli.io.slicerseg import read_seg_nrrd
+
+    path = Path(path)
+    check_input_file(path)
+    check_memory(path, doing=doing)
+    seg = read_seg_nrrd(path)
+    where = {int(n): layer for layer in seg.layers for n in np.unique(layer) if n}
+    like = LabelImage(array=seg.layers[0], spacing=seg.spacing, image=_sitk_from(seg.layers[0], seg.affine), path=path)
+    return like, {n: where.get(n, seg.layers[0]) for n in seg.numbers}
 
 
 def write_image(image: sitk.Image, path: Path, *, names: dict[int, str] | None = None,

@@ -12,7 +12,12 @@ import numpy as np
 
 from rotflow_cli.errors import OutputError
 from rotflow_cli.io.atomic import check_output, compound_suffix
-from rotflow_cli.io.images import check_label_header, read_label_image, write_label_image
+from rotflow_cli.io.images import (
+    check_label_header,
+    read_label_image,
+    segmentation_layers,
+    write_label_image,
+)
 from rotflow_cli.io.labelnames import (
     read_label_colors,
     read_label_names,
@@ -92,8 +97,13 @@ def label_image_to_masks(
     if not output.parent.is_dir():
         raise OutputError(f"{output}: folder {output.parent} does not exist")
     names = read_label_names(path)
-    img = read_label_image(path, doing="convert")
-    values = [int(v) for v in np.unique(img.array) if v]
+    layers = None
+    if is_seg_nrrd(path):  # each segment from its layer: masks hold segments that overlap
+        img, layers = segmentation_layers(path)
+        values = [v for v, layer in layers.items() if (layer == v).any()]
+    else:
+        img = read_label_image(path, doing="convert")
+        values = [int(v) for v in np.unique(img.array) if v]
     chosen = selected_labels(values, names, labels, rois, where=str(path))
     files = [output / f"{stem}.nii.gz" for stem in safe_file_names([names.get(v, f"label_{v}") for v in chosen])]
     if output.is_dir():  # refuse before writing anything
@@ -105,5 +115,5 @@ def label_image_to_masks(
     except OSError as exc:
         raise OutputError(f"{output}: output folder cannot be created: {exc.strerror or exc}") from exc
     for f, v in zip(files, chosen):  # one mask at a time
-        write_label_image(f, (img.array == v).astype(np.uint8), img, force=force)
+        write_label_image(f, ((img.array if layers is None else layers[v]) == v).astype(np.uint8), img, force=force)
     return ConvertResult(path, output, f"{structures_of(path)} to mask files", len(files), files)
