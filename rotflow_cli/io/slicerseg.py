@@ -32,7 +32,7 @@ from rotflow_cli.errors import InputError, OutputError
 from rotflow_cli.io.atomic import atomic_path, check_input_file
 
 __all__ = ["SUFFIX", "LABEL_TAG", "SlicerSegmentation", "is_seg_nrrd", "read_seg_nrrd", "write_seg_nrrd",
-           "segment_names", "segment_colors", "segment_numbers", "new_segment"]
+           "segment_names", "segment_colors", "segment_numbers", "new_segment", "has_layers"]
 
 log = logging.getLogger(__name__)
 
@@ -144,6 +144,19 @@ def _rotflow_to_ijk(affine: np.ndarray) -> np.ndarray:
     m[:3, :3] = np.asarray(affine, float)[:3, [2, 1, 0]]
     m[:3, 3] = np.asarray(affine, float)[:3, 3]
     return m
+
+
+def has_layers(path: Path | str) -> bool:
+    """Whether the ``.seg.nrrd`` ``path`` keeps segments in more than one layer (segments
+    that overlap), from its header alone; False when the header cannot tell (its reader
+    judges the file)."""
+    import slicerio
+
+    try:
+        seg = slicerio.read_segmentation(str(path), skip_voxels=True)
+    except Exception:
+        return False
+    return any(int(s.get("layer", 0) or 0) > 0 for s in seg.get("segments", []))
 
 
 def read_seg_nrrd(path: Path | str) -> SlicerSegmentation:

@@ -120,10 +120,11 @@ def fill_any(
 
     check_output(output, [path], force=force)
     with tempfile.TemporaryDirectory(dir=output.parent, prefix=".rotflow-fill-") as tmp:
-        from rotflow_cli.io.slicerseg import is_seg_nrrd
+        from rotflow_cli.io.slicerseg import has_layers, is_seg_nrrd
 
-        # a 3D Slicer segmentation stays one (its layers: segments that overlap), a label image a NIfTI
-        name = "filled.dcm" if src is not Kind.LABELMAP else "filled.seg.nrrd" if is_seg_nrrd(path) else "filled.nii.gz"
+        # a 3D Slicer segmentation in layers (segments that overlap) stays one, a label image a NIfTI
+        layered = src is Kind.LABELMAP and is_seg_nrrd(path) and has_layers(path)
+        name = "filled.dcm" if src is not Kind.LABELMAP else "filled.seg.nrrd" if layered else "filled.nii.gz"
         filled = Path(tmp) / name
         with _quiet_references():  # what the temporary SEG references is not written
             result = _fill_same(src, path, filled, ct_dir=ct_dir, axis=axis, holes=holes, spacing=spacing,
@@ -265,9 +266,9 @@ def _convert_filled(src, dst, filled: Path, output: Path, *, ct_dir, holes, forc
     from rotflow_cli.structures.kinds import Kind
 
     if src is Kind.LABELMAP:
-        from rotflow_cli.io.slicerseg import is_seg_nrrd, read_seg_nrrd
+        from rotflow_cli.io.slicerseg import is_seg_nrrd
 
-        if is_seg_nrrd(filled) and read_seg_nrrd(filled).overlapping:  # each segment from its own mask
+        if is_seg_nrrd(filled):  # in layers (segments that overlap): each segment from its own mask
             from rotflow_cli.pipeline.slicer import segmentation_to_dicom
 
             return segmentation_to_dicom(filled, ct_dir, output, kind=dst.value, force=force, holes=holes or "xor")
