@@ -375,3 +375,18 @@ def test_overlapping_slicer_segmentation_converts_to_mask_files(case, tmp_path):
     assert np.array_equal(liver, sitk.GetArrayFromImage(image) == 5)  # same grid, same voxels
     assert (liver & margin).sum() == liver.sum() and margin.sum() > liver.sum()  # the overlap kept
     assert sitk.ReadImage(str(out / "Liver.nii.gz")).GetDirection() == image.GetDirection()
+
+
+def test_float_label_image_says_which_pixel_types_it_takes(case, tmp_path):
+    """A label map saved as float (nibabel's default for a float array, MONAI's SaveImage) is
+    refused, as docs/fill.md says; the message said "(uint8 or uint16)", though int16 and the
+    other integer types are read, and not what to do."""
+    image = sitk.ReadImage(str(case["image"]))
+    sitk.WriteImage(sitk.Cast(image, sitk.sitkFloat32), str(tmp_path / "float.nii.gz"))
+    proc = rotflow("fill", tmp_path / "float.nii.gz", "-o", tmp_path / "o.nii.gz", cwd=tmp_path)
+    assert proc.returncode == 3, proc.stderr
+    assert "int16" in proc.stderr and "save it with an integer pixel type" in proc.stderr, proc.stderr
+    sitk.WriteImage(sitk.Cast(image, sitk.sitkInt16), str(tmp_path / "short.nii.gz"))
+    proc = rotflow("fill", tmp_path / "short.nii.gz", "-o", tmp_path / "s.nii.gz", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert sitk.ReadImage(str(tmp_path / "s.nii.gz")).GetPixelID() == sitk.sitkInt16

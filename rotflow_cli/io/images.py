@@ -256,7 +256,7 @@ def _check_label_kind(path: Path, reader_or_image) -> None:
     if pixel not in _integer_pixels():
         raise InputError(
             f"{path}: voxels are {sitk.GetPixelIDValueAsString(pixel)}; a label image has "
-            "integer voxels (uint8 or uint16)"
+            "integer voxels (uint8, uint16, int16, ...): save it with an integer pixel type"
         )
 
 
