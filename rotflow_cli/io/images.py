@@ -29,6 +29,7 @@ __all__ = [
     "LabelImage",
     "read_label_image",
     "check_label_header",
+    "segmentation_layers",
     "header_geometry",
     "write_label_image",
     "write_image",
@@ -255,7 +256,7 @@ def _check_label_kind(path: Path, reader_or_image) -> None:
     if pixel not in _integer_pixels():
         raise InputError(
             f"{path}: voxels are {sitk.GetPixelIDValueAsString(pixel)}; a label image has "
-            "integer voxels (uint8 or uint16)"
+            "integer voxels (uint8, uint16, int16, ...): save it with an integer pixel type"
         )
 
 
@@ -270,14 +271,35 @@ def _sitk_from(array: np.ndarray, affine: np.ndarray) -> sitk.Image:
     return img
 
 
-def _read_slicer(path: Path) -> LabelImage:
+def _read_slicer(path: Path, doing: str = "fill") -> LabelImage:
     """A ``.seg.nrrd`` whose segments do not overlap, as a label image of segment numbers."""
     from rotflow_cli.io.slicerseg import read_seg_nrrd
 
     seg = read_seg_nrrd(path)
+    if seg.overlapping and doing in ("compare", "check"):  # qa takes overlapping segments in DICOM
+        raise InputError(
+            f"{path}: its segments overlap ({seg.layers.shape[0]} layers), which qa cannot take from a "
+            f".seg.nrrd; convert it to a SEG (rotflow convert {path.name} --ct CT -o SEG.dcm --format seg) "
+            f"and {doing} that"
+        )
     array = seg.label_map()
     return LabelImage(array=array, spacing=seg.spacing, image=_sitk_from(array, seg.affine), path=path,
                       segments=seg.by_number(), segmentation_header=seg.header)
+
+
+def segmentation_layers(path: Path | str, *, doing: str = "convert") -> tuple[LabelImage, dict[int, np.ndarray]]:
+    """A ``.seg.nrrd`` whose segments may overlap: a :class:`LabelImage` of its grid (its
+    first layer, to write masks on) and, by segment number, the layer that holds it (the
+    segment's mask is ``layer == number``)."""
+    from rotflow_cli.io.slicerseg import read_seg_nrrd
+
+    path = Path(path)
+    check_input_file(path)
+    check_memory(path, doing=doing)
+    seg = read_seg_nrrd(path)
+    where = {int(n): layer for layer in seg.layers for n in np.unique(layer) if n}
+    like = LabelImage(array=seg.layers[0], spacing=seg.spacing, image=_sitk_from(seg.layers[0], seg.affine), path=path)
+    return like, {n: where.get(n, seg.layers[0]) for n in seg.numbers}
 
 
 def write_image(image: sitk.Image, path: Path, *, names: dict[int, str] | None = None,
@@ -369,7 +391,7 @@ def read_label_image(path: Path | str, *, doing: str = "fill") -> LabelImage:
     check_input_file(path)
     check_memory(path, doing=doing)
     if _is_slicer(path):
-        return _read_slicer(path)
+        return _read_slicer(path, doing)
     try:
         image = _itk_read(path)
     except RuntimeError as exc:

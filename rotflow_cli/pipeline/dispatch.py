@@ -48,7 +48,8 @@ class FillConvertResult:
 
     def summary(self) -> str:
         head = self.fill.summary().rsplit(" -> ", 1)[0]
-        return f"{head}, written as {self.kind.what} ({self.convert.count} structures) -> {self.output}"
+        what = "a 3D Slicer segmentation" if str(self.output).lower().endswith(".seg.nrrd") else self.kind.what
+        return f"{head}, written as {what} ({self.convert.count} structures) -> {self.output}"
 
 
 def fill_any(
@@ -119,9 +120,15 @@ def fill_any(
 
     check_output(output, [path], force=force)
     with tempfile.TemporaryDirectory(dir=output.parent, prefix=".rotflow-fill-") as tmp:
-        filled = Path(tmp) / ("filled.nii.gz" if src is Kind.LABELMAP else "filled.dcm")
-        result = _fill_same(src, path, filled, ct_dir=ct_dir, axis=axis, holes=holes, spacing=spacing, force=False,
-                            workers=workers, **options)
+        from rotflow_cli.io.slicerseg import has_layers, is_seg_nrrd
+
+        # a 3D Slicer segmentation in layers (segments that overlap) stays one, a label image a NIfTI
+        layered = src is Kind.LABELMAP and is_seg_nrrd(path) and has_layers(path)
+        name = "filled.dcm" if src is not Kind.LABELMAP else "filled.seg.nrrd" if layered else "filled.nii.gz"
+        filled = Path(tmp) / name
+        with _quiet_references():  # what the temporary SEG references is not written
+            result = _fill_same(src, path, filled, ct_dir=ct_dir, axis=axis, holes=holes, spacing=spacing,
+                                force=False, workers=workers, **options)
         with _named(filled, f"{path} (filled)"):
             converted = _convert_filled(src, dst, filled, output, ct_dir=ct_dir, holes=holes, force=force,
                                         overlap=overlap)
@@ -141,6 +148,21 @@ def _check_on_ct(path: Path, ct_dir) -> None:
 
     shape, affine = header_geometry(path)
     ct_axes(shape, affine, read_ct_series(ct_dir), name=str(path))
+
+
+@contextmanager
+def _quiet_references():
+    """The warnings of :mod:`rotflow_cli.io.seg_refs` (the source references a SEG gets or
+    leaves out) switched off: for a SEG written only to be converted to another kind."""
+    import logging
+
+    logger = logging.getLogger("rotflow_cli.io.seg_refs")
+    old = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
 
 
 @contextmanager
@@ -234,7 +256,7 @@ def _fill_same(src, path, output, *, ct_dir, axis, holes, spacing, force, worker
 
 #: what to do when the filled structures overlap and a label map cannot hold them
 _FILL_OVERLAP_REMEDY = ("pass --overlap smaller to give each shared voxel to the smaller {one}, or write the fill "
-                        "as a .dcm (and convert that to a folder of masks)")
+                        "as a .seg.nrrd (layers) or a .dcm (and convert that to a folder of masks)")
 
 
 def _convert_filled(src, dst, filled: Path, output: Path, *, ct_dir, holes, force, overlap=None):
@@ -244,6 +266,12 @@ def _convert_filled(src, dst, filled: Path, output: Path, *, ct_dir, holes, forc
     from rotflow_cli.structures.kinds import Kind
 
     if src is Kind.LABELMAP:
+        from rotflow_cli.io.slicerseg import is_seg_nrrd
+
+        if is_seg_nrrd(filled):  # in layers (segments that overlap): each segment from its own mask
+            from rotflow_cli.pipeline.slicer import segmentation_to_dicom
+
+            return segmentation_to_dicom(filled, ct_dir, output, kind=dst.value, force=force, holes=holes or "xor")
         if dst is Kind.SEG:
             return segc.labels_to_seg(filled, ct_dir, output, force=force)
         return conv.labels_to_rtstruct(filled, ct_dir, output, force=force, holes=holes or "xor")
