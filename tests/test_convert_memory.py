@@ -92,3 +92,31 @@ def test_qa_compare_of_two_rtstructs_holds_two_masks_at_a_time(case):
     finally:
         tracemalloc.stop()
     assert peak / case["voxels"] <= LIMIT_QA, f"{peak / 2**20:.1f} MB = {peak / case['voxels']:.2f} bytes a voxel"
+
+
+#: qa check of the 31-structure RTSTRUCT / SEG: 32.5 / 34.7 bytes a voxel before, 4.4 / 8.9 after
+#: (the SEG's own read: its frames and label volume)
+LIMIT_CHECK = {"rtstruct": 8.0, "seg": 12.0}
+
+
+@pytest.mark.parametrize("fmt", ["rtstruct", "seg"])
+def test_qa_check_holds_one_whole_mask_at_a_time(case, data_dir, fmt):
+    """``qa check`` of the real 31-structure RTSTRUCT (and SEG) on its 20-slice CT: each mask
+    was made whole and all 31 were held before they were cropped to their boxes (31 bytes a
+    CT voxel for the RTSTRUCT, 35 for the SEG); now each is cropped as it is made, and the check
+    holds the crops, the count of structures a voxel and one or two whole masks (and, for the
+    SEG, what reading it holds)."""
+    d = data_dir / "dicom"
+    src = case["tmp"] / f"all31.{fmt}.dcm"
+    if not src.exists():
+        run("convert", d / "ts_ct_seg.nii.gz", "--ct", case["ct"], "-o", src, "--format", fmt)
+    args = ("qa", "check", src, *(["--ct", case["ct"]] if fmt == "rtstruct" else []),
+            "--json", case["tmp"] / f"check.{fmt}.json", "--force")
+    run(*args)  # warm
+    tracemalloc.start()
+    try:
+        run(*args)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak / case["voxels"] <= LIMIT_CHECK[fmt], f"{peak / 2**20:.1f} MB = {peak / case['voxels']:.2f} bytes a voxel"

@@ -588,15 +588,11 @@ def test_a_copy_that_runs_into_the_structures_beside_it_is_a_duplicate(data_dir)
     assert _duplicates(cord, (2.5, 3.9, 3.9), cover=cover) == []
 
 
-def test_a_contour_copied_onto_its_neighbour_in_an_rtstruct_runs_into_other_rois(data_dir, tmp_path):
-    """An RTSTRUCT of the 31 TotalSegmentator ROIs on their CT, label_32's contours of slice 7
-    put on slice 8 in place of its own (the planning system's copy to the next slice; the image's
-    resampling repeats slices 6-7 and 9-10, and this copy keeps both): ``qa check`` with the CT
-    finds the copy from its overlap with the other ROIs on slice 8; the RTSTRUCT as converted
-    has no copy."""
+def _copied_rtstruct(data_dir, tmp_path):
+    """The RTSTRUCT of the 31 TotalSegmentator ROIs on their CT as converted, and as edited:
+    label_32's contours of slice 7 put on slice 8 in place of its own."""
     import pydicom
 
-    from rotflow_cli.pipeline.qa.check import check_files
     from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
 
     d = data_dir / "dicom"
@@ -618,14 +614,45 @@ def test_a_contour_copied_onto_its_neighbour_in_an_rtstruct_runs_into_other_rois
     roi.ContourSequence = pydicom.Sequence(kept)
     edited = tmp_path / "edited.dcm"
     ds.save_as(str(edited))
+    return clean, edited
 
-    def copies(path):
-        res = check_files(path, ct=d / "ts_ct_series")
-        return [(s.name, f.slices, f.severity.value) for s in res.structures for f in s.findings
-                if f.kind is FindingKind.DUPLICATE_SLICE]
 
-    assert copies(clean) == []
-    assert copies(edited) == [("label_32", [7, 8], "error")]
+def _copies(path, **kw):
+    from rotflow_cli.pipeline.qa.check import check_files
+
+    res = check_files(path, **kw)
+    return [(s.name, f.slices, f.severity.value) for s in res.structures for f in s.findings
+            if f.kind is FindingKind.DUPLICATE_SLICE]
+
+
+def test_a_contour_copied_onto_its_neighbour_in_an_rtstruct_runs_into_other_rois(data_dir, tmp_path):
+    """An RTSTRUCT of the 31 TotalSegmentator ROIs on their CT, label_32's contours of slice 7
+    put on slice 8 in place of its own (the planning system's copy to the next slice; the image's
+    resampling repeats slices 6-7 and 9-10, and this copy keeps both): ``qa check`` with the CT
+    finds the copy from its overlap with the other ROIs on slice 8; the RTSTRUCT as converted
+    has no copy."""
+    clean, edited = _copied_rtstruct(data_dir, tmp_path)
+    ct = data_dir / "dicom" / "ts_ct_series"
+    assert _copies(clean, ct=ct) == []
+    assert _copies(edited, ct=ct) == [("label_32", [7, 8], "error")]
+
+
+def test_a_selected_roi_is_judged_against_every_other_roi(data_dir, tmp_path):
+    """``--labels``/``--roi`` chooses what is checked, not the evidence: the copy of label_32 onto
+    its neighbour (above) runs into the other ROIs, which are there whether or not they are
+    selected, so ``qa check --roi label_32`` finds what the whole check finds (it found nothing:
+    only the selected ROI was read, and one structure has nothing to run into); so does the SEG
+    made of the edited RTSTRUCT."""
+    from rotflow_cli.pipeline.seg.convert import rtstruct_to_seg
+
+    _, edited = _copied_rtstruct(data_dir, tmp_path)
+    ct = data_dir / "dicom" / "ts_ct_series"
+    assert _copies(edited, ct=ct, labels=["label_32"]) == [("label_32", [7, 8], "error")]
+    assert _copies(edited, ct=ct, labels=["label_32", "label_6"]) == [("label_32", [7, 8], "error")]
+    seg = tmp_path / "edited_seg.dcm"
+    rtstruct_to_seg(edited, ct, seg)
+    assert _copies(seg) == [("label_32", [7, 8], "error")]
+    assert _copies(seg, labels=["label_32"]) == [("label_32", [7, 8], "error")]
 
 
 def test_the_only_identical_pair_of_a_larger_small_mask_with_a_step_beside_it_is_a_copy(data_dir):

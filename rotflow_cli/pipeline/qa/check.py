@@ -194,7 +194,8 @@ def check_files(
     its axial planes (:func:`~rotflow_cli.pipeline.axis.check_axis`; the result's
     ``axis_reason`` says which); DICOM inputs use their planes.
     ``labels``: numbers and names (:class:`~rotflow_cli.structures.model.Selection`); what
-    is not selected is not read nor checked. An RTSTRUCT without ``ct`` is checked on the
+    is not selected is not checked (an RTSTRUCT's or SEG's other structures are read: the
+    pattern of repeats and a copy's overlap with them are the image's evidence). An RTSTRUCT without ``ct`` is checked on the
     planes its contours lie on (:func:`~rotflow_cli.pipeline.qa.structures.qa_grid`;
     ``spacing``: the plane spacing where the planes cannot tell it).
     """
@@ -203,14 +204,18 @@ def check_files(
         from rotflow_cli.io.seg import is_seg
 
         numbers: dict[str, int] = {}
-        only = select_dicom([path], labels)  # what is not selected is not read nor checked
+        only = select_dicom([path], labels)  # what is not selected is not checked
         grid = qa_grid([path], ct, spacing=spacing)  # the CT, or the contours' planes
-        masks, spacing, positions = _dicom_masks(path, grid, numbers=numbers, only=only)
-        # the pattern of repeated slices a resampling leaves, from the structures read
+        # every structure is read (each kept as its bounding box): the image's pattern of repeats
+        # and the overlap a copy makes with the others are the image's evidence, so a selected
+        # structure's findings are those of the whole check (as a label image's)
+        masks, spacing, positions = _dicom_masks(path, grid, numbers=numbers)
+        # the pattern of repeated slices a resampling leaves, from all the structures
         repeats = repeated_pairs((pair_repeats(np.asarray(m, bool)) for m in masks.values()), thresholds)
         cover = _cover(masks)  # ROIs and segments may overlap: a copied slice runs into others
+        chosen = [n for n in masks if only is None or n in only]
         if is_seg(path):
-            structures = _numbered(list(masks), numbers)
+            structures = [s for s in _numbered(list(masks), numbers) if s.name in chosen]
             checks = [
                 check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
                                 thresholds=thresholds, every=every, repeats=repeats, cover=cover,
@@ -229,7 +234,7 @@ def check_files(
                                    rois=None if only is None else [r.name for r in rs.rois if r.name in only])
         names = SliceNames(np.asarray(positions, float), geometry.instance_numbers,
                            lambda k, rc: geometry.index_to_patient(rc, k))
-        structures = _numbered(list(masks), numbers)
+        structures = [s for s in _numbered(list(masks), numbers) if s.name in chosen]
         checks = [
             check_structure(s, masks[s.name], spacing, axis=0, positions=positions,
                             polygons={k: p for k, p in drawn.get(s.name, {}).items() if k in drawn_planes.get(s.name, ())},

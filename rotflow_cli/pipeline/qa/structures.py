@@ -210,23 +210,31 @@ class CroppedMasks(Mapping):
     (['a'], (4, 5, 6), True, 4)
     """
 
-    def __init__(self, masks: Mapping[str, np.ndarray]):
+    def __init__(self, masks: Mapping[str, np.ndarray] | None = None):
         self._crops: dict[str, tuple[tuple[slice, ...], np.ndarray]] = {}
         self.shape: tuple[int, ...] | None = None
-        for name in list(masks):
-            m = np.asarray(masks[name], bool)
-            self.shape = m.shape
-            hit = [np.flatnonzero(m.any(axis=tuple(a for a in range(m.ndim) if a != ax))) for ax in range(m.ndim)]
-            box = tuple(slice(int(h[0]), int(h[-1]) + 1) if h.size else slice(0, 0) for h in hit)
-            self._crops[str(name)] = (box, m[box].copy())
+        for name in list(masks or ()):
+            self[name] = masks[name]
             if isinstance(masks, dict):
                 masks[name] = None  # let the whole volume go as soon as it is cropped
+
+    def __setitem__(self, name: str, mask: np.ndarray) -> None:
+        """Keep ``mask``'s bounding box only: a reader that stores each mask here as it makes
+        it holds one whole mask at a time (``rtstruct_to_masks(into=...)``)."""
+        m = np.asarray(mask, bool)
+        self.shape = m.shape
+        hit = [np.flatnonzero(m.any(axis=tuple(a for a in range(m.ndim) if a != ax))) for ax in range(m.ndim)]
+        box = tuple(slice(int(h[0]), int(h[-1]) + 1) if h.size else slice(0, 0) for h in hit)
+        self._crops[str(name)] = (box, m[box].copy())
 
     def __getitem__(self, name: str) -> np.ndarray:
         box, crop = self._crops[name]
         out = np.zeros(self.shape, bool)
         out[box] = crop
         return out
+
+    def __contains__(self, name) -> bool:  # without making the volume (Mapping's looks it up)
+        return name in self._crops
 
     def __iter__(self) -> Iterator[str]:
         return iter(self._crops)
@@ -263,7 +271,8 @@ def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbe
     rs = read_rtstruct(path)
     rois = None if only is None else [r.name for r in rs.rois if r.name in only]
     grid = ct_dir if hasattr(ct_dir, "positions") else read_ct_series(ct_dir)  # a grid (qa_grid) or a CT folder
-    masks, geometry = rtstruct_to_masks(path, ct_dir, share=share, numbers=numbers, rois=rois, read=(rs, grid))
+    masks, geometry = rtstruct_to_masks(path, ct_dir, share=share, numbers=numbers, rois=rois, read=(rs, grid),
+                                        into=CroppedMasks())  # each mask cropped as it is made
     positions = np.asarray(geometry.positions, float)
     gaps = np.diff(positions)
     dz = float(np.median(gaps)) if gaps.size else 1.0
@@ -271,7 +280,7 @@ def _rtstruct_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbe
         log.warning("%s: slices are unevenly spaced; volume metrics use the median gap %.3g mm",
                     getattr(ct_dir, "source", None) or ct_dir, dz)
     spacing = np.array([dz, *np.asarray(geometry.spacing, float)])
-    return CroppedMasks(masks), spacing, positions
+    return masks, spacing, positions
 
 
 def _seg_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: dict | None = None,
@@ -302,7 +311,7 @@ def _seg_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: d
             seen.append(name)
             if name in only:
                 chosen.append(seg.number)
-    masks, values = segment_masks(image, chosen)
+    masks, values = segment_masks(image, chosen, into=CroppedMasks())  # each cropped as it is made
     if numbers is not None:
         numbers.update(values)
     if ct is not None:
@@ -313,7 +322,7 @@ def _seg_masks(path: Path, ct_dir: str | Path | None, share: int = 1, numbers: d
     else:
         spacing = image.spacing
         positions = image.affine[:3, 3] @ _unit(image.affine[:3, 0]) + spacing[0] * np.arange(image.shape[0])
-    return CroppedMasks(masks), spacing, positions
+    return masks, spacing, positions
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

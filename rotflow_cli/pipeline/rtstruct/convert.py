@@ -245,8 +245,11 @@ def roi_plane_polygons(
 def rtstruct_to_masks(
     rs_path: Path | str, ct_dir: Path | str, *, rois=None, share: int = 1,
     numbers: dict[str, int] | None = None, read: tuple[RTStructure, SliceGeometry] | None = None,
+    into=None,
 ) -> tuple[dict[str, np.ndarray], SliceGeometry]:
-    """The ROIs of an RTSTRUCT as boolean masks ``(Z, rows, cols)`` on the CT grid.
+    """The ROIs of an RTSTRUCT as boolean masks ``(Z, rows, cols)`` on the CT grid, stored in
+    ``into`` (a mapping to set, e.g. QA's ``CroppedMasks``, which keeps each mask's bounding
+    box as it is made) or a new dict.
 
     Returns
     -------
@@ -264,7 +267,7 @@ def rtstruct_to_masks(
     require(share * len(polygons) * voxels + 4 * voxels,
             f"{rs_path}: {len(polygons)} ROIs as masks on the {'x'.join(map(str, ct.shape))} CT grid",
             hint="choose ROIs with --roi, or set ROTFLOW_MAX_MEMORY")
-    masks = {}
+    masks = {} if into is None else into
     for name, planes in polygons.items():
         m = np.zeros(ct.shape, dtype=bool)
         for k, polys in planes.items():

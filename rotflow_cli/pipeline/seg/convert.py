@@ -61,11 +61,12 @@ def segment_values(image: SegImage) -> dict[int, int]:
     return values
 
 
-def segment_masks(image: SegImage, only: Sequence[int] | None = None) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+def segment_masks(image: SegImage, only: Sequence[int] | None = None, into=None) -> tuple[dict[str, np.ndarray], dict[str, int]]:
     """A read SEG's segments (those numbered ``only``, default all) as masks by segment label
-    (a repeated label gets ``_NUMBER``), and each name's label value (:func:`segment_values`)."""
+    (a repeated label gets ``_NUMBER``), and each name's label value (:func:`segment_values`);
+    the masks are stored in ``into`` (a mapping to set, as QA's ``CroppedMasks``) or a new dict."""
     values = segment_values(image)
-    masks: dict[str, np.ndarray] = {}
+    masks: dict[str, np.ndarray] = {} if into is None else into
     numbers: dict[str, int] = {}
     for s in image.segments:
         if only is not None and s.number not in only:
