@@ -78,3 +78,16 @@ def test_under_the_limit_it_runs(dicom, tmp_path, monkeypatch):
     monkeypatch.setenv("ROTFLOW_MAX_MEMORY", "46M")
     r = _run("fill", dicom["seg"], "-o", tmp_path / "x.dcm")
     assert r.exit_code == 0, r.output
+
+
+def test_qa_check_of_an_rtstruct_is_estimated_as_the_boxes_it_holds(dicom, monkeypatch):
+    """``qa check`` keeps each ROI's mask as its bounding box, made one at a time: its estimate
+    is the contours' boxes, two whole masks and 4 bytes a voxel (32.1 MiB for the 31 ROIs on
+    the 20x512x512 CT; tracemalloc's peak 23 MB), not a whole volume per ROI (175 MiB, which
+    stopped it under a 40 MiB limit)."""
+    monkeypatch.setenv("ROTFLOW_MAX_MEMORY", "40M")
+    r = _run("qa", "check", dicom["rs"], "--ct", dicom["ct"])
+    assert r.exit_code == 0, r.output
+    monkeypatch.setenv("ROTFLOW_MAX_MEMORY", "30M")
+    r = _run("qa", "check", dicom["rs"], "--ct", dicom["ct"])
+    assert r.exit_code == ExitCode.TOO_LARGE and "need about 32.1 MiB" in r.stderr, r.stderr

@@ -263,8 +263,12 @@ def rtstruct_to_masks(
     # One boolean volume per ROI, all held at once (a label map and QA need them together),
     # ``share`` such sets at a time (QA compares two or three), plus 4 bytes per voxel for
     # the label map and its per-voxel ROI count.
+    # Into a mapping that keeps each mask's bounding box (``into``): the boxes of the contours
+    # instead, and two whole masks (a comparison's pair) at a time.
     voxels = int(np.prod(ct.shape))
-    require(share * len(polygons) * voxels + 4 * voxels,
+    held = (len(polygons) * voxels if into is None
+            else sum(_box_voxels(planes, ct.shape) for planes in polygons.values()) + 2 * voxels // share)
+    require(share * held + 4 * voxels,
             f"{rs_path}: {len(polygons)} ROIs as masks on the {'x'.join(map(str, ct.shape))} CT grid",
             hint="choose ROIs with --roi, or set ROTFLOW_MAX_MEMORY")
     masks = {} if into is None else into
@@ -274,6 +278,18 @@ def rtstruct_to_masks(
             m[k] = rasterize(polys, ct.shape[1:], rule="evenodd")
         masks[name] = m
     return masks, ct
+
+
+def _box_voxels(planes: dict[int, list[np.ndarray]], shape) -> int:
+    """Voxels of the bounding box of an ROI's pixel polygons by slice (an upper bound of its
+    mask's box)."""
+    pts = [p for polys in planes.values() for p in polys if len(p)]
+    if not pts:
+        return 0
+    xy = np.concatenate(pts)
+    lo = np.clip(np.floor(xy.min(axis=0)), 0, np.asarray(shape[1:]) - 1)
+    hi = np.clip(np.ceil(xy.max(axis=0)), 0, np.asarray(shape[1:]) - 1)
+    return int((max(planes) - min(planes) + 1) * np.prod(hi - lo + 1))
 
 
 def _overlap_pairs(masks: dict[str, np.ndarray], names: list[str], shared: np.ndarray, top: int = 3) -> str:
