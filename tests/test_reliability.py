@@ -479,18 +479,23 @@ def test_usage_errors_are_one_line(argv, match):
 
 
 def test_rtstruct_masks_over_the_memory_limit(data_dir, tmp_path, monkeypatch):
-    # 31 ROIs x 20x512x512 bool masks = 155 MiB held at once by convert and qa compare.
+    # 31 ROIs x 20x512x512 bool masks = 155 MiB held at once by convert; qa compare keeps each
+    # mask as its bounding box (the contours' boxes of both sets, two whole masks and 4 bytes a
+    # voxel: about 34 MiB), so it stops only under a lower limit.
     from rotflow_cli.pipeline.rtstruct.convert import labels_to_rtstruct
 
     ct = data_dir / "dicom" / "ts_ct_series"
     rs = tmp_path / "rs.dcm"
     labels_to_rtstruct(data_dir / "dicom" / "ts_ct_seg.nii.gz", ct, rs)
-    monkeypatch.setenv("ROTFLOW_MAX_MEMORY", "100M")
     before = _snapshot([tmp_path])
-    for argv in (["convert", rs, "--ct", ct, "-o", f"{tmp_path / 'masks'}/"], ["qa", "compare", rs, rs, "--ct", ct]):
+    for limit, argv in (("100M", ["convert", rs, "--ct", ct, "-o", f"{tmp_path / 'masks'}/"]),
+                        ("20M", ["qa", "compare", rs, rs, "--ct", ct])):
+        monkeypatch.setenv("ROTFLOW_MAX_MEMORY", limit)
         r = _run(argv)
         assert r.exit_code == ExitCode.TOO_LARGE and len(_error_lines(r.stderr)) == 1, r.stderr
         assert "31 ROIs" in r.stderr and "--roi" in r.stderr
     assert _snapshot([tmp_path]) == before
+    monkeypatch.setenv("ROTFLOW_MAX_MEMORY", "100M")
+    assert _run(["qa", "compare", rs, rs, "--ct", ct]).exit_code == 0
     r = _run(["convert", rs, "--ct", ct, "-o", f"{tmp_path / 'masks'}/", "--roi", "label_1", "--roi", "label_5"])
     assert r.exit_code == 0, r.stderr
