@@ -29,6 +29,19 @@ def run(*args):
     assert res.exit_code == 0, res.output
 
 
+def assert_peak_per_voxel(case, args, limit: float) -> None:
+    """``rotflow ARGS`` peaks at no more than ``limit`` bytes of Python-tracked memory per CT
+    voxel, measured with tracemalloc on a second run (the first loads highdicom's tables)."""
+    run(*args)  # warm
+    tracemalloc.start()
+    try:
+        run(*args)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak / case["voxels"] <= limit, f"{peak / 2**20:.1f} MB = {peak / case['voxels']:.2f} bytes a voxel"
+
+
 @pytest.fixture(scope="module")
 def case(data_dir, tmp_path_factory):
     d = data_dir / "dicom"
@@ -65,14 +78,7 @@ def test_peak_bytes_per_voxel(case, job, limit):
     ct = [] if "--no-ct" in extra else ["--ct", case["ct"]]
     extra = [e for e in extra if e != "--no-ct"]
     args = ("convert", case["tmp"] / src, *ct, "-o", case["tmp"] / out, *extra, "--force")
-    run(*args)  # warm
-    tracemalloc.start()
-    try:
-        run(*args)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    assert peak / case["voxels"] <= limit, f"{peak / 2**20:.1f} MB = {peak / case['voxels']:.2f} bytes a voxel"
+    assert_peak_per_voxel(case, args, limit)
 
 
 def test_qa_compare_of_two_rtstructs_holds_two_masks_at_a_time(case):
@@ -84,14 +90,7 @@ def test_qa_compare_of_two_rtstructs_holds_two_masks_at_a_time(case):
     tree of the surfel corners: 6.0 bytes a voxel, the same numbers."""
     args = ("qa", "compare", case["tmp"] / "rs.dcm", case["tmp"] / "rs5.dcm", "--ct", case["ct"],
             "--json", case["tmp"] / "cmp.json", "--force")
-    run(*args)  # warm
-    tracemalloc.start()
-    try:
-        run(*args)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    assert peak / case["voxels"] <= LIMIT_QA, f"{peak / 2**20:.1f} MB = {peak / case['voxels']:.2f} bytes a voxel"
+    assert_peak_per_voxel(case, args, LIMIT_QA)
 
 
 #: qa check of the 31-structure RTSTRUCT / SEG: 32.5 / 34.7 bytes a voxel before, 4.4 / 8.9 after
@@ -112,11 +111,4 @@ def test_qa_check_holds_one_whole_mask_at_a_time(case, data_dir, fmt):
         run("convert", d / "ts_ct_seg.nii.gz", "--ct", case["ct"], "-o", src, "--format", fmt)
     args = ("qa", "check", src, *(["--ct", case["ct"]] if fmt == "rtstruct" else []),
             "--json", case["tmp"] / f"check.{fmt}.json", "--force")
-    run(*args)  # warm
-    tracemalloc.start()
-    try:
-        run(*args)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    assert peak / case["voxels"] <= LIMIT_CHECK[fmt], f"{peak / 2**20:.1f} MB = {peak / case['voxels']:.2f} bytes a voxel"
+    assert_peak_per_voxel(case, args, LIMIT_CHECK[fmt])

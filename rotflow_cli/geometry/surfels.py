@@ -155,10 +155,15 @@ def surfels(mask: np.ndarray, spacing: Sequence[float]) -> tuple[np.ndarray, np.
     >>> int(border.sum()), round(float(area.sum()), 4)  # 8 corners, 8 corner triangles
     (8, 1.7321)
     """
+    codes, border = _codes(mask)
+    return border, element_table(spacing)[codes] * border
+
+
+def _codes(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The corner codes of ``mask`` and where they are surfels (neither empty nor full)."""
     codes = corner_codes(mask)
     full = (1 << (2 ** codes.ndim)) - 1
-    border = (codes != 0) & (codes != full)
-    return border, element_table(spacing)[codes] * border
+    return codes, (codes != 0) & (codes != full)
 
 
 @dataclass(frozen=True)
@@ -184,9 +189,7 @@ def _border(mask: np.ndarray, sp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The surfel corners of ``mask`` as indices ``(N, ndim)`` in C order (the order of
     ``area[border]`` of :func:`surfels`) and their areas ``(N,)``: no per-corner volume of
     areas is made, only the corner codes (a byte each)."""
-    codes = corner_codes(mask)
-    full = (1 << (2 ** codes.ndim)) - 1
-    border = (codes != 0) & (codes != full)
+    codes, border = _codes(mask)
     return np.argwhere(border), element_table(sp)[codes[border]]
 
 

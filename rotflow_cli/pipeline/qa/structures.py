@@ -16,6 +16,7 @@ import numpy as np
 from scipy import ndimage
 
 from rotflow_cli.errors import InputError
+from rotflow_cli.geometry.voxels import bbox
 from rotflow_cli.structures.labelmap import selected_labels
 from rotflow_cli.structures.model import Selection
 
@@ -223,8 +224,7 @@ class CroppedMasks(Mapping):
         it holds one whole mask at a time (``rtstruct_to_masks(into=...)``)."""
         m = np.asarray(mask, bool)
         self.shape = m.shape
-        hit = [np.flatnonzero(m.any(axis=tuple(a for a in range(m.ndim) if a != ax))) for ax in range(m.ndim)]
-        box = tuple(slice(int(h[0]), int(h[-1]) + 1) if h.size else slice(0, 0) for h in hit)
+        box = bbox(m, pad=0) or (slice(0, 0),) * m.ndim
         self._crops[str(name)] = (box, m[box].copy())
 
     def __getitem__(self, name: str) -> np.ndarray:
